@@ -1,0 +1,243 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Laser scans to training observations (Alg. 1, lines 1-2).
+
+A beam with a return at range ``r`` gives a hit point ``o + r d`` labelled +1 and a free
+segment from ``o`` to ``stop_short`` metres before the hit; a beam with no return gives a free
+segment of the maximum free range. In the paper's integral form a segment is labelled
+``-length`` and its covariances carry length factors (``PAPER_NOTES.md``); in the mean form
+it is labelled -1 and the kernel averages over the segment instead.
+
+Non-finite ranges follow REP 117: ``+inf`` is a beam with no return, ``-inf`` and NaN are
+skipped; finite readings outside ``[range_min, range_max]`` are skipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ['Beams', 'Observations', 'ObservationError', 'SegmentForm', 'scan_to_beams',
+           'beams_to_observations', 'concat_beams']
+
+SegmentForm = Literal['integral', 'mean']
+SEGMENT_FORMS: tuple[str, ...] = ('integral', 'mean')
+
+
+class ObservationError(ValueError):
+    """Scan data that cannot become observations."""
+
+
+@dataclass(frozen=True)
+class Beams:
+    """Laser beams in the world frame.
+
+    Attributes:
+        origins: ``(n, 2)`` sensor positions [m].
+        endpoints: ``(n, 2)`` hit points, or the end of the free range for no return [m].
+        hit: ``(n,)`` True where the beam returned.
+    """
+
+    origins: NDArray[np.float64]
+    endpoints: NDArray[np.float64]
+    hit: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return int(self.hit.shape[0])
+
+    @property
+    def returns(self) -> int:
+        """Number of beams with a return."""
+        return int(np.count_nonzero(self.hit))
+
+    @property
+    def no_returns(self) -> int:
+        """Number of beams without a return."""
+        return len(self) - self.returns
+
+
+def _empty_beams() -> Beams:
+    return Beams(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=bool))
+
+
+def concat_beams(parts: Sequence[Beams]) -> Beams:
+    """Concatenate beams of several scans."""
+    if not parts:
+        return _empty_beams()
+    return Beams(np.concatenate([b.origins for b in parts]).reshape(-1, 2),
+                 np.concatenate([b.endpoints for b in parts]).reshape(-1, 2),
+                 np.concatenate([b.hit for b in parts]).astype(bool))
+
+
+def scan_to_beams(pose: tuple[float, float, float], angles: NDArray[np.float64],
+                  ranges: NDArray[np.float64], *, range_min: float, range_max: float,
+                  no_return_range: float | None = None, beam_stride: int = 1) -> Beams:
+    """Beams of one scan.
+
+    Args:
+        pose: laser pose ``(x [m], y [m], yaw [rad])`` in the world frame.
+        angles: ``(n,)`` beam angles relative to the laser's x axis [rad].
+        ranges: ``(n,)`` readings [m]; ``+inf`` means no return (REP 117).
+        range_min: shortest valid reading [m].
+        range_max: longest valid reading [m].
+        no_return_range: length of the free segment of a beam with no return [m]
+            (default ``range_max``).
+        beam_stride: keep every ``beam_stride``-th beam.
+    """
+    angles = np.asarray(angles, dtype=float).ravel()
+    ranges = np.asarray(ranges, dtype=float).ravel()
+    if angles.shape != ranges.shape:
+        msg = f'angles and ranges differ in length: {angles.shape[0]} != {ranges.shape[0]}'
+        raise ObservationError(msg)
+    x, y, yaw = (float(v) for v in pose)
+    if not all(np.isfinite([x, y, yaw])):
+        msg = f'pose must be finite, got {pose!r}'
+        raise ObservationError(msg)
+    if not (np.isfinite(range_min) and np.isfinite(range_max) and 0 <= range_min < range_max):
+        msg = f'need 0 <= range_min < range_max, got {range_min!r}, {range_max!r}'
+        raise ObservationError(msg)
+    if beam_stride < 1:
+        msg = f'beam_stride must be >= 1, got {beam_stride!r}'
+        raise ObservationError(msg)
+    free_range = range_max if no_return_range is None else float(no_return_range)
+    angles, ranges = angles[::beam_stride], ranges[::beam_stride]
+    hit = np.isfinite(ranges) & (ranges >= range_min) & (ranges <= range_max)
+    no_return = np.isposinf(ranges)
+    keep = hit | no_return
+    theta = yaw + angles[keep]
+    length = np.where(hit[keep], ranges[keep], free_range)
+    direction = np.column_stack([np.cos(theta), np.sin(theta)])
+    origins = np.broadcast_to(np.array([x, y]), direction.shape).copy()
+    return Beams(origins, origins + length[:, None] * direction, hit[keep].copy())
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Training observations: points and line segments with labels.
+
+    A point has ``start == end``. Points come first, then segments.
+
+    Attributes:
+        start: ``(n, 2)`` point locations or segment starts [m].
+        end: ``(n, 2)`` point locations or segment ends [m].
+        y: ``(n,)`` labels: +1 for a hit point; ``-length`` [m] (integral form) or -1
+            (mean form) for a free segment.
+        is_segment: ``(n,)`` True for segments.
+        segment_form: ``'integral'`` or ``'mean'``, how segments are labelled and covaried.
+    """
+
+    start: NDArray[np.float64]
+    end: NDArray[np.float64]
+    y: NDArray[np.float64]
+    is_segment: NDArray[np.bool_]
+    segment_form: SegmentForm = 'integral'
+
+    def __post_init__(self) -> None:
+        n = self.y.shape[0]
+        if self.start.shape != (n, 2) or self.end.shape != (n, 2) or self.is_segment.shape != (n,):
+            msg = (f'inconsistent shapes: start {self.start.shape}, end {self.end.shape}, '
+                   f'y {self.y.shape}, is_segment {self.is_segment.shape}')
+            raise ObservationError(msg)
+        if self.segment_form not in SEGMENT_FORMS:
+            msg = f'segment_form must be one of {SEGMENT_FORMS}, got {self.segment_form!r}'
+            raise ObservationError(msg)
+
+    def __len__(self) -> int:
+        return int(self.y.shape[0])
+
+    @property
+    def lengths(self) -> NDArray[np.float64]:
+        """``(n,)`` segment lengths [m]; 0 for points."""
+        return np.linalg.norm(self.end - self.start, axis=1)
+
+    @property
+    def midpoints(self) -> NDArray[np.float64]:
+        """``(n,)`` locations of the observations: points, or segment midpoints [m]."""
+        return 0.5 * (self.start + self.end)
+
+    @property
+    def n_points(self) -> int:
+        """Number of point observations."""
+        return int(np.count_nonzero(~self.is_segment))
+
+    @property
+    def n_segments(self) -> int:
+        """Number of segment observations."""
+        return int(np.count_nonzero(self.is_segment))
+
+    def subset(self, index: NDArray[np.intp] | NDArray[np.bool_]) -> Observations:
+        """Return the observations selected by an index array or mask."""
+        return Observations(self.start[index], self.end[index], self.y[index],
+                            self.is_segment[index], self.segment_form)
+
+    @staticmethod
+    def empty(segment_form: SegmentForm = 'integral') -> Observations:
+        """Return no observations."""
+        return Observations(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0),
+                            np.zeros(0, dtype=bool), segment_form)
+
+    @staticmethod
+    def concat(parts: Sequence[Observations]) -> Observations:
+        """Concatenate observations of one segment form, in order."""
+        if not parts:
+            return Observations.empty()
+        forms = {p.segment_form for p in parts}
+        if len(forms) != 1:
+            msg = f'cannot mix segment forms {sorted(forms)!r}'
+            raise ObservationError(msg)
+        return Observations(np.concatenate([p.start for p in parts]).reshape(-1, 2),
+                            np.concatenate([p.end for p in parts]).reshape(-1, 2),
+                            np.concatenate([p.y for p in parts]),
+                            np.concatenate([p.is_segment for p in parts]).astype(bool),
+                            parts[0].segment_form)
+
+
+def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
+                          segment_form: SegmentForm = 'integral',
+                          min_segment: float = 1e-6) -> Observations:
+    """Training observations of beams (Alg. 1, lines 1-2).
+
+    Args:
+        beams: the beams.
+        stop_short: a free segment of a returned beam ends this far before the hit [m]
+            (about half a cell, so the free segment does not reach the occupied cell).
+        segment_form: ``'integral'`` (label ``-length``) or ``'mean'`` (label -1).
+        min_segment: segments shorter than this are dropped [m].
+    """
+    if segment_form not in SEGMENT_FORMS:
+        msg = f'segment_form must be one of {SEGMENT_FORMS}, got {segment_form!r}'
+        raise ObservationError(msg)
+    if stop_short < 0:
+        msg = f'stop_short must be >= 0, got {stop_short!r}'
+        raise ObservationError(msg)
+    delta = beams.endpoints - beams.origins
+    full = np.linalg.norm(delta, axis=1)
+    seg_len = np.where(beams.hit, full - stop_short, full)
+    keep = seg_len > min_segment
+    unit = delta[keep] / np.maximum(full[keep], 1e-12)[:, None]
+    seg_start = beams.origins[keep]
+    seg_end = seg_start + seg_len[keep, None] * unit
+    labels = -seg_len[keep] if segment_form == 'integral' else -np.ones(int(keep.sum()))
+    hits = beams.endpoints[beams.hit]
+    n_p, n_s = hits.shape[0], seg_start.shape[0]
+    return Observations(
+        start=np.concatenate([hits, seg_start]).reshape(-1, 2),
+        end=np.concatenate([hits, seg_end]).reshape(-1, 2),
+        y=np.concatenate([np.ones(n_p), labels]),
+        is_segment=np.concatenate([np.zeros(n_p, dtype=bool), np.ones(n_s, dtype=bool)]),
+        segment_form=segment_form)
