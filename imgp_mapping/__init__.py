@@ -12,10 +12,12 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Occupancy maps from laser scans with an infinite mixture of Gaussian-process experts.
+"""
+Occupancy maps from laser scans with an infinite mixture of Gaussian-process experts.
 
 The mapping core (every module but :mod:`imgp_mapping.nodes`) is plain numpy/scipy and never
 imports ``rclpy`` or message packages.
+
 """
 
 __version__ = '0.1.0'

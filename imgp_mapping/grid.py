@@ -12,11 +12,13 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""One grid definition shared by every module, laid out like ``nav_msgs/OccupancyGrid``.
+"""
+One grid definition shared by every module, laid out like ``nav_msgs/OccupancyGrid``.
 
 Cell ``(row, col)`` covers ``[x0 + col * res, x0 + (col + 1) * res) x
 [y0 + row * res, y0 + (row + 1) * res)``; arrays are ``(height, width)`` with row 0 at the
 origin's y, and flattening is row-major, as in the ``data`` field of the message.
+
 """
 
 from __future__ import annotations
@@ -36,14 +38,22 @@ class GridError(ValueError):
 
 @dataclass(frozen=True)
 class GridSpec:
-    """A rectangular grid of square cells.
+    """
+    A rectangular grid of square cells.
 
-    Attributes:
-        origin_x: x of the lower-left corner of cell (0, 0) [m].
-        origin_y: y of the lower-left corner of cell (0, 0) [m].
-        resolution: cell edge [m].
-        width: number of columns (along x).
-        height: number of rows (along y).
+    Attributes
+    ----------
+    origin_x
+        x of the lower-left corner of cell (0, 0) [m].
+    origin_y
+        y of the lower-left corner of cell (0, 0) [m].
+    resolution
+        cell edge [m].
+    width
+        number of columns (along x).
+    height
+        number of rows (along y).
+
     """
 
     origin_x: float
@@ -87,7 +97,7 @@ class GridSpec:
 
     @property
     def size(self) -> int:
-        """Number of cells."""
+        """Return the number of cells."""
         return self.width * self.height
 
     @property

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Laser scans to training observations (Alg. 1, lines 1-2).
+"""
+Laser scans to training observations (Alg. 1, lines 1-2).
 
 A beam with a return at range ``r`` gives a hit point ``o + r d`` labelled +1 and a free
 segment from ``o`` to ``stop_short`` metres before the hit; a beam with no return gives a free
@@ -22,6 +23,7 @@ it is labelled -1 and the kernel averages over the segment instead.
 
 Non-finite ranges follow REP 117: ``+inf`` is a beam with no return, ``-inf`` and NaN are
 skipped; finite readings outside ``[range_min, range_max]`` are skipped.
+
 """
 
 from __future__ import annotations
@@ -45,12 +47,18 @@ class ObservationError(ValueError):
 
 @dataclass(frozen=True)
 class Beams:
-    """Laser beams in the world frame.
+    """
+    Laser beams in the world frame.
 
-    Attributes:
-        origins: ``(n, 2)`` sensor positions [m].
-        endpoints: ``(n, 2)`` hit points, or the end of the free range for no return [m].
-        hit: ``(n,)`` True where the beam returned.
+    Attributes
+    ----------
+    origins
+        ``(n, 2)`` sensor positions [m].
+    endpoints
+        ``(n, 2)`` hit points, or the end of the free range for no return [m].
+    hit
+        ``(n,)`` True where the beam returned.
+
     """
 
     origins: NDArray[np.float64]
@@ -62,12 +70,12 @@ class Beams:
 
     @property
     def returns(self) -> int:
-        """Number of beams with a return."""
+        """Return the number of beams with a return."""
         return int(np.count_nonzero(self.hit))
 
     @property
     def no_returns(self) -> int:
-        """Number of beams without a return."""
+        """Return the number of beams without a return."""
         return len(self) - self.returns
 
 
@@ -87,17 +95,27 @@ def concat_beams(parts: Sequence[Beams]) -> Beams:
 def scan_to_beams(pose: tuple[float, float, float], angles: NDArray[np.float64],
                   ranges: NDArray[np.float64], *, range_min: float, range_max: float,
                   no_return_range: float | None = None, beam_stride: int = 1) -> Beams:
-    """Beams of one scan.
+    """
+    Beams of one scan.
 
-    Args:
-        pose: laser pose ``(x [m], y [m], yaw [rad])`` in the world frame.
-        angles: ``(n,)`` beam angles relative to the laser's x axis [rad].
-        ranges: ``(n,)`` readings [m]; ``+inf`` means no return (REP 117).
-        range_min: shortest valid reading [m].
-        range_max: longest valid reading [m].
-        no_return_range: length of the free segment of a beam with no return [m]
+    Parameters
+    ----------
+    pose
+        laser pose ``(x [m], y [m], yaw [rad])`` in the world frame.
+    angles
+        ``(n,)`` beam angles relative to the laser's x axis [rad].
+    ranges
+        ``(n,)`` readings [m]; ``+inf`` means no return (REP 117).
+    range_min
+        shortest valid reading [m].
+    range_max
+        longest valid reading [m].
+    no_return_range
+        length of the free segment of a beam with no return [m]
             (default ``range_max``).
-        beam_stride: keep every ``beam_stride``-th beam.
+    beam_stride
+        keep every ``beam_stride``-th beam.
+
     """
     angles = np.asarray(angles, dtype=float).ravel()
     ranges = np.asarray(ranges, dtype=float).ravel()
@@ -128,17 +146,25 @@ def scan_to_beams(pose: tuple[float, float, float], angles: NDArray[np.float64],
 
 @dataclass(frozen=True)
 class Observations:
-    """Training observations: points and line segments with labels.
+    """
+    Training observations: points and line segments with labels.
 
     A point has ``start == end``. Points come first, then segments.
 
-    Attributes:
-        start: ``(n, 2)`` point locations or segment starts [m].
-        end: ``(n, 2)`` point locations or segment ends [m].
-        y: ``(n,)`` labels: +1 for a hit point; ``-length`` [m] (integral form) or -1
+    Attributes
+    ----------
+    start
+        ``(n, 2)`` point locations or segment starts [m].
+    end
+        ``(n, 2)`` point locations or segment ends [m].
+    y
+        ``(n,)`` labels: +1 for a hit point; ``-length`` [m] (integral form) or -1
             (mean form) for a free segment.
-        is_segment: ``(n,)`` True for segments.
-        segment_form: ``'integral'`` or ``'mean'``, how segments are labelled and covaried.
+    is_segment
+        ``(n,)`` True for segments.
+    segment_form
+        ``'integral'`` or ``'mean'``, how segments are labelled and covaried.
+
     """
 
     start: NDArray[np.float64]
@@ -172,12 +198,12 @@ class Observations:
 
     @property
     def n_points(self) -> int:
-        """Number of point observations."""
+        """Return the number of point observations."""
         return int(np.count_nonzero(~self.is_segment))
 
     @property
     def n_segments(self) -> int:
-        """Number of segment observations."""
+        """Return the number of segment observations."""
         return int(np.count_nonzero(self.is_segment))
 
     def subset(self, index: NDArray[np.intp] | NDArray[np.bool_]) -> Observations:
@@ -210,14 +236,21 @@ class Observations:
 def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
                           segment_form: SegmentForm = 'integral',
                           min_segment: float = 1e-6) -> Observations:
-    """Training observations of beams (Alg. 1, lines 1-2).
+    """
+    Training observations of beams (Alg. 1, lines 1-2).
 
-    Args:
-        beams: the beams.
-        stop_short: a free segment of a returned beam ends this far before the hit [m]
+    Parameters
+    ----------
+    beams
+        the beams.
+    stop_short
+        a free segment of a returned beam ends this far before the hit [m]
             (about half a cell, so the free segment does not reach the occupied cell).
-        segment_form: ``'integral'`` (label ``-length``) or ``'mean'`` (label -1).
-        min_segment: segments shorter than this are dropped [m].
+    segment_form
+        ``'integral'`` (label ``-length``) or ``'mean'`` (label -1).
+    min_segment
+        segments shorter than this are dropped [m].
+
     """
     if segment_form not in SEGMENT_FORMS:
         msg = f'segment_form must be one of {SEGMENT_FORMS}, got {segment_form!r}'
