@@ -24,5 +24,5 @@ ament_copyright_main = pytest.importorskip(
 @pytest.mark.copyright
 @pytest.mark.linter
 def test_copyright():
-    rc = ament_copyright_main(argv=['.', 'test'])
+    rc = ament_copyright_main(argv=['imgp_mapping', 'launch', 'test', 'setup.py'])
     assert rc == 0, 'Found errors'

@@ -17,9 +17,13 @@
 from ament_flake8.main import main_with_errors
 import pytest
 
+# The package root is also the colcon workspace root, so name what to lint rather than
+# walking into build/ and install/.
+PATHS = ['imgp_mapping', 'launch', 'test', 'setup.py']
+
 
 @pytest.mark.flake8
 @pytest.mark.linter
 def test_flake8():
-    rc, errors = main_with_errors(argv=[])
+    rc, errors = main_with_errors(argv=PATHS)
     assert rc == 0, 'Found %d code style errors / warnings:\n' % len(errors) + '\n'.join(errors)

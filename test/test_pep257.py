@@ -17,9 +17,12 @@
 from ament_pep257.main import main
 import pytest
 
+# The package root is also the colcon workspace root: name what to check.
+PATHS = ['imgp_mapping', 'launch', 'test', 'setup.py']
+
 
 @pytest.mark.linter
 @pytest.mark.pep257
 def test_pep257():
-    rc = main(argv=['.', 'test'])
+    rc = main(argv=PATHS)
     assert rc == 0, 'Found code style errors / warnings'
