@@ -1,0 +1,517 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+A Gaussian-process expert over hit points and beam segments (Section 2.1, Eqs. 3-7).
+
+The expert keeps the Cholesky factor of ``K + sn2 I`` over its observations, learns its
+hyperparameters ``(l, sf2, sn2)`` by minimising the negative log marginal likelihood with
+L-BFGS-B in log space (analytic gradients, bounds, warm start), predicts the latent function at
+points in blocks, gives closed-form leave-one-out moments and accepts observations joining or
+leaving with incremental updates of the factor (what the Gibbs sampler of the mixture needs).
+
+Quadrature nodes are derived from a reference length-scale (the length-scale when the nodes were
+made) and fixed during an optimisation, so the node distance matrix is computed once per fit and
+reused at every step. If the learned length-scale ends more than ``renode_ratio`` away from the
+reference, the nodes are re-derived at the new length-scale and the optimisation continues from
+there (at most twice per fit).
+
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+from imgp_mapping.kernels import (cross_covariance, expand_observations, Matern32,
+                                  node_cross_covariance, node_distance_blocks, NodeSet,
+                                  observation_covariance, self_covariance)
+from imgp_mapping.observations import Observations
+from imgp_mapping.quadrature import QuadratureConfig
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import cho_solve, cholesky, LinAlgError, solve_triangular
+from scipy.optimize import minimize
+
+__all__ = ['GPError', 'GPExpert', 'HyperBounds', 'Hyperparameters', 'QuadratureConfig',
+           'cholesky_jitter']
+
+_LOG_2PI = math.log(2.0 * math.pi)
+# Returned by the NLML where K + sn2 I cannot be factorised, so L-BFGS-B backs off.
+_BAD_NLML = 1e25
+
+
+class GPError(ValueError):
+    """Invalid GP settings or a factorisation that failed beyond repair."""
+
+
+@dataclass(frozen=True)
+class Hyperparameters:
+    """
+    Hyperparameters theta of one expert (Eq. 6 and Section 2.4).
+
+    Attributes
+    ----------
+    length_scale
+        Matern length-scale ``l`` [m].
+    signal_var
+        signal variance ``sf2`` (1 in the paper).
+    noise_var
+        noise variance ``sn2``.
+
+    """
+
+    length_scale: float = 1.0
+    signal_var: float = 1.0
+    noise_var: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ('length_scale', 'signal_var', 'noise_var'):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                msg = f'{name} must be finite and > 0, got {v!r}'
+                raise GPError(msg)
+
+    def to_log(self) -> NDArray[np.float64]:
+        """Return ``(3,)`` ``(log l, log sf2, log sn2)``."""
+        return np.log([self.length_scale, self.signal_var, self.noise_var])
+
+    @staticmethod
+    def from_log(v: NDArray[np.float64]) -> Hyperparameters:
+        """Return the hyperparameters of ``(3,)`` ``(log l, log sf2, log sn2)``."""
+        e = np.exp(np.asarray(v, dtype=float))
+        return Hyperparameters(float(e[0]), float(e[1]), float(e[2]))
+
+    @property
+    def kernel(self) -> Matern32:
+        """Return the point kernel."""
+        return Matern32(self.length_scale, self.signal_var)
+
+
+@dataclass(frozen=True)
+class HyperBounds:
+    """Bounds of the hyperparameters (linear scale) for L-BFGS-B."""
+
+    length_scale: tuple[float, float] = (0.05, 20.0)
+    signal_var: tuple[float, float] = (1e-2, 1e2)
+    noise_var: tuple[float, float] = (1e-4, 10.0)
+
+    def log_bounds(self) -> NDArray[np.float64]:
+        """Return ``(3, 2)`` bounds of ``(log l, log sf2, log sn2)``."""
+        b = np.log(np.array([self.length_scale, self.signal_var, self.noise_var], dtype=float))
+        if not np.all(np.isfinite(b)) or np.any(b[:, 0] > b[:, 1]):
+            msg = f'bounds must be positive and ordered, got {self!r}'
+            raise GPError(msg)
+        return b
+
+
+def cholesky_jitter(a: NDArray[np.float64], *, max_tries: int = 6
+                    ) -> tuple[NDArray[np.float64], float]:
+    """
+    Return the lower Cholesky factor of ``a``, adding diagonal jitter only if needed.
+
+    Parameters
+    ----------
+    a
+        ``(n, n)`` symmetric positive (semi-)definite matrix.
+    max_tries
+        jitter tries, from ``1e-10`` times the mean diagonal up by factors of 10.
+
+    Returns
+    -------
+    L, jitter
+        ``(n, n)`` lower factor of ``a + jitter I``, and the jitter added.
+
+    Raises
+    ------
+    LinAlgError
+        if ``a`` stays indefinite.
+
+    """
+    if a.shape[0] == 0:
+        return np.zeros((0, 0)), 0.0
+    try:
+        return cholesky(a, lower=True, check_finite=False), 0.0
+    except LinAlgError:
+        pass
+    scale = float(np.mean(np.diag(a)))
+    if not np.isfinite(scale) or scale <= 0:
+        msg = f'matrix diagonal is not positive (mean {scale!r})'
+        raise LinAlgError(msg)
+    jitter = 1e-10 * scale
+    for _ in range(max_tries):
+        try:
+            return (cholesky(a + jitter * np.eye(a.shape[0]), lower=True, check_finite=False),
+                    jitter)
+        except LinAlgError:
+            jitter *= 10.0
+    msg = f'matrix not positive definite even with jitter {jitter / 10.0!r}'
+    raise LinAlgError(msg)
+
+
+def _chol_update(lower: NDArray[np.float64], x: NDArray[np.float64]) -> None:
+    """Overwrite ``lower`` (``(m, m)``) with the factor of ``L L^T + x x^T`` (rank one)."""
+    x = x.copy()
+    m = x.shape[0]
+    for k in range(m):
+        lkk = lower[k, k]
+        r = math.hypot(lkk, x[k])
+        c, s = r / lkk, x[k] / lkk
+        lower[k, k] = r
+        if k + 1 < m:
+            col = lower[k + 1:, k]
+            col += s * x[k + 1:]
+            col /= c
+            x[k + 1:] *= c
+            x[k + 1:] -= s * col
+
+
+class GPExpert:
+    """
+    A GP regression expert on hit points and segments (Eqs. 3-7).
+
+    Parameters
+    ----------
+    obs
+        its training observations.
+    hyper
+        initial hyperparameters.
+    quadrature
+        quadrature node rule for segments.
+    bounds
+        hyperparameter bounds for :meth:`fit`.
+    learn_signal_var
+        learn ``sf2`` too (the paper keeps it at 1).
+    renode_ratio
+        re-derive the quadrature nodes in :meth:`fit` when the length-scale moved by more
+        than this factor from the one they were made for.
+
+    """
+
+    def __init__(self, obs: Observations, *, hyper: Hyperparameters = Hyperparameters(),
+                 quadrature: QuadratureConfig = QuadratureConfig(),
+                 bounds: HyperBounds = HyperBounds(), learn_signal_var: bool = True,
+                 renode_ratio: float = 1.5) -> None:
+        if renode_ratio <= 1.0:
+            msg = f'renode_ratio must be > 1, got {renode_ratio!r}'
+            raise GPError(msg)
+        self.obs = obs
+        self.hyper = hyper
+        self.quadrature = quadrature
+        self.bounds = bounds
+        self.learn_signal_var = learn_signal_var
+        self.renode_ratio = float(renode_ratio)
+        self._log_bounds = bounds.log_bounds()
+        self._reference_length = hyper.length_scale
+        self._nodes = expand_observations(obs, length_scale=hyper.length_scale,
+                                          quadrature=quadrature)
+        self._factorise()
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def n(self) -> int:
+        """Return the number of observations."""
+        return len(self.obs)
+
+    @property
+    def nodes(self) -> NodeSet:
+        """Return the quadrature nodes of the observations."""
+        return self._nodes
+
+    @property
+    def jitter(self) -> float:
+        """Return the diagonal jitter in the current factor (0 unless it was needed)."""
+        return self._jitter
+
+    def _factorise(self) -> None:
+        """Factorise ``K + sn2 I`` at the current hyperparameters (Alg. 2.1, line 2)."""
+        k = observation_covariance(self.hyper.kernel, self._nodes)
+        k[np.diag_indices_from(k)] += self.hyper.noise_var
+        try:
+            self._chol, self._jitter = cholesky_jitter(k)
+        except LinAlgError as err:
+            msg = f'cannot factorise the covariance at {self.hyper!r}: {err}'
+            raise GPError(msg) from None
+        self._solve_alpha()
+
+    def _solve_alpha(self) -> None:
+        if self.n == 0:
+            self._alpha = np.zeros(0)
+            return
+        self._alpha = cho_solve((self._chol, True), self.obs.y, check_finite=False)
+
+    # -- marginal likelihood -------------------------------------------------------------------
+
+    def nlml(self) -> float:
+        """Return the negative log marginal likelihood at ``self.hyper`` (GPML Eq. 2.30)."""
+        if self.n == 0:
+            return 0.0
+        return float(0.5 * self.obs.y @ self._alpha + np.log(np.diag(self._chol)).sum()
+                     + 0.5 * self.n * _LOG_2PI)
+
+    def nlml_and_gradient(self, log_theta: NDArray[np.float64], *,
+                          distances: list[NDArray[np.float64]] | None = None
+                          ) -> tuple[float, NDArray[np.float64]]:
+        """
+        Return the NLML and its gradient at log hyperparameters (GPML Eqs. 2.30, 5.9).
+
+        The nodes stay those of the expert; ``self`` is not changed.
+
+        Parameters
+        ----------
+        log_theta
+            ``(3,)`` ``(log l, log sf2, log sn2)``.
+        distances
+            node distances to reuse (:func:`imgp_mapping.kernels.node_distance_blocks`).
+
+        Returns
+        -------
+        nlml, grad
+            the value, and ``(3,)`` its gradient; a large value and zero gradient where the
+            covariance cannot be factorised.
+
+        """
+        if self.n == 0:
+            return 0.0, np.zeros(3)
+        hyper = Hyperparameters.from_log(log_theta)
+        k, dk = observation_covariance(hyper.kernel, self._nodes, distances=distances,
+                                       eval_gradient=True)
+        k[np.diag_indices_from(k)] += hyper.noise_var
+        try:
+            chol = cholesky(k, lower=True, check_finite=False)
+        except LinAlgError:
+            return _BAD_NLML, np.zeros(3)
+        y = self.obs.y
+        alpha = cho_solve((chol, True), y, check_finite=False)
+        value = 0.5 * y @ alpha + np.log(np.diag(chol)).sum() + 0.5 * self.n * _LOG_2PI
+        # dNLML/dtheta = 0.5 tr((K^-1 - alpha alpha^T) dK/dtheta) (GPML Eq. 5.9).
+        inner = cho_solve((chol, True), np.eye(self.n), check_finite=False)
+        inner -= np.outer(alpha, alpha)
+        grad = np.empty(3)
+        grad[0] = 0.5 * np.einsum('ij,ji->', inner, dk[..., 0])
+        grad[1] = 0.5 * np.einsum('ij,ji->', inner, dk[..., 1])
+        grad[2] = 0.5 * hyper.noise_var * np.trace(inner)
+        return float(value), grad
+
+    def fit(self, *, max_iter: int = 50) -> float:
+        """
+        Learn the hyperparameters by L-BFGS-B on the NLML in log space (Alg. 1, lines 4, 7).
+
+        Warm-starts from ``self.hyper``; updates ``self.hyper`` and the factor.
+
+        Parameters
+        ----------
+        max_iter
+            L-BFGS-B iterations per optimisation.
+
+        Returns
+        -------
+        nlml
+            the final negative log marginal likelihood.
+
+        """
+        if self.n == 0 or max_iter <= 0:
+            return self.nlml()
+        free = np.array([True, self.learn_signal_var, True])
+        for _ in range(3):
+            distances = node_distance_blocks(self._nodes)
+            start = self.hyper.to_log()
+
+            def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+                full = start.copy()
+                full[free] = v
+                value, grad = self.nlml_and_gradient(full, distances=distances)
+                return value, grad[free]
+
+            x0 = np.clip(start, self._log_bounds[:, 0], self._log_bounds[:, 1])[free]
+            res = minimize(objective, x0, jac=True, method='L-BFGS-B',
+                           bounds=self._log_bounds[free], options={'maxiter': int(max_iter)})
+            best = start.copy()
+            best[free] = res.x
+            if res.fun >= _BAD_NLML:
+                break
+            self.hyper = Hyperparameters.from_log(best)
+            ratio = self.hyper.length_scale / self._reference_length
+            if max(ratio, 1.0 / ratio) <= self.renode_ratio:
+                break
+            self._renode()
+        self._factorise()
+        return self.nlml()
+
+    def _renode(self) -> None:
+        self._reference_length = self.hyper.length_scale
+        self._nodes = expand_observations(self.obs, length_scale=self._reference_length,
+                                          quadrature=self.quadrature)
+
+    # -- prediction ------------------------------------------------------------------------------
+
+    def predict(self, x: NDArray[np.float64], *, block: int = 4096
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Return the predictive mean and variance of the latent ``f`` at points (Eq. 5).
+
+        Parameters
+        ----------
+        x
+            ``(m, 2)`` test points [m].
+        block
+            points per block (bounds memory to about ``block * N`` floats).
+
+        Returns
+        -------
+        mean, var
+            ``(m,)`` latent mean and variance (no noise).
+
+        """
+        x = np.asarray(x, dtype=float).reshape(-1, 2)
+        m = x.shape[0]
+        kern = self.hyper.kernel
+        if self.n == 0:
+            return np.zeros(m), kern.diag(x)
+        mean = np.empty(m)
+        var = np.empty(m)
+        for j in range(0, m, max(int(block), 1)):
+            ks = cross_covariance(kern, x[j:j + block], self._nodes)
+            mean[j:j + block] = ks @ self._alpha
+            v = solve_triangular(self._chol, ks.T, lower=True, check_finite=False)
+            var[j:j + block] = kern.signal_var - np.einsum('ij,ij->j', v, v)
+        return mean, np.maximum(var, 0.0)
+
+    def predict_obs(self, obs: Observations) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Return the predictive mean and variance of observations' labels (noise not included).
+
+        Segments are predicted in ``obs.segment_form``: their integral (times the length) or
+        their mean over the segment.
+
+        Parameters
+        ----------
+        obs
+            the observations to predict.
+
+        Returns
+        -------
+        mean, var
+            ``(k,)`` mean and variance of the noise-free label; add ``hyper.noise_var`` for
+            the label itself.
+
+        """
+        kern = self.hyper.kernel
+        ns = expand_observations(obs, length_scale=self._reference_length,
+                                 quadrature=self.quadrature)
+        prior = self_covariance(kern, ns)
+        if self.n == 0:
+            return np.zeros(len(obs)), prior
+        ks = node_cross_covariance(kern, ns, self._nodes)
+        mean = ks @ self._alpha
+        v = solve_triangular(self._chol, ks.T, lower=True, check_finite=False)
+        return mean, np.maximum(prior - np.einsum('ij,ij->j', v, v), 0.0)
+
+    def loo(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Return the closed-form leave-one-out moments of the labels (GPML Eqs. 5.10-5.12).
+
+        Returns
+        -------
+        mu, var
+            ``(n,)`` ``mu_i = y_i - [K^-1 y]_i / [K^-1]_ii`` and ``var_i = 1 / [K^-1]_ii``
+            (noise included).
+
+        """
+        if self.n == 0:
+            return np.zeros(0), np.zeros(0)
+        inv_chol = solve_triangular(self._chol, np.eye(self.n), lower=True, check_finite=False)
+        kinv_diag = np.einsum('ij,ij->j', inv_chol, inv_chol)
+        return self.obs.y - self._alpha / kinv_diag, 1.0 / kinv_diag
+
+    # -- incremental updates ---------------------------------------------------------------------
+
+    def append(self, obs: Observations) -> None:
+        """
+        Add observations and extend the factor by one block (O(n^2 k)).
+
+        Parameters
+        ----------
+        obs
+            the new observations (same segment form); hyperparameters are unchanged.
+
+        """
+        if len(obs) == 0:
+            return
+        if obs.segment_form != self.obs.segment_form:
+            msg = f'segment form {obs.segment_form!r} differs from {self.obs.segment_form!r}'
+            raise GPError(msg)
+        kern = self.hyper.kernel
+        new = expand_observations(obs, length_scale=self._reference_length,
+                                  quadrature=self.quadrature)
+        k_bb = observation_covariance(kern, new)
+        k_bb[np.diag_indices_from(k_bb)] += self.hyper.noise_var + self._jitter
+        n = self.n
+        self.obs = Observations.concat([self.obs, obs]) if n else obs
+        self._nodes = NodeSet.concat(self._nodes, new) if n else new
+        if n == 0:
+            self._factorise()
+            return
+        k_ab = node_cross_covariance(kern, self._nodes.subset(np.arange(n)), new)
+        l21 = solve_triangular(self._chol, k_ab, lower=True, check_finite=False).T
+        try:
+            l22 = cholesky(k_bb - l21 @ l21.T, lower=True, check_finite=False)
+        except LinAlgError:
+            self._factorise()
+            return
+        k = len(obs)
+        chol = np.zeros((n + k, n + k))
+        chol[:n, :n] = self._chol
+        chol[n:, :n] = l21
+        chol[n:, n:] = l22
+        self._chol = chol
+        self._solve_alpha()
+
+    def remove(self, index: NDArray[np.intp]) -> None:
+        """
+        Drop observations by position and downdate the factor (no refactorisation).
+
+        Removing row and column ``p`` leaves the factor of the trailing block as that of
+        ``L33 L33^T + l32 l32^T``, a rank-one update (O((n - p)^2) each).
+
+        Parameters
+        ----------
+        index
+            positions of the observations to drop.
+
+        """
+        index = np.unique(np.asarray(index, dtype=np.intp).ravel())
+        if index.size == 0:
+            return
+        if index[0] < 0 or index[-1] >= self.n:
+            msg = f'remove index out of range for {self.n} observations: {index!r}'
+            raise GPError(msg)
+        chol = self._chol
+        for p in index[::-1]:
+            tail = chol[p + 1:, p + 1:].copy()
+            if tail.shape[0]:
+                _chol_update(tail, chol[p + 1:, p])
+            keep = np.delete(np.arange(chol.shape[0]), p)
+            chol = chol[np.ix_(keep, keep)]
+            chol[p:, p:] = tail
+        self._chol = chol
+        keep = np.setdiff1d(np.arange(self.n), index)
+        self.obs = self.obs.subset(keep)
+        self._nodes = self._nodes.subset(keep)
+        self._solve_alpha()

@@ -1,0 +1,440 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+The Matern covariance (Eq. 6) and its integral kernels over beam segments (Eq. 7).
+
+Every observation (a hit point or a free segment) is expanded into quadrature nodes with
+weights: a point is one node of weight 1; a segment ``l(u) = s + u (e - s)`` of length ``L``
+gets the composite Clenshaw-Curtis nodes of :mod:`imgp_mapping.quadrature` with weights
+``L w_j`` in the arc-length ('integral') form, ``cov(F(l), f(x)) = L int_0^1 k(l(u), x) du``,
+``cov(F(l), F(l')) = L L' int int k(l(u), l'(v)) du dv`` (``PAPER_NOTES.md``), or ``w_j`` in the
+segment-mean ('mean') form. The covariance of observations is then ``W^T K(nodes, nodes) W``
+with the sparse weight matrix ``W``, positive semi-definite by construction because the same
+nodes serve every entry. Node blocks are contiguous, so ``W^T A`` is a weighted
+``numpy.add.reduceat`` over blocks.
+
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator, Literal, overload
+
+from imgp_mapping.observations import Observations
+from imgp_mapping.quadrature import QuadratureConfig, segment_rule
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.distance import cdist
+
+__all__ = ['Matern32', 'NodeSet', 'SQRT3', 'cross_covariance', 'expand_observations',
+           'node_cross_covariance', 'node_distance_blocks', 'observation_covariance',
+           'self_covariance']
+
+SQRT3 = float(np.sqrt(3.0))
+# Rows of node-kernel matrices processed at a time: bounds memory to about
+# ``_BLOCK_ROWS * n_nodes`` floats per temporary and keeps the work cache-friendly.
+_BLOCK_ROWS = 256
+
+
+@dataclass(frozen=True)
+class Matern32:
+    """
+    Matern covariance with ``nu = 3/2`` and a signal variance (Eq. 6).
+
+    ``k(r) = sf2 (1 + sqrt(3) r / l) exp(-sqrt(3) r / l)``.
+
+    Attributes
+    ----------
+    length_scale
+        ``l`` [m].
+    signal_var
+        ``sf2``.
+
+    """
+
+    length_scale: float = 1.0
+    signal_var: float = 1.0
+
+    @property
+    def theta(self) -> NDArray[np.float64]:
+        """``(2,)`` log hyperparameters ``(log l, log sf2)``."""
+        return np.log([self.length_scale, self.signal_var])
+
+    @overload
+    def from_distance(self, r: NDArray[np.float64],
+                      eval_gradient: Literal[False] = False) -> NDArray[np.float64]: ...
+
+    @overload
+    def from_distance(self, r: NDArray[np.float64], eval_gradient: Literal[True]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+
+    def from_distance(self, r: NDArray[np.float64], eval_gradient: bool = False
+                      ) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Return the covariance of distances, and its gradient in ``(log l, log sf2)``.
+
+        Parameters
+        ----------
+        r
+            distances [m], any shape ``S``.
+        eval_gradient
+            also return the gradient.
+
+        Returns
+        -------
+        K or (K, dK)
+            ``S`` covariances; ``S + (2,)`` derivatives w.r.t. ``log l`` and ``log sf2``.
+
+        """
+        ar = (SQRT3 / self.length_scale) * np.asarray(r, dtype=float)
+        e = np.exp(-ar)
+        if not eval_gradient:
+            return self.signal_var * (1.0 + ar) * e
+        k, dk_l = self.value_and_length_derivative(r)
+        return k, np.stack([dk_l, k], axis=-1)
+
+    def value_and_length_derivative(self, r: NDArray[np.float64]
+                                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return ``k(r)`` and ``dk / dlog l`` of distances ``r`` [m] (same shape)."""
+        ar = (SQRT3 / self.length_scale) * np.asarray(r, dtype=float)
+        e = np.exp(-ar)
+        # d/dlog l of (1 + a r) exp(-a r) with a = sqrt(3) / l is (a r)^2 exp(-a r).
+        dk_l = ar * ar
+        dk_l *= e
+        ar += 1.0
+        ar *= e
+        if self.signal_var != 1.0:
+            ar *= self.signal_var
+            dk_l *= self.signal_var
+        return ar, dk_l
+
+    @overload
+    def __call__(self, x: NDArray[np.float64], y: NDArray[np.float64] | None = None,
+                 eval_gradient: Literal[False] = False) -> NDArray[np.float64]: ...
+
+    @overload
+    def __call__(self, x: NDArray[np.float64], y: NDArray[np.float64] | None,
+                 eval_gradient: Literal[True]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+
+    def __call__(self, x: NDArray[np.float64], y: NDArray[np.float64] | None = None,
+                 eval_gradient: bool = False
+                 ) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Return the covariance matrix of points, and optionally its gradient.
+
+        Parameters
+        ----------
+        x
+            ``(n, d)`` points [m].
+        y
+            ``(m, d)`` points [m]; ``None`` means ``x``.
+        eval_gradient
+            also return ``dK``, ``(n, m, 2)`` w.r.t. ``(log l, log sf2)``.
+
+        Returns
+        -------
+        K or (K, dK)
+            ``(n, m)`` covariance, and its gradient.
+
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        r = cdist(x, x if y is None else np.atleast_2d(np.asarray(y, dtype=float)))
+        if eval_gradient:
+            return self.from_distance(r, True)
+        return self.from_distance(r)
+
+    def diag(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Return the ``(n,)`` prior variances ``sf2`` at ``(n, d)`` points."""
+        return np.full(np.asarray(x).shape[0], self.signal_var)
+
+
+@dataclass(frozen=True)
+class NodeSet:
+    """
+    Quadrature nodes of observations, in contiguous blocks per observation.
+
+    Attributes
+    ----------
+    nodes
+        ``(N, 2)`` node locations [m].
+    weights
+        ``(N,)`` weights: 1 for a point; ``L w_j`` (integral form) or ``w_j`` (mean form).
+    starts
+        ``(n,)`` index of each observation's first node.
+    counts
+        ``(n,)`` nodes per observation (>= 1).
+
+    """
+
+    nodes: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    starts: NDArray[np.intp]
+    counts: NDArray[np.intp]
+
+    def __len__(self) -> int:
+        return int(self.counts.shape[0])
+
+    @property
+    def n_nodes(self) -> int:
+        """Return the number of nodes ``N``."""
+        return int(self.weights.shape[0])
+
+    @property
+    def owner(self) -> NDArray[np.intp]:
+        """``(N,)`` index of the observation each node belongs to."""
+        return np.repeat(np.arange(len(self)), self.counts)
+
+    def reduce(self, a: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
+        """
+        Return ``W^T a`` along ``axis``: the weighted sum over each observation's nodes.
+
+        Parameters
+        ----------
+        a
+            array with ``N`` entries along ``axis``.
+        axis
+            0 or 1 (or -1).
+
+        Returns
+        -------
+        reduced
+            the array with ``n`` entries along ``axis``.
+
+        """
+        shape = [1] * a.ndim
+        shape[axis] = -1
+        if len(self) == 0:
+            out_shape = list(a.shape)
+            out_shape[axis] = 0
+            return np.zeros(out_shape)
+        return np.add.reduceat(a * self.weights.reshape(shape), self.starts, axis=axis)
+
+    def subset(self, index: NDArray[np.intp]) -> NodeSet:
+        """Return the node blocks of the observations ``index`` (in that order)."""
+        index = np.asarray(index, dtype=np.intp)
+        counts = self.counts[index]
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+        take = (np.repeat(self.starts[index] - starts, counts)
+                + np.arange(int(counts.sum()), dtype=np.intp))
+        return NodeSet(self.nodes[take].reshape(-1, 2), self.weights[take], starts, counts)
+
+    @staticmethod
+    def concat(a: NodeSet, b: NodeSet) -> NodeSet:
+        """Return the node blocks of ``a`` followed by those of ``b``."""
+        return NodeSet(np.concatenate([a.nodes, b.nodes]).reshape(-1, 2),
+                       np.concatenate([a.weights, b.weights]),
+                       np.concatenate([a.starts, b.starts + a.n_nodes]).astype(np.intp),
+                       np.concatenate([a.counts, b.counts]).astype(np.intp))
+
+    def row_blocks(self, max_rows: int = _BLOCK_ROWS) -> Iterator[tuple[int, int, int, int]]:
+        """
+        Yield observation ranges whose node blocks fill about ``max_rows`` rows.
+
+        Yields
+        ------
+        i0, i1, a0, a1
+            observations ``[i0, i1)`` own nodes ``[a0, a1)``.
+
+        """
+        n = len(self)
+        ends = self.starts + self.counts
+        i0 = 0
+        while i0 < n:
+            a0 = int(self.starts[i0])
+            i1 = int(np.searchsorted(ends, a0 + max_rows, side='right'))
+            i1 = max(i1, i0 + 1)
+            yield i0, i1, a0, int(ends[i1 - 1])
+            i0 = i1
+
+
+def expand_observations(obs: Observations, *, length_scale: float,
+                        quadrature: QuadratureConfig = QuadratureConfig()) -> NodeSet:
+    """
+    Expand observations into quadrature nodes (Eq. 7).
+
+    Parameters
+    ----------
+    obs
+        the observations.
+    length_scale
+        reference length-scale for the node counts [m].
+    quadrature
+        node-count rule.
+
+    Returns
+    -------
+    nodes
+        the node set, blocks in the order of ``obs``.
+
+    """
+    n = len(obs)
+    lengths = obs.lengths
+    seg = np.asarray(obs.is_segment, dtype=bool)
+    panels = np.where(seg, quadrature.panels(lengths, length_scale), 0)
+    m = np.where(seg, quadrature.nodes(lengths, length_scale), 1)
+    counts = np.where(seg, panels * (m - 1) + 1, 1).astype(np.intp)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+    total = int(counts.sum())
+    nodes = np.empty((total, 2))
+    weights = np.empty(total)
+    pts = np.flatnonzero(~seg)
+    nodes[starts[pts]] = obs.start[pts]
+    weights[starts[pts]] = 1.0
+    scale = lengths if obs.segment_form == 'integral' else np.ones(n)
+    if seg.any():
+        keys = np.unique(np.stack([panels[seg], m[seg]], axis=1), axis=0)
+        for p, mm in keys:
+            idx = np.flatnonzero(seg & (panels == p) & (m == mm))
+            u, w = segment_rule(int(p), int(mm))
+            pos = starts[idx, None] + np.arange(u.shape[0])[None, :]
+            d = obs.end[idx] - obs.start[idx]
+            nodes[pos] = obs.start[idx, None, :] + u[None, :, None] * d[:, None, :]
+            weights[pos] = scale[idx, None] * w[None, :]
+    return NodeSet(nodes, weights, starts, counts)
+
+
+def node_distance_blocks(ns: NodeSet) -> list[NDArray[np.float64]]:
+    """
+    Return the upper block triangle of the node distance matrix, one array per row block.
+
+    The distances do not depend on the hyperparameters, so an optimiser computes them once
+    and passes them to :func:`observation_covariance` at every step.
+
+    Parameters
+    ----------
+    ns
+        the observations' nodes.
+
+    Returns
+    -------
+    blocks
+        for each row block ``(i0, i1, a0, a1)`` of ``ns.row_blocks()``, the ``(a1 - a0, N - a0)``
+        distances [m] between its nodes and the nodes from ``a0`` on.
+
+    """
+    return [cdist(ns.nodes[a0:a1], ns.nodes[a0:]) for _, _, a0, a1 in ns.row_blocks()]
+
+
+def observation_covariance(kernel: Matern32, ns: NodeSet, *,
+                           distances: list[NDArray[np.float64]] | None = None,
+                           eval_gradient: bool = False
+                           ) -> NDArray[np.float64] | tuple[NDArray[np.float64],
+                                                            NDArray[np.float64]]:
+    """
+    Return the covariance of observations ``W^T K(nodes, nodes) W`` (Eq. 7).
+
+    Only the upper block triangle is evaluated, in row blocks of about 256 nodes.
+
+    Parameters
+    ----------
+    kernel
+        the point kernel.
+    ns
+        the observations' nodes.
+    distances
+        the node distances of :func:`node_distance_blocks` to reuse, or ``None`` to compute
+        them block by block.
+    eval_gradient
+        also return ``(n, n, 2)`` derivatives w.r.t. ``(log l, log sf2)``.
+
+    Returns
+    -------
+    K or (K, dK)
+        ``(n, n)`` covariance of the observations, and its gradient.
+
+    """
+    n = len(ns)
+    out = np.zeros((n, n))
+    d_l = np.zeros((n, n)) if eval_gradient else out
+    for b, (i0, i1, a0, a1) in enumerate(ns.row_blocks()):
+        if distances is None:
+            r = cdist(ns.nodes[a0:a1], ns.nodes[a0:])
+        else:
+            r = distances[b]
+        sub = NodeSet(ns.nodes[a0:], ns.weights[a0:], ns.starts[i0:] - a0, ns.counts[i0:])
+        rows = NodeSet(ns.nodes[a0:a1], ns.weights[a0:a1], ns.starts[i0:i1] - a0,
+                       ns.counts[i0:i1])
+        if eval_gradient:
+            k, dk_l = kernel.value_and_length_derivative(r)
+            out[i0:i1, i0:] = rows.reduce(sub.reduce(k, 1), 0)
+            d_l[i0:i1, i0:] = rows.reduce(sub.reduce(dk_l, 1), 0)
+        else:
+            out[i0:i1, i0:] = rows.reduce(sub.reduce(kernel.from_distance(r), 1), 0)
+    out = np.triu(out) + np.triu(out, 1).T
+    if not eval_gradient:
+        return out
+    d_l = np.triu(d_l) + np.triu(d_l, 1).T
+    return out, np.stack([d_l, out], axis=-1)
+
+
+def node_cross_covariance(kernel: Matern32, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
+    """Return the ``(len(a), len(b))`` covariance ``W_a^T K(nodes_a, nodes_b) W_b``."""
+    out = np.zeros((len(a), len(b)))
+    if len(a) == 0 or len(b) == 0:
+        return out
+    for i0, i1, a0, a1 in a.row_blocks():
+        rows = NodeSet(a.nodes[a0:a1], a.weights[a0:a1], a.starts[i0:i1] - a0, a.counts[i0:i1])
+        k = kernel.from_distance(cdist(a.nodes[a0:a1], b.nodes))
+        out[i0:i1] = rows.reduce(b.reduce(k, 1), 0)
+    return out
+
+
+def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet
+                     ) -> NDArray[np.float64]:
+    """
+    Return the covariance between latent values at points and observations.
+
+    Parameters
+    ----------
+    kernel
+        the point kernel.
+    x
+        ``(m, 2)`` points [m].
+    ns
+        the observations' nodes.
+
+    Returns
+    -------
+    K
+        ``(m, n)`` covariance ``K(x, nodes) W``.
+
+    """
+    x = np.asarray(x, dtype=float).reshape(-1, 2)
+    if len(ns) == 0:
+        return np.zeros((x.shape[0], 0))
+    out = np.empty((x.shape[0], len(ns)))
+    step = max(1, (1 << 20) // max(ns.n_nodes, 1))
+    for j in range(0, x.shape[0], step):
+        out[j:j + step] = ns.reduce(kernel.from_distance(cdist(x[j:j + step], ns.nodes)), 1)
+    return out
+
+
+def self_covariance(kernel: Matern32, ns: NodeSet) -> NDArray[np.float64]:
+    """Return the ``(n,)`` prior variances of the observations (diagonal of Eq. 7)."""
+    n = len(ns)
+    if n == 0:
+        return np.zeros(0)
+    # All node pairs within each block, vectorised: pair p of block i is (a, b) with
+    # a, b in [starts_i, starts_i + counts_i).
+    c2 = ns.counts ** 2
+    block = np.repeat(np.arange(n), c2)
+    local = np.arange(int(c2.sum())) - np.repeat(np.cumsum(c2) - c2, c2)
+    a = ns.starts[block] + local // ns.counts[block]
+    b = ns.starts[block] + local % ns.counts[block]
+    r = np.linalg.norm(ns.nodes[a] - ns.nodes[b], axis=1)
+    vals = ns.weights[a] * ns.weights[b] * kernel.from_distance(r)
+    return np.bincount(block, weights=vals, minlength=n)
