@@ -188,7 +188,7 @@ def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: i
         print(f'[reproduce] {LABELS[name]}: AUC {scored["auc"]:.4f} '
               f'(observed {scored["auc_observed"]:.4f}), {time_s["total"]:.3f} s',
               file=sys.stderr, flush=True)
-        result.extra['_roc'] = scored['roc']
+        result.extra['_roc'] = (*scored['roc'], scored['auc'])
     if toy:
         from imgp_mapping.toy import run_toy
         report['toy'] = run_toy(rng=np.random.default_rng(seed), out=out if figures else None)
@@ -213,8 +213,8 @@ def _figures(out: pathlib.Path, scenario: Any, grid: GridSpec,
         if unc is not None and result.variance is not None:
             plotting.plot_variance(result.variance, grid, out / f'fig{unc}_{name}_variance.png',
                                    title=f'{LABELS[name]} uncertainty')
-        fpr, tpr = result.extra.pop('_roc')
-        curves[LABELS[name]] = (fpr, tpr, None)
+        fpr, tpr, area = result.extra.pop('_roc')
+        curves[LABELS[name]] = (fpr, tpr, area)
     if curves:
         plotting.plot_roc(curves, out / 'fig4_roc.png')
 
