@@ -133,9 +133,9 @@ def traverse_blocks(grid: GridSpec, beams: Beams, *, max_pieces: int = 1_000_000
         idx = np.arange(a, b)
         hit_flat, hit_in = flat(c1[a:b])
         hit_ok = beams.hit[a:b] & hit_in
-        hit_key = idx[hit_ok] * ncells + hit_flat[hit_ok]
-        ts = [np.zeros(b - a), np.ones(b - a)]
-        owners = [idx, idx]
+        # The start cell, then the cell entered at every crossing of a grid line: a straight
+        # beam enters each cell once, so these are its cells (Amanatides-Woo, all at once).
+        cols, rows, owners = [c0[a:b, 0]], [c0[a:b, 1]], [idx]
         for axis in (0, 1):
             k = crossings[a:b, axis]
             total = int(k.sum())
@@ -143,22 +143,32 @@ def traverse_blocks(grid: GridSpec, beams: Beams, *, max_pieces: int = 1_000_000
                 continue
             owner = np.repeat(idx, k)
             j = np.arange(total) - np.repeat(np.cumsum(k) - k, k)     # 0..k-1 within a beam
+            step = np.sign(p1[owner, axis] - p0[owner, axis]).astype(np.int64)
             line = np.minimum(c0[owner, axis], c1[owner, axis]) + 1 + j
-            ts.append((line - p0[owner, axis]) / (p1[owner, axis] - p0[owner, axis]))
+            t = (line - p0[owner, axis]) / (p1[owner, axis] - p0[owner, axis])
+            other = 1 - axis
+            q = p0[owner, other] + t * (p1[owner, other] - p0[owner, other])
+            # On the other axis, the cell the beam is in just after the crossing (a beam through
+            # an exact corner enters the diagonal cell).
+            down = p1[owner, other] < p0[owner, other]
+            across = np.where(down, np.ceil(q) - 1, np.floor(q)).astype(np.int64)
+            lo = np.minimum(c0[owner, other], c1[owner, other])
+            hi = np.maximum(c0[owner, other], c1[owner, other])
+            across = np.clip(across, lo, hi)
+            along = np.where(step > 0, line, line - 1)
+            cols.append(along if axis == 0 else across)
+            rows.append(across if axis == 0 else along)
             owners.append(owner)
-        t_all = np.concatenate(ts)
+        cell_xy = np.column_stack([np.concatenate(cols), np.concatenate(rows)])
         own = np.concatenate(owners)
-        order = np.lexsort((t_all, own))
-        t_all, own = t_all[order], own[order]
-        # Pieces between consecutive cuts of one beam; a piece's midpoint names its cell.
-        keep = (own[1:] == own[:-1]) & (t_all[1:] > t_all[:-1])
-        tm = 0.5 * (t_all[1:] + t_all[:-1])[keep]
-        ob = own[:-1][keep]
-        mid = p0[ob] + tm[:, None] * (p1[ob] - p0[ob])
-        cell, inside = flat(np.floor(mid).astype(np.int64))
-        key = np.unique(ob[inside] * ncells + cell[inside])         # once per beam and cell
-        key = key[~np.isin(key, hit_key)]                            # hit cell is not freed
-        yield (key % ncells).astype(np.intp), (hit_key % ncells).astype(np.intp)
+        cell, inside = flat(cell_xy)
+        # A beam's hit cell is occupied, not freed, by that beam.
+        inside &= ~(beams.hit[own] & (cell_xy == c1[own]).all(axis=1))
+        # Corner crossings name a cell twice: count each cell once per beam.
+        # (A sort, not np.unique, which is hash-based and much slower on numpy >= 2.3.)
+        key = np.sort(own[inside] * ncells + cell[inside])
+        key = key[np.r_[True, key[1:] != key[:-1]]] if key.size else key
+        yield (key % ncells).astype(np.intp), hit_flat[hit_ok].astype(np.intp)
 
 
 def traverse(grid: GridSpec, beams: Beams) -> tuple[NDArray[np.intp], NDArray[np.intp]]:

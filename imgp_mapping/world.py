@@ -170,8 +170,10 @@ class World:
             xc, yc = x_lo + 0.5 * res, y_lo + 0.5 * res
             cols = (xc[None, :] >= lo[:, 0:1]) & (xc[None, :] <= hi[:, 0:1])
             rows = (yc[None, :] >= lo[:, 1:2]) & (yc[None, :] <= hi[:, 1:2])
-        # (k, H, W) outer products, reduced over boxes.
-        return (rows[:, :, None] & cols[:, None, :]).any(axis=0)
+        out = np.zeros(grid.shape, dtype=bool)
+        for r, c in zip(rows, cols):          # one outer product per box, not per cell
+            out |= r[:, None] & c[None, :]
+        return out
 
     def raycast(self, origins: NDArray[np.float64], angles: NDArray[np.float64],
                 max_range: float) -> NDArray[np.float64]:

@@ -91,6 +91,20 @@ def test_traversal_matches_dense_sampling_reference():
         assert free.size == len(ref)      # each cell once per beam
 
 
+def test_exact_corners_and_axis_parallel_beams():
+    grid = GridSpec(0.0, 0.0, 1.0, 5, 5)
+    free, hits = traverse(grid, beams([0.0, 0.0], [3.5, 3.5], [True]))
+    assert sorted(free.tolist()) == [0, 6, 12]          # the diagonal, through exact corners
+    assert hits.tolist() == [18]
+    free, hits = traverse(grid, beams([3.5, 3.5], [0.5, 0.5], [False]))
+    assert sorted(free.tolist()) == [0, 6, 12, 18]
+    assert hits.size == 0
+    free, hits = traverse(grid, beams([4.5, 1.0], [0.5, 1.0], [True]))   # along a grid line
+    assert sorted(free.tolist()) == [6, 7, 8, 9] and hits.tolist() == [5]
+    free, hits = traverse(grid, beams([2.5, 4.9], [2.5, 0.1], [True]))
+    assert sorted(free.tolist()) == [7, 12, 17, 22] and hits.tolist() == [2]
+
+
 def test_blocks_do_not_change_the_result():
     scenario = two_robot_scenario()
     grid = scenario.grid(0.2)
