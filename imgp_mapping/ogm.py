@@ -20,10 +20,13 @@ cell a beam passes through before its end gets ``logit(p_miss)``, the cell holdi
 gets ``logit(p_hit)``, and a beam with no return frees every cell up to its free range. The
 prior is 0.5 (log-odds 0), which is also the value of a cell that no beam touched.
 
-Beam traversal is exact and vectorised over all beams at once: the crossings of each beam with
-the grid's vertical and horizontal lines cut it into pieces, one per cell it passes through (a
-vectorised Amanatides-Woo walk). Each cell is updated at most once per beam; a beam's hit cell
-is never also freed by the same beam. Cells outside the grid are dropped.
+Beam traversal is exact and vectorised over all beams at once (no per-beam or per-cell Python
+loop): a beam's cells are its start cell and the cell it enters at each crossing of a vertical
+or horizontal grid line, as in the Amanatides-Woo walk, generated for all crossings of all
+beams with ``np.repeat``. Each cell is updated at most once per beam (keys
+``beam * n_cells + cell`` are deduplicated), a beam's hit cell is never also freed by the same
+beam, and cells outside the grid are dropped. Beams are processed in blocks to bound memory;
+counts are accumulated with ``np.bincount``.
 
 The map stores how often each cell was hit and freed and applies the clamping bounds when it
 is read. Updates are therefore exact sums that commute: several ``update`` calls give the same
