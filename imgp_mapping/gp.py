@@ -28,12 +28,20 @@ reused at every step. If the learned length-scale ends more than ``renode_ratio`
 reference, the nodes are re-derived at the new length-scale and the optimisation continues from
 there (at most twice per fit).
 
+The expert's dense linear algebra runs on one BLAS thread (through ``threadpoolctl`` where it is
+installed; it comes with scikit-learn). Its matrices have hundreds of rows, where one thread is
+as fast as two, and a multi-threaded OpenBLAS on a busy two-core machine was seen to stall for
+seconds per Cholesky after its threads had idled through the element-wise kernel work.
+
 """
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+import functools
 import math
+from typing import Any, Callable, TypeVar
 
 from imgp_mapping.kernels import (cross_covariance, expand_observations, Matern32,
                                   node_cross_covariance, node_distance_blocks, NodeSet,
@@ -48,7 +56,34 @@ from scipy.optimize import minimize
 __all__ = ['GPError', 'GPExpert', 'HyperBounds', 'Hyperparameters', 'QuadratureConfig',
            'cholesky_jitter']
 
+try:
+    from threadpoolctl import ThreadpoolController
+except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
+    ThreadpoolController = None
+
 _LOG_2PI = math.log(2.0 * math.pi)
+_F = TypeVar('_F', bound=Callable[..., Any])
+
+
+@functools.lru_cache(maxsize=1)
+def _controller() -> Any:
+    return None if ThreadpoolController is None else ThreadpoolController()
+
+
+def _one_blas_thread(func: _F) -> _F:
+    """Run ``func`` with BLAS limited to one thread (see the module docstring)."""
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        ctl = _controller()
+        if ctl is None:
+            limit: Any = contextlib.nullcontext()
+        else:
+            limit = ctl.limit(limits=1, user_api='blas')
+        with limit:
+            return func(*args, **kwargs)
+    return wrapper  # type: ignore[return-value]
+
+
 # Returned by the NLML where K + sn2 I cannot be factorised, so L-BFGS-B backs off.
 _BAD_NLML = 1e25
 
@@ -239,6 +274,7 @@ class GPExpert:
         """Return the diagonal jitter in the current factor (0 unless it was needed)."""
         return self._jitter
 
+    @_one_blas_thread
     def _factorise(self) -> None:
         """Factorise ``K + sn2 I`` at the current hyperparameters (Alg. 2.1, line 2)."""
         k = observation_covariance(self.hyper.kernel, self._nodes)
@@ -265,6 +301,7 @@ class GPExpert:
         return float(0.5 * self.obs.y @ self._alpha + np.log(np.diag(self._chol)).sum()
                      + 0.5 * self.n * _LOG_2PI)
 
+    @_one_blas_thread
     def nlml_and_gradient(self, log_theta: NDArray[np.float64], *,
                           distances: list[NDArray[np.float64]] | None = None
                           ) -> tuple[float, NDArray[np.float64]]:
@@ -309,6 +346,7 @@ class GPExpert:
         grad[2] = 0.5 * hyper.noise_var * np.trace(inner)
         return float(value), grad
 
+    @_one_blas_thread
     def fit(self, *, max_iter: int = 50) -> float:
         """
         Learn the hyperparameters by L-BFGS-B on the NLML in log space (Alg. 1, lines 4, 7).
@@ -361,6 +399,7 @@ class GPExpert:
 
     # -- prediction ------------------------------------------------------------------------------
 
+    @_one_blas_thread
     def predict(self, x: NDArray[np.float64], *, block: int = 4096
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """
@@ -393,6 +432,7 @@ class GPExpert:
             var[j:j + block] = kern.signal_var - np.einsum('ij,ij->j', v, v)
         return mean, np.maximum(var, 0.0)
 
+    @_one_blas_thread
     def predict_obs(self, obs: Observations) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """
         Return the predictive mean and variance of observations' labels (noise not included).
@@ -423,6 +463,7 @@ class GPExpert:
         v = solve_triangular(self._chol, ks.T, lower=True, check_finite=False)
         return mean, np.maximum(prior - np.einsum('ij,ij->j', v, v), 0.0)
 
+    @_one_blas_thread
     def loo(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """
         Return the closed-form leave-one-out moments of the labels (GPML Eqs. 5.10-5.12).
@@ -442,6 +483,7 @@ class GPExpert:
 
     # -- incremental updates ---------------------------------------------------------------------
 
+    @_one_blas_thread
     def append(self, obs: Observations) -> None:
         """
         Add observations and extend the factor by one block (O(n^2 k)).
@@ -454,7 +496,7 @@ class GPExpert:
         """
         if len(obs) == 0:
             return
-        if obs.segment_form != self.obs.segment_form:
+        if self.n and obs.segment_form != self.obs.segment_form:
             msg = f'segment form {obs.segment_form!r} differs from {self.obs.segment_form!r}'
             raise GPError(msg)
         kern = self.hyper.kernel
@@ -483,6 +525,7 @@ class GPExpert:
         self._chol = chol
         self._solve_alpha()
 
+    @_one_blas_thread
     def remove(self, index: NDArray[np.intp]) -> None:
         """
         Drop observations by position and downdate the factor (no refactorisation).

@@ -37,6 +37,7 @@ from imgp_mapping.observations import Observations
 from imgp_mapping.quadrature import QuadratureConfig, segment_rule
 import numpy as np
 from numpy.typing import NDArray
+import scipy.sparse as sp
 from scipy.spatial.distance import cdist
 
 __all__ = ['Matern32', 'NodeSet', 'SQRT3', 'cross_covariance', 'expand_observations',
@@ -44,9 +45,11 @@ __all__ = ['Matern32', 'NodeSet', 'SQRT3', 'cross_covariance', 'expand_observati
            'self_covariance']
 
 SQRT3 = float(np.sqrt(3.0))
-# Rows of node-kernel matrices processed at a time: bounds memory to about
+# Nodes per row block of node-kernel matrices: bounds memory to about
 # ``_BLOCK_ROWS * n_nodes`` floats per temporary and keeps the work cache-friendly.
 _BLOCK_ROWS = 256
+# Entries per block of a point-to-node kernel matrix.
+_BLOCK_ENTRIES = 1 << 21
 
 
 @dataclass(frozen=True)
@@ -223,6 +226,30 @@ class NodeSet:
             return np.zeros(out_shape)
         return np.add.reduceat(a * self.weights.reshape(shape), self.starts, axis=axis)
 
+    def weight_matrix(self, first: int = 0) -> sp.csr_matrix:
+        """
+        Return ``W^T`` of the observations from ``first`` on, as a sparse matrix.
+
+        Parameters
+        ----------
+        first
+            first observation.
+
+        Returns
+        -------
+        wt
+            ``(n - first, N - starts[first])`` CSR matrix; ``wt @ a`` sums each observation's
+            rows of a node-indexed ``a`` with the quadrature weights.
+
+        """
+        n = len(self)
+        if first >= n:
+            return sp.csr_matrix((0, 0))
+        a0 = int(self.starts[first])
+        indptr = np.append(self.starts[first:] - a0, self.n_nodes - a0)
+        return sp.csr_matrix((self.weights[a0:], np.arange(self.n_nodes - a0), indptr),
+                             shape=(n - first, self.n_nodes - a0))
+
     def subset(self, index: NDArray[np.intp]) -> NodeSet:
         """Return the node blocks of the observations ``index`` (in that order)."""
         index = np.asarray(index, dtype=np.intp)
@@ -309,7 +336,7 @@ def expand_observations(obs: Observations, *, length_scale: float,
 
 def node_distance_blocks(ns: NodeSet) -> list[NDArray[np.float64]]:
     """
-    Return the upper block triangle of the node distance matrix, one array per row block.
+    Return the lower block triangle of the node distance matrix, one array per block.
 
     The distances do not depend on the hyperparameters, so an optimiser computes them once
     and passes them to :func:`observation_covariance` at every step.
@@ -322,11 +349,11 @@ def node_distance_blocks(ns: NodeSet) -> list[NDArray[np.float64]]:
     Returns
     -------
     blocks
-        for each row block ``(i0, i1, a0, a1)`` of ``ns.row_blocks()``, the ``(a1 - a0, N - a0)``
-        distances [m] between its nodes and the nodes from ``a0`` on.
+        for each block ``(i0, i1, a0, a1)`` of ``ns.row_blocks()``, the ``(N - a0, a1 - a0)``
+        distances [m] between the nodes from ``a0`` on and the block's nodes.
 
     """
-    return [cdist(ns.nodes[a0:a1], ns.nodes[a0:]) for _, _, a0, a1 in ns.row_blocks()]
+    return [cdist(ns.nodes[a0:], ns.nodes[a0:a1]) for _, _, a0, a1 in ns.row_blocks()]
 
 
 def observation_covariance(kernel: Matern32, ns: NodeSet, *,
@@ -337,7 +364,7 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
     """
     Return the covariance of observations ``W^T K(nodes, nodes) W`` (Eq. 7).
 
-    Only the upper block triangle is evaluated, in row blocks of about 256 nodes.
+    Only the lower block triangle is evaluated, in blocks of about 256 nodes.
 
     Parameters
     ----------
@@ -361,40 +388,32 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
     out = np.zeros((n, n))
     d_l = np.zeros((n, n)) if eval_gradient else out
     for b, (i0, i1, a0, a1) in enumerate(ns.row_blocks()):
-        if distances is None:
-            r = cdist(ns.nodes[a0:a1], ns.nodes[a0:])
-        else:
-            r = distances[b]
-        sub = NodeSet(ns.nodes[a0:], ns.weights[a0:], ns.starts[i0:] - a0, ns.counts[i0:])
-        rows = NodeSet(ns.nodes[a0:a1], ns.weights[a0:a1], ns.starts[i0:i1] - a0,
+        r = cdist(ns.nodes[a0:], ns.nodes[a0:a1]) if distances is None else distances[b]
+        wt = ns.weight_matrix(i0)
+        cols = NodeSet(ns.nodes[a0:a1], ns.weights[a0:a1], ns.starts[i0:i1] - a0,
                        ns.counts[i0:i1])
         if eval_gradient:
             k, dk_l = kernel.value_and_length_derivative(r)
-            out[i0:i1, i0:] = rows.reduce(sub.reduce(k, 1), 0)
-            d_l[i0:i1, i0:] = rows.reduce(sub.reduce(dk_l, 1), 0)
+            out[i0:, i0:i1] = cols.reduce(wt @ k, 1)
+            d_l[i0:, i0:i1] = cols.reduce(wt @ dk_l, 1)
         else:
-            out[i0:i1, i0:] = rows.reduce(sub.reduce(kernel.from_distance(r), 1), 0)
-    out = np.triu(out) + np.triu(out, 1).T
+            out[i0:, i0:i1] = cols.reduce(wt @ kernel.from_distance(r), 1)
+    out = np.tril(out) + np.tril(out, -1).T
     if not eval_gradient:
         return out
-    d_l = np.triu(d_l) + np.triu(d_l, 1).T
+    d_l = np.tril(d_l) + np.tril(d_l, -1).T
     return out, np.stack([d_l, out], axis=-1)
 
 
 def node_cross_covariance(kernel: Matern32, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
     """Return the ``(len(a), len(b))`` covariance ``W_a^T K(nodes_a, nodes_b) W_b``."""
-    out = np.zeros((len(a), len(b)))
     if len(a) == 0 or len(b) == 0:
-        return out
-    for i0, i1, a0, a1 in a.row_blocks():
-        rows = NodeSet(a.nodes[a0:a1], a.weights[a0:a1], a.starts[i0:i1] - a0, a.counts[i0:i1])
-        k = kernel.from_distance(cdist(a.nodes[a0:a1], b.nodes))
-        out[i0:i1] = rows.reduce(b.reduce(k, 1), 0)
-    return out
+        return np.zeros((len(a), len(b)))
+    return a.weight_matrix() @ cross_covariance(kernel, a.nodes, b)
 
 
-def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet
-                     ) -> NDArray[np.float64]:
+def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet, *,
+                     transpose: bool = False) -> NDArray[np.float64]:
     """
     Return the covariance between latent values at points and observations.
 
@@ -406,21 +425,24 @@ def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet
         ``(m, 2)`` points [m].
     ns
         the observations' nodes.
+    transpose
+        return ``(n, m)`` instead.
 
     Returns
     -------
     K
-        ``(m, n)`` covariance ``K(x, nodes) W``.
+        ``(m, n)`` covariance ``K(x, nodes) W`` (or its transpose).
 
     """
     x = np.asarray(x, dtype=float).reshape(-1, 2)
-    if len(ns) == 0:
-        return np.zeros((x.shape[0], 0))
-    out = np.empty((x.shape[0], len(ns)))
-    step = max(1, (1 << 20) // max(ns.n_nodes, 1))
-    for j in range(0, x.shape[0], step):
-        out[j:j + step] = ns.reduce(kernel.from_distance(cdist(x[j:j + step], ns.nodes)), 1)
-    return out
+    m = x.shape[0]
+    out = np.empty((len(ns), m))
+    if len(ns) and m:
+        wt = ns.weight_matrix()
+        step = max(1, _BLOCK_ENTRIES // ns.n_nodes)
+        for j in range(0, m, step):
+            out[:, j:j + step] = wt @ kernel.from_distance(cdist(ns.nodes, x[j:j + step]))
+    return out if transpose else out.T
 
 
 def self_covariance(kernel: Matern32, ns: NodeSet) -> NDArray[np.float64]:

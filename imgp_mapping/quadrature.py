@@ -132,9 +132,11 @@ class QuadratureConfig:
     length-scale, so there are about ``(panel_nodes - 1) / panel_length`` nodes per
     length-scale. A segment that fits in one panel gets
     ``clip(ceil(panel_nodes * L / (panel_length * l)), min_nodes, panel_nodes)`` nodes, so a
-    short segment gets few. Points get one node with weight 1. The defaults keep the relative
-    error of the integral kernels below 1e-3 (``test/test_quadrature.py``), also for segments
-    that share an end point.
+    short segment can get fewer. Points get one node with weight 1. The defaults (3 nodes per
+    length-scale, at least 7 per segment) keep the relative error of the integral kernels
+    below 1e-3 against ``scipy.integrate`` (``test/test_quadrature.py``), also for segments
+    that share an end point and for a segment with itself; fewer nodes on short segments
+    (``min_nodes=3``) cost up to 6e-3 on their self-covariance.
 
     Attributes
     ----------
@@ -143,7 +145,7 @@ class QuadratureConfig:
     panel_nodes
         Clenshaw-Curtis nodes per panel (>= 2).
     min_nodes
-        fewest nodes of a segment (>= 2).
+        fewest nodes of a segment (2 <= min_nodes <= panel_nodes; ``None``: panel_nodes).
     max_panels
         cap on the panels per segment.
 
@@ -151,7 +153,7 @@ class QuadratureConfig:
 
     panel_length: float = 2.0
     panel_nodes: int = 7
-    min_nodes: int = 3
+    min_nodes: int | None = None
     max_panels: int = 64
 
     def __post_init__(self) -> None:
@@ -161,7 +163,7 @@ class QuadratureConfig:
         if self.panel_nodes < 2:
             msg = f'panel_nodes must be >= 2, got {self.panel_nodes!r}'
             raise QuadratureError(msg)
-        if not 2 <= self.min_nodes <= self.panel_nodes:
+        if self.min_nodes is not None and not 2 <= self.min_nodes <= self.panel_nodes:
             msg = f'need 2 <= min_nodes <= panel_nodes, got {self.min_nodes!r}'
             raise QuadratureError(msg)
         if self.max_panels < 1:
@@ -206,7 +208,8 @@ class QuadratureConfig:
 
         """
         frac = np.asarray(lengths, dtype=float) / (self.panel_length * length_scale)
-        single = np.clip(np.ceil(self.panel_nodes * frac), self.min_nodes, self.panel_nodes)
+        low = self.panel_nodes if self.min_nodes is None else self.min_nodes
+        single = np.clip(np.ceil(self.panel_nodes * frac), low, self.panel_nodes)
         return np.where(frac > 1.0, self.panel_nodes, single).astype(np.intp)
 
 
