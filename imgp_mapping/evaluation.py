@@ -123,5 +123,6 @@ def auc_points(prob_at_points: NDArray[np.float64], labels: NDArray[np.float64])
 
     """
     labels = np.asarray(labels)
-    positive = labels if labels.dtype == bool else labels > 0
+    positive: NDArray[np.bool_] = (labels.astype(bool) if labels.dtype == bool
+                                   else np.asarray(labels > 0, dtype=bool))
     return auc(np.asarray(prob_at_points, dtype=float).ravel(), positive.ravel())

@@ -89,7 +89,7 @@ def plot_scenario(scenario: Scenario, path: PathLike, *, title: str = 'Simulated
     draw_world(ax, scenario.world)
     beams = scenario.beams()
     segs = np.stack([beams.origins, beams.endpoints], axis=1)
-    ax.add_collection(LineCollection(segs, colors='k', linewidths=0.4, alpha=0.6))
+    ax.add_collection(LineCollection(list(segs), colors='k', linewidths=0.4, alpha=0.6))
     hits = beams.endpoints[beams.hit]
     ax.plot(hits[:, 0], hits[:, 1], '.', color='b', markersize=4, label='hit points')
     poses = scenario.poses

@@ -133,8 +133,8 @@ class World:
         """``(n,)`` True where the ``(n, 2)`` points [m] lie inside (or on) an obstacle."""
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         lo, hi = self.lo, self.hi
-        inside = ((xy[:, None, :] >= lo[None]) & (xy[:, None, :] <= hi[None])).all(axis=2)
-        return inside.any(axis=1)
+        inside = np.all((xy[:, None, :] >= lo[None]) & (xy[:, None, :] <= hi[None]), axis=2)
+        return np.asarray(np.any(inside, axis=1), dtype=bool)
 
     def ground_truth(self, grid: GridSpec, *, rule: str = 'overlap') -> NDArray[np.bool_]:
         """
