@@ -23,8 +23,13 @@ an occupied region.
 :func:`two_robot_scenario` rebuilds the paper's simulated data: a 22 m x 18 m building with
 outer walls, an L-shaped wall and a box obstacle, two robots with 13 poses each, and a
 180-degree laser with 17 beams and an 8 m range, giving exactly 254 beams with a return and 188
-without. The poses were found by a seeded search (see ``test/test_world.py`` for the checks);
-they are written out below as the scenario's definition.
+without. The poses were found offline by a seeded random search (numpy seed 0) over two
+straight paths of 13 equally spaced poses each, the laser looking along the path plus a fixed
+offset; a candidate was kept when it gave exactly 254 returns, every pose stood at least 0.6 m
+from any obstacle, no beam's nearest obstacle lay within 0.05 m of the 8 m range, and the
+hit / no-hit pattern survived pose jitter of 1 cm and 0.002 rad. The poses, rounded to 1 cm and
+1 mrad, are written out below as the scenario's definition (``test/test_world.py`` re-checks
+the counts and their stability).
 
 """
 
@@ -147,7 +152,9 @@ class World:
         rule
             ``'overlap'`` (default): a cell is occupied if an obstacle overlaps it with
                 positive area, so the cell holding a hit point is occupied;
-                ``'centre'``: a cell is occupied if its centre lies inside an obstacle.
+                ``'centre'``: a cell is occupied if its centre lies inside an obstacle
+                (then a wall's surface cell can be free: at 0.1 m, with surfaces at
+                k +- 0.125 m, no cell a beam observes is occupied).
 
         Returns
         -------
