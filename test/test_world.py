@@ -91,6 +91,10 @@ def test_counts_survive_tiny_pose_changes():
     rng = np.random.default_rng(3)
     base = np.concatenate([np.isfinite(s.ranges) for s in scenario.scans])
     poses = scenario.poses
+    origins = np.repeat(poses[:, :2], 17, axis=0)
+    angles = (poses[:, 2:3] + LASER_ANGLES[None]).ravel()
+    nearest = raycast(scenario.world, origins, angles, 1e6)
+    assert np.all(np.abs(nearest - 8.0) > 0.05)
     for _ in range(5):
         jitter = poses + np.column_stack([rng.uniform(-0.005, 0.005, (26, 2)),
                                           rng.uniform(-0.001, 0.001, 26)])
