@@ -80,7 +80,23 @@ def _run_ogm(exp: Experiment) -> MethodResult:
     return MethodResult(prob, None, {'prediction': time.perf_counter() - t0})
 
 
-RUNNERS: dict[str, Callable[[Experiment], MethodResult]] = {'ogm': _run_ogm}
+def _run_gp(exp: Experiment) -> MethodResult:
+    from imgp_mapping.omgp import OMGP
+
+    model = OMGP().fit(exp.observations)
+    prob, var = model.predict(exp.grid.cell_centers())
+    assert model.expert is not None and model.plsc is not None
+    hyper = model.expert.hyper
+    return MethodResult(prob.reshape(exp.grid.shape), var.reshape(exp.grid.shape),
+                        {'learning': model.timings['learning'],
+                         'prediction': model.timings['prediction']},
+                        {'hyperparameters': {'length_scale': hyper.length_scale,
+                                             'signal_var': hyper.signal_var,
+                                             'noise_var': hyper.noise_var},
+                         'plsc': {'alpha': model.plsc.alpha, 'beta': model.plsc.beta}})
+
+
+RUNNERS: dict[str, Callable[[Experiment], MethodResult]] = {'ogm': _run_ogm, 'gp': _run_gp}
 
 
 def _score(result: MethodResult, truth: NDArray[np.bool_],
