@@ -1,0 +1,50 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Launch the simulator and the mapper with ``config/*.yaml`` (full ROS 2 installs only).
+
+``ros2 launch imgp_mapping imgp_mapping.launch.py [backend:=ogm] [simulate:=false]
+[log_path:=/path/to/intel.gfs.log.gz]``. View ``map`` and ``map_variance`` in RViz with a Map
+display, durability Transient Local.
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    share = get_package_share_directory('imgp_mapping')
+    backend = LaunchConfiguration('backend')
+    log_path = LaunchConfiguration('log_path')
+    return LaunchDescription([
+        DeclareLaunchArgument('backend', default_value='imgp',
+                              description="mapper backend: 'imgp' or 'ogm'"),
+        DeclareLaunchArgument('simulate', default_value='true',
+                              description='start the scan simulator'),
+        DeclareLaunchArgument('log_path', default_value='',
+                              description='CARMEN log for the simulator (empty: two robots)'),
+        Node(package='imgp_mapping', executable='simulator', name='simulator', output='screen',
+             condition=IfCondition(LaunchConfiguration('simulate')),
+             parameters=[os.path.join(share, 'config', 'simulator.yaml'),
+                         {'log_path': log_path}]),
+        Node(package='imgp_mapping', executable='mapper', name='mapper', output='screen',
+             parameters=[os.path.join(share, 'config', 'mapper.yaml'), {'backend': backend}]),
+    ])
