@@ -83,7 +83,7 @@ def test_simulated_log_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / 'out'
     rc = main([str(log), '--out', str(out), '--method', 'ogm', '--heldout-seed', '1',
                '--exclude', '0-9', '--scan-stride', '2', '--no-return-range', '5',
-               '--resolution', '0.2', '--quiet'])
+               '--resolution', '0.2', '--angles', 'closed', '--quiet'])
     assert rc == 0
     for name in ('map.npz', 'map.yaml', 'map.pgm', 'variance.pgm', 'probability.png',
                  'variance.png', 'report.json'):
@@ -107,7 +107,8 @@ def test_simulated_log_end_to_end(tmp_path: Path) -> None:
 def test_simulated_log_heldout_auc(tmp_path: Path) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=400, n_beams=60)
-    result = map_log(log, MapLogConfig(method='ogm', heldout_seed=3, resolution=0.1))
+    result = map_log(log, MapLogConfig(method='ogm', heldout_seed=3, resolution=0.1,
+                                       angles='closed'))
     held = result.report['heldout']
     assert len(held['blocks']) == 1 and held['test_points'] > 1000
     # a log-odds grid of noiseless scans separates walls from free space on unseen scans
