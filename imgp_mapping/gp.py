@@ -50,7 +50,7 @@ from imgp_mapping.observations import Observations
 from imgp_mapping.quadrature import QuadratureConfig
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import cho_solve, cholesky, LinAlgError, solve_triangular
+from scipy.linalg import cho_solve, cholesky, lapack, LinAlgError, solve_triangular
 from scipy.optimize import minimize
 
 __all__ = ['GPError', 'GPExpert', 'HyperBounds', 'Hyperparameters', 'QuadratureConfig',
@@ -84,6 +84,8 @@ def _one_blas_thread(func: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
+# Unit of log l seen by the optimiser.
+_LOG_L_STEP = 0.2
 # Returned by the NLML where K + sn2 I cannot be factorised, so L-BFGS-B backs off.
 _BAD_NLML = 1e25
 
@@ -213,6 +215,52 @@ def _chol_update(lower: NDArray[np.float64], x: NDArray[np.float64]) -> None:
             x[k + 1:] -= s * col
 
 
+class _LengthKnots:
+    """
+    Unit-``sf2`` observation covariance as a function of ``t = log l``, by cubic Hermite.
+
+    Knots sit at ``t0 + j h``; each is computed exactly (value and ``d/dt``) when first needed.
+
+    """
+
+    def __init__(self, expert: GPExpert, distances: list[NDArray[np.float64]], t0: float,
+                 h: float) -> None:
+        self._expert = expert
+        self._distances = distances
+        self._t0 = t0
+        self._h = h
+        self._cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+
+    def _knot(self, j: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if j not in self._cache:
+            unit = Matern32(math.exp(self._t0 + j * self._h), 1.0)
+            k, dk = observation_covariance(unit, self._expert.nodes, distances=self._distances,
+                                           eval_gradient=True)
+            self._cache[j] = (k, np.ascontiguousarray(dk[..., 0]))
+        return self._cache[j]
+
+    @property
+    def evaluations(self) -> int:
+        """Return the number of exact node-kernel evaluations so far."""
+        return len(self._cache)
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return ``K1(t)`` and ``dK1/dt``, both ``(n, n)``."""
+        u = (t - self._t0) / self._h
+        j = math.floor(u)
+        s = u - j
+        if s < 1e-12:
+            return self._knot(j)
+        (k0, d0), (k1, d1) = self._knot(j), self._knot(j + 1)
+        h = self._h
+        s2, s3 = s * s, s * s * s
+        k = ((2 * s3 - 3 * s2 + 1) * k0 + (s3 - 2 * s2 + s) * h * d0
+             + (-2 * s3 + 3 * s2) * k1 + (s3 - s2) * h * d1)
+        d = ((6 * s2 - 6 * s) * k0 / h + (3 * s2 - 4 * s + 1) * d0
+             + (-6 * s2 + 6 * s) * k1 / h + (3 * s2 - 2 * s) * d1)
+        return k, d
+
+
 class GPExpert:
     """
     A GP regression expert on hit points and segments (Eqs. 3-7).
@@ -232,16 +280,26 @@ class GPExpert:
     renode_ratio
         re-derive the quadrature nodes in :meth:`fit` when the length-scale moved by more
         than this factor from the one they were made for.
+    length_knot_ratio
+        during :meth:`fit`, interpolate the covariance in ``log l`` between knots this factor
+        apart (cubic Hermite on exact values and derivatives); ``None`` evaluates it exactly at
+        every step. ``sf2`` scales the covariance and ``sn2`` adds to its diagonal, so only
+        ``l`` needs the node kernels: the optimiser's steps then cost a Cholesky each, and the
+        node kernels are evaluated once per knot visited. The final factor is exact.
 
     """
 
     def __init__(self, obs: Observations, *, hyper: Hyperparameters = Hyperparameters(),
                  quadrature: QuadratureConfig = QuadratureConfig(),
                  bounds: HyperBounds = HyperBounds(), learn_signal_var: bool = True,
-                 renode_ratio: float = 1.5) -> None:
+                 renode_ratio: float = 1.5, length_knot_ratio: float | None = 1.2) -> None:
         if renode_ratio <= 1.0:
             msg = f'renode_ratio must be > 1, got {renode_ratio!r}'
             raise GPError(msg)
+        if length_knot_ratio is not None and length_knot_ratio <= 1.0:
+            msg = f'length_knot_ratio must be > 1 or None, got {length_knot_ratio!r}'
+            raise GPError(msg)
+        self.length_knot_ratio = length_knot_ratio
         self.obs = obs
         self.hyper = hyper
         self.quadrature = quadrature
@@ -252,7 +310,11 @@ class GPExpert:
         self._reference_length = hyper.length_scale
         self._nodes = expand_observations(obs, length_scale=hyper.length_scale,
                                           quadrature=quadrature)
-        self._factorise()
+        # The factor is made when first needed, so a fit right after construction does not
+        # pay for a factorisation at the initial hyperparameters.
+        self._factor: NDArray[np.float64] | None = None
+        self._weights: NDArray[np.float64] = np.zeros(0)
+        self._jitter = 0.0
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -272,7 +334,32 @@ class GPExpert:
     @property
     def jitter(self) -> float:
         """Return the diagonal jitter in the current factor (0 unless it was needed)."""
+        if self._factor is None:
+            self._factorise()
         return self._jitter
+
+    @property
+    def _chol(self) -> NDArray[np.float64]:
+        """``(n, n)`` lower Cholesky factor of ``K + (sn2 + jitter) I``."""
+        if self._factor is None:
+            self._factorise()
+        assert self._factor is not None
+        return self._factor
+
+    @_chol.setter
+    def _chol(self, value: NDArray[np.float64]) -> None:
+        self._factor = value
+
+    @property
+    def _alpha(self) -> NDArray[np.float64]:
+        """``(n,)`` ``(K + sn2 I)^-1 y``."""
+        if self._factor is None:
+            self._factorise()
+        return self._weights
+
+    @_alpha.setter
+    def _alpha(self, value: NDArray[np.float64]) -> None:
+        self._weights = value
 
     @_one_blas_thread
     def _factorise(self) -> None:
@@ -280,7 +367,7 @@ class GPExpert:
         k = observation_covariance(self.hyper.kernel, self._nodes)
         k[np.diag_indices_from(k)] += self.hyper.noise_var
         try:
-            self._chol, self._jitter = cholesky_jitter(k)
+            self._factor, self._jitter = cholesky_jitter(k)
         except LinAlgError as err:
             msg = f'cannot factorise the covariance at {self.hyper!r}: {err}'
             raise GPError(msg) from None
@@ -326,10 +413,18 @@ class GPExpert:
         """
         if self.n == 0:
             return 0.0, np.zeros(3)
-        hyper = Hyperparameters.from_log(log_theta)
-        k, dk = observation_covariance(hyper.kernel, self._nodes, distances=distances,
-                                       eval_gradient=True)
-        k[np.diag_indices_from(k)] += hyper.noise_var
+        log_theta = np.asarray(log_theta, dtype=float)
+        unit = Matern32(float(np.exp(log_theta[0])), 1.0)
+        k1, dk = observation_covariance(unit, self._nodes, distances=distances,
+                                        eval_gradient=True)
+        return self._nlml_from_unit(k1, dk[..., 0], log_theta)
+
+    def _nlml_from_unit(self, k1: NDArray[np.float64], d1: NDArray[np.float64],
+                        log_theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        """NLML and gradient from the unit-``sf2`` covariance ``k1`` and its ``d/dlog l``."""
+        sf2, sn2 = float(np.exp(log_theta[1])), float(np.exp(log_theta[2]))
+        k = sf2 * k1
+        k[np.diag_indices_from(k)] += sn2
         try:
             chol = cholesky(k, lower=True, check_finite=False)
         except LinAlgError:
@@ -337,13 +432,17 @@ class GPExpert:
         y = self.obs.y
         alpha = cho_solve((chol, True), y, check_finite=False)
         value = 0.5 * y @ alpha + np.log(np.diag(chol)).sum() + 0.5 * self.n * _LOG_2PI
-        # dNLML/dtheta = 0.5 tr((K^-1 - alpha alpha^T) dK/dtheta) (GPML Eq. 5.9).
-        inner = cho_solve((chol, True), np.eye(self.n), check_finite=False)
+        # dNLML/dtheta = 0.5 tr((K^-1 - alpha alpha^T) dK/dtheta) (GPML Eq. 5.9); K^-1 from
+        # the factor by LAPACK potri (lower triangle), symmetrised.
+        kinv, info = lapack.dpotri(chol, lower=1)
+        if info != 0:
+            return _BAD_NLML, np.zeros(3)
+        inner = np.tril(kinv) + np.tril(kinv, -1).T
         inner -= np.outer(alpha, alpha)
         grad = np.empty(3)
-        grad[0] = 0.5 * np.einsum('ij,ji->', inner, dk[..., 0])
-        grad[1] = 0.5 * np.einsum('ij,ji->', inner, dk[..., 1])
-        grad[2] = 0.5 * hyper.noise_var * np.trace(inner)
+        grad[0] = 0.5 * sf2 * np.einsum('ij,ij->', inner, d1)
+        grad[1] = 0.5 * sf2 * np.einsum('ij,ij->', inner, k1)
+        grad[2] = 0.5 * sn2 * np.trace(inner)
         return float(value), grad
 
     @_one_blas_thread
@@ -370,18 +469,29 @@ class GPExpert:
         for _ in range(3):
             distances = node_distance_blocks(self._nodes)
             start = self.hyper.to_log()
+            knots = (None if self.length_knot_ratio is None else
+                     _LengthKnots(self, distances, start[0], math.log(self.length_knot_ratio)))
 
             def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
                 full = start.copy()
-                full[free] = v
-                value, grad = self.nlml_and_gradient(full, distances=distances)
-                return value, grad[free]
+                full[free] = v / scale
+                if knots is None:
+                    value, grad = self.nlml_and_gradient(full, distances=distances)
+                else:
+                    value, grad = self._nlml_from_unit(*knots(full[0]), full)
+                return value, grad[free] / scale
 
-            x0 = np.clip(start, self._log_bounds[:, 0], self._log_bounds[:, 1])[free]
-            res = minimize(objective, x0, jac=True, method='L-BFGS-B',
-                           bounds=self._log_bounds[free], options={'maxiter': int(max_iter)})
+            start = np.clip(start, self._log_bounds[:, 0], self._log_bounds[:, 1])
+            if knots is not None:
+                start = self._presolve_scales(knots, start, free, max_iter)
+            # L-BFGS-B's first step has unit length; in units of _LOG_L_STEP for log l it
+            # moves l by about 20 % instead of jumping to a bound (where knots cost time).
+            scale = np.array([1.0 / _LOG_L_STEP, 1.0, 1.0])[free]
+            res = minimize(objective, start[free] * scale, jac=True, method='L-BFGS-B',
+                           bounds=self._log_bounds[free] * scale[:, None],
+                           options={'maxiter': int(max_iter)})
             best = start.copy()
-            best[free] = res.x
+            best[free] = res.x / scale
             if res.fun >= _BAD_NLML:
                 break
             self.hyper = Hyperparameters.from_log(best)
@@ -391,6 +501,33 @@ class GPExpert:
             self._renode()
         self._factorise()
         return self.nlml()
+
+    def _presolve_scales(self, knots: _LengthKnots, start: NDArray[np.float64],
+                         free: NDArray[np.bool_], max_iter: int) -> NDArray[np.float64]:
+        """
+        Optimise ``sf2`` and ``sn2`` at the starting ``l`` first (one knot, no node kernels).
+
+        A start far from the noise and signal optimum sends L-BFGS-B's first step to the
+        bounds of ``l`` as well, which costs node-kernel knots there for nothing.
+        """
+        k1, d1 = knots(float(start[0]))
+        sub = free.copy()
+        sub[0] = False
+        if not sub.any():
+            return start
+
+        def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+            full = start.copy()
+            full[sub] = v
+            value, grad = self._nlml_from_unit(k1, d1, full)
+            return value, grad[sub]
+
+        res = minimize(objective, start[sub], jac=True, method='L-BFGS-B',
+                       bounds=self._log_bounds[sub], options={'maxiter': int(max_iter)})
+        out = start.copy()
+        if res.fun < _BAD_NLML:
+            out[sub] = res.x
+        return out
 
     def _renode(self) -> None:
         self._reference_length = self.hyper.length_scale
@@ -499,6 +636,12 @@ class GPExpert:
         if self.n and obs.segment_form != self.obs.segment_form:
             msg = f'segment form {obs.segment_form!r} differs from {self.obs.segment_form!r}'
             raise GPError(msg)
+        if self._factor is None:
+            new = expand_observations(obs, length_scale=self._reference_length,
+                                      quadrature=self.quadrature)
+            self.obs = Observations.concat([self.obs, obs]) if self.n else obs
+            self._nodes = NodeSet.concat(self._nodes, new) if len(self._nodes) else new
+            return
         kern = self.hyper.kernel
         new = expand_observations(obs, length_scale=self._reference_length,
                                   quadrature=self.quadrature)
@@ -545,16 +688,20 @@ class GPExpert:
         if index[0] < 0 or index[-1] >= self.n:
             msg = f'remove index out of range for {self.n} observations: {index!r}'
             raise GPError(msg)
+        keep = np.setdiff1d(np.arange(self.n), index)
+        if self._factor is None:
+            self.obs = self.obs.subset(keep)
+            self._nodes = self._nodes.subset(keep)
+            return
         chol = self._chol
         for p in index[::-1]:
             tail = chol[p + 1:, p + 1:].copy()
             if tail.shape[0]:
                 _chol_update(tail, chol[p + 1:, p])
-            keep = np.delete(np.arange(chol.shape[0]), p)
-            chol = chol[np.ix_(keep, keep)]
+            rest = np.delete(np.arange(chol.shape[0]), p)
+            chol = chol[np.ix_(rest, rest)]
             chol[p:, p:] = tail
         self._chol = chol
-        keep = np.setdiff1d(np.arange(self.n), index)
         self.obs = self.obs.subset(keep)
         self._nodes = self._nodes.subset(keep)
         self._solve_alpha()

@@ -49,7 +49,7 @@ SQRT3 = float(np.sqrt(3.0))
 # ``_BLOCK_ROWS * n_nodes`` floats per temporary and keeps the work cache-friendly.
 _BLOCK_ROWS = 256
 # Entries per block of a point-to-node kernel matrix.
-_BLOCK_ENTRIES = 1 << 21
+_BLOCK_ENTRIES = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -112,17 +112,46 @@ class Matern32:
     def value_and_length_derivative(self, r: NDArray[np.float64]
                                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return ``k(r)`` and ``dk / dlog l`` of distances ``r`` [m] (same shape)."""
-        ar = (SQRT3 / self.length_scale) * np.asarray(r, dtype=float)
-        e = np.exp(-ar)
-        # d/dlog l of (1 + a r) exp(-a r) with a = sqrt(3) / l is (a r)^2 exp(-a r).
-        dk_l = ar * ar
-        dk_l *= e
-        ar += 1.0
-        ar *= e
-        if self.signal_var != 1.0:
-            ar *= self.signal_var
-            dk_l *= self.signal_var
-        return ar, dk_l
+        r = np.asarray(r, dtype=float)
+        d_l = np.empty_like(r)
+        return self.evaluate(r, out=np.empty_like(r), scratch=np.empty_like(r),
+                             d_length=d_l), d_l
+
+    def evaluate(self, r: NDArray[np.float64], *, out: NDArray[np.float64],
+                 scratch: NDArray[np.float64],
+                 d_length: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """
+        Evaluate ``k(r)`` into preallocated memory (the hot path of the integral kernels).
+
+        Parameters
+        ----------
+        r
+            distances [m].
+        out
+            array of ``r``'s shape for ``k``; may be ``r`` itself.
+        scratch
+            array of ``r``'s shape, overwritten.
+        d_length
+            if given, array of ``r``'s shape that receives ``dk / dlog l``.
+
+        Returns
+        -------
+        k
+            ``out``.
+
+        """
+        neg = np.multiply(r, -SQRT3 / self.length_scale, out=out)
+        e = np.exp(neg, out=scratch)
+        if d_length is not None:
+            # d/dlog l of (1 + a r) exp(-a r) with a = sqrt(3) / l is (a r)^2 exp(-a r).
+            np.multiply(neg, neg, out=d_length)
+            d_length *= e
+            if self.signal_var != 1.0:
+                d_length *= self.signal_var
+        neg -= 1.0
+        neg *= e
+        neg *= -self.signal_var
+        return neg
 
     @overload
     def __call__(self, x: NDArray[np.float64], y: NDArray[np.float64] | None = None,
@@ -387,17 +416,21 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
     n = len(ns)
     out = np.zeros((n, n))
     d_l = np.zeros((n, n)) if eval_gradient else out
+    size = ns.n_nodes * _BLOCK_ROWS
+    buffers = [np.empty(size) for _ in range(3 if eval_gradient else 2)]
     for b, (i0, i1, a0, a1) in enumerate(ns.row_blocks()):
         r = cdist(ns.nodes[a0:], ns.nodes[a0:a1]) if distances is None else distances[b]
+        views = [buf[:r.size].reshape(r.shape) for buf in buffers]
         wt = ns.weight_matrix(i0)
         cols = NodeSet(ns.nodes[a0:a1], ns.weights[a0:a1], ns.starts[i0:i1] - a0,
                        ns.counts[i0:i1])
         if eval_gradient:
-            k, dk_l = kernel.value_and_length_derivative(r)
+            k = kernel.evaluate(r, out=views[0], scratch=views[1], d_length=views[2])
             out[i0:, i0:i1] = cols.reduce(wt @ k, 1)
-            d_l[i0:, i0:i1] = cols.reduce(wt @ dk_l, 1)
+            d_l[i0:, i0:i1] = cols.reduce(wt @ views[2], 1)
         else:
-            out[i0:, i0:i1] = cols.reduce(wt @ kernel.from_distance(r), 1)
+            k = kernel.evaluate(r, out=views[0], scratch=views[1])
+            out[i0:, i0:i1] = cols.reduce(wt @ k, 1)
     out = np.tril(out) + np.tril(out, -1).T
     if not eval_gradient:
         return out
@@ -440,8 +473,11 @@ def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet, *,
     if len(ns) and m:
         wt = ns.weight_matrix()
         step = max(1, _BLOCK_ENTRIES // ns.n_nodes)
+        scratch = np.empty(ns.n_nodes * min(step, m))
         for j in range(0, m, step):
-            out[:, j:j + step] = wt @ kernel.from_distance(cdist(ns.nodes, x[j:j + step]))
+            r = cdist(ns.nodes, x[j:j + step])
+            k = kernel.evaluate(r, out=r, scratch=scratch[:r.size].reshape(r.shape))
+            out[:, j:j + step] = wt @ k
     return out if transpose else out.T
 
 

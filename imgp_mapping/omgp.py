@@ -21,15 +21,17 @@ learned by the marginal likelihood, probabilities by PLSC (Eq. 8). Timings follo
 ``learning`` is the hyperparameter training plus the factorisation and the PLSC fit,
 ``prediction`` the map prediction.
 
-Learning can run on a coarser quadrature (``learning_quadrature``): the marginal likelihood's
-optimum moves little with the node density, while every step costs the square of the node
-count. The final factorisation and the prediction always use ``quadrature``.
+Learning can run on a coarser quadrature (``learning_quadrature``, off by default): every step
+then costs less, but on the two-robot scenario one node per length-scale biased the learned
+length-scale up by 40 % and cost 0.01 AUC; the default learns on ``quadrature`` itself with
+the covariance interpolated in ``log l`` between knots (:class:`~imgp_mapping.gp.GPExpert`).
+The final factorisation and the prediction always use ``quadrature``.
 
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import time
 
 from imgp_mapping.classification import PLSC, plsc_from_expert
@@ -73,8 +75,7 @@ class OMGPConfig:
     hyper: Hyperparameters = Hyperparameters()
     bounds: HyperBounds = HyperBounds()
     quadrature: QuadratureConfig = QuadratureConfig()
-    learning_quadrature: QuadratureConfig | None = field(
-        default_factory=lambda: QuadratureConfig(panel_length=2.0, panel_nodes=3))
+    learning_quadrature: QuadratureConfig | None = None
     max_iter: int = 50
     learn_signal_var: bool = True
     block: int = 2048

@@ -145,3 +145,25 @@ def test_rejects_bad_hyperparameters():
     np.testing.assert_allclose(Hyperparameters.from_log(Hyperparameters(2.0, 3.0, 0.5)
                                                         .to_log()).to_log(),
                                np.log([2.0, 3.0, 0.5]))
+
+
+def test_interpolated_fit_reaches_the_exact_optimum():
+    rng = np.random.default_rng(6)
+    obs = beam_obs(rng, scans=4)
+    start = Hyperparameters(1.0, 1.0, 0.1)
+    exact = GPExpert(obs, hyper=start, length_knot_ratio=None)
+    fast = GPExpert(obs, hyper=start)
+    assert fast.fit(max_iter=50) == pytest.approx(exact.fit(max_iter=50), rel=1e-6, abs=1e-6)
+    np.testing.assert_allclose(fast.hyper.to_log(), exact.hyper.to_log(), atol=1e-3)
+
+
+def test_updates_before_the_first_factorisation():
+    rng = np.random.default_rng(7)
+    obs = beam_obs(rng)
+    hyper = Hyperparameters(0.9, 1.0, 0.1)
+    lazy = GPExpert(obs.subset(np.arange(8)), hyper=hyper)
+    lazy.append(obs.subset(np.arange(8, len(obs))))
+    lazy.remove(np.array([1, 2]))
+    fresh = GPExpert(obs.subset(np.delete(np.arange(len(obs)), [1, 2])), hyper=hyper)
+    assert lazy.nlml() == pytest.approx(fresh.nlml(), rel=1e-12)
+    assert lazy.jitter == 0.0
