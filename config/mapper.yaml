@@ -42,6 +42,9 @@ mapper:
     tolerance: 0.002
     # iterations without new data before the map counts as converged (Alg. 1 line 11) [1, 100000]
     max_iterations: 30
+    # buffered scans join the map once the oldest has waited this long [s]; a burst then joins as
+    # one batch [0, 3600]
+    integration_delay: 0.0
     # seed of the Gibbs sampler [0, 2.14748e+09]
     seed: 0
     # seconds between the starts of two iterations [0, 3600] (dynamic)

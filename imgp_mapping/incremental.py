@@ -113,6 +113,11 @@ class SessionConfig:
         ``'median'`` (sample test indicators, Alg. 1 line 8) or ``'mixture'`` (gate-weighted).
     max_cells
         largest grid allowed (guards memory against absurd coordinates).
+    integration_delay
+        buffered scans are integrated once the oldest of them has waited this long [s]
+        (0: at the next step). A burst of scans then joins the model as one batch, which is
+        what the batch algorithm sees; the mixture's incremental join of many small batches
+        starts from a different partition.
 
     """
 
@@ -131,6 +136,7 @@ class SessionConfig:
     phi: float = 1.0
     prediction: Literal['median', 'mixture'] = 'median'
     max_cells: int = 4_000_000
+    integration_delay: float = 0.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -148,6 +154,8 @@ class SessionConfig:
             (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
             (self.prediction in PREDICTIONS, 'prediction', f'one of {PREDICTIONS}'),
             (self.max_cells >= 1, 'max_cells', '>= 1'),
+            (math.isfinite(self.integration_delay) and self.integration_delay >= 0,
+             'integration_delay', '>= 0'),
         ]
         for ok, name, need in checks:
             if not ok:
@@ -336,6 +344,7 @@ class MappingSession:
         self._pending: list[Beams] = []
         self._pending_scans = 0
         self._pending_stamp = 0
+        self._pending_since = 0.0
         self._reset_requested = False
         self._snapshot: Snapshot | None = None
         self._clear()
@@ -381,6 +390,8 @@ class MappingSession:
             msg = 'beams must have finite origins and endpoints'
             raise SessionError(msg)
         with self._lock:
+            if not self._pending:
+                self._pending_since = time.monotonic()
             self._pending.append(beams)
             self._pending_scans += 1
             self._pending_stamp = max(self._pending_stamp, int(stamp_ns))
@@ -427,9 +438,13 @@ class MappingSession:
 
         """
         with self._lock:
-            batch, self._pending = self._pending, []
-            n_scans, self._pending_scans = self._pending_scans, 0
-            stamp, self._pending_stamp = self._pending_stamp, 0
+            due = time.monotonic() - self._pending_since >= self.config.integration_delay
+            batch: list[Beams] = []
+            n_scans = stamp = 0
+            if due:
+                batch, self._pending = self._pending, []
+                n_scans, self._pending_scans = self._pending_scans, 0
+                stamp, self._pending_stamp = self._pending_stamp, 0
             reset, self._reset_requested = self._reset_requested, False
         if reset:
             self._clear()

@@ -15,6 +15,7 @@
 """Tests of the incremental mapping session and of scan/pose pairing."""
 
 import math
+import time
 
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.incremental import (interpolate_pose, MappingSession, PoseBuffer, ScanPairer,
@@ -221,3 +222,18 @@ def test_imgp_session_converges_to_a_map():
     rows, cols = snap.grid.world_to_index(np.array([[5.0, 4.0]]))
     assert snap.prob[rows, cols][0] < 0.5
     assert np.all((snap.prob >= 0) & (snap.prob <= 1)) and np.all(snap.var >= 0)
+
+
+def test_integration_delay_batches_a_burst(ogm):
+    session = MappingSession(SessionConfig(backend='ogm', integration_delay=0.3),
+                             rng=np.random.default_rng(0))
+    scans = scans_in_a_box(3)
+    pose, ranges = scans[0]
+    session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
+    assert not session.idle
+    assert session.step() is None and session.pending_beams == 17
+    for pose, ranges in scans[1:]:
+        session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
+    time.sleep(0.35)
+    snap = session.step()
+    assert snap.stats.n_scans == 3 and session.pending_beams == 0

@@ -125,6 +125,8 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param('tolerance', 0.002, 'convergence: mean absolute change of the median map', 0.0, 1.0),
     _Param('max_iterations', 30, 'iterations without new data before the map counts as '
            'converged (Alg. 1 line 11)', 1, 100_000),
+    _Param('integration_delay', 0.0, 'buffered scans join the map once the oldest has waited '
+           'this long [s]; a burst then joins as one batch', 0.0, 3600.0),
     _Param('seed', 0, 'seed of the Gibbs sampler', 0, 2**31 - 1),
     _Param('iteration_period', 0.2, 'seconds between the starts of two iterations', 0.0, 3600.0,
            read_only=False),
@@ -191,7 +193,8 @@ class MapperConfig:
             tolerance=float(values['tolerance']), max_iterations=int(values['max_iterations']),
             alpha=float(values['alpha']), phi=float(values['phi']),
             prediction=str(values['prediction']),  # type: ignore[arg-type]
-            max_cells=int(values['max_cells']))
+            max_cells=int(values['max_cells']),
+            integration_delay=float(values['integration_delay']))
         return cls(session=session, robots=robots, scan_topic=str(values['scan_topic']),
                    pose_topic=str(values['pose_topic']), map_frame=str(values['map_frame']),
                    seed=int(values['seed']), iteration_period=float(values['iteration_period']),
