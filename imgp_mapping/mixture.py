@@ -1,0 +1,1050 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+OM_IMGP: occupancy maps with an infinite mixture of Gaussian-process experts (Alg. 1).
+
+Every training observation carries an indicator ``c_i`` naming its expert; each expert is a
+:class:`~imgp_mapping.gp.GPExpert` on its own observations with its own hyperparameters.
+
+- Line 3: the first batch is partitioned by k-means on the observations' locations.
+- Line 6: a Gibbs sweep resamples every indicator from Eq. 17,
+  ``p(c_i = k | ...) ~ N(y_i; mu_k(x_i), var_k(x_i) + sn2_k) n_-i,k(X, phi) / (n - 1 + alpha)``,
+  with the gate of :mod:`imgp_mapping.gate`; an observation's own expert contributes its
+  closed-form leave-one-out moments, a new expert the prior predictive under the default
+  hyperparameters with weight ``alpha / (n - 1 + alpha)``. A move updates the two experts'
+  factorisations incrementally (``append`` / ``remove``); an emptied expert is dropped.
+- Line 7: experts with at least ``min_expert_size`` observations take ``learn_iters``
+  warm-started optimiser steps on their marginal likelihood; smaller ones keep the defaults.
+- Lines 8-9: test indicators are drawn from the gate (Eq. 16) per cell and each cell is
+  predicted by its expert through Eq. 8 (``prediction='median'``, the paper's way), or the
+  experts' probabilities are mixed with the gate's weights (``prediction='mixture'``).
+- Lines 10-11: :class:`MedianMap` keeps the element-wise median after a burn-in and tests
+  convergence.
+
+At scale (not in the paper): an expert that grows past ``max_expert_size`` after a sweep is
+split in two at the median of its locations along its principal axis, both halves keeping its
+hyperparameters, so the cost per iteration stays near linear in the number of observations.
+
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field, replace
+import functools
+import math
+import time
+from typing import Any, Iterator, Literal
+
+from imgp_mapping.classification import fit_plsc, loo_class_moments, PLSC, plsc_from_expert
+from imgp_mapping.gate import DirichletGate, GateConfig, LocationMode
+from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters, QuadratureConfig
+from imgp_mapping.grid import GridSpec
+from imgp_mapping.kernels import expand_observations, NodeSet
+from imgp_mapping.observations import Observations
+import numpy as np
+from numpy.typing import NDArray
+from scipy.cluster.vq import kmeans2
+from scipy.linalg import solve_triangular
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
+
+try:
+    from threadpoolctl import ThreadpoolController
+except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
+    ThreadpoolController = None
+
+__all__ = ['beam_units', 'IMGPConfig', 'IMGPError', 'IMGPMap', 'IMGPResult', 'IterationStats',
+           'MedianMap', 'run_imgp']
+
+PredictionMode = Literal['median', 'mixture']
+PREDICTION_MODES: tuple[str, ...] = ('median', 'mixture')
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+@functools.lru_cache(maxsize=1)
+def _controller() -> Any:
+    return None if ThreadpoolController is None else ThreadpoolController()
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """Limit BLAS to one thread: the experts' matrices are small (see :mod:`imgp_mapping.gp`)."""
+    ctl = _controller()
+    if ctl is None:
+        yield
+        return
+    with ctl.limit(limits=1, user_api='blas'):
+        yield
+
+
+def _single_blas(func: Any) -> Any:
+    """Run a method under :func:`_one_blas_thread`."""
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        with _one_blas_thread():
+            return func(*args, **kwargs)
+    return wrapper
+
+
+def _factor(expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """
+    Return an expert's cached Cholesky factor and ``K^-1 y``.
+
+    The sweep evaluates Eq. 17 for thousands of (observation, expert) pairs; going through
+    these caches directly saves re-deriving the observation's quadrature nodes on every call.
+
+    """
+    chol = getattr(expert, 'chol', None)
+    alpha = getattr(expert, 'alpha', None)
+    if chol is None or alpha is None:
+        chol, alpha = expert._chol, expert._alpha  # noqa: SLF001 - see the docstring
+    return chol, alpha
+
+
+def _small_cross(kern: Any, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
+    """
+    Return ``W_a^T K(nodes_a, nodes_b) W_b`` for a small ``a`` (one Gibbs unit).
+
+    The same sum as :func:`imgp_mapping.kernels.node_cross_covariance`, without the block
+    machinery that pays off only for large ``a``.
+
+    """
+    k = kern.from_distance(cdist(a.nodes, b.nodes))
+    k = np.add.reduceat(k * b.weights[None, :], b.starts, axis=1) if len(b) else k[:, :0]
+    return np.add.reduceat(k * a.weights[:, None], a.starts, axis=0)
+
+
+def _reference_length(expert: GPExpert) -> float:
+    """Return the length-scale the expert's quadrature nodes were made for."""
+    return float(getattr(expert, 'reference_length', getattr(expert, '_reference_length',
+                                                             expert.hyper.length_scale)))
+
+
+class IMGPError(ValueError):
+    """An invalid mixture configuration or use."""
+
+
+@dataclass(frozen=True)
+class IMGPConfig:
+    """
+    Parameters of OM_IMGP (Alg. 1).
+
+    Attributes
+    ----------
+    alpha
+        Dirichlet-process concentration (Eq. 16; 5 in the paper).
+    phi
+        gating length-scale [m] (Eq. 15; 1 in the paper).
+    gate_cutoff
+        ``K_phi`` is cut off beyond ``gate_cutoff * phi``.
+    gate_location
+        segment location for the gate: ``'nodes'`` (average over nodes) or ``'midpoint'``.
+    max_iterations
+        most Gibbs iterations (Alg. 1, line 11; 30 in the paper).
+    burn_in
+        iterations left out of the median (Alg. 1, line 10).
+    tolerance
+        converged when the median map's mean absolute change falls below this.
+    min_samples
+        fewest maps in the median before convergence is tested.
+    learn_iters
+        optimiser iterations per expert and Gibbs iteration (Alg. 1, line 7), warm-started.
+    initial_learn_iters
+        optimiser iterations of the initial training (Alg. 1, line 4).
+    min_expert_size
+        experts with fewer observations keep ``hyper`` and a default PLSC.
+    max_expert_size
+        an expert larger than this after a sweep is split along its principal axis
+        (0 disables).
+    initial_expert_size
+        the first batch is k-means partitioned into ``ceil(n / initial_expert_size)`` experts
+        (Alg. 1, line 3).
+    initial_partition
+        k-means on segment end points (``'endpoints'``: each expert starts with a stretch of
+        obstacle and the beams that end at it, so it sees both classes) or on midpoints.
+    units
+        ``'beam'``: a hit and its beam's free segment share one indicator (a blocked Gibbs
+        step on both); ``'observation'``: one indicator per observation, as Eq. 17 reads.
+    plsc
+        ``'pooled'``: one squashing (Eq. 8) fitted to every observation's leave-one-out
+        moments in its own expert, so all experts share one threshold; ``'expert'``: one per
+        expert (small experts' thresholds scatter and speckle the sampled map).
+    prediction
+        ``'median'`` (sampled test indicators, Eq. 16) or ``'mixture'`` (gate-weighted).
+    mixture_threshold
+        gate weights below this are dropped in the mixture prediction.
+    prior_floor
+        in the sweep, experts whose gate prior is below this fraction of the largest
+        are skipped (their Eq. 17 weight is negligible unless the likelihood is extreme).
+    hyper
+        default / initial hyperparameters of every expert.
+    quadrature
+        quadrature of the integral kernels.
+    bounds
+        hyperparameter bounds.
+    learn_signal_var
+        learn the signal variance too (the paper fixes it at 1).
+    sweep_quadrature
+        quadrature of the observation being resampled in Eq. 17 against another expert's
+        nodes (coarser than ``quadrature``: the sweep needs densities, not maps).
+
+    """
+
+    alpha: float = 5.0
+    phi: float = 1.0
+    gate_cutoff: float = 3.0
+    gate_location: LocationMode = 'nodes'
+    max_iterations: int = 30
+    burn_in: int = 5
+    tolerance: float = 2e-3
+    min_samples: int = 5
+    learn_iters: int = 3
+    initial_learn_iters: int = 30
+    min_expert_size: int = 20
+    max_expert_size: int = 300
+    initial_expert_size: int = 100
+    initial_partition: Literal['endpoints', 'midpoints'] = 'endpoints'
+    units: Literal['beam', 'observation'] = 'beam'
+    plsc: Literal['pooled', 'expert'] = 'pooled'
+    prediction: PredictionMode = 'median'
+    mixture_threshold: float = 1e-3
+    prior_floor: float = 1e-2
+    hyper: Hyperparameters = field(default_factory=Hyperparameters)
+    quadrature: QuadratureConfig = field(default_factory=QuadratureConfig)
+    bounds: HyperBounds = field(default_factory=HyperBounds)
+    learn_signal_var: bool = True
+    sweep_quadrature: QuadratureConfig = field(
+        default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
+
+    def __post_init__(self) -> None:
+        if self.prediction not in PREDICTION_MODES:
+            msg = f'prediction must be one of {PREDICTION_MODES}, got {self.prediction!r}'
+            raise IMGPError(msg)
+        for name in ('max_iterations', 'initial_expert_size', 'min_samples'):
+            if getattr(self, name) < 1:
+                msg = f'{name} must be >= 1, got {getattr(self, name)!r}'
+                raise IMGPError(msg)
+        for name in ('burn_in', 'learn_iters', 'initial_learn_iters', 'min_expert_size',
+                     'max_expert_size'):
+            if getattr(self, name) < 0:
+                msg = f'{name} must be >= 0, got {getattr(self, name)!r}'
+                raise IMGPError(msg)
+        if 0 < self.max_expert_size < 2:
+            msg = f'max_expert_size must be 0 or >= 2, got {self.max_expert_size!r}'
+            raise IMGPError(msg)
+        if not (self.tolerance >= 0):
+            msg = f'tolerance must be >= 0, got {self.tolerance!r}'
+            raise IMGPError(msg)
+        self.gate_config()  # validates alpha, phi, cutoff, location
+
+    def gate_config(self) -> GateConfig:
+        """Return the gate's configuration."""
+        return GateConfig(alpha=self.alpha, phi=self.phi, cutoff=self.gate_cutoff,
+                          location=self.gate_location)
+
+
+@dataclass(frozen=True)
+class IterationStats:
+    """
+    What one Gibbs iteration (Alg. 1, lines 6-7) did.
+
+    Attributes
+    ----------
+    timings
+        ``{'clustering', 'learning'}`` seconds of the sweep and of expert training.
+    n_experts
+        experts after the iteration.
+    moves
+        observations that changed expert.
+    created
+        experts opened by the sweep (Eq. 16's new expert).
+    removed
+        experts emptied by the sweep.
+    splits
+        experts split for exceeding ``max_expert_size``.
+
+    """
+
+    timings: dict[str, float]
+    n_experts: int
+    moves: int
+    created: int
+    removed: int
+    splits: int
+
+
+class IMGPMap:
+    """
+    The infinite mixture of GP experts over a growing set of observations (Alg. 1).
+
+    Parameters
+    ----------
+    config
+        mixture parameters.
+    rng
+        the only source of randomness: the same seed gives the same map.
+
+    """
+
+    def __init__(self, config: IMGPConfig = IMGPConfig(), *, rng: np.random.Generator) -> None:
+        self.config = config
+        self._rng = rng
+        self._gate = DirichletGate(config.gate_config())
+        self._obs: Observations | None = None
+        self._labels = np.zeros(0, dtype=np.intp)
+        self._pos = np.zeros(0, dtype=np.intp)
+        # Indicator units: a beam's hit and free segment share one indicator (units='beam').
+        self._unit_of = np.zeros(0, dtype=np.intp)
+        self._units: list[NDArray[np.intp]] = []
+        self._prior_cov: dict[int, NDArray[np.float64]] = {}
+        self._experts: dict[int, GPExpert] = {}
+        self._members: dict[int, NDArray[np.intp]] = {}
+        self._plsc: dict[int, PLSC] = {}
+        self._pooled = PLSC()
+        self._next_id = 0
+        self._n_assigned = 0
+        self._point_cache: tuple[int, bytes, object] | None = None
+        self._node_cache: dict[float, NodeSet] = {}
+        self.iterations = 0
+
+    # -- state -------------------------------------------------------------------------------
+
+    @property
+    def n_experts(self) -> int:
+        """Return the number of experts."""
+        return len(self._experts)
+
+    @property
+    def n_observations(self) -> int:
+        """Return the number of training observations."""
+        return int(self._labels.shape[0])
+
+    @property
+    def n_units(self) -> int:
+        """Return the number of indicator units (beams, or observations)."""
+        return len(self._units)
+
+    @property
+    def observations(self) -> Observations:
+        """All training observations, in the order added."""
+        if self._obs is None:
+            return Observations.empty()
+        return self._obs
+
+    @property
+    def labels(self) -> NDArray[np.intp]:
+        """``(n,)`` expert id of every observation (ids are not contiguous)."""
+        return self._labels.copy()
+
+    @property
+    def experts(self) -> dict[int, GPExpert]:
+        """Return the experts by id (do not modify)."""
+        return dict(self._experts)
+
+    @property
+    def gate(self) -> DirichletGate:
+        """Return the gate over the training observations."""
+        return self._gate
+
+    def expert_sizes(self) -> NDArray[np.intp]:
+        """``(K,)`` observations per expert, in id order."""
+        return np.array([self._members[k].shape[0] for k in sorted(self._members)],
+                        dtype=np.intp)
+
+    def members(self, k: int) -> NDArray[np.intp]:
+        """Return the observations of expert ``k``, in the expert's order."""
+        return self._members[k].copy()
+
+    # -- building ----------------------------------------------------------------------------
+
+    def _new_expert(self, members: NDArray[np.intp], hyper: Hyperparameters) -> int:
+        assert self._obs is not None
+        cfg = self.config
+        k = self._next_id
+        self._next_id += 1
+        members = np.asarray(members, dtype=np.intp)
+        self._experts[k] = GPExpert(self._obs.subset(members), hyper=hyper,
+                                    quadrature=cfg.quadrature, bounds=cfg.bounds,
+                                    learn_signal_var=cfg.learn_signal_var)
+        self._members[k] = members
+        self._labels[members] = k
+        self._pos[members] = np.arange(members.shape[0])
+        return k
+
+    def _drop_expert(self, k: int) -> None:
+        del self._experts[k]
+        del self._members[k]
+        self._plsc.pop(k, None)
+
+    @_single_blas
+    def add(self, obs: Observations) -> None:
+        """
+        Add training observations (Alg. 1, lines 3-4 on the first call).
+
+        The first batch is partitioned by k-means and its experts are trained. Later batches
+        join the existing mixture one unit at a time by the Gibbs conditional (Eq. 17) and
+        are swept with the rest by :meth:`iterate`.
+
+        Parameters
+        ----------
+        obs
+            new observations, in the segment form of earlier batches. With
+            ``units='beam'`` a hit and the free segment of the same beam (found by
+            :func:`beam_units`) share one indicator.
+
+        """
+        if len(obs) == 0:
+            return
+        first = self._obs is None or len(self._obs) == 0
+        if not first:
+            assert self._obs is not None
+            if obs.segment_form != self._obs.segment_form:
+                msg = (f'segment form {obs.segment_form!r} differs from the map form '
+                       f'{self._obs.segment_form!r}')
+                raise IMGPError(msg)
+        n_old = self.n_observations
+        u_old = self.n_units
+        self._obs = obs if first else Observations.concat([self.observations, obs])
+        self._gate.add(obs)
+        self._point_cache = None
+        self._node_cache.clear()
+        if self.config.units == 'beam':
+            groups = beam_units(obs)
+        else:
+            groups = [np.array([i], dtype=np.intp) for i in range(len(obs))]
+        unit_of = np.empty(len(obs), dtype=np.intp)
+        for g, members in enumerate(groups):
+            unit_of[members] = u_old + g
+            self._units.append(members + n_old)
+        self._unit_of = np.concatenate([self._unit_of, unit_of])
+        self._labels = np.concatenate([self._labels, np.full(len(obs), -1, dtype=np.intp)])
+        self._pos = np.concatenate([self._pos, np.full(len(obs), -1, dtype=np.intp)])
+        if first:
+            self._initial_partition()
+            return
+        for u in range(u_old, self.n_units):
+            self._gibbs_step(u)
+
+    def _initial_partition(self) -> None:
+        """K-means on locations (Alg. 1, line 3), then train the experts (line 4)."""
+        assert self._obs is not None
+        cfg = self.config
+        n = self.n_observations
+        k0 = max(1, min(self.n_units, math.ceil(n / cfg.initial_expert_size)))
+        if cfg.initial_partition == 'endpoints':
+            points = self._obs.end
+        else:
+            points = self._obs.midpoints
+        locations = np.array([points[m].mean(axis=0) for m in self._units])
+        if k0 == 1:
+            groups = np.zeros(self.n_units, dtype=np.intp)
+        else:
+            seed = int(self._rng.integers(2 ** 31 - 1))
+            _, groups = kmeans2(locations, k0, minit='++', seed=seed)
+        obs_group = groups[self._unit_of]
+        for g in np.unique(groups):
+            self._new_expert(np.flatnonzero(obs_group == g), cfg.hyper)
+        self._n_assigned = n
+        self._train(cfg.initial_learn_iters)
+
+    # -- Gibbs sampling (Eq. 17) -------------------------------------------------------------
+
+    def _nodes_of(self, idx: NDArray[np.intp], reference: float) -> NodeSet:
+        """Quadrature nodes of observations ``idx`` at least as fine as for ``reference``."""
+        assert self._obs is not None
+        # Half-octave levels rounded down: never coarser than the expert's own nodes.
+        level = 2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0)
+        ns = self._node_cache.get(level)
+        if ns is None:
+            ns = expand_observations(self._obs, length_scale=level,
+                                     quadrature=self.config.sweep_quadrature)
+            self._node_cache[level] = ns
+        return ns.subset(idx)
+
+    def _prior_moments(self, u: int) -> NDArray[np.float64]:
+        """Prior covariance of unit ``u``'s labels under the default hyperparameters."""
+        cov = self._prior_cov.get(u)
+        if cov is None:
+            hyper = self.config.hyper
+            ns = self._nodes_of(self._units[u], hyper.length_scale)
+            cov = _small_cross(hyper.kernel, ns, ns)
+            cov[np.diag_indices_from(cov)] += hyper.noise_var
+            self._prior_cov[u] = cov
+        return cov
+
+    def _moments_other(self, k: int, idx: NDArray[np.intp]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Predictive mean and covariance (noise included) of ``y_idx`` under expert ``k``."""
+        expert = self._experts[k]
+        chol, alpha = _factor(expert)
+        kern = expert.hyper.kernel
+        ns = self._nodes_of(idx, _reference_length(expert))
+        ks = _small_cross(kern, ns, expert.nodes)
+        prior = _small_cross(kern, ns, ns)
+        v = solve_triangular(chol, ks.T, lower=True, check_finite=False)
+        cov = prior - v.T @ v
+        cov[np.diag_indices_from(cov)] += expert.hyper.noise_var
+        return ks @ alpha, cov
+
+    def _moments_own(self, k: int, idx: NDArray[np.intp]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Closed-form leave-block-out moments of ``y_idx`` in their own expert (GPML 5.12)."""
+        assert self._obs is not None
+        chol, alpha = _factor(self._experts[k])
+        pos = self._pos[idx]
+        p0 = int(pos.min())
+        unit = np.zeros((chol.shape[0] - p0, idx.shape[0]))
+        unit[pos - p0, np.arange(idx.shape[0])] = 1.0
+        z = solve_triangular(chol[p0:, p0:], unit, lower=True, check_finite=False)
+        cov = np.linalg.inv(z.T @ z)
+        return self._obs.y[idx] - cov @ alpha[pos], cov
+
+    def _gibbs_step(self, u: int) -> tuple[bool, bool, bool]:
+        """
+        Resample the indicator of unit ``u`` (Eq. 17).
+
+        Returns
+        -------
+        moved, created, removed
+            whether the unit changed expert, opened a new one, emptied its old one.
+
+        """
+        assert self._obs is not None
+        alpha = self.config.alpha
+        labels = self._labels
+        members = self._units[u]
+        m = members.shape[0]
+        k0 = int(labels[members[0]])
+        if m == 1:
+            idx, w = self._gate.neighbours(int(members[0]))
+        else:
+            parts = [self._gate.neighbours(int(i)) for i in members]
+            idx = np.concatenate([p[0] for p in parts])
+            w = np.concatenate([p[1] for p in parts])
+            keep = self._unit_of[idx] != u
+            idx, w = idx[keep], w[keep]
+        lab = labels[idx]
+        assigned = lab >= 0
+        n_other = self._n_assigned - (m if k0 >= 0 else 0)
+        y = self._obs.y[members]
+        candidates: list[int] = []
+        logp: list[float] = []
+        if np.any(assigned):
+            experts, inv = np.unique(lab[assigned], return_inverse=True)
+            share = np.bincount(inv, weights=w[assigned])
+            # Eqs. 15-16: n_-i,k(X, phi) / (n - 1 + alpha), a unit's weights summed.
+            prior = share * (n_other / (share.sum() * (n_other + alpha)))
+            floor = self.config.prior_floor * float(prior.max())
+            for k, pk in zip(experts.tolist(), prior.tolist()):
+                if pk <= floor:
+                    continue
+                if k == k0:
+                    mu, cov = self._moments_own(k, members)
+                else:
+                    mu, cov = self._moments_other(k, members)
+                candidates.append(k)
+                logp.append(math.log(pk) + _log_mvn(y, mu, cov))
+        p_new = alpha / (n_other + alpha) if candidates else 1.0
+        candidates.append(-1)
+        logp.append(math.log(p_new) + _log_mvn(y, np.zeros(m), self._prior_moments(u)))
+        lp = np.asarray(logp)
+        prob = np.cumsum(np.exp(lp - lp.max()))
+        pick = int(np.searchsorted(prob, self._rng.random() * prob[-1], side='right'))
+        choice = candidates[min(pick, len(candidates) - 1)]
+        if choice == k0 and k0 >= 0:
+            return False, False, False
+        if choice == -1 and k0 >= 0 and self._members[k0].shape[0] == m:
+            return False, False, False  # a lone unit's "new expert" is the one it has
+        removed = self._leave(members) if k0 >= 0 else False
+        if choice == -1:
+            self._new_expert(members, self.config.hyper)
+            self._n_assigned += m
+            return True, True, removed
+        self._join(members, choice)
+        return True, False, removed
+
+    def _leave(self, idx: NDArray[np.intp]) -> bool:
+        k = int(self._labels[idx[0]])
+        members = self._members[k]
+        self._labels[idx] = -1
+        pos = self._pos[idx]
+        self._pos[idx] = -1
+        self._n_assigned -= idx.shape[0]
+        if members.shape[0] == idx.shape[0]:
+            self._drop_expert(k)
+            return True
+        self._experts[k].remove(np.sort(pos))
+        members = np.delete(members, pos)
+        self._pos[members] = np.arange(members.shape[0])
+        self._members[k] = members
+        return False
+
+    def _join(self, idx: NDArray[np.intp], k: int) -> None:
+        assert self._obs is not None
+        self._experts[k].append(self._obs.subset(idx))
+        n_k = self._members[k].shape[0]
+        self._pos[idx] = n_k + np.arange(idx.shape[0])
+        self._members[k] = np.concatenate([self._members[k], idx])
+        self._labels[idx] = k
+        self._n_assigned += idx.shape[0]
+
+    def _split_large(self) -> int:
+        """Split experts above ``max_expert_size`` at the median along the principal axis."""
+        cap = self.config.max_expert_size
+        if cap <= 0:
+            return 0
+        assert self._obs is not None
+        splits = 0
+        queue = [k for k, m in self._members.items() if m.shape[0] > cap]
+        while queue:
+            k = queue.pop()
+            members = self._members[k]
+            hyper = self._experts[k].hyper
+            units = np.unique(self._unit_of[members])
+            loc = np.array([self._obs.midpoints[self._units[u]].mean(axis=0) for u in units])
+            centred = loc - loc.mean(axis=0)
+            _, _, vt = np.linalg.svd(centred, full_matrices=False)
+            order = np.argsort(centred @ vt[0], kind='stable')
+            half = units.shape[0] // 2
+            if half == 0:
+                continue
+            self._drop_expert(k)
+            for part in (units[order[:half]], units[order[half:]]):
+                obs_idx = np.sort(np.concatenate([self._units[u] for u in part]))
+                k_new = self._new_expert(obs_idx, hyper)
+                if obs_idx.shape[0] > cap:
+                    queue.append(k_new)
+            splits += 1
+        return splits
+
+    # -- learning (Alg. 1, lines 4 and 7) ----------------------------------------------------
+
+    def _train(self, max_iter: int) -> None:
+        """Learn the experts' hyperparameters and the squashing of Eq. 8."""
+        cfg = self.config
+        for expert in self._experts.values():
+            if expert.n >= max(cfg.min_expert_size, 2) and max_iter > 0:
+                expert.fit(max_iter=max_iter)
+        self._fit_plsc()
+
+    def _fit_plsc(self) -> None:
+        cfg = self.config
+        self._plsc = {}
+        if cfg.plsc == 'expert':
+            for k, expert in self._experts.items():
+                big = expert.n >= max(cfg.min_expert_size, 2)
+                self._plsc[k] = plsc_from_expert(expert) if big else PLSC()
+            return
+        parts = [loo_class_moments(e) for e in self._experts.values() if e.n >= 2]
+        if parts:
+            mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
+            self._pooled = fit_plsc(mu, var, cls, init=self._pooled)
+
+    @_single_blas
+    def iterate(self) -> IterationStats:
+        """
+        Run one Gibbs sweep over the training indicators and train the experts (lines 6-7).
+
+        Returns
+        -------
+        stats
+            timings, experts and moves of the iteration.
+
+        """
+        if self.n_observations == 0:
+            msg = f'no observations to iterate over (n={self.n_observations!r})'
+            raise IMGPError(msg)
+        t0 = time.perf_counter()
+        moves = created = removed = 0
+        for u in self._rng.permutation(self.n_units).tolist():
+            mv, cr, rm = self._gibbs_step(u)
+            moves += mv
+            created += cr
+            removed += rm
+        splits = self._split_large()
+        t1 = time.perf_counter()
+        self._train(self.config.learn_iters)
+        t2 = time.perf_counter()
+        self.iterations += 1
+        return IterationStats(timings={'clustering': t1 - t0, 'learning': t2 - t1},
+                              n_experts=self.n_experts, moves=moves, created=created,
+                              removed=removed, splits=splits)
+
+    # -- prediction (Alg. 1, lines 8-9) ------------------------------------------------------
+
+    def _point_weights(self, points: NDArray[np.float64]) -> object:
+        key = points.tobytes()
+        if (self._point_cache is not None and self._point_cache[0] == points.shape[0]
+                and self._point_cache[1] == key):
+            return self._point_cache[2]
+        weights = self._gate.point_weights(points)
+        self._point_cache = (points.shape[0], key, weights)
+        return weights
+
+    def _plsc_of(self, k: int) -> PLSC:
+        if self.config.plsc == 'pooled':
+            return self._pooled
+        if k not in self._plsc:
+            self._plsc[k] = PLSC()
+        return self._plsc[k]
+
+    @_single_blas
+    def predict_latent(self, points: NDArray[np.float64], *, mode: PredictionMode | None = None
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                  NDArray[np.float64]]:
+        """
+        Return one sample of the mixture's prediction at points (Alg. 1, lines 8-9).
+
+        Parameters
+        ----------
+        points
+            ``(m, 2)`` test locations [m].
+        mode
+            ``'median'``: each point's expert is drawn from the gate (Eq. 16);
+            ``'mixture'``: the experts are mixed with the gate's weights. Default: the
+            config's ``prediction``.
+
+        Returns
+        -------
+        mean, var, prob
+            ``(m,)`` latent mean and variance of ``f`` (no noise) and the occupancy
+            probability of Eq. 8.
+
+        """
+        points = np.ascontiguousarray(points, dtype=float).reshape(-1, 2)
+        mode = self.config.prediction if mode is None else mode
+        if mode not in PREDICTION_MODES:
+            msg = f'mode must be one of {PREDICTION_MODES}, got {mode!r}'
+            raise IMGPError(msg)
+        if self.n_experts == 0:
+            msg = f'no experts to predict with ({self.n_observations!r} observations)'
+            raise IMGPError(msg)
+        m = points.shape[0]
+        weights = self._point_weights(points)
+        mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
+        if mode == 'median':
+            chosen = self._gate.sample_test(weights, self._labels, self._rng)
+            order = np.argsort(chosen, kind='stable')
+            bounds = np.flatnonzero(np.diff(chosen[order])) + 1
+            for rows in np.split(order, bounds):
+                k = int(chosen[rows[0]])
+                mu, v = self._experts[k].predict(points[rows])
+                mean[rows], var[rows] = mu, v
+                prob[rows] = self._plsc_of(k).probability(mu, v)
+            return mean, var, prob
+        gate_prob, experts = self._gate.expert_probabilities(weights, self._labels)
+        gate_prob = gate_prob.tocsc()
+        second = np.zeros(m)
+        total = np.zeros(m)
+        for col, k in enumerate(experts.tolist()):
+            lo, hi = gate_prob.indptr[col], gate_prob.indptr[col + 1]
+            rows, g = gate_prob.indices[lo:hi], gate_prob.data[lo:hi]
+            keep = g >= self.config.mixture_threshold
+            rows, g = rows[keep], g[keep]
+            if rows.size == 0:
+                continue
+            mu, v = self._experts[k].predict(points[rows])
+            total[rows] += g
+            mean[rows] += g * mu
+            second[rows] += g * (v + mu ** 2)
+            prob[rows] += g * self._plsc_of(k).probability(mu, v)
+        total = np.where(total > 0, total, 1.0)
+        mean /= total
+        prob /= total
+        var = np.maximum(second / total - mean ** 2, 0.0)
+        return mean, var, prob
+
+    def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                            NDArray[np.float64]]:
+        """
+        Return one sample of the occupancy map at points (Alg. 1, lines 8-9; Eq. 8).
+
+        Parameters
+        ----------
+        points
+            ``(m, 2)`` test locations [m].
+
+        Returns
+        -------
+        prob, var
+            ``(m,)`` occupancy probability and latent variance.
+
+        """
+        _, var, prob = self.predict_latent(points)
+        return prob, var
+
+
+def _log_mvn(y: NDArray[np.float64], mu: NDArray[np.float64], cov: NDArray[np.float64]
+             ) -> float:
+    """Return ``log N(y; mu, cov)`` of a small ``(m,)`` Gaussian."""
+    r = y - mu
+    if r.shape[0] == 1:
+        var = max(float(cov[0, 0]), 1e-12)
+        return -0.5 * (_LOG_2PI + math.log(var) + float(r[0]) ** 2 / var)
+    if r.shape[0] == 2:
+        a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
+        det = max(a * c - b * b, 1e-24)
+        quad = (c * r[0] ** 2 - 2.0 * b * r[0] * r[1] + a * r[1] ** 2) / det
+        return float(-0.5 * (2.0 * _LOG_2PI + math.log(det) + quad))
+    sign, logdet = np.linalg.slogdet(cov)
+    return float(-0.5 * (r.shape[0] * _LOG_2PI + logdet + r @ np.linalg.solve(cov, r)))
+
+
+def beam_units(obs: Observations, *, max_gap: float = 1.0, tolerance: float = 1e-6
+               ) -> list[NDArray[np.intp]]:
+    """
+    Group each hit point with the free segment of the same beam.
+
+    The segment of a returned beam ends a little short of its hit, on the same ray
+    (:func:`~imgp_mapping.observations.beams_to_observations`); a segment whose end lies within
+    ``max_gap`` of a hit, pointing at it, is that hit's segment.
+
+    Parameters
+    ----------
+    obs
+        observations.
+    max_gap
+        longest gap between a segment's end and its hit [m].
+    tolerance
+        largest sine of the angle between the segment and the segment-end-to-hit direction.
+
+    Returns
+    -------
+    units
+        index arrays of 1 or 2 observations (hit first), covering every observation once.
+
+    """
+    n = len(obs)
+    pts = np.flatnonzero(~obs.is_segment)
+    seg = np.flatnonzero(obs.is_segment)
+    partner = np.full(n, -1, dtype=np.intp)
+    if pts.size and seg.size:
+        tree = cKDTree(obs.start[pts])
+        kq = min(4, pts.size)
+        dist, j = tree.query(obs.end[seg], k=kq, distance_upper_bound=max_gap)
+        dist, j = dist.reshape(seg.size, kq), j.reshape(seg.size, kq)
+        d = obs.end[seg] - obs.start[seg]
+        for c in range(kq):
+            ok = np.isfinite(dist[:, c])
+            s_idx, h_idx = seg[ok], pts[j[ok, c]]
+            g = obs.start[h_idx] - obs.end[s_idx]
+            dd = d[ok]
+            nd = np.linalg.norm(dd, axis=1) * np.maximum(np.linalg.norm(g, axis=1), 1e-12)
+            cross = np.abs(dd[:, 0] * g[:, 1] - dd[:, 1] * g[:, 0])
+            good = (cross <= tolerance * nd) & ((dd * g).sum(axis=1) >= 0)
+            for s_i, h_i in zip(s_idx[good].tolist(), h_idx[good].tolist()):
+                if partner[h_i] < 0 and partner[s_i] < 0:
+                    partner[h_i] = s_i
+                    partner[s_i] = h_i
+    units: list[NDArray[np.intp]] = []
+    for i in range(n):
+        p = int(partner[i])
+        if p < 0:
+            units.append(np.array([i], dtype=np.intp))
+        elif p > i:
+            units.append(np.array([i, p], dtype=np.intp))
+    return units
+
+
+class MedianMap:
+    """
+    Element-wise median of maps over iterations after a burn-in (Alg. 1, lines 10-11).
+
+    Parameters
+    ----------
+    shape
+        shape of every map, e.g. ``(H, W)``.
+    burn_in
+        the first ``burn_in`` maps are not kept.
+    tolerance
+        converged when the median probability's mean absolute change is below this.
+    min_samples
+        fewest kept maps before convergence is declared.
+
+    """
+
+    def __init__(self, shape: tuple[int, ...], *, burn_in: int = 5, tolerance: float = 2e-3,
+                 min_samples: int = 5) -> None:
+        self.shape = tuple(shape)
+        self.burn_in = burn_in
+        self.tolerance = tolerance
+        self.min_samples = max(1, min_samples)
+        self._prob: list[NDArray[np.float32]] = []
+        self._var: list[NDArray[np.float32]] = []
+        self._latest: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._median: NDArray[np.float64] | None = None
+        self._median_var: NDArray[np.float64] | None = None
+        self.updates = 0
+        self.change = math.inf
+
+    @property
+    def samples(self) -> int:
+        """Return the number of maps in the median."""
+        return len(self._prob)
+
+    @property
+    def converged(self) -> bool:
+        """Whether the median map has stopped changing (Alg. 1, line 11)."""
+        return self.samples >= self.min_samples and self.change < self.tolerance
+
+    @property
+    def probability(self) -> NDArray[np.float64]:
+        """Return the median occupancy probability, or the latest map during the burn-in."""
+        if self._median is not None:
+            return self._median
+        if self._latest is None:
+            msg = f'no map yet (updates={self.updates!r})'
+            raise IMGPError(msg)
+        return self._latest[0]
+
+    @property
+    def variance(self) -> NDArray[np.float64]:
+        """Return the median variance, or the latest map during the burn-in."""
+        if self._median_var is not None:
+            return self._median_var
+        if self._latest is None:
+            msg = f'no map yet (updates={self.updates!r})'
+            raise IMGPError(msg)
+        return self._latest[1]
+
+    def update(self, prob: NDArray[np.float64], var: NDArray[np.float64]) -> float:
+        """
+        Add one iteration's map.
+
+        Parameters
+        ----------
+        prob
+            map of ``shape`` (probability, or any quantity to take the median of).
+        var
+            map of ``shape`` (its variance).
+
+        Returns
+        -------
+        change
+            mean absolute change of the median (``inf`` until two maps are kept).
+
+        """
+        prob = np.asarray(prob, dtype=float).reshape(self.shape)
+        var = np.asarray(var, dtype=float).reshape(self.shape)
+        self.updates += 1
+        self._latest = (prob, var)
+        if self.updates <= self.burn_in:
+            return self.change
+        self._prob.append(prob.astype(np.float32))
+        self._var.append(var.astype(np.float32))
+        median = np.median(np.stack(self._prob), axis=0).astype(float)
+        self._median_var = np.median(np.stack(self._var), axis=0).astype(float)
+        if self._median is not None:
+            self.change = float(np.mean(np.abs(median - self._median)))
+        self._median = median
+        return self.change
+
+
+@dataclass(frozen=True)
+class IMGPResult:
+    """
+    Outcome of :func:`run_imgp`.
+
+    Attributes
+    ----------
+    probability
+        ``(H, W)`` median occupancy probability.
+    variance
+        ``(H, W)`` median latent variance.
+    iterations
+        Gibbs iterations run.
+    experts
+        experts at the end.
+    converged
+        whether the median map converged before ``max_iterations``.
+    timings
+        mean seconds per iteration ``{'clustering', 'learning', 'prediction', 'total'}``.
+    setup_s
+        seconds of the initial partition and training (Alg. 1, lines 3-4).
+    history
+        per iteration: experts, moves, median change.
+    model
+        the fitted mixture.
+
+    """
+
+    probability: NDArray[np.float64]
+    variance: NDArray[np.float64]
+    iterations: int
+    experts: int
+    converged: bool
+    timings: dict[str, float]
+    setup_s: float
+    history: list[dict[str, float]]
+    model: IMGPMap
+
+
+def run_imgp(obs: Observations, grid: GridSpec, config: IMGPConfig = IMGPConfig(), *,
+             rng: np.random.Generator) -> IMGPResult:
+    """
+    Build an OM_IMGP occupancy map (Alg. 1) on a grid.
+
+    Parameters
+    ----------
+    obs
+        training observations.
+    grid
+        map grid; cells are predicted at their centres.
+    config
+        mixture parameters.
+    rng
+        random generator.
+
+    Returns
+    -------
+    result
+        median maps, iterations, experts and mean seconds per iteration and phase.
+
+    """
+    t0 = time.perf_counter()
+    model = IMGPMap(config, rng=rng)
+    model.add(obs)
+    setup = time.perf_counter() - t0
+    cells = grid.cell_centers()
+    median = MedianMap(grid.shape, burn_in=config.burn_in, tolerance=config.tolerance,
+                       min_samples=config.min_samples)
+    totals = {'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
+    history: list[dict[str, float]] = []
+    for _ in range(config.max_iterations):
+        stats = model.iterate()
+        t1 = time.perf_counter()
+        prob, var = model.predict(cells)
+        change = median.update(prob, var)
+        predict_s = time.perf_counter() - t1
+        totals['clustering'] += stats.timings['clustering']
+        totals['learning'] += stats.timings['learning']
+        totals['prediction'] += predict_s
+        history.append({'experts': float(stats.n_experts), 'moves': float(stats.moves),
+                        'change': change})
+        if median.converged:
+            break
+    iterations = len(history)
+    timings = {k: v / iterations for k, v in totals.items()}
+    timings['total'] = sum(timings.values())
+    return IMGPResult(probability=median.probability, variance=median.variance,
+                      iterations=iterations, experts=model.n_experts,
+                      converged=median.converged, timings=timings, setup_s=setup,
+                      history=history, model=model)
+
+
+def with_overrides(config: IMGPConfig, **changes: object) -> IMGPConfig:
+    """Return a copy of ``config`` with fields replaced (validated)."""
+    return replace(config, **changes)  # type: ignore[arg-type]

@@ -1,0 +1,250 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""OM_IMGP: Gibbs bookkeeping, Eq. 17 moments against fresh experts, prediction, median."""
+
+from imgp_mapping.gp import GPExpert, Hyperparameters
+from imgp_mapping.grid import GridSpec
+from imgp_mapping.kernels import observation_covariance
+from imgp_mapping.mixture import (_factor, beam_units, IMGPConfig, IMGPError, IMGPMap, MedianMap,
+                                  run_imgp)
+from imgp_mapping.observations import Beams, beams_to_observations, Observations
+import numpy as np
+import pytest
+
+
+def room_beams(n_poses=3, n_beams=9, seed=0):
+    """Beams from a few poses in a 6 m x 4 m room; beams leaving through a gap get no return."""
+    rng = np.random.default_rng(seed)
+    origins, ends, hits = [], [], []
+    for p in range(n_poses):
+        o = np.array([1.0 + 1.5 * p, 1.0 + 0.5 * rng.random()])
+        ang = np.linspace(-0.4 * np.pi, 0.9 * np.pi, n_beams) + 0.05 * rng.random()
+        d = np.column_stack([np.cos(ang), np.sin(ang)])
+        # Distances to the walls x = 0, x = 6, y = 0, y = 4.
+        with np.errstate(divide='ignore'):
+            tx = np.where(d[:, 0] > 0, (6.0 - o[0]) / d[:, 0], -o[0] / d[:, 0])
+            ty = np.where(d[:, 1] > 0, (4.0 - o[1]) / d[:, 1], -o[1] / d[:, 1])
+        t = np.minimum(tx, ty)
+        gap = (t == ty) & (d[:, 1] > 0) & (np.abs(o[0] + t * d[:, 0] - 3.0) < 0.6)
+        t = np.where(gap, 3.5, t)
+        origins.append(np.broadcast_to(o, d.shape))
+        ends.append(o + t[:, None] * d)
+        hits.append(~gap)
+    return Beams(np.concatenate(origins), np.concatenate(ends), np.concatenate(hits))
+
+
+@pytest.fixture(scope='module')
+def obs():
+    return beams_to_observations(room_beams(), stop_short=0.1)
+
+
+SMALL = {'alpha': 5.0, 'phi': 1.0, 'max_iterations': 4, 'burn_in': 1, 'learn_iters': 2,
+         'initial_learn_iters': 5, 'min_expert_size': 8, 'initial_expert_size': 10,
+         'max_expert_size': 0}
+
+
+def check_invariants(model):
+    obs = model.observations
+    labels = model.labels
+    assert np.all(labels >= 0)
+    seen = np.zeros(len(obs), dtype=int)
+    for k, expert in model.experts.items():
+        members = model.members(k)
+        assert members.size > 0, 'emptied experts must be removed'
+        seen[members] += 1
+        assert np.all(labels[members] == k)
+        np.testing.assert_array_equal(expert.obs.y, obs.y[members])
+        np.testing.assert_array_equal(expert.obs.start, obs.start[members])
+    assert np.all(seen == 1)
+    if model.config.units == 'beam':
+        for unit in beam_units(obs):
+            assert np.unique(labels[unit]).size == 1
+
+
+def test_beam_units_pair_each_hit_with_its_segment():
+    beams = room_beams()
+    obs = beams_to_observations(beams, stop_short=0.1)
+    units = beam_units(obs)
+    flat = np.sort(np.concatenate(units))
+    np.testing.assert_array_equal(flat, np.arange(len(obs)))
+    pairs = [u for u in units if u.size == 2]
+    assert len(pairs) == beams.returns
+    for h, s in pairs:
+        assert not obs.is_segment[h] and obs.is_segment[s]
+        assert np.linalg.norm(obs.start[h] - obs.end[s]) == pytest.approx(0.1)
+    singles = [u for u in units if u.size == 1]
+    assert len(singles) == beams.no_returns
+    assert all(obs.is_segment[u[0]] for u in singles)
+
+
+@pytest.mark.parametrize('units', ['beam', 'observation'])
+def test_sweeps_keep_experts_consistent_with_labels(obs, units):
+    model = IMGPMap(IMGPConfig(**SMALL, units=units), rng=np.random.default_rng(1))
+    model.add(obs)
+    check_invariants(model)
+    moves = 0
+    for _ in range(3):
+        stats = model.iterate()
+        moves += stats.moves
+        check_invariants(model)
+        assert stats.n_experts == model.n_experts
+        assert set(stats.timings) == {'clustering', 'learning'}
+    assert moves > 0
+    # The incrementally updated factors are those of the experts' covariances.
+    for expert in model.experts.values():
+        chol, alpha = _factor(expert)
+        k = observation_covariance(expert.hyper.kernel, expert.nodes)
+        k[np.diag_indices_from(k)] += expert.hyper.noise_var + expert.jitter
+        np.testing.assert_allclose(chol @ chol.T, k, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(k @ alpha, expert.obs.y, rtol=1e-6, atol=1e-6)
+
+
+def test_eq17_moments_match_fresh_experts(obs):
+    cfg = IMGPConfig(**SMALL)
+    cfg = IMGPConfig(**{**SMALL, 'sweep_quadrature': cfg.quadrature})
+    model = IMGPMap(cfg, rng=np.random.default_rng(3))
+    model.add(obs)
+    ks = sorted(model.experts)
+    k0, k1 = ks[0], ks[1]
+    members = model.members(k0)
+    unit = next(u for u in beam_units(obs) if np.isin(u, members).all() and u.size == 2)
+    # Own expert: the leave-unit-out predictive equals an expert without the unit.
+    mu, cov = model._moments_own(k0, unit)
+    rest = members[~np.isin(members, unit)]
+    hyper = model.experts[k0].hyper
+    without = GPExpert(obs.subset(rest), hyper=hyper)
+    m_ref, _ = without.predict_obs(obs.subset(unit))
+    np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
+    diag = np.diag(cov) - hyper.noise_var
+    _, v_ref = without.predict_obs(obs.subset(unit))
+    np.testing.assert_allclose(diag, v_ref, rtol=1e-4, atol=1e-6)
+    # Another expert: its predictive of the unit, noise added.
+    other = model.experts[k1]
+    mu, cov = model._moments_other(k1, unit)
+    m_ref, v_ref = other.predict_obs(obs.subset(unit))
+    np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.diag(cov), v_ref + other.hyper.noise_var, rtol=1e-4,
+                               atol=1e-6)
+
+
+def test_same_seed_same_map_and_new_experts_appear(obs):
+    grid = GridSpec.covering(0, 0, 6, 4, 0.25)
+    cfg = IMGPConfig(**{**SMALL, 'alpha': 200.0})
+    a = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    b = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(a.probability, b.probability)
+    np.testing.assert_array_equal(a.model.labels, b.model.labels)
+    c = run_imgp(obs, grid, cfg, rng=np.random.default_rng(8))
+    assert not np.array_equal(a.model.labels, c.model.labels)
+    model = IMGPMap(cfg, rng=np.random.default_rng(9))
+    model.add(obs)
+    created = sum(model.iterate().created for _ in range(3))
+    assert created > 0
+    check_invariants(model)
+
+
+def test_incremental_add_joins_existing_mixture():
+    beams = room_beams(n_poses=4, seed=4)
+    obs = beams_to_observations(beams, stop_short=0.1)
+    half = int(np.searchsorted(np.arange(len(beams)), len(beams) // 2))
+    first = beams_to_observations(Beams(beams.origins[:half], beams.endpoints[:half],
+                                        beams.hit[:half]), stop_short=0.1)
+    second = beams_to_observations(Beams(beams.origins[half:], beams.endpoints[half:],
+                                         beams.hit[half:]), stop_short=0.1)
+    model = IMGPMap(IMGPConfig(**SMALL), rng=np.random.default_rng(5))
+    model.add(first)
+    model.iterate()
+    before = set(model.experts)
+    model.add(second)
+    assert model.n_observations == len(obs)
+    check_invariants(model)
+    assert before & set(model.experts), 'existing experts are kept, not rebuilt'
+    model.iterate()
+    check_invariants(model)
+    prob, var = model.predict(np.array([[3.0, 2.0], [5.5, 3.5]]))
+    assert prob.shape == (2,) and np.all((prob >= 0) & (prob <= 1)) and np.all(var >= 0)
+    with pytest.raises(IMGPError, match='segment form'):
+        model.add(beams_to_observations(beams, segment_form='mean'))
+
+
+def test_prediction_modes_and_split_cap(obs):
+    model = IMGPMap(IMGPConfig(**{**SMALL, 'max_expert_size': 12}), rng=np.random.default_rng(6))
+    model.add(obs)
+    stats = model.iterate()
+    assert np.all(model.expert_sizes() <= 12)
+    assert stats.splits >= 0
+    check_invariants(model)
+    pts = GridSpec.covering(0, 0, 6, 4, 0.3).cell_centers()
+    for mode in ('median', 'mixture'):
+        mean, var, prob = model.predict_latent(pts, mode=mode)
+        assert np.all(np.isfinite(mean)) and np.all(var >= 0)
+        assert np.all((prob >= 0) & (prob <= 1))
+    # With one expert both modes are that expert's prediction.
+    one = IMGPMap(IMGPConfig(**{**SMALL, 'initial_expert_size': 10 ** 6, 'alpha': 1e-9}),
+                  rng=np.random.default_rng(0))
+    one.add(obs)
+    assert one.n_experts == 1
+    (expert,) = one.experts.values()
+    m_ref, v_ref = expert.predict(pts)
+    for mode in ('median', 'mixture'):
+        mean, var, _ = one.predict_latent(pts, mode=mode)
+        np.testing.assert_allclose(mean, m_ref, atol=1e-9)
+        np.testing.assert_allclose(var, v_ref, atol=1e-9)
+
+
+def test_median_map_burn_in_median_and_convergence():
+    rng = np.random.default_rng(0)
+    acc = MedianMap((3, 4), burn_in=2, tolerance=1e-3, min_samples=3)
+    maps = [rng.random((3, 4)) for _ in range(7)]
+    for m in maps:
+        acc.update(m, 2 * m)
+    np.testing.assert_allclose(acc.probability, np.median(np.stack(maps[2:]), axis=0),
+                               atol=1e-6)
+    np.testing.assert_allclose(acc.variance, np.median(2 * np.stack(maps[2:]), axis=0),
+                               atol=1e-6)
+    assert acc.samples == 5 and not acc.converged
+    steady = MedianMap((2, 2), burn_in=1, tolerance=1e-3, min_samples=3)
+    for _ in range(5):
+        steady.update(np.full((2, 2), 0.3), np.ones((2, 2)))
+    assert steady.converged and steady.change == 0.0
+    with pytest.raises(IMGPError):
+        _ = MedianMap((1, 1)).probability
+
+
+def test_run_imgp_reports_phases(obs):
+    grid = GridSpec.covering(0, 0, 6, 4, 0.25)
+    r = run_imgp(obs, grid, IMGPConfig(**SMALL), rng=np.random.default_rng(0))
+    assert r.probability.shape == grid.shape == r.variance.shape
+    assert set(r.timings) == {'clustering', 'learning', 'prediction', 'total'}
+    assert r.timings['total'] == pytest.approx(r.timings['clustering'] + r.timings['learning']
+                                               + r.timings['prediction'])
+    assert 1 <= r.iterations <= SMALL['max_iterations'] and r.experts == r.model.n_experts
+
+
+def test_config_is_validated():
+    with pytest.raises(IMGPError, match='prediction'):
+        IMGPConfig(prediction='mean')
+    with pytest.raises(IMGPError, match='max_iterations'):
+        IMGPConfig(max_iterations=0)
+    with pytest.raises(ValueError, match='phi'):
+        IMGPConfig(phi=-1.0)
+    x = np.zeros((1, 2))
+    with pytest.raises(IMGPError):
+        IMGPMap(rng=np.random.default_rng(0)).predict(x)
+    empty = Observations.empty()
+    model = IMGPMap(rng=np.random.default_rng(0))
+    model.add(empty)
+    assert model.n_observations == 0
+    assert Hyperparameters() == IMGPConfig().hyper
