@@ -84,8 +84,9 @@ def _one_blas_thread(func: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
-# Unit of log l seen by the optimiser.
+# Unit of log l seen by the optimiser, and the half-width of its moving window in log l.
 _LOG_L_STEP = 0.2
+_WINDOW = 0.4
 # Returned by the NLML where K + sn2 I cannot be factorised, so L-BFGS-B backs off.
 _BAD_NLML = 1e25
 
@@ -240,6 +241,16 @@ class _LengthKnots:
         return self._cache[j]
 
     @property
+    def t0(self) -> float:
+        """Return the log length-scale of knot 0."""
+        return self._t0
+
+    @property
+    def h(self) -> float:
+        """Return the knot spacing in log length-scale."""
+        return self._h
+
+    @property
     def evaluations(self) -> int:
         """Return the number of exact node-kernel evaluations so far."""
         return len(self._cache)
@@ -362,9 +373,9 @@ class GPExpert:
         self._weights = value
 
     @_one_blas_thread
-    def _factorise(self) -> None:
+    def _factorise(self, distances: list[NDArray[np.float64]] | None = None) -> None:
         """Factorise ``K + sn2 I`` at the current hyperparameters (Alg. 2.1, line 2)."""
-        k = observation_covariance(self.hyper.kernel, self._nodes)
+        k = observation_covariance(self.hyper.kernel, self._nodes, distances=distances)
         k[np.diag_indices_from(k)] += self.hyper.noise_var
         try:
             self._factor, self._jitter = cholesky_jitter(k)
@@ -484,14 +495,26 @@ class GPExpert:
             start = np.clip(start, self._log_bounds[:, 0], self._log_bounds[:, 1])
             if knots is not None:
                 start = self._presolve_scales(knots, start, free, max_iter)
-            # L-BFGS-B's first step has unit length; in units of _LOG_L_STEP for log l it
-            # moves l by about 20 % instead of jumping to a bound (where knots cost time).
+            # Log l in units of _LOG_L_STEP, and a window of +-_WINDOW units around the
+            # current l that moves with the solution: the optimiser's first steps and line
+            # searches then stay near the start instead of probing l at its bounds, where
+            # every new knot costs node kernels.
             scale = np.array([1.0 / _LOG_L_STEP, 1.0, 1.0])[free]
-            res = minimize(objective, start[free] * scale, jac=True, method='L-BFGS-B',
-                           bounds=self._log_bounds[free] * scale[:, None],
-                           options={'maxiter': int(max_iter)})
+            glob = self._log_bounds[free] * scale[:, None]
+            x = start[free] * scale
+            for _ in range(8):
+                box = glob.copy()
+                window = self._window(x[0] * _LOG_L_STEP, knots) / _LOG_L_STEP
+                box[0] = np.clip(window, glob[0, 0], glob[0, 1])
+                res = minimize(objective, x, jac=True, method='L-BFGS-B', bounds=box,
+                               options={'maxiter': int(max_iter)})
+                x = res.x
+                at_edge = ((x[0] <= box[0, 0] + 1e-6 and box[0, 0] > glob[0, 0])
+                           or (x[0] >= box[0, 1] - 1e-6 and box[0, 1] < glob[0, 1]))
+                if res.fun >= _BAD_NLML or not at_edge:
+                    break
             best = start.copy()
-            best[free] = res.x / scale
+            best[free] = x / scale
             if res.fun >= _BAD_NLML:
                 break
             self.hyper = Hyperparameters.from_log(best)
@@ -499,8 +522,17 @@ class GPExpert:
             if max(ratio, 1.0 / ratio) <= self.renode_ratio:
                 break
             self._renode()
-        self._factorise()
+            distances = None
+        self._factorise(distances)
         return self.nlml()
+
+    @staticmethod
+    def _window(t: float, knots: _LengthKnots | None) -> NDArray[np.float64]:
+        """Return the ``(2,)`` window of ``log l`` around ``t``, on knots where there are."""
+        if knots is None:
+            return np.array([t - _WINDOW, t + _WINDOW])
+        j = round((t - knots.t0) / knots.h)
+        return knots.t0 + knots.h * np.array([j - 2, j + 2])
 
     def _presolve_scales(self, knots: _LengthKnots, start: NDArray[np.float64],
                          free: NDArray[np.bool_], max_iter: int) -> NDArray[np.float64]:

@@ -114,14 +114,20 @@ class Matern32:
         """Return ``k(r)`` and ``dk / dlog l`` of distances ``r`` [m] (same shape)."""
         r = np.asarray(r, dtype=float)
         d_l = np.empty_like(r)
-        return self.evaluate(r, out=np.empty_like(r), scratch=np.empty_like(r),
-                             d_length=d_l), d_l
+        k = self.evaluate_unit(r, out=np.empty_like(r), scratch=np.empty_like(r), d_length=d_l)
+        if self.signal_var != 1.0:
+            k *= self.signal_var
+            d_l *= self.signal_var
+        return k, d_l
 
-    def evaluate(self, r: NDArray[np.float64], *, out: NDArray[np.float64],
-                 scratch: NDArray[np.float64],
-                 d_length: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    def evaluate_unit(self, r: NDArray[np.float64], *, out: NDArray[np.float64],
+                      scratch: NDArray[np.float64],
+                      d_length: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """
-        Evaluate ``k(r)`` into preallocated memory (the hot path of the integral kernels).
+        Evaluate ``k(r) / sf2`` into preallocated memory (the hot path of the integral kernels).
+
+        The covariance is linear in ``sf2``, so callers scale the reduced matrices instead of
+        the node matrices.
 
         Parameters
         ----------
@@ -132,7 +138,7 @@ class Matern32:
         scratch
             array of ``r``'s shape, overwritten.
         d_length
-            if given, array of ``r``'s shape that receives ``dk / dlog l``.
+            if given, array of ``r``'s shape that receives ``(dk / dlog l) / sf2``.
 
         Returns
         -------
@@ -146,11 +152,8 @@ class Matern32:
             # d/dlog l of (1 + a r) exp(-a r) with a = sqrt(3) / l is (a r)^2 exp(-a r).
             np.multiply(neg, neg, out=d_length)
             d_length *= e
-            if self.signal_var != 1.0:
-                d_length *= self.signal_var
-        neg -= 1.0
+        np.subtract(1.0, neg, out=neg)
         neg *= e
-        neg *= -self.signal_var
         return neg
 
     @overload
@@ -425,16 +428,18 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
         cols = NodeSet(ns.nodes[a0:a1], ns.weights[a0:a1], ns.starts[i0:i1] - a0,
                        ns.counts[i0:i1])
         if eval_gradient:
-            k = kernel.evaluate(r, out=views[0], scratch=views[1], d_length=views[2])
+            k = kernel.evaluate_unit(r, out=views[0], scratch=views[1], d_length=views[2])
             out[i0:, i0:i1] = cols.reduce(wt @ k, 1)
             d_l[i0:, i0:i1] = cols.reduce(wt @ views[2], 1)
         else:
-            k = kernel.evaluate(r, out=views[0], scratch=views[1])
+            k = kernel.evaluate_unit(r, out=views[0], scratch=views[1])
             out[i0:, i0:i1] = cols.reduce(wt @ k, 1)
     out = np.tril(out) + np.tril(out, -1).T
+    out *= kernel.signal_var
     if not eval_gradient:
         return out
     d_l = np.tril(d_l) + np.tril(d_l, -1).T
+    d_l *= kernel.signal_var
     return out, np.stack([d_l, out], axis=-1)
 
 
@@ -476,8 +481,9 @@ def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet, *,
         scratch = np.empty(ns.n_nodes * min(step, m))
         for j in range(0, m, step):
             r = cdist(ns.nodes, x[j:j + step])
-            k = kernel.evaluate(r, out=r, scratch=scratch[:r.size].reshape(r.shape))
+            k = kernel.evaluate_unit(r, out=r, scratch=scratch[:r.size].reshape(r.shape))
             out[:, j:j + step] = wt @ k
+        out *= kernel.signal_var
     return out if transpose else out.T
 
 
