@@ -106,6 +106,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--domain-id', type=int, default=None,
                    help='ROS_DOMAIN_ID of the demo (default: a random one in 1..200)')
     p.add_argument('--seed', type=int, default=0, help='seed of the Gibbs sampler')
+    p.add_argument('--integration-delay', type=float, default=4.0,
+                   help='mapper integration_delay [s]: the 26 scans (2.6 s at 10 Hz) join the '
+                        'mixture as one batch, as in the offline algorithm (default: 4; 0 '
+                        'integrates scan by scan)')
     p.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
                    help='extra mapper parameter (repeatable)')
     return p
@@ -136,6 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     mapper_params: dict[str, Any] = {
         'backend': args.backend, 'resolution': args.resolution, 'bounds': [x0, y0, x1, y1],
         'iteration_period': 0.0, 'seed': args.seed, 'map_save_path': str(out / 'map'),
+        'integration_delay': args.integration_delay,
     }
     mapper_params.update(_extra_params(args.param))
     sim_params = {'rate': args.rate, 'ground_truth_resolution': args.resolution}

@@ -674,7 +674,9 @@ class ScanPairer(Generic[K, P]):
             return [], 0
         buffer = self._poses.get(robot)
         tol = int(round(self.tolerance * 1e9))
-        ready, keep, dropped = [], collections.deque(), 0
+        ready: list[tuple[P, tuple[float, float, float]]] = []
+        keep: collections.deque[tuple[float, int, P]] = collections.deque()
+        dropped = 0
         for arrived, stamp, payload in queue:
             status, pose = ('wait', None) if buffer is None else buffer.lookup(stamp, tol)
             if status == 'ok' and pose is not None:

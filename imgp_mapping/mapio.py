@@ -254,8 +254,8 @@ def load_map(yaml_path: os.PathLike[str] | str) -> NavMap:
     data = np.full(image.shape, -1, dtype=np.int8)
     data[occ > float(meta['occupied_thresh'])] = 100
     data[occ < float(meta['free_thresh'])] = 0
-    origin = [float(v) for v in meta['origin']]  # type: ignore[union-attr]
-    grid = GridSpec(origin[0], origin[1], float(meta['resolution']),  # type: ignore[arg-type]
+    origin = [float(v) for v in meta['origin']]
+    grid = GridSpec(origin[0], origin[1], float(meta['resolution']),
                     image.shape[1], image.shape[0])
     return NavMap(grid=grid, data=data[::-1].copy(), meta=meta)
 

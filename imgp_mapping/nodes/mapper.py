@@ -53,7 +53,8 @@ from typing import Any, Sequence
 
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping import mapio
-from imgp_mapping.incremental import MappingSession, ScanPairer, SessionConfig, SessionError
+from imgp_mapping.incremental import (MappingSession, ScanPairer, SessionConfig, SessionError,
+                                      Snapshot)
 from imgp_mapping.nodes import convert
 from imgp_mapping.observations import ObservationError
 from nav_msgs.msg import MapMetaData, OccupancyGrid
@@ -230,7 +231,8 @@ class MapperNode(Node):
                                       rng=np.random.default_rng(self.config.seed))
         self._pairer: ScanPairer[str, convert.ScanArrays] = ScanPairer(
             tolerance=self.config.pose_tolerance, wait=self.config.pose_wait)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # counters and the last step's statistics
+        self._publish_lock = threading.Lock()  # map publication vs reset
         self._counts: collections.Counter[str] = collections.Counter()
         self._last_step: dict[str, Any] = {}
         self._last_warn: dict[str, float] = {}
@@ -354,21 +356,22 @@ class MapperNode(Node):
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
-        old = self.session.snapshot
-        self.session.reset()
-        self._pairer.clear()
-        with self._lock:
-            self._last_step = {}
-            self._counts['resets'] += 1
-        if old is not None:
-            # Late subscribers must not get the forgotten map: latch an all-unknown one.
-            unknown = np.full(old.grid.shape, -1, dtype=np.int8)
-            stamp = self.get_clock().now().nanoseconds
-            self._map_pub.publish(convert.grid_to_occupancy(
-                old.grid, unknown, stamp_ns=stamp, frame_id=self.config.map_frame))
-            self._var_pub.publish(convert.grid_to_occupancy(
-                old.grid, np.full(old.grid.shape, 100, dtype=np.int8), stamp_ns=stamp,
-                frame_id=self.config.map_frame))
+        with self._publish_lock:
+            old = self.session.snapshot
+            self.session.reset()
+            self._pairer.clear()
+            with self._lock:
+                self._last_step = {}
+                self._counts['resets'] += 1
+            if old is not None:
+                # Late subscribers must not get the forgotten map: latch an all-unknown one.
+                stamp = self.get_clock().now().nanoseconds
+                self._map_pub.publish(convert.grid_to_occupancy(
+                    old.grid, np.full(old.grid.shape, -1, dtype=np.int8), stamp_ns=stamp,
+                    frame_id=self.config.map_frame))
+                self._var_pub.publish(convert.grid_to_occupancy(
+                    old.grid, np.full(old.grid.shape, 100, dtype=np.int8), stamp_ns=stamp,
+                    frame_id=self.config.map_frame))
         self._publish_status()
         response.success, response.message = True, 'map reset'
         return response
@@ -403,7 +406,7 @@ class MapperNode(Node):
                 self._count('iteration_errors')
                 self.get_logger().error(f'iteration failed: {type(e).__name__}: {e}')
 
-    def _publish(self, snap: Any) -> None:
+    def _publish(self, snap: Snapshot) -> None:
         config = self.config
         stamp = snap.stamp_ns or self.get_clock().now().nanoseconds
         values = mapio.occupancy_values(snap.prob, snap.var >= config.unknown_variance)
@@ -413,21 +416,26 @@ class MapperNode(Node):
             snap.grid, convert.variance_values(snap.var, var_max=config.variance_scale),
             stamp_ns=stamp, frame_id=config.map_frame)
         stats = snap.stats
-        with self._lock:
-            self._last_step = {
-                'iteration': stats.iteration, 'since_data': stats.since_data,
-                'scans_integrated': stats.n_scans, 'beams_integrated': stats.n_beams,
-                'observations': stats.n_observations, 'experts': stats.n_experts,
-                'change': stats.change if math.isfinite(stats.change) else None,
-                'converged': stats.converged, 'stamp_ns': stamp,
-                'timings': stats.timings,
-                'grid': {'width': snap.grid.width, 'height': snap.grid.height,
-                         'origin': [snap.grid.origin_x, snap.grid.origin_y],
-                         'resolution': snap.grid.resolution},
-            }
-        self._map_pub.publish(grid_msg)
-        self._var_pub.publish(var_msg)
-        self._meta_pub.publish(grid_msg.info)
+        last_step = {
+            'iteration': stats.iteration, 'since_data': stats.since_data,
+            'scans_integrated': stats.n_scans, 'beams_integrated': stats.n_beams,
+            'observations': stats.n_observations, 'experts': stats.n_experts,
+            'change': stats.change if math.isfinite(stats.change) else None,
+            'converged': stats.converged, 'stamp_ns': stamp,
+            'timings': stats.timings,
+            'grid': {'width': snap.grid.width, 'height': snap.grid.height,
+                     'origin': [snap.grid.origin_x, snap.grid.origin_y],
+                     'resolution': snap.grid.resolution},
+        }
+        with self._publish_lock:
+            # A reset between the step and here made this map stale: never latch it.
+            if snap is not self.session.snapshot:
+                return
+            with self._lock:
+                self._last_step = last_step
+            self._map_pub.publish(grid_msg)
+            self._var_pub.publish(var_msg)
+            self._meta_pub.publish(grid_msg.info)
         self._publish_status()
 
     def status(self) -> dict[str, Any]:

@@ -100,7 +100,7 @@ def load_scenario(*, noise_std: float = 0.0, seed: int = 0,
 
     rng = np.random.default_rng(seed) if noise_std > 0 else None
     scenario = world.two_robot_scenario(noise_std=noise_std, rng=rng)
-    scans = [ReplayScan(robot=f'robot{int(s.robot) + 1}', pose=tuple(s.pose), angles=s.angles,
+    scans = [ReplayScan(robot=f'robot{int(s.robot) + 1}', pose=_pose(s.pose), angles=s.angles,
                         ranges=s.ranges, range_min=s.range_min, range_max=s.range_max)
              for s in scenario.scans]
     grid = scenario.grid(resolution)
@@ -114,8 +114,12 @@ def load_log(path: str) -> list[ReplayScan]:
 
     log = read_carmen(path)
     range_max = float(log.cap) if log.cap is not None else max(float(log.max_return), 1.0)
-    return [ReplayScan(robot='robot1', pose=tuple(s.pose), angles=s.angles, ranges=s.ranges,
+    return [ReplayScan(robot='robot1', pose=_pose(s.pose), angles=s.angles, ranges=s.ranges,
                        range_min=0.0, range_max=range_max) for s in log.scans]
+
+
+def _pose(pose: Sequence[float]) -> tuple[float, float, float]:
+    return (float(pose[0]), float(pose[1]), float(pose[2]))
 
 
 class SimulatorNode(Node):
