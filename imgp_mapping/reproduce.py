@@ -96,7 +96,19 @@ def _run_gp(exp: Experiment) -> MethodResult:
                          'plsc': {'alpha': model.plsc.alpha, 'beta': model.plsc.beta}})
 
 
-RUNNERS: dict[str, Callable[[Experiment], MethodResult]] = {'ogm': _run_ogm, 'gp': _run_gp}
+def _run_imgp(exp: Experiment) -> MethodResult:
+    from imgp_mapping.mixture import IMGPConfig, run_imgp
+
+    config = IMGPConfig(max_iterations=exp.iterations)
+    result = run_imgp(exp.observations, exp.grid, config, rng=np.random.default_rng(exp.seed))
+    return MethodResult(result.probability, result.variance, dict(result.timings),
+                        {'iterations': result.iterations, 'experts': result.experts,
+                         'converged': result.converged, 'setup_s': result.setup_s,
+                         'alpha': config.alpha, 'phi': config.phi})
+
+
+RUNNERS: dict[str, Callable[[Experiment], MethodResult]] = {
+    'ogm': _run_ogm, 'gp': _run_gp, 'imgp': _run_imgp}
 
 
 def _score(result: MethodResult, truth: NDArray[np.bool_],
