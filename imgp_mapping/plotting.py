@@ -180,3 +180,67 @@ def plot_roc(curves: Mapping[str, tuple[NDArray[np.float64], NDArray[np.float64]
     ax.set_title(title, fontsize=9)
     ax.legend(loc='lower right', fontsize=8)
     save_figure(fig, path)
+
+
+def plot_toy(result: object, out: PathLike) -> list[str]:
+    """
+    Draw Figs. 2a-c of the toy example into a directory.
+
+    Parameters
+    ----------
+    result
+        a :class:`imgp_mapping.toy.ToyResult`.
+    out
+        output directory; writes ``fig2a_toy_data.png``, ``fig2b_toy_gp.png`` and
+        ``fig2c_toy_imgp.png``.
+
+    Returns
+    -------
+    paths
+        the files written.
+
+    """
+    from imgp_mapping.toy import ToyResult
+
+    if not isinstance(result, ToyResult):
+        msg = f'expected a ToyResult, got {type(result)!r}'
+        raise TypeError(msg)
+    out = os.fspath(out)
+    grid, truth = result.grid, result.truth
+    paths = []
+    fig, ax = new_figure((6.4, 3.6))
+    for (lo, hi), color in zip(((0.0, 1.0), (1.0, 2.0), (2.0, 3.0)), ('r', 'g', 'b')):
+        sel = (grid >= lo) & (grid < hi)
+        ax.plot(grid[sel], truth[sel], color=color, linewidth=1.5)
+    ax.plot(result.x, result.y, 'k.', markersize=3)
+    ax.set_title('(a) ground truth and training data', fontsize=9)
+    paths.append(os.path.join(out, 'fig2a_toy_data.png'))
+    save_figure(fig, paths[-1])
+
+    fig, ax = new_figure((6.4, 3.6))
+    sd = 2.0 * np.sqrt(np.maximum(result.gp_var, 0.0))
+    ax.fill_between(grid, result.gp_mean - sd, result.gp_mean + sd, color='r', alpha=0.15,
+                    linewidth=0)
+    ax.plot(grid, truth, 'g', linewidth=1.2, label='ground truth')
+    ax.plot(grid, result.gp_mean, 'r', linewidth=1.2,
+            label=f'GP (RMSE {result.rmse_gp:.3f})')
+    ax.plot(result.x, result.y, 'k.', markersize=2)
+    ax.legend(loc='upper left', fontsize=7)
+    ax.set_title('(b) Gaussian process, mean +- 2 sd', fontsize=9)
+    paths.append(os.path.join(out, 'fig2b_toy_gp.png'))
+    save_figure(fig, paths[-1])
+
+    fig, ax = new_figure((6.4, 3.6))
+    samples = np.asarray(result.samples)
+    if samples.size:
+        xs = np.broadcast_to(grid, samples.shape)
+        ax.plot(xs[:, ::4].ravel(), samples[:, ::4].ravel(), '.', color='0.2', markersize=0.6)
+    ax.plot(grid, truth, 'g', linewidth=1.2, label='ground truth')
+    ax.plot(grid, result.imgp_median, 'r', linewidth=1.2,
+            label=f'IMGP median (RMSE {result.rmse_imgp:.3f}, {result.experts} experts)')
+    ax.legend(loc='upper left', fontsize=7)
+    ax.set_title(f'(c) infinite mixture of GP experts, {result.iterations} iterations',
+                 fontsize=9)
+    paths.append(os.path.join(out, 'fig2c_toy_imgp.png'))
+    save_figure(fig, paths[-1])
+    return paths

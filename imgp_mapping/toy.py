@@ -1,0 +1,268 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The one-dimensional toy example of Section 4.1 (Fig. 2).
+
+Three functions with different length-scales on ``[0, 1)``, ``[1, 2)`` and ``[2, 3)``; 50
+random inputs per region with noise variances 1, 1.5 and 1. A single GP has one length-scale
+and misfits the third region; the infinite mixture (alpha = 1, phi = 0.01, 50 iterations)
+fits all three with the element-wise median of its sampled predictions.
+
+The 1-D inputs are embedded as points ``(x, 0)`` so the 2-D experts and gate serve unchanged.
+
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import pathlib
+from typing import Any
+
+from imgp_mapping.gp import GPExpert, Hyperparameters
+from imgp_mapping.mixture import IMGPConfig, IMGPMap, MedianMap
+from imgp_mapping.observations import Observations
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ['ToyResult', 'fit_toy', 'run_toy', 'toy_config', 'toy_data', 'toy_function']
+
+REGIONS = ((0.0, 1.0), (1.0, 2.0), (2.0, 3.0))
+NOISE_VARS = (1.0, 1.5, 1.0)
+
+
+def toy_function(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """
+    Return the ground truth of Fig. 2a.
+
+    ``0.1 sin(4 pi x)`` on ``[0, 1)``, ``40 x^4 - 141 x^3 + 131 x^2 - 30`` on ``[1, 2)`` and
+    ``2 sin(8 pi x - 16) + 7`` on ``[2, 3)``.
+
+    Parameters
+    ----------
+    x
+        ``(m,)`` inputs in ``[0, 3)``.
+
+    Returns
+    -------
+    y
+        ``(m,)`` function values.
+
+    """
+    x = np.asarray(x, dtype=float)
+    return np.select([x < 1.0, x < 2.0],
+                     [0.1 * np.sin(4 * np.pi * x), 40 * x ** 4 - 141 * x ** 3 + 131 * x ** 2 - 30],
+                     2 * np.sin(8 * np.pi * x - 16) + 7)
+
+
+def toy_data(rng: np.random.Generator, *, per_region: int = 50
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """
+    Draw the training set of Fig. 2a.
+
+    Parameters
+    ----------
+    rng
+        random generator.
+    per_region
+        inputs per region.
+
+    Returns
+    -------
+    x, y
+        ``(3 * per_region,)`` sorted inputs and noisy outputs.
+
+    """
+    xs, ys = [], []
+    for (lo, hi), nv in zip(REGIONS, NOISE_VARS):
+        x = rng.uniform(lo, hi, per_region)
+        xs.append(x)
+        ys.append(toy_function(x) + math.sqrt(nv) * rng.standard_normal(per_region))
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    order = np.argsort(x)
+    return x[order], y[order]
+
+
+def _points(x: NDArray[np.float64], y: NDArray[np.float64] | None = None) -> Observations:
+    xy = np.column_stack([x, np.zeros_like(x)])
+    labels = np.zeros(x.shape[0]) if y is None else np.asarray(y, dtype=float)
+    return Observations(xy, xy.copy(), labels, np.zeros(x.shape[0], dtype=bool))
+
+
+def toy_config(**changes: Any) -> IMGPConfig:
+    """
+    Return the mixture settings of Fig. 2c: alpha = 1, phi = 0.01, 50 iterations.
+
+    One indicator per point; the initial partition is a single expert (Alg. 1, line 3 allows
+    it); experts of at least 10 points learn their hyperparameters from an initial guess
+    scaled to the data.
+
+    """
+    base: dict[str, Any] = {
+        'alpha': 1.0, 'phi': 0.01, 'gate_location': 'midpoint', 'units': 'observation',
+        'max_iterations': 50, 'burn_in': 10, 'tolerance': 0.0, 'learn_iters': 5,
+        'initial_learn_iters': 50, 'min_expert_size': 10, 'initial_expert_size': 50,
+        'max_expert_size': 0, 'initial_partition': 'midpoints', 'plsc': 'expert',
+        'hyper': Hyperparameters(length_scale=0.3, signal_var=100.0, noise_var=1.0),
+    }
+    base.update(changes)
+    return IMGPConfig(**base)
+
+
+@dataclass(frozen=True)
+class ToyResult:
+    """
+    The data and fits of Fig. 2.
+
+    Attributes
+    ----------
+    x, y
+        ``(n,)`` training inputs and outputs.
+    grid
+        ``(m,)`` dense test inputs.
+    truth
+        ``(m,)`` true function on ``grid``.
+    gp_mean, gp_var
+        ``(m,)`` single GP's predictive mean and latent variance (Fig. 2b).
+    samples
+        ``(iterations - burn_in, m)`` the mixture's sampled predictions (Fig. 2c, dots).
+    imgp_median
+        ``(m,)`` their element-wise median (Fig. 2c, red).
+    rmse_gp, rmse_imgp
+        root-mean-square errors against ``truth``.
+    experts
+        experts at the end.
+    iterations
+        Gibbs iterations.
+    gp_hyper
+        the single GP's learned hyperparameters.
+
+    """
+
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    grid: NDArray[np.float64]
+    truth: NDArray[np.float64]
+    gp_mean: NDArray[np.float64]
+    gp_var: NDArray[np.float64]
+    samples: NDArray[np.float64]
+    imgp_median: NDArray[np.float64]
+    rmse_gp: float
+    rmse_imgp: float
+    experts: int
+    iterations: int
+    gp_hyper: Hyperparameters
+
+
+def fit_toy(rng: np.random.Generator, *, config: IMGPConfig | None = None,
+            grid_points: int = 600) -> ToyResult:
+    """
+    Fit a single GP and the infinite mixture to the toy data (Figs. 2b, 2c).
+
+    Parameters
+    ----------
+    rng
+        random generator (data and sampler).
+    config
+        mixture settings (default :func:`toy_config`).
+    grid_points
+        dense test inputs on ``[0, 3)``.
+
+    Returns
+    -------
+    result
+        data, fits and errors.
+
+    """
+    cfg = toy_config() if config is None else config
+    x, y = toy_data(rng)
+    obs = _points(x, y)
+    grid = (np.arange(grid_points) + 0.5) * (3.0 / grid_points)
+    pts = np.column_stack([grid, np.zeros_like(grid)])
+    truth = toy_function(grid)
+
+    gp = GPExpert(obs, hyper=cfg.hyper, bounds=cfg.bounds)
+    gp.fit(max_iter=200)
+    gp_mean, gp_var = gp.predict(pts)
+
+    model = IMGPMap(cfg, rng=rng)
+    model.add(obs)
+    median = MedianMap((grid_points,), burn_in=cfg.burn_in, tolerance=cfg.tolerance,
+                       min_samples=cfg.min_samples)
+    samples = []
+    for it in range(cfg.max_iterations):
+        model.iterate()
+        mean, var, _ = model.predict_latent(pts, mode='median')
+        median.update(mean, var)
+        if it >= cfg.burn_in:
+            samples.append(mean)
+        if median.converged:
+            break
+    imgp = median.probability
+    return ToyResult(
+        x=x, y=y, grid=grid, truth=truth, gp_mean=gp_mean, gp_var=gp_var,
+        samples=np.array(samples).reshape(-1, grid_points), imgp_median=imgp,
+        rmse_gp=float(np.sqrt(np.mean((gp_mean - truth) ** 2))),
+        rmse_imgp=float(np.sqrt(np.mean((imgp - truth) ** 2))),
+        experts=model.n_experts, iterations=median.updates, gp_hyper=gp.hyper)
+
+
+def run_toy(*, rng: np.random.Generator, out: pathlib.Path | None = None,
+            config: IMGPConfig | None = None) -> dict[str, Any]:
+    """
+    Run the toy example for ``reproduce`` and draw Figs. 2a-c into ``out``.
+
+    Parameters
+    ----------
+    rng
+        random generator.
+    out
+        output directory for ``fig2a_toy_data.png``, ``fig2b_toy_gp.png`` and
+        ``fig2c_toy_imgp.png``; ``None`` draws nothing.
+    config
+        mixture settings (default :func:`toy_config`).
+
+    Returns
+    -------
+    report
+        ``rmse_gp``, ``rmse_imgp``, ``experts``, ``iterations``, ``alpha``, ``phi`` and the
+        per-region RMSEs ``rmse_gp_regions`` and ``rmse_imgp_regions``.
+
+    """
+    result = fit_toy(rng, config=config)
+    cfg = toy_config() if config is None else config
+    regions_gp, regions_imgp = [], []
+    for lo, hi in REGIONS:
+        sel = (result.grid >= lo) & (result.grid < hi)
+        regions_gp.append(float(np.sqrt(np.mean((result.gp_mean[sel] - result.truth[sel]) ** 2))))
+        regions_imgp.append(float(np.sqrt(np.mean((result.imgp_median[sel]
+                                                   - result.truth[sel]) ** 2))))
+    if out is not None:
+        _plot(result, pathlib.Path(out))
+    return {'rmse_gp': result.rmse_gp, 'rmse_imgp': result.rmse_imgp,
+            'experts': result.experts, 'iterations': result.iterations,
+            'alpha': cfg.alpha, 'phi': cfg.phi,
+            'rmse_gp_regions': regions_gp, 'rmse_imgp_regions': regions_imgp,
+            'gp_length_scale': result.gp_hyper.length_scale}
+
+
+def _plot(result: ToyResult, out: pathlib.Path) -> None:
+    from imgp_mapping import plotting
+
+    draw = getattr(plotting, 'plot_toy', None)
+    if draw is None:  # pragma: no cover - plotting.py always has it on main
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    draw(result, out)

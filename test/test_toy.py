@@ -1,0 +1,55 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The toy example of Fig. 2: data as Section 4.1 describes, fits, report and figures."""
+
+from imgp_mapping.toy import REGIONS, run_toy, toy_config, toy_data, toy_function
+import numpy as np
+
+
+def test_toy_function_matches_the_paper():
+    x = np.array([0.125, 1.5, 2.0625])
+    ref = [0.1 * np.sin(4 * np.pi * 0.125), 40 * 1.5 ** 4 - 141 * 1.5 ** 3 + 131 * 1.5 ** 2 - 30,
+           2 * np.sin(8 * np.pi * 2.0625 - 16) + 7]
+    np.testing.assert_allclose(toy_function(x), ref)
+
+
+def test_toy_data_has_50_points_per_region_and_the_stated_noise():
+    x, y = toy_data(np.random.default_rng(0))
+    assert x.shape == y.shape == (150,)
+    for lo, hi in REGIONS:
+        assert np.count_nonzero((x >= lo) & (x < hi)) == 50
+    # Noise variances 1, 1.5, 1 pooled over many draws.
+    res = {0: [], 1: [], 2: []}
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        x, y = toy_data(rng)
+        r = y - toy_function(x)
+        for j, (lo, hi) in enumerate(REGIONS):
+            res[j].append(r[(x >= lo) & (x < hi)])
+    var = [np.var(np.concatenate(res[j])) for j in range(3)]
+    np.testing.assert_allclose(var, [1.0, 1.5, 1.0], rtol=0.1)
+
+
+def test_run_toy_reports_and_draws(tmp_path):
+    cfg = toy_config(max_iterations=12, burn_in=4)
+    report = run_toy(rng=np.random.default_rng(0), out=tmp_path, config=cfg)
+    assert cfg.alpha == 1.0 and cfg.phi == 0.01
+    assert set(report) >= {'rmse_gp', 'rmse_imgp', 'experts'}
+    assert report['experts'] >= 2
+    assert report['iterations'] == 12
+    # Both fit the truth far better than its spread (std about 6) and the noise.
+    assert report['rmse_gp'] < 1.2 and report['rmse_imgp'] < 1.2
+    for name in ('fig2a_toy_data.png', 'fig2b_toy_gp.png', 'fig2c_toy_imgp.png'):
+        assert (tmp_path / name).stat().st_size > 1000
