@@ -37,10 +37,10 @@ seconds per Cholesky after its threads had idled through the element-wise kernel
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 import functools
 import math
+import threading
 from typing import Any, Callable, TypeVar
 
 from imgp_mapping.kernels import (cross_covariance, expand_observations, Matern32,
@@ -66,21 +66,37 @@ _F = TypeVar('_F', bound=Callable[..., Any])
 
 
 @functools.lru_cache(maxsize=1)
-def _controller() -> Any:
-    return None if ThreadpoolController is None else ThreadpoolController()
+def _blas_libraries() -> tuple[Any, ...]:
+    if ThreadpoolController is None:
+        return ()
+    return tuple(lc for lc in ThreadpoolController().lib_controllers if lc.user_api == 'blas')
+
+
+_DEPTH = threading.local()
 
 
 def _one_blas_thread(func: _F) -> _F:
     """Run ``func`` with BLAS limited to one thread (see the module docstring)."""
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        ctl = _controller()
-        if ctl is None:
-            limit: Any = contextlib.nullcontext()
-        else:
-            limit = ctl.limit(limits=1, user_api='blas')
-        with limit:
+        depth = getattr(_DEPTH, 'value', 0)
+        if depth:
             return func(*args, **kwargs)
+        # Direct calls to the libraries' setters: about 10 us per outermost call, where
+        # threadpoolctl's context manager takes 60 us (the Gibbs sweep calls in here often).
+        libs = _blas_libraries()
+        saved = [lc.num_threads for lc in libs]
+        for lc, n in zip(libs, saved):
+            if n != 1:
+                lc.set_num_threads(1)
+        _DEPTH.value = 1
+        try:
+            return func(*args, **kwargs)
+        finally:
+            _DEPTH.value = 0
+            for lc, n in zip(libs, saved):
+                if n != 1:
+                    lc.set_num_threads(n)
     return wrapper  # type: ignore[return-value]
 
 

@@ -31,6 +31,7 @@ nodes serve every entry. Node blocks are contiguous, so ``W^T A`` is a weighted
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 from typing import Iterator, Literal, overload
 
 from imgp_mapping.observations import Observations
@@ -274,6 +275,15 @@ class NodeSet:
             rows of a node-indexed ``a`` with the quadrature weights.
 
         """
+        if first == 0:
+            return self._weight_matrix
+        return self._make_weight_matrix(first)
+
+    @functools.cached_property
+    def _weight_matrix(self) -> sp.csr_matrix:
+        return self._make_weight_matrix(0)
+
+    def _make_weight_matrix(self, first: int) -> sp.csr_matrix:
         n = len(self)
         if first >= n:
             return sp.csr_matrix((0, 0))
@@ -355,9 +365,10 @@ def expand_observations(obs: Observations, *, length_scale: float,
     weights[starts[pts]] = 1.0
     scale = lengths if obs.segment_form == 'integral' else np.ones(n)
     if seg.any():
-        keys = np.unique(np.stack([panels[seg], m[seg]], axis=1), axis=0)
-        for p, mm in keys:
-            idx = np.flatnonzero(seg & (panels == p) & (m == mm))
+        key = panels * 1024 + m
+        for kk in np.unique(key[seg]):
+            p, mm = divmod(int(kk), 1024)
+            idx = np.flatnonzero(seg & (key == kk))
             u, w = segment_rule(int(p), int(mm))
             pos = starts[idx, None] + np.arange(u.shape[0])[None, :]
             d = obs.end[idx] - obs.start[idx]
@@ -447,7 +458,7 @@ def node_cross_covariance(kernel: Matern32, a: NodeSet, b: NodeSet) -> NDArray[n
     """Return the ``(len(a), len(b))`` covariance ``W_a^T K(nodes_a, nodes_b) W_b``."""
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)))
-    return a.weight_matrix() @ cross_covariance(kernel, a.nodes, b)
+    return a.reduce(cross_covariance(kernel, a.nodes, b), 0)
 
 
 def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet, *,

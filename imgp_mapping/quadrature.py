@@ -143,7 +143,7 @@ class QuadratureConfig:
     panel_length
         panel length in length-scales.
     panel_nodes
-        Clenshaw-Curtis nodes per panel (>= 2).
+        Clenshaw-Curtis nodes per panel (2 to 1023).
     min_nodes
         fewest nodes of a segment (2 <= min_nodes <= panel_nodes; ``None``: panel_nodes).
     max_panels
@@ -160,8 +160,8 @@ class QuadratureConfig:
         if not (np.isfinite(self.panel_length) and self.panel_length > 0):
             msg = f'panel_length must be > 0, got {self.panel_length!r}'
             raise QuadratureError(msg)
-        if self.panel_nodes < 2:
-            msg = f'panel_nodes must be >= 2, got {self.panel_nodes!r}'
+        if not 2 <= self.panel_nodes <= 1023:
+            msg = f'panel_nodes must be in [2, 1023], got {self.panel_nodes!r}'
             raise QuadratureError(msg)
         if self.min_nodes is not None and not 2 <= self.min_nodes <= self.panel_nodes:
             msg = f'need 2 <= min_nodes <= panel_nodes, got {self.min_nodes!r}'
