@@ -301,7 +301,9 @@ def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
     obs: Observations = beams_to_observations(sw.beams, stop_short=0.5 * resolution)
     origins, ends = sw.beams.origins, sw.beams.endpoints
     xy = np.concatenate([origins, ends])
-    grid = GridSpec.covering(*xy.min(axis=0), *xy.max(axis=0), resolution, margin=0.5)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    grid = GridSpec.covering(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]),
+                             resolution, margin=0.5)
     out: dict[str, Any] = {'n_beams': len(sw.beams), 'observations': len(obs),
                            'rooms': list(sw.rooms), 'cells': grid.size,
                            'world_s': time.perf_counter() - t0,

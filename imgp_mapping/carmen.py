@@ -195,7 +195,7 @@ def beam_angles(n: int, *, fov: float = math.pi,
         msg = f'convention must be one of {ANGLE_CONVENTIONS}, got {convention!r}'
         raise CarmenError(msg)
     step = fov / n if convention == 'half_open' or n == 1 else fov / (n - 1)
-    return -0.5 * fov + np.arange(n) * step
+    return np.asarray(-0.5 * fov + np.arange(n) * step, dtype=np.float64)
 
 
 def _open_text(path: str | os.PathLike[str]) -> Iterator[str]:
@@ -294,7 +294,7 @@ def iter_carmen(path: str | os.PathLike[str], *, cap: float | None = DEFAULT_CAP
 
     """
     _check_cap(cap)
-    if cap == 'auto':
+    if isinstance(cap, str):
         msg = "iter_carmen streams and cannot use cap='auto'; use read_carmen"
         raise CarmenError(msg)
     beam_angles(1, fov=fov, convention=convention)

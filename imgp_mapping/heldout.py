@@ -147,7 +147,8 @@ def choose_blocks(n_scans: int, n_blocks: int, block: int,
     if n_blocks < 0 or (n_blocks > 0 and free < n_blocks):
         msg = f'cannot place {n_blocks!r} blocks of {block!r} scans in {n_scans!r} scans'
         raise HeldoutError(msg)
-    slots = np.sort(rng.choice(free, size=n_blocks, replace=False)) if n_blocks else []
+    slots: list[int] = (np.sort(rng.choice(free, size=n_blocks, replace=False)).tolist()
+                        if n_blocks else [])
     return tuple((int(s) + j * (block - 1), int(s) + j * (block - 1) + block - 1)
                  for j, s in enumerate(slots))
 
