@@ -557,6 +557,7 @@ def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:
 
     from imgp_mapping.mapio import save_map
 
+    t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     grid = result.grid
     var_max = float(np.nanmax(result.variance)) if np.isfinite(result.variance).any() else 1.0
@@ -579,6 +580,7 @@ def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:
         ax.set_title(title)
         fig.savefig(out / f'{name}.png', dpi=120, bbox_inches='tight')
         plt.close(fig)
+    result.report['time_s']['write'] = time.perf_counter() - t0
     result.report['files'] = sorted(p.name for p in out.iterdir())
     (out / 'report.json').write_text(json.dumps(result.report, indent=2) + '\n')
 
