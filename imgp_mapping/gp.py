@@ -28,6 +28,15 @@ reused at every step. If the learned length-scale ends more than ``renode_ratio`
 reference, the nodes are re-derived at the new length-scale and the optimisation continues from
 there (at most twice per fit).
 
+Only the length-scale needs node kernels: ``sf2`` scales the covariance and ``sn2`` adds to its
+diagonal. A fit therefore evaluates the unit-``sf2`` covariance and its ``d/dlog l`` exactly at
+knots of a grid in ``log l`` (ratio ``length_knot_ratio``, 1.2) and interpolates between them by
+cubic Hermite; every optimiser step then costs one Cholesky of the ``n x n`` matrix. The
+optimiser first fits ``sf2`` and ``sn2`` at the starting ``l`` and then moves in a window of
++-2 knots that follows the solution, so it never probes ``l`` far away. On the two-robot
+scenario (696 observations, 9120 nodes) a fit evaluates 3 knots and reaches the exact
+optimiser's NLML to 1e-9 relative; the final factor is exact.
+
 The expert's dense linear algebra runs on one BLAS thread (through ``threadpoolctl`` where it is
 installed; it comes with scikit-learn). Its matrices have hundreds of rows, where one thread is
 as fast as two, and a multi-threaded OpenBLAS on a busy two-core machine was seen to stall for
@@ -100,6 +109,8 @@ def _one_blas_thread(func: _F) -> _F:
     return wrapper  # type: ignore[return-value]
 
 
+# Node pairs whose distances a fit keeps (about 0.5 GB); beyond, each knot recomputes them.
+_MAX_CACHED_DISTANCES = 64_000_000
 # Unit of log l seen by the optimiser, and the half-width of its moving window in log l.
 _LOG_L_STEP = 0.2
 _WINDOW = 0.4
@@ -494,7 +505,8 @@ class GPExpert:
             return self.nlml()
         free = np.array([True, self.learn_signal_var, True])
         for _ in range(3):
-            distances = node_distance_blocks(self._nodes)
+            big = self._nodes.n_nodes * (self._nodes.n_nodes + 1) // 2 > _MAX_CACHED_DISTANCES
+            distances = None if big else node_distance_blocks(self._nodes)
             start = self.hyper.to_log()
             knots = (None if self.length_knot_ratio is None else
                      _LengthKnots(self, distances, start[0], math.log(self.length_knot_ratio)))
