@@ -493,7 +493,7 @@ class GPExpert:
         Parameters
         ----------
         max_iter
-            L-BFGS-B iterations per optimisation.
+            L-BFGS-B iterations per optimisation (all window moves together).
 
         Returns
         -------
@@ -530,16 +530,18 @@ class GPExpert:
             scale = np.array([1.0 / _LOG_L_STEP, 1.0, 1.0])[free]
             glob = self._log_bounds[free] * scale[:, None]
             x = start[free] * scale
-            for _ in range(8):
+            used = 0
+            while True:
                 box = glob.copy()
                 window = self._window(x[0] * _LOG_L_STEP, knots) / _LOG_L_STEP
                 box[0] = np.clip(window, glob[0, 0], glob[0, 1])
                 res = minimize(objective, x, jac=True, method='L-BFGS-B', bounds=box,
-                               options={'maxiter': int(max_iter)})
+                               options={'maxiter': int(max_iter) - used})
                 x = res.x
+                used += max(int(res.nit), 1)
                 at_edge = ((x[0] <= box[0, 0] + 1e-6 and box[0, 0] > glob[0, 0])
                            or (x[0] >= box[0, 1] - 1e-6 and box[0, 1] < glob[0, 1]))
-                if res.fun >= _BAD_NLML or not at_edge:
+                if res.fun >= _BAD_NLML or not at_edge or used >= max_iter:
                     break
             best = start.copy()
             best[free] = x / scale
