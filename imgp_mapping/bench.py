@@ -343,22 +343,30 @@ def scaling_series(*, sizes: Sequence[int], resolution: float, iterations: int, 
     gp_on = True
     for n in sizes:
         methods = ('imgp', 'gp') if gp_on else ('imgp',)
-        if show:
-            sys.stderr.write(f'bench (b): n = {n} beams, {", ".join(methods)}\n')
-        with ctx.Pool(1, maxtasksperchild=1) as pool:
-            point = pool.apply(_in_child, ((n, methods, resolution, iterations, seed),))
+        point: dict[str, Any] = {}
+        for method in methods:
+            if show:
+                sys.stderr.write(f'bench (b): n = {n} beams, {method}\n')
+            # one fresh process per method and size, so each peak memory is its own
+            with ctx.Pool(1, maxtasksperchild=1) as pool:
+                child = pool.apply(_in_child, ((n, (method,), resolution, iterations, seed),))
+            child[method]['peak_memory_mb'] = child.pop('peak_memory_mb')
+            child[method]['baseline_memory_mb'] = child.pop('baseline_memory_mb')
+            point.update(child)
         points.append(point)
         if show:
-            sys.stderr.write(f'  imgp {point["imgp"]["seconds_per_iteration"]:.2f} s/iter, '
-                             f'peak {point["peak_memory_mb"]:.0f} MiB\n')
+            im = point['imgp']
+            sys.stderr.write(f"  imgp {im['seconds_per_iteration']:.2f} s/iter, "
+                             f"peak {im['peak_memory_mb']:.0f} MiB\n")
         if 'gp' in point and point['gp']['total_s'] > gp_limit:
             gp_on = False
     n_imgp = [p['n_beams'] for p in points]
     exps = {
         'imgp_seconds_per_iteration': fit_exponent(
             n_imgp, [p['imgp']['seconds_per_iteration'] for p in points]),
-        'imgp_peak_memory': fit_exponent(
-            n_imgp, [max(p['peak_memory_mb'] - p['baseline_memory_mb'], 1.0) for p in points]),
+        'imgp_peak_memory_above_baseline': fit_exponent(
+            n_imgp, [max(p['imgp']['peak_memory_mb'] - p['imgp']['baseline_memory_mb'], 1.0)
+                     for p in points]),
     }
     gp_pts = [p for p in points if 'gp' in p]
     exps['gp_total_seconds'] = fit_exponent([p['n_beams'] for p in gp_pts],
@@ -391,7 +399,8 @@ def _table(report: dict[str, Any]) -> str:
             gp = p.get('gp')
             lines.append(f"{p['n_beams']:7d} {p['observations']:7d} "
                          f"{p['imgp']['experts'] or 0:7d} "
-                         f"{p['imgp']['seconds_per_iteration']:8.3f} {p['peak_memory_mb']:9.0f} "
+                         f"{p['imgp']['seconds_per_iteration']:8.3f} "
+                         f"{p['imgp']['peak_memory_mb']:9.0f} "
                          f"{'' if gp is None else format(gp['total_s'], '8.2f')}")
         ex = b['exponents']
         lines.append('fitted exponents (log-log least squares): ' + ', '.join(

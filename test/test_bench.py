@@ -95,3 +95,15 @@ def test_scaling_point_with_ogm() -> None:
     assert abs(point['n_beams'] - 600) <= 17 and point['observations'] > point['n_beams']
     assert point['peak_memory_mb'] >= point['baseline_memory_mb'] > 0
     assert 0.8 < point['ogm']['auc_observed'] <= 1.0
+
+
+def test_quick_scaling_series(tmp_path: Path) -> None:
+    rc = main(['--out', str(tmp_path), '--parts', 'b', '--sizes', '60,120', '--iterations', '1',
+               '--resolution', '0.5', '--quiet'])
+    assert rc == 0
+    b = json.loads((tmp_path / 'bench.json').read_text())['scaling']
+    assert [abs(p['n_beams'] - n) <= 17 for p, n in zip(b['points'], (60, 120))] == [True] * 2
+    for p in b['points']:
+        assert p['imgp']['iterations'] == 1 and p['imgp']['seconds_per_iteration'] > 0
+        assert p['imgp']['peak_memory_mb'] > 0 and 'gp' in p
+    assert b['exponents']['imgp_seconds_per_iteration'] is not None
