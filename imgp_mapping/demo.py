@@ -58,7 +58,8 @@ def score_map(truth_grid: GridSpec, truth: NDArray[np.int8], grid: GridSpec,
     Return the AUC of an ``OccupancyGrid``'s values against a 0/100 ground truth.
 
     Unknown cells (-1) and cells outside the map count as 0.5. ``auc`` covers every ground-truth
-    cell, ``auc_known`` only those the map knows.
+    cell, ``auc_known`` only those the map knows. (The demo's report adds ``auc_probability``,
+    the AUC of the saved float probability, without rounding or unknown cells.)
     """
     from imgp_mapping.evaluation import auc
 
@@ -202,6 +203,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             from imgp_mapping.mapio import load_arrays
 
             g, prob, var = load_arrays(saved['npz'])
+            if truth_msg is not None:
+                from imgp_mapping.evaluation import auc
+
+                on_truth = resample_to(truth_msg[0], g, prob, 0.5)
+                report.setdefault('scores', {})['auc_probability'] = float(
+                    auc(on_truth, np.asarray(truth_msg[1]) >= 50))
             _save_png(out / 'map.png', prob, g, title='occupancy probability', cmap='gray_r',
                       vmax=1.0, label='p(occupied)')
             _save_png(out / 'variance.png', var, g, title='predictive variance',

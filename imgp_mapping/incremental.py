@@ -51,7 +51,7 @@ from dataclasses import dataclass, field, fields
 import math
 import threading
 import time
-from typing import Any, Generic, Hashable, Literal, TypeVar
+from typing import Any, Callable, Generic, Hashable, Literal, TypeVar
 
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.observations import (Beams, beams_to_observations, concat_beams,
@@ -426,17 +426,24 @@ class MappingSession:
 
     # -- the worker -----------------------------------------------------------------------
 
-    def step(self) -> Snapshot | None:
+    def step(self, *, should_stop: Callable[[], bool] | None = None) -> Snapshot | None:
         """
         Integrate buffered scans, iterate once and predict the grid.
+
+        Parameters
+        ----------
+        should_stop
+            polled between the phases (integrate, iterate, predict); when it returns True the
+            step ends early without a map (a node shutting down need not wait for all three).
 
         Returns
         -------
         Snapshot or None
             the new map, or None when there was nothing to do (no data yet, or converged
-            with nothing buffered).
+            with nothing buffered) or the step was stopped.
 
         """
+        stop = should_stop if should_stop is not None else (lambda: False)
         with self._lock:
             due = time.monotonic() - self._pending_since >= self.config.integration_delay
             batch: list[Beams] = []
@@ -453,11 +460,13 @@ class MappingSession:
         if batch:
             self._integrate(concat_beams(batch), n_scans, stamp)
         timings['integrate'] = time.perf_counter() - tic
-        if self._n_obs == 0 or self._grid is None or (self._converged and not batch):
+        if self._n_obs == 0 or self._grid is None or (self._converged and not batch) or stop():
             return None
         self._iteration += 1
         self._since_data += 1
         timings.update(self._backend.iterate())
+        if stop():
+            return None
         tic = time.perf_counter()
         prob, var = self._backend.predict(self._grid)
         timings['prediction'] = time.perf_counter() - tic

@@ -237,3 +237,12 @@ def test_integration_delay_batches_a_burst(ogm):
     time.sleep(0.35)
     snap = session.step()
     assert snap.stats.n_scans == 3 and session.pending_beams == 0
+
+
+def test_a_stopped_step_returns_no_map(ogm):
+    session = MappingSession(SessionConfig(backend='ogm'), rng=np.random.default_rng(0))
+    pose, ranges = scans_in_a_box()[0]
+    session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
+    assert session.step(should_stop=lambda: True) is None
+    assert session.snapshot is None and session.pending_beams == 0
+    assert session.step() is not None

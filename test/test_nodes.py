@@ -335,3 +335,21 @@ def test_config_yaml_repeats_the_declared_defaults():
     path = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'mapper.yaml'
     values = yaml.safe_load(path.read_text())['mapper']['ros__parameters']
     assert values == {p.name: p.default for p in PARAMETERS}
+
+
+def test_score_map_reads_the_map_at_the_truth_cells():
+    truth_grid = GridSpec(0.0, 0.0, 0.5, width=8, height=6)
+    truth = np.zeros(truth_grid.shape, dtype=np.int8)
+    truth[2:4, 3:6] = 100
+    # The same map on a finer, shifted grid: each truth cell centre falls in a 100 cell.
+    fine = GridSpec(-1.0, -1.0, 0.25, width=24, height=20)
+    t_rows, t_cols = truth_grid.world_to_index(fine.cell_centers())
+    inside = truth_grid.contains(t_rows, t_cols)
+    values = np.full(fine.size, -1, dtype=np.int8)
+    values[inside] = truth[t_rows[inside], t_cols[inside]]
+    values = values.reshape(fine.shape)
+    assert score_map(truth_grid, truth, fine, values)['auc'] == 1.0
+    assert score_map(truth_grid, truth, fine, 100 - values)['auc'] == 0.0
+    unknown = np.full(fine.shape, -1, dtype=np.int8)
+    scores = score_map(truth_grid, truth, fine, unknown)
+    assert scores['auc'] == 0.5 and scores['known_fraction'] == 0.0

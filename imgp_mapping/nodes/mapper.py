@@ -396,7 +396,7 @@ class MapperNode(Node):
             if self._paused.is_set() or self.session.idle:
                 continue
             try:
-                snap = self.session.step()
+                snap = self.session.step(should_stop=self._stop.is_set)
                 if snap is not None:
                     self._publish(snap)
             # Keep mapping whatever one iteration raised: the map built so far survives.
@@ -473,6 +473,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # Ctrl-C shuts the context down under the executor, which may then fail to take a
+        # message it was already taking: that is the shutdown, not an error.
+        if rclpy.ok():
+            raise
     except (ValueError, ParameterException) as e:
         print(f'mapper: invalid configuration: {e}', file=sys.stderr)
         code = 2

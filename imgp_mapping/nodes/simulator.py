@@ -228,6 +228,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # Ctrl-C shuts the context down under the executor, which may then fail to take a
+        # message it was already taking: that is the shutdown, not an error.
+        if rclpy.ok():
+            raise
     except (ValueError, OSError, ParameterException) as e:
         print(f'simulator: {e}', file=sys.stderr)
         code = 2
