@@ -26,16 +26,17 @@ Quadrature nodes are derived from a reference length-scale (the length-scale whe
 made) and fixed during an optimisation, so the node distance matrix is computed once per fit and
 reused at every step. If the learned length-scale ends more than ``renode_ratio`` away from the
 reference, the nodes are re-derived at the new length-scale and the optimisation continues from
-there (at most twice per fit).
+there (at most four times per fit).
 
 Only the length-scale needs node kernels: ``sf2`` scales the covariance and ``sn2`` adds to its
 diagonal. A fit therefore evaluates the unit-``sf2`` covariance and its ``d/dlog l`` exactly at
 knots of a grid in ``log l`` (ratio ``length_knot_ratio``, 1.2) and interpolates between them by
 cubic Hermite; every optimiser step then costs one Cholesky of the ``n x n`` matrix. The
 optimiser first fits ``sf2`` and ``sn2`` at the starting ``l`` and then moves in a window of
-+-2 knots that follows the solution, so it never probes ``l`` far away. On the two-robot
-scenario (696 observations, 9120 nodes) a fit evaluates 3 knots and reaches the exact
-optimiser's NLML to 1e-9 relative; the final factor is exact.
++-1 knot that follows the solution (widening while the solution keeps reaching its edge), so it
+does not probe ``l`` far away for nothing. On the two-robot scenario (696 observations, 9120
+nodes) a fit from ``l = 1`` evaluates 2 knots and reaches the exact optimiser's NLML to 1e-9
+relative; the final factor is exact.
 
 The expert's dense linear algebra runs on one BLAS thread (through ``threadpoolctl`` where it is
 installed; it comes with scikit-learn). Its matrices have hundreds of rows, where one thread is
@@ -111,6 +112,8 @@ def _one_blas_thread(func: _F) -> _F:
 
 # Node pairs whose distances a fit keeps (about 0.5 GB); beyond, each knot recomputes them.
 _MAX_CACHED_DISTANCES = 64_000_000
+# Times a fit may re-derive the quadrature nodes.
+_MAX_RENODES = 4
 # Unit of log l seen by the optimiser, and the half-width of its moving window in log l.
 _LOG_L_STEP = 0.2
 _WINDOW = 0.4
@@ -504,7 +507,7 @@ class GPExpert:
         if self.n == 0 or max_iter <= 0:
             return self.nlml()
         free = np.array([True, self.learn_signal_var, True])
-        for _ in range(3):
+        for _ in range(_MAX_RENODES + 1):
             big = self._nodes.n_nodes * (self._nodes.n_nodes + 1) // 2 > _MAX_CACHED_DISTANCES
             distances = None if big else node_distance_blocks(self._nodes)
             start = self.hyper.to_log()
@@ -531,9 +534,10 @@ class GPExpert:
             glob = self._log_bounds[free] * scale[:, None]
             x = start[free] * scale
             used = 0
+            width = 1
             while True:
                 box = glob.copy()
-                window = self._window(x[0] * _LOG_L_STEP, knots) / _LOG_L_STEP
+                window = self._window(x[0] * _LOG_L_STEP, knots, width) / _LOG_L_STEP
                 box[0] = np.clip(window, glob[0, 0], glob[0, 1])
                 res = minimize(objective, x, jac=True, method='L-BFGS-B', bounds=box,
                                options={'maxiter': int(max_iter) - used})
@@ -541,8 +545,12 @@ class GPExpert:
                 used += max(int(res.nit), 1)
                 at_edge = ((x[0] <= box[0, 0] + 1e-6 and box[0, 0] > glob[0, 0])
                            or (x[0] >= box[0, 1] - 1e-6 and box[0, 1] < glob[0, 1]))
-                if res.fun >= _BAD_NLML or not at_edge or used >= max_iter:
+                # Far from the nodes' length-scale: re-derive them before walking on.
+                moved = abs(x[0] * _LOG_L_STEP - math.log(self._reference_length))
+                if (res.fun >= _BAD_NLML or not at_edge or used >= max_iter
+                        or moved > math.log(self.renode_ratio)):
                     break
+                width = min(2 * width, 8)
             best = start.copy()
             best[free] = x / scale
             if res.fun >= _BAD_NLML:
@@ -557,12 +565,12 @@ class GPExpert:
         return self.nlml()
 
     @staticmethod
-    def _window(t: float, knots: _LengthKnots | None) -> NDArray[np.float64]:
+    def _window(t: float, knots: _LengthKnots | None, width: int) -> NDArray[np.float64]:
         """Return the ``(2,)`` window of ``log l`` around ``t``, on knots where there are."""
         if knots is None:
-            return np.array([t - _WINDOW, t + _WINDOW])
+            return np.array([t - width * _WINDOW, t + width * _WINDOW])
         j = round((t - knots.t0) / knots.h)
-        return knots.t0 + knots.h * np.array([j - 2, j + 2])
+        return knots.t0 + knots.h * np.array([j - width, j + width])
 
     def _presolve_scales(self, knots: _LengthKnots, start: NDArray[np.float64],
                          free: NDArray[np.bool_], max_iter: int) -> NDArray[np.float64]:
