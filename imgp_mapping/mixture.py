@@ -57,7 +57,7 @@ from imgp_mapping.observations import Observations
 import numpy as np
 from numpy.typing import NDArray
 from scipy.cluster.vq import kmeans2
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtrs
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
@@ -125,6 +125,15 @@ def _small_cross(kern: Any, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
     k = kern.from_distance(cdist(a.nodes, b.nodes))
     k = np.add.reduceat(k * b.weights[None, :], b.starts, axis=1) if len(b) else k[:, :0]
     return np.add.reduceat(k * a.weights[:, None], a.starts, axis=0)
+
+
+def _lower_solve(chol: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve ``L x = b`` with LAPACK, without copying a C-ordered ``L`` (as scipy does)."""
+    if chol.flags.c_contiguous:
+        x, _ = dtrtrs(chol.T, b, lower=0, trans=1)
+    else:
+        x, _ = dtrtrs(chol, b, lower=1)
+    return x
 
 
 def _reference_length(expert: GPExpert) -> float:
@@ -318,6 +327,9 @@ class IMGPMap:
         self._n_assigned = 0
         self._point_cache: tuple[int, bytes, object] | None = None
         self._node_cache: dict[float, NodeSet] = {}
+        self._unit_nodes: dict[tuple[float, int, int], NodeSet] = {}
+        self._unit_gate: dict[int, tuple[NDArray[np.intp], NDArray[np.float64]]] = {}
+        self._prior_self: dict[tuple[int, float, float], NDArray[np.float64]] = {}
         self.iterations = 0
 
     # -- state -------------------------------------------------------------------------------
@@ -421,6 +433,9 @@ class IMGPMap:
         self._gate.add(obs)
         self._point_cache = None
         self._node_cache.clear()
+        self._unit_nodes.clear()
+        self._unit_gate.clear()
+        self._prior_self.clear()
         if self.config.units == 'beam':
             groups = beam_units(obs)
         else:
@@ -467,12 +482,35 @@ class IMGPMap:
         assert self._obs is not None
         # Half-octave levels rounded down: never coarser than the expert's own nodes.
         level = 2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0)
+        key = (level, int(idx[0]), int(idx.shape[0]))
+        sub = self._unit_nodes.get(key)
+        if sub is not None:
+            return sub
         ns = self._node_cache.get(level)
         if ns is None:
             ns = expand_observations(self._obs, length_scale=level,
                                      quadrature=self.config.sweep_quadrature)
             self._node_cache[level] = ns
-        return ns.subset(idx)
+        sub = ns.subset(idx)
+        self._unit_nodes[key] = sub
+        return sub
+
+    def _unit_neighbours(self, u: int) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """Gate neighbours of unit ``u``'s observations outside the unit, and weights."""
+        cached = self._unit_gate.get(u)
+        if cached is not None:
+            return cached
+        members = self._units[u]
+        if members.shape[0] == 1:
+            idx, w = self._gate.neighbours(int(members[0]))
+        else:
+            parts = [self._gate.neighbours(int(i)) for i in members]
+            idx = np.concatenate([p[0] for p in parts])
+            w = np.concatenate([p[1] for p in parts])
+            keep = self._unit_of[idx] != u
+            idx, w = idx[keep], w[keep]
+        self._unit_gate[u] = (idx, w)
+        return idx, w
 
     def _prior_moments(self, u: int) -> NDArray[np.float64]:
         """Prior covariance of unit ``u``'s labels under the default hyperparameters."""
@@ -481,7 +519,7 @@ class IMGPMap:
             hyper = self.config.hyper
             ns = self._nodes_of(self._units[u], hyper.length_scale)
             cov = _small_cross(hyper.kernel, ns, ns)
-            cov[np.diag_indices_from(cov)] += hyper.noise_var
+            cov.flat[::cov.shape[0] + 1] += hyper.noise_var
             self._prior_cov[u] = cov
         return cov
 
@@ -493,10 +531,14 @@ class IMGPMap:
         kern = expert.hyper.kernel
         ns = self._nodes_of(idx, _reference_length(expert))
         ks = _small_cross(kern, ns, expert.nodes)
-        prior = _small_cross(kern, ns, ns)
-        v = solve_triangular(chol, ks.T, lower=True, check_finite=False)
+        pkey = (id(ns), kern.length_scale, kern.signal_var)
+        prior = self._prior_self.get(pkey)
+        if prior is None:
+            prior = _small_cross(kern, ns, ns)
+            self._prior_self[pkey] = prior
+        v = _lower_solve(chol, ks.T)
         cov = prior - v.T @ v
-        cov[np.diag_indices_from(cov)] += expert.hyper.noise_var
+        cov.flat[::cov.shape[0] + 1] += expert.hyper.noise_var
         return ks @ alpha, cov
 
     def _moments_own(self, k: int, idx: NDArray[np.intp]
@@ -508,7 +550,7 @@ class IMGPMap:
         p0 = int(pos.min())
         unit = np.zeros((chol.shape[0] - p0, idx.shape[0]))
         unit[pos - p0, np.arange(idx.shape[0])] = 1.0
-        z = solve_triangular(chol[p0:, p0:], unit, lower=True, check_finite=False)
+        z = _lower_solve(chol[p0:, p0:], unit)
         cov = np.linalg.inv(z.T @ z)
         return self._obs.y[idx] - cov @ alpha[pos], cov
 
@@ -528,14 +570,7 @@ class IMGPMap:
         members = self._units[u]
         m = members.shape[0]
         k0 = int(labels[members[0]])
-        if m == 1:
-            idx, w = self._gate.neighbours(int(members[0]))
-        else:
-            parts = [self._gate.neighbours(int(i)) for i in members]
-            idx = np.concatenate([p[0] for p in parts])
-            w = np.concatenate([p[1] for p in parts])
-            keep = self._unit_of[idx] != u
-            idx, w = idx[keep], w[keep]
+        idx, w = self._unit_neighbours(u)
         lab = labels[idx]
         assigned = lab >= 0
         n_other = self._n_assigned - (m if k0 >= 0 else 0)
@@ -669,6 +704,7 @@ class IMGPMap:
             raise IMGPError(msg)
         t0 = time.perf_counter()
         moves = created = removed = 0
+        self._prior_self.clear()  # keyed by hyperparameters, which training changed
         for u in self._rng.permutation(self.n_units).tolist():
             mv, cr, rm = self._gibbs_step(u)
             moves += mv

@@ -248,3 +248,15 @@ def test_config_is_validated():
     model.add(empty)
     assert model.n_observations == 0
     assert Hyperparameters() == IMGPConfig().hyper
+
+
+def test_room_map_separates_walls_from_free_space(obs):
+    from sklearn.metrics import roc_auc_score
+
+    grid = GridSpec.covering(0, 0, 6, 4, 0.2)
+    r = run_imgp(obs, grid, IMGPConfig(**{**SMALL, 'max_iterations': 6}),
+                 rng=np.random.default_rng(0))
+    c = grid.cell_centers()
+    wall = np.minimum.reduce([c[:, 0], 6 - c[:, 0], c[:, 1], 4 - c[:, 1]]) < 0.25
+    score = roc_auc_score(wall, r.probability.ravel())
+    assert score > 0.85, score
