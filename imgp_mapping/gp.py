@@ -26,7 +26,7 @@ Quadrature nodes are derived from a reference length-scale (the length-scale whe
 made) and fixed during an optimisation, so the node distance matrix is computed once per fit and
 reused at every step. If the learned length-scale ends more than ``renode_ratio`` away from the
 reference, the nodes are re-derived at the new length-scale and the optimisation continues from
-there (at most four times per fit).
+there (at most eight times per fit).
 
 Only the length-scale needs node kernels: ``sf2`` scales the covariance and ``sn2`` adds to its
 diagonal. A fit therefore evaluates the unit-``sf2`` covariance and its ``d/dlog l`` exactly at
@@ -113,7 +113,7 @@ def _one_blas_thread(func: _F) -> _F:
 # Node pairs whose distances a fit keeps (about 0.5 GB); beyond, each knot recomputes them.
 _MAX_CACHED_DISTANCES = 64_000_000
 # Times a fit may re-derive the quadrature nodes.
-_MAX_RENODES = 4
+_MAX_RENODES = 8
 # Unit of log l seen by the optimiser, and the half-width of its moving window in log l.
 _LOG_L_STEP = 0.2
 _WINDOW = 0.4
@@ -507,7 +507,7 @@ class GPExpert:
         if self.n == 0 or max_iter <= 0:
             return self.nlml()
         free = np.array([True, self.learn_signal_var, True])
-        for _ in range(_MAX_RENODES + 1):
+        for rounds_left in range(_MAX_RENODES, -1, -1):
             big = self._nodes.n_nodes * (self._nodes.n_nodes + 1) // 2 > _MAX_CACHED_DISTANCES
             distances = None if big else node_distance_blocks(self._nodes)
             start = self.hyper.to_log()
@@ -548,7 +548,7 @@ class GPExpert:
                 # Far from the nodes' length-scale: re-derive them before walking on.
                 moved = abs(x[0] * _LOG_L_STEP - math.log(self._reference_length))
                 if (res.fun >= _BAD_NLML or not at_edge or used >= max_iter
-                        or moved > math.log(self.renode_ratio)):
+                        or (rounds_left and moved > math.log(self.renode_ratio))):
                     break
                 width = min(2 * width, 8)
             best = start.copy()
@@ -557,7 +557,7 @@ class GPExpert:
                 break
             self.hyper = Hyperparameters.from_log(best)
             ratio = self.hyper.length_scale / self._reference_length
-            if max(ratio, 1.0 / ratio) <= self.renode_ratio:
+            if max(ratio, 1.0 / ratio) <= self.renode_ratio or not rounds_left:
                 break
             self._renode()
             distances = None
