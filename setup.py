@@ -30,7 +30,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'PyYAML'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'PyYAML', 'threadpoolctl'],
     extras_require={'test': ['pytest', 'scikit-learn', 'flake8', 'pydocstyle']},
     zip_safe=True,
     maintainer='imgp_mapping maintainers',
