@@ -14,6 +14,8 @@ simulator:
     ground_truth_resolution: 0.2
     # frame of the poses and the ground truth
     map_frame: 'map'
+    # publish at most the first max_scans scans (0: all)
+    max_scans: 0
     # start once every scan and pose topic has a subscriber, then wait start_delay [s]
     wait_for_subscribers: true
     start_delay: 1.0

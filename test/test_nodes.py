@@ -353,3 +353,36 @@ def test_score_map_reads_the_map_at_the_truth_cells():
     unknown = np.full(fine.shape, -1, dtype=np.int8)
     scores = score_map(truth_grid, truth, fine, unknown)
     assert scores['auc'] == 0.5 and scores['known_fraction'] == 0.0
+
+
+@pytest.mark.data
+def test_simulator_streams_a_carmen_log():
+    from imgp_mapping.carmen import data_dir
+
+    log = data_dir() / 'intel-corrected.log.gz'
+    if not log.exists():
+        pytest.skip(f'no CARMEN log at {log}')
+    domain, = domains(1)
+    n = 200
+    simulator = NodeProcess('simulator', {'log_path': str(log), 'rate': 50.0, 'max_scans': n},
+                            domain_id=domain)
+    mapper = NodeProcess('mapper', {'backend': 'ogm', 'robots': ['robot1'],
+                                    'iteration_period': 0.5, 'beam_stride': 2},
+                         domain_id=domain)
+    try:
+        with Watcher(domain_id=domain) as watcher:
+            assert watcher.wait_for(lambda: watcher.simulator_status.get('done')
+                                    and watcher.mapper_status.get('scans_integrated', 0)
+                                    == watcher.mapper_status.get('scans_received', -1)
+                                    and watcher.mapper_status.get('converged'), 60.0), \
+                watcher.mapper_status
+            status = watcher.mapper_status
+            assert watcher.simulator_status['total_scans'] == n
+            # Best-effort delivery may lose a scan under load, never many.
+            assert status['scans_integrated'] >= 0.9 * n
+            assert status.get('dropped_no_pose', 0) == 0
+            grid, values = watcher.map_arrays('map')
+            assert (values >= 65).sum() > 100 and ((values >= 0) & (values <= 25)).sum() > 1000
+    finally:
+        assert_clean_exit(simulator)
+        assert_clean_exit(mapper)

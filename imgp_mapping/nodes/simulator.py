@@ -24,9 +24,9 @@ before it), one scan every ``1 / rate`` seconds, once or in a ``loop``; ``ground
 transient local).
 
 With ``log_path`` the scans of a CARMEN log (plain or gzip) are streamed as ``robot1`` instead,
-with no ground truth. With ``wait_for_subscribers`` replay starts once every scan topic has a
-subscriber (then ``start_delay`` more seconds), so a mapper started at the same time misses
-nothing.
+with no ground truth; ``max_scans`` keeps only the first scans. With ``wait_for_subscribers``
+replay starts once every scan and pose topic has a subscriber (then ``start_delay`` more
+seconds), so a mapper started at the same time misses nothing.
 
 """
 
@@ -141,6 +141,10 @@ class SimulatorNode(Node):
                             'start once every scan and pose topic has a subscriber'))
         self._start_delay = float(d('start_delay', 1.0, 'seconds between the subscribers '
                                     'matching and the first scan', (0.0, 3600.0)))
+        max_scans = int(d('max_scans', 0, 'publish at most the first max_scans scans (0: all)'))
+        if max_scans < 0:
+            msg = f'max_scans must be >= 0, got {max_scans!r}'
+            raise ValueError(msg)
         self._matched_at: float | None = None
         self._scans = load_log(log_path) if log_path else []
         truth_msg = None
@@ -150,6 +154,8 @@ class SimulatorNode(Node):
             truth_msg = convert.grid_to_occupancy(grid, truth,
                                                   stamp_ns=self.get_clock().now().nanoseconds,
                                                   frame_id=self._frame)
+        if max_scans:
+            self._scans = self._scans[:max_scans]
         robots = sorted({s.robot for s in self._scans})
         self._scan_pubs = {r: self.create_publisher(LaserScan, f'{r}/scan', STREAM_QOS)
                            for r in robots}
