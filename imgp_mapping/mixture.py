@@ -33,9 +33,22 @@ Every training observation carries an indicator ``c_i`` naming its expert; each 
 - Lines 10-11: :class:`MedianMap` keeps the element-wise median after a burn-in and tests
   convergence.
 
-At scale (not in the paper): an expert that grows past ``max_expert_size`` after a sweep is
-split in two at the median of its locations along its principal axis, both halves keeping its
-hyperparameters, so the cost per iteration stays near linear in the number of observations.
+Choices beyond the paper (each an option of :class:`IMGPConfig`, measured on the two-robot
+scenario, seeds 0 and 1, 30 iterations):
+
+- Indicator units (``units``). Per observation, Eq. 17 sorts the data by class: an expert of
+  hits alone (a constant +1) or of free segments alone explains its labels almost exactly, so
+  hits and their free segments drift into different experts, and a cell gated to a hits-only
+  expert reads occupied (AUC 0.69-0.80). A beam's hit and free segment therefore share one
+  indicator and are resampled together (a blocked Gibbs step with their joint predictive
+  density); beams without return are units of one segment.
+- Initial partition (``initial_partition``): k-means on segment end points, so each expert
+  starts with a stretch of obstacle and the beams that see it.
+- Squashing (``plsc``): one PLSC fitted to the pooled leave-one-out moments of all experts, so
+  the sampled experts share one decision threshold.
+- At scale: an expert that grows past ``max_expert_size`` after a sweep is split in two at the
+  median of its units' locations along its principal axis, both halves keeping its
+  hyperparameters, so the cost per iteration stays near linear in the number of observations.
 
 """
 
@@ -201,11 +214,15 @@ class IMGPConfig:
     hyper
         default / initial hyperparameters of every expert.
     quadrature
-        quadrature of the integral kernels.
+        quadrature of the integral kernels (5 nodes per panel: the same AUC as 7 on the
+        two-robot scenario, fewer nodes in every kernel matrix).
     bounds
-        hyperparameter bounds.
+        hyperparameter bounds. An expert sees a subset, where free segments constrain only
+        integrals of ``f``; without bounds its marginal likelihood drives ``l`` to 20 m and
+        ``sn2`` to 1e-4 and the map degrades (AUC 0.75-0.85 instead of 0.92), so ``l`` is
+        bounded by 1.5 m and ``sn2`` from below by 0.1.
     learn_signal_var
-        learn the signal variance too (the paper fixes it at 1).
+        learn the signal variance too (the paper's theta is ``{sn2, l}``, ``sf2 = 1``).
     sweep_quadrature
         quadrature of the observation being resampled in Eq. 17 against another expert's
         nodes (coarser than ``quadrature``: the sweep needs densities, not maps).
@@ -218,9 +235,9 @@ class IMGPConfig:
     gate_location: LocationMode = 'nodes'
     max_iterations: int = 30
     burn_in: int = 5
-    tolerance: float = 2e-3
-    min_samples: int = 5
-    learn_iters: int = 3
+    tolerance: float = 5e-3
+    min_samples: int = 10
+    learn_iters: int = 2
     initial_learn_iters: int = 30
     min_expert_size: int = 20
     max_expert_size: int = 300
@@ -230,11 +247,13 @@ class IMGPConfig:
     plsc: Literal['pooled', 'expert'] = 'pooled'
     prediction: PredictionMode = 'median'
     mixture_threshold: float = 1e-3
-    prior_floor: float = 1e-2
+    prior_floor: float = 5e-2
     hyper: Hyperparameters = field(default_factory=Hyperparameters)
-    quadrature: QuadratureConfig = field(default_factory=QuadratureConfig)
-    bounds: HyperBounds = field(default_factory=HyperBounds)
-    learn_signal_var: bool = True
+    quadrature: QuadratureConfig = field(
+        default_factory=lambda: QuadratureConfig(panel_nodes=5))
+    bounds: HyperBounds = field(
+        default_factory=lambda: HyperBounds(length_scale=(0.05, 1.5), noise_var=(0.1, 10.0)))
+    learn_signal_var: bool = False
     sweep_quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
 

@@ -124,7 +124,7 @@ def test_eq17_moments_match_fresh_experts(obs):
     mu, cov = model._moments_own(k0, unit)
     rest = members[~np.isin(members, unit)]
     hyper = model.experts[k0].hyper
-    without = GPExpert(obs.subset(rest), hyper=hyper)
+    without = GPExpert(obs.subset(rest), hyper=hyper, quadrature=cfg.quadrature)
     m_ref, _ = without.predict_obs(obs.subset(unit))
     np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
     diag = np.diag(cov) - hyper.noise_var
