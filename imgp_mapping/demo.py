@@ -42,6 +42,10 @@ from numpy.typing import NDArray
 __all__ = ['main', 'score_map', 'resample_to']
 
 
+def _fmt(value: Any) -> str:
+    return f'{value:.4f}' if isinstance(value, float) else str(value)
+
+
 def resample_to(target: GridSpec, grid: GridSpec, values: NDArray[Any],
                 fill: float) -> NDArray[np.float64]:
     """Return ``values`` on ``grid`` read at the cell centres of ``target`` (``fill`` outside)."""
@@ -175,7 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             line = (f"scans published {sim.get('published', 0)}/{total or '?'}, "
                     f"integrated {st.get('scans_integrated', 0)}, "
                     f"iteration {st.get('iteration', 0)} (+{st.get('since_data', 0)} since "
-                    f"data), experts {st.get('experts', '-')}, change {st.get('change')}")
+                    f"data), experts {st.get('experts', '-')}, change {_fmt(st.get('change'))}")
             if line != last_line:
                 log(line)
                 last_line = line
