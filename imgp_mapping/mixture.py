@@ -219,8 +219,9 @@ class IMGPConfig:
     bounds
         hyperparameter bounds. An expert sees a subset, where free segments constrain only
         integrals of ``f``; without bounds its marginal likelihood drives ``l`` to 20 m and
-        ``sn2`` to 1e-4 and the map degrades (AUC 0.75-0.85 instead of 0.92), so ``l`` is
-        bounded by 1.5 m and ``sn2`` from below by 0.1.
+        ``sn2`` to 1e-4 and the map degrades (AUC 0.75-0.85 instead of 0.93). With ``l`` at
+        most 1 m and ``sn2`` at least 0.1 the AUC is 0.930-0.934 (``l <= 1.5`` m: 0.918-0.922;
+        no learning at all, ``min_expert_size`` above ``n``: 0.933-0.935).
     learn_signal_var
         learn the signal variance too (the paper's theta is ``{sn2, l}``, ``sf2 = 1``).
     sweep_quadrature
@@ -252,7 +253,7 @@ class IMGPConfig:
     quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=5))
     bounds: HyperBounds = field(
-        default_factory=lambda: HyperBounds(length_scale=(0.05, 1.5), noise_var=(0.1, 10.0)))
+        default_factory=lambda: HyperBounds(length_scale=(0.05, 1.0), noise_var=(0.1, 10.0)))
     learn_signal_var: bool = False
     sweep_quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))

@@ -44,8 +44,8 @@ def test_toy_data_has_50_points_per_region_and_the_stated_noise():
 
 def test_run_toy_reports_and_draws(tmp_path):
     cfg = toy_config(max_iterations=12, burn_in=4)
+    assert cfg.alpha == 1.0 and toy_config(phi=0.01).phi == 0.01
     report = run_toy(rng=np.random.default_rng(0), out=tmp_path, config=cfg)
-    assert cfg.alpha == 1.0 and cfg.phi == 0.01
     assert set(report) >= {'rmse_gp', 'rmse_imgp', 'experts'}
     assert report['experts'] >= 2
     assert report['iterations'] == 12
