@@ -452,10 +452,11 @@ class IMGPMap:
         self._obs = obs if first else Observations.concat([self.observations, obs])
         self._gate.add(obs)
         self._point_cache = None
-        self._node_cache.clear()
-        self._unit_nodes.clear()
+        # Old observations keep their nodes; the gate rows near the new ones change.
+        for level, ns in self._node_cache.items():
+            self._node_cache[level] = NodeSet.concat(ns, expand_observations(
+                obs, length_scale=level, quadrature=self.config.sweep_quadrature))
         self._unit_gate.clear()
-        self._prior_self.clear()
         if self.config.units == 'beam':
             groups = beam_units(obs)
         else:

@@ -16,7 +16,7 @@
 
 from imgp_mapping.gp import GPExpert, Hyperparameters
 from imgp_mapping.grid import GridSpec
-from imgp_mapping.kernels import observation_covariance
+from imgp_mapping.kernels import expand_observations, observation_covariance
 from imgp_mapping.mixture import (_factor, beam_units, IMGPConfig, IMGPError, IMGPMap, MedianMap,
                                   run_imgp)
 from imgp_mapping.observations import Beams, beams_to_observations, Observations
@@ -171,6 +171,15 @@ def test_incremental_add_joins_existing_mixture():
     assert model.n_observations == len(obs)
     check_invariants(model)
     assert before & set(model.experts), 'existing experts are kept, not rebuilt'
+    # The sweep's node cache grew with the new observations instead of being rebuilt.
+    cfg = model.config
+    for i in (0, len(first), len(obs) - 1):
+        idx = np.array([i])
+        ref = expand_observations(obs.subset(idx), length_scale=1.0,
+                                  quadrature=cfg.sweep_quadrature)
+        got = model._nodes_of(idx, 1.0)
+        np.testing.assert_allclose(got.nodes, ref.nodes)
+        np.testing.assert_allclose(got.weights, ref.weights)
     model.iterate()
     check_invariants(model)
     prob, var = model.predict(np.array([[3.0, 2.0], [5.5, 3.5]]))
