@@ -175,7 +175,7 @@ def test_incremental_add_joins_existing_mixture():
     cfg = model.config
     for i in (0, len(first), len(obs) - 1):
         idx = np.array([i])
-        ref = expand_observations(obs.subset(idx), length_scale=1.0,
+        ref = expand_observations(model.observations.subset(idx), length_scale=1.0,
                                   quadrature=cfg.sweep_quadrature)
         got = model._nodes_of(idx, 1.0)
         np.testing.assert_allclose(got.nodes, ref.nodes)
