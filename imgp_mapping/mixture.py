@@ -55,7 +55,7 @@ scenario, seeds 0 and 1, 30 iterations):
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import functools
 import math
 import time
@@ -1100,8 +1100,3 @@ def run_imgp(obs: Observations, grid: GridSpec, config: IMGPConfig = IMGPConfig(
                       iterations=iterations, experts=model.n_experts,
                       converged=median.converged, timings=timings, setup_s=setup,
                       history=history, model=model)
-
-
-def with_overrides(config: IMGPConfig, **changes: object) -> IMGPConfig:
-    """Return a copy of ``config`` with fields replaced (validated)."""
-    return replace(config, **changes)  # type: ignore[arg-type]
