@@ -18,7 +18,7 @@ OM_IMGP: occupancy maps with an infinite mixture of Gaussian-process experts (Al
 Every training observation carries an indicator ``c_i`` naming its expert; each expert is a
 :class:`~imgp_mapping.gp.GPExpert` on its own observations with its own hyperparameters.
 
-- Line 3: the first batch is partitioned by k-means on the observations' locations.
+- Line 3: the first batch is partitioned by k-means on the units' end points.
 - Line 6: a Gibbs sweep resamples every indicator from Eq. 17,
   ``p(c_i = k | ...) ~ N(y_i; mu_k(x_i), var_k(x_i) + sn2_k) n_-i,k(X, phi) / (n - 1 + alpha)``,
   with the gate of :mod:`imgp_mapping.gate`; an observation's own expert contributes its
@@ -34,14 +34,18 @@ Every training observation carries an indicator ``c_i`` naming its expert; each 
   convergence.
 
 Choices beyond the paper (each an option of :class:`IMGPConfig`, measured on the two-robot
-scenario, seeds 0 and 1, 30 iterations):
+scenario at 0.2 m, seeds 0 and 1, up to 30 iterations; OM_GP scores 0.934 there):
 
-- Indicator units (``units``). Per observation, Eq. 17 sorts the data by class: an expert of
-  hits alone (a constant +1) or of free segments alone explains its labels almost exactly, so
-  hits and their free segments drift into different experts, and a cell gated to a hits-only
-  expert reads occupied (AUC 0.69-0.80). A beam's hit and free segment therefore share one
-  indicator and are resampled together (a blocked Gibbs step with their joint predictive
-  density); beams without return are units of one segment.
+- Indicator units (``units``). Per observation, Eq. 17 can sort the data by class: an expert
+  of hits alone (a constant +1) or of free segments alone explains its labels almost exactly,
+  and a cell gated to a hits-only expert reads occupied. With unbounded expert learning and a
+  k-means start on midpoints this took the AUC to 0.69-0.80. A beam's hit and free segment
+  therefore share one indicator and are resampled together (a blocked Gibbs step with their
+  joint predictive density); beams without return are units of one segment. With the default
+  bounds the per-observation sampler does almost as well (AUC 0.928-0.929 against
+  0.930-0.934).
+- Segment location in the gate (``gate_location``): the average of ``K_phi`` over nodes along
+  the segment (AUC 0.930-0.934) rather than its midpoint (0.919-0.925, but a third cheaper).
 - Initial partition (``initial_partition``): k-means on segment end points, so each expert
   starts with a stretch of obstacle and the beams that see it.
 - Squashing (``plsc``): one PLSC fitted to the pooled leave-one-out moments of all experts, so
@@ -205,7 +209,8 @@ class IMGPConfig:
         moments in its own expert, so all experts share one threshold; ``'expert'``: one per
         expert (small experts' thresholds scatter and speckle the sampled map).
     prediction
-        ``'median'`` (sampled test indicators, Eq. 16) or ``'mixture'`` (gate-weighted).
+        ``'median'`` (sampled test indicators, Eq. 16; AUC 0.930-0.934) or ``'mixture'``
+        (gate-weighted; 0.927-0.928, and its prediction costs three times as much).
     mixture_threshold
         gate weights below this are dropped in the mixture prediction.
     prior_floor
