@@ -36,7 +36,10 @@ Backends:
   Bernoulli variance ``p (1 - p)`` of observed cells and :data:`UNOBSERVED_VARIANCE` elsewhere.
 
 The grid either covers fixed ``bounds`` or grows with the observations (beam origins and
-endpoints plus ``grow_margin``), its origin always on multiples of the resolution.
+endpoints plus ``grow_margin``), its origin always on multiples of the resolution. With
+``predict_margin`` the GP backend predicts only cells within that distance of a cell a beam
+passed through or ended in (as ``map-log --predict-margin``); the others read 0.5 with at least
+:data:`UNOBSERVED_VARIANCE`, so they are published as unknown.
 
 :class:`ScanPairer` pairs scans with poses of the same stamp, or interpolates between the two
 poses around the scan's stamp within a tolerance, never extrapolating.
@@ -118,6 +121,9 @@ class SessionConfig:
         (0: at the next step). A burst of scans then joins the model as one batch, which is
         what the batch algorithm sees; the mixture's incremental join of many small batches
         starts from a different partition.
+    predict_margin
+        ``'imgp'`` predicts only cells within this distance of an observed cell [m] (None:
+        every cell); the same rule as ``map-log --predict-margin``.
 
     """
 
@@ -137,6 +143,7 @@ class SessionConfig:
     prediction: Literal['median', 'mixture'] = 'median'
     max_cells: int = 4_000_000
     integration_delay: float = 0.0
+    predict_margin: float | None = None
 
     def __post_init__(self) -> None:
         checks = [
@@ -156,6 +163,9 @@ class SessionConfig:
             (self.max_cells >= 1, 'max_cells', '>= 1'),
             (math.isfinite(self.integration_delay) and self.integration_delay >= 0,
              'integration_delay', '>= 0'),
+            (self.predict_margin is None or (math.isfinite(self.predict_margin)
+                                             and self.predict_margin >= 0),
+             'predict_margin', 'None or a finite number >= 0'),
         ]
         for ok, name, need in checks:
             if not ok:
@@ -274,10 +284,21 @@ class _ImgpBackend:
         stats = self._model.iterate()
         return {k: float(v) for k, v in getattr(stats, 'timings', {}).items()}
 
-    def predict(self, grid: GridSpec) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        prob, var = self._model.predict(grid.cell_centers())
-        return (np.asarray(prob, dtype=float).reshape(grid.shape),
-                np.asarray(var, dtype=float).reshape(grid.shape))
+    def predict(self, grid: GridSpec, mask: NDArray[np.bool_] | None = None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if mask is None:
+            prob, var = self._model.predict(grid.cell_centers())
+            return (np.asarray(prob, dtype=float).reshape(grid.shape),
+                    np.asarray(var, dtype=float).reshape(grid.shape))
+        flat = np.flatnonzero(mask.ravel())
+        out_p = np.full(grid.size, 0.5)
+        out_v = np.full(grid.size, UNOBSERVED_VARIANCE)
+        if flat.shape[0]:
+            prob, var = self._model.predict(grid.cell_centers()[flat])
+            out_p[flat] = np.asarray(prob, dtype=float)
+            out_v[flat] = np.asarray(var, dtype=float)
+            out_v[~mask.ravel()] = max(UNOBSERVED_VARIANCE, float(np.max(out_v[flat])))
+        return out_p.reshape(grid.shape), out_v.reshape(grid.shape)
 
 
 class _OgmBackend:
@@ -301,7 +322,8 @@ class _OgmBackend:
     def iterate(self) -> dict[str, float]:
         return {}
 
-    def predict(self, grid: GridSpec) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def predict(self, grid: GridSpec, mask: NDArray[np.bool_] | None = None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         if grid != self._grid:
             self._map, self._grid, self._applied = self._cls(grid), grid, 0
         if self._applied < len(self._beams):
@@ -364,14 +386,21 @@ class MappingSession:
         self._stamp_ns = 0
         self._converged = False
         self._last_prob: NDArray[np.float64] | None = None
+        self._seen: NDArray[np.bool_] | None = None  # cells a beam touched (predict_margin)
+        self._seen_grid: GridSpec | None = None
+        self._mask: NDArray[np.bool_] | None = None
 
     # -- buffering (any thread) -----------------------------------------------------------
 
     def add_scan(self, pose: tuple[float, float, float], angles: NDArray[np.float64],
                  ranges: NDArray[np.float64], *, range_min: float, range_max: float,
-                 stamp_ns: int, beam_stride: int = 1) -> int:
+                 stamp_ns: int, beam_stride: int = 1,
+                 no_return_range: float | None = None) -> int:
         """
         Buffer the beams of one scan (REP 117 ranges, see :func:`scan_to_beams`).
+
+        ``no_return_range`` is the free length of a ``+inf`` reading [m]: None for
+        ``range_max``, 0 to drop such beams (as ``map-log --no-return-range 0``).
 
         Returns
         -------
@@ -379,8 +408,11 @@ class MappingSession:
             number of beams buffered.
 
         """
+        if no_return_range is not None and no_return_range <= 0:
+            ranges = np.where(np.isposinf(ranges), np.nan, ranges)
+            no_return_range = None
         beams = scan_to_beams(pose, angles, ranges, range_min=range_min, range_max=range_max,
-                              beam_stride=beam_stride)
+                              no_return_range=no_return_range, beam_stride=beam_stride)
         self.add_beams(beams, stamp_ns=stamp_ns)
         return len(beams)
 
@@ -468,7 +500,7 @@ class MappingSession:
         if stop():
             return None
         tic = time.perf_counter()
-        prob, var = self._backend.predict(self._grid)
+        prob, var = self._backend.predict(self._grid, self._prediction_mask())
         timings['prediction'] = time.perf_counter() - tic
         prob, var = self._accumulate(prob, var)
         change = (math.inf if self._last_prob is None or self._last_prob.shape != prob.shape
@@ -502,6 +534,8 @@ class MappingSession:
             self._backend = _make_backend(self.config, self._rng)
         if self.config.bounds is None:
             self._grow(beams)
+        if self.config.predict_margin is not None and self.config.backend == 'imgp':
+            self._mark_seen(beams)
         self._backend.add(beams, obs)
         self._n_scans += n_scans
         self._n_beams += len(beams)
@@ -526,6 +560,39 @@ class MappingSession:
                   f'max_cells {self.config.max_cells!r}'
             raise SessionError(msg)
         self._grid = grid
+
+    def _mark_seen(self, beams: Beams) -> None:
+        """Add the cells the new beams touch to the observed mask (re-placed if the grid grew)."""
+        from imgp_mapping.maplog import observed_cells
+
+        grid = self._grid
+        if grid is None:
+            return
+        old, old_grid = self._seen, self._seen_grid
+        if old is not None and old_grid is not None and old_grid != grid:
+            seen = np.zeros(grid.shape, dtype=bool)
+            r0 = int(round((old_grid.origin_y - grid.origin_y) / grid.resolution))
+            c0 = int(round((old_grid.origin_x - grid.origin_x) / grid.resolution))
+            seen[r0:r0 + old.shape[0], c0:c0 + old.shape[1]] = old
+            self._seen = seen
+        elif old is None:
+            self._seen = np.zeros(grid.shape, dtype=bool)
+        self._seen_grid = grid
+        if len(beams) and self._seen is not None:
+            self._seen |= observed_cells(grid, beams)
+        self._mask = None
+
+    def _prediction_mask(self) -> NDArray[np.bool_] | None:
+        """``(H, W)`` cells within ``predict_margin`` of an observed one, or None for all."""
+        margin = self.config.predict_margin
+        if margin is None or self._seen is None:
+            return None
+        if self._mask is None:
+            from scipy.ndimage import distance_transform_edt
+
+            self._mask = (self._seen if margin == 0 else np.asarray(
+                distance_transform_edt(~self._seen) * self.config.resolution <= margin))
+        return self._mask
 
     def _accumulate(self, prob: NDArray[np.float64], var: NDArray[np.float64]
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

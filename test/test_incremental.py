@@ -246,3 +246,38 @@ def test_a_stopped_step_returns_no_map(ogm):
     assert session.step(should_stop=lambda: True) is None
     assert session.snapshot is None and session.pending_beams == 0
     assert session.step() is not None
+
+
+def test_no_return_range_zero_drops_beams_without_a_return(ogm):
+    session = MappingSession(SessionConfig(backend='ogm'), rng=np.random.default_rng(0))
+    pose, ranges = scans_in_a_box()[0]
+    n_inf = int(np.isposinf(ranges).sum())
+    assert 0 < n_inf < ranges.shape[0]
+    kept = session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC,
+                            no_return_range=0.0)
+    assert kept == ranges.shape[0] - n_inf
+    assert session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                            stamp_ns=SEC) == ranges.shape[0]
+
+
+def test_predict_margin_predicts_only_near_observed_cells_as_map_log_does():
+    pytest.importorskip('imgp_mapping.mixture')
+    from imgp_mapping.maplog import prediction_mask
+    from imgp_mapping.observations import concat_beams, scan_to_beams
+
+    # No bounds: the grid grows with each scan, so the observed mask is re-placed too.
+    config = SessionConfig(backend='imgp', resolution=0.3, grow_margin=3.0, predict_margin=0.8,
+                           burn_in=0, min_samples=1, max_iterations=2)
+    session = MappingSession(config, rng=np.random.default_rng(2))
+    scans = scans_in_a_box(3)
+    for k, (pose, ranges) in enumerate(scans):
+        session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                         stamp_ns=(k + 1) * SEC)
+        snap = session.step()
+    beams = concat_beams([scan_to_beams(p, ANGLES, r, range_min=0.1, range_max=8.0)
+                          for p, r in scans])
+    expected = prediction_mask(snap.grid, beams, 0.8)
+    assert 0 < expected.sum() < expected.size
+    far = ~expected
+    assert np.all(snap.prob[far] == 0.5) and np.all(snap.var[far] >= 1.0)
+    assert np.all(snap.prob[expected] != 0.5)
