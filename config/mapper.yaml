@@ -45,6 +45,9 @@ mapper:
     # buffered scans join the map once the oldest has waited this long [s]; a burst then joins as
     # one batch [0, 3600]
     integration_delay: 0.0
+    # predict only cells within this distance of a cell a beam touched [m], the others unknown (as
+    # map-log --predict-margin); negative: all cells [-1, 1000]
+    predict_margin: -1.0
     # seed of the Gibbs sampler [0, 2.14748e+09]
     seed: 0
     # seconds between the starts of two iterations [0, 3600] (dynamic)
@@ -55,6 +58,9 @@ mapper:
     pose_wait: 2.0
     # keep every beam_stride-th beam of a scan [1, 10000] (dynamic)
     beam_stride: 1
+    # free length of a +inf (no return) reading [m]; 0: drop such beams (as map-log
+    # --no-return-range 0); negative: the range_max of the scan [-1, 10000] (dynamic)
+    no_return_range: -1.0
     # scans with more beams are dropped as malformed [1, 1e+07] (dynamic)
     max_beams: 20000
     # cells whose variance is at least this are published as -1 [0, 1e+06] (dynamic)

@@ -83,6 +83,7 @@ SENSOR_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)
 WARN_PERIOD = 5.0  # [s] between repeated warnings of one kind
+STATUS_PERIOD = 0.5  # [s] between ~/status messages (also sent after every map)
 
 _F, _I = 'float', 'int'
 
@@ -128,6 +129,9 @@ PARAMETERS: tuple[_Param, ...] = (
            'converged (Alg. 1 line 11)', 1, 100_000),
     _Param('integration_delay', 0.0, 'buffered scans join the map once the oldest has waited '
            'this long [s]; a burst then joins as one batch', 0.0, 3600.0),
+    _Param('predict_margin', -1.0, 'predict only cells within this distance of a cell a beam '
+           'touched [m], the others unknown (as map-log --predict-margin); negative: all cells',
+           -1.0, 1e3),
     _Param('seed', 0, 'seed of the Gibbs sampler', 0, 2**31 - 1),
     _Param('iteration_period', 0.2, 'seconds between the starts of two iterations', 0.0, 3600.0,
            read_only=False),
@@ -137,6 +141,9 @@ PARAMETERS: tuple[_Param, ...] = (
            600.0, read_only=False),
     _Param('beam_stride', 1, 'keep every beam_stride-th beam of a scan', 1, 10_000,
            read_only=False),
+    _Param('no_return_range', -1.0, 'free length of a +inf (no return) reading [m]; 0: drop '
+           'such beams (as map-log --no-return-range 0); negative: the range_max of the scan',
+           -1.0, 1e4, read_only=False),
     _Param('max_beams', 20_000, 'scans with more beams are dropped as malformed', 1, 10_000_000,
            read_only=False),
     _Param('unknown_variance', 0.9, 'cells whose variance is at least this are published as -1',
@@ -162,6 +169,7 @@ class MapperConfig:
     pose_tolerance: float
     pose_wait: float
     beam_stride: int
+    no_return_range: float | None
     max_beams: int
     unknown_variance: float
     variance_scale: float
@@ -195,12 +203,16 @@ class MapperConfig:
             alpha=float(values['alpha']), phi=float(values['phi']),
             prediction=str(values['prediction']),  # type: ignore[arg-type]
             max_cells=int(values['max_cells']),
-            integration_delay=float(values['integration_delay']))
+            integration_delay=float(values['integration_delay']),
+            predict_margin=(None if float(values['predict_margin']) < 0
+                            else float(values['predict_margin'])))
+        no_return = float(values['no_return_range'])
         return cls(session=session, robots=robots, scan_topic=str(values['scan_topic']),
                    pose_topic=str(values['pose_topic']), map_frame=str(values['map_frame']),
                    seed=int(values['seed']), iteration_period=float(values['iteration_period']),
                    pose_tolerance=float(values['pose_tolerance']),
                    pose_wait=float(values['pose_wait']), beam_stride=int(values['beam_stride']),
+                   no_return_range=None if no_return < 0 else no_return,
                    max_beams=int(values['max_beams']),
                    unknown_variance=float(values['unknown_variance']),
                    variance_scale=float(values['variance_scale']),
@@ -252,7 +264,7 @@ class MapperNode(Node):
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/pause', self._on_pause)
         self.create_timer(0.1, self._on_expire_timer)
-        self.create_timer(1.0, self._publish_status)
+        self.create_timer(STATUS_PERIOD, self._publish_status)
         self._worker = threading.Thread(target=self._work, name='mapper-worker', daemon=True)
         self._worker.start()
         self.get_logger().info(
@@ -325,7 +337,8 @@ class MapperNode(Node):
                 n = self.session.add_scan(pose, scan.angles, scan.ranges,
                                           range_min=scan.range_min, range_max=scan.range_max,
                                           stamp_ns=scan.stamp_ns,
-                                          beam_stride=self.config.beam_stride)
+                                          beam_stride=self.config.beam_stride,
+                                          no_return_range=self.config.no_return_range)
             except (ObservationError, SessionError) as e:
                 self._drop('malformed_scan', f'{robot}/scan: {e}')
                 continue
