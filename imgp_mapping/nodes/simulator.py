@@ -24,9 +24,22 @@ before it), one scan every ``1 / rate`` seconds, once or in a ``loop``; ``ground
 transient local).
 
 With ``log_path`` the scans of a CARMEN log (plain or gzip) are streamed as ``robot1`` instead,
-with no ground truth; ``max_scans`` keeps only the first scans. With ``wait_for_subscribers``
-replay starts once every scan and pose topic has a subscriber (then ``start_delay`` more
-seconds), so a mapper started at the same time misses nothing.
+with no ground truth. The log is read as ``python3 -m imgp_mapping map-log`` reads it, so the
+stream can equal map-log's training set: beam angles by ``angles`` (default ``half_open``, as
+map-log), readings below ``range_min`` (default 0.05 m, as map-log) are left for the mapper to
+skip, readings at the cap are ``+inf``; ``exclude`` (scan index ranges such as
+``394-433,864-903``, 0-based, inclusive, in FLASER order: map-log's ``--exclude`` plus the
+held-out blocks) leaves scans out and ``scan_stride`` then keeps every k-th remaining scan
+(map-log's ``--scan-stride``); ``max_scans`` keeps only the first scans of what is left.
+Beam thinning is the mapper's ``beam_stride`` (map-log's ``--beam-stride``: both call
+:func:`imgp_mapping.observations.scan_to_beams` with it).
+
+``time_scale`` > 0 paces a log by its own timestamps, that many times faster than real time
+(10: ten times real time; timestamps that run backwards count as no gap); 0 publishes one scan
+every ``1 / rate`` seconds. Stamps are the wall clock at publication, so a map's stamp (its
+newest integrated scan's) tells how old its data is. With ``wait_for_subscribers`` replay
+starts once every scan and pose topic has ``min_subscribers`` subscribers (then ``start_delay``
+more seconds), so a mapper (and an observer) started at the same time misses nothing.
 
 """
 
@@ -34,6 +47,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import json
+import math
 import sys
 import time
 from typing import Any, Sequence
@@ -52,7 +66,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 
-__all__ = ['ReplayScan', 'SimulatorNode', 'load_scenario', 'load_log', 'main']
+__all__ = ['ReplayScan', 'SimulatorNode', 'load_scenario', 'load_log', 'main', 'parse_exclude',
+           'schedule']
 
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -77,6 +92,10 @@ class ReplayScan:
         ``(n,)`` beam angles [rad] and readings [m] (``+inf``: no return).
     range_min, range_max
         valid reading interval [m].
+    index
+        the scan's index in its log (-1 for the scenario).
+    timestamp
+        the log's timestamp of the scan [s] (NaN for the scenario).
 
     """
 
@@ -86,6 +105,8 @@ class ReplayScan:
     ranges: NDArray[np.float64]
     range_min: float
     range_max: float
+    index: int = -1
+    timestamp: float = math.nan
 
 
 def load_scenario(*, noise_std: float = 0.0, seed: int = 0,
@@ -108,14 +129,65 @@ def load_scenario(*, noise_std: float = 0.0, seed: int = 0,
     return scans, grid, truth
 
 
-def load_log(path: str) -> list[ReplayScan]:
-    """Return the scans of a CARMEN log as ``robot1``; capped readings are no returns."""
+def parse_exclude(text: str) -> tuple[tuple[int, int], ...]:
+    """Parse ``'394-433,864-903,7'`` into inclusive ``(first, last)`` scan index pairs."""
+    out: list[tuple[int, int]] = []
+    for part in (p.strip() for p in text.split(',')):
+        if not part:
+            continue
+        first, sep, last = part.partition('-')
+        try:
+            a, b = int(first), int(last if sep else first)
+        except ValueError:
+            msg = f'bad scan range {part!r} in exclude (want FIRST-LAST or INDEX)'
+            raise ValueError(msg) from None
+        if a < 0 or b < a:
+            msg = f'bad scan range {part!r} in exclude (need 0 <= first <= last)'
+            raise ValueError(msg)
+        out.append((a, b))
+    return tuple(out)
+
+
+def load_log(path: str, *, angles: str = 'half_open', range_min: float = 0.05,
+             exclude: Sequence[tuple[int, int]] = (), scan_stride: int = 1) -> list[ReplayScan]:
+    """
+    Return the scans of a CARMEN log as ``robot1``; capped readings are no returns.
+
+    Scans in the inclusive index ranges ``exclude`` are left out, then every
+    ``scan_stride``-th of the rest is kept: the selection of map-log's training set.
+    """
     from imgp_mapping.carmen import read_carmen
 
-    log = read_carmen(path)
+    if scan_stride < 1:
+        msg = f'scan_stride must be >= 1, got {scan_stride!r}'
+        raise ValueError(msg)
+    log = read_carmen(path, convention=angles)  # type: ignore[arg-type]
     range_max = float(log.cap) if log.cap is not None else max(float(log.max_return), 1.0)
+    if not 0.0 <= range_min < range_max:
+        msg = f'range_min must be in [0, {range_max!r}), got {range_min!r}'
+        raise ValueError(msg)
+    keep = np.ones(len(log.scans), dtype=bool)
+    for a, b in exclude:
+        keep[a:b + 1] = False
+    chosen = np.flatnonzero(keep)[::scan_stride]
     return [ReplayScan(robot='robot1', pose=_pose(s.pose), angles=s.angles, ranges=s.ranges,
-                       range_min=0.0, range_max=range_max) for s in log.scans]
+                       range_min=float(range_min), range_max=range_max, index=int(s.index),
+                       timestamp=float(s.timestamp))
+            for s in (log.scans[int(i)] for i in chosen)]
+
+
+def schedule(scans: Sequence[ReplayScan], time_scale: float) -> NDArray[np.float64]:
+    """
+    Return ``(n,)`` publication times of scans after the first [s], paced by their timestamps.
+
+    A gap is the timestamp difference divided by ``time_scale``; backward steps count as 0.
+    """
+    t = np.array([s.timestamp for s in scans], dtype=float)
+    if t.shape[0] == 0:
+        return t
+    gaps = np.diff(t)
+    gaps = np.where(np.isfinite(gaps), np.maximum(gaps, 0.0), 0.0)
+    return np.concatenate([[0.0], np.cumsum(gaps)]) / float(time_scale)
 
 
 def _pose(pose: Sequence[float]) -> tuple[float, float, float]:
@@ -128,7 +200,9 @@ class SimulatorNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('simulator', **kwargs)
         d = self._declare
-        rate = d('rate', 10.0, 'scans published per second', (1e-3, 1e4))
+        rate = d('rate', 10.0, 'scans published per second (time_scale 0)', (1e-3, 1e4))
+        self._time_scale = float(d('time_scale', 0.0, 'pace a log by its timestamps this many '
+                                   'times faster than real time (0: use rate)', (0.0, 1e6)))
         self._loop = bool(d('loop', False, 'start again after the last scan'))
         log_path = str(d('log_path', '', 'CARMEN log to stream as robot1 (empty: the two-robot '
                                          'scenario)'))
@@ -141,12 +215,33 @@ class SimulatorNode(Node):
                             'start once every scan and pose topic has a subscriber'))
         self._start_delay = float(d('start_delay', 1.0, 'seconds between the subscribers '
                                     'matching and the first scan', (0.0, 3600.0)))
+        self._min_subscribers = int(d('min_subscribers', 1, 'with wait_for_subscribers, the '
+                                      'subscribers each scan and pose topic needs first'))
+        if self._min_subscribers < 1:
+            msg = f'min_subscribers must be >= 1, got {self._min_subscribers!r}'
+            raise ValueError(msg)
         max_scans = int(d('max_scans', 0, 'publish at most the first max_scans scans (0: all)'))
         if max_scans < 0:
             msg = f'max_scans must be >= 0, got {max_scans!r}'
             raise ValueError(msg)
+        exclude = parse_exclude(str(d('exclude', '', 'log scan index ranges left out, e.g. '
+                                      "'394-433,864-903' (0-based, inclusive)")))
+        scan_stride = int(d('scan_stride', 1, 'publish every k-th log scan left after exclude'))
+        angles = str(d('angles', 'half_open', "beam angles of a log: 'half_open' "
+                       "(-pi/2 + i pi/n, as map-log) or 'closed' (-pi/2 + i pi/(n-1))"))
+        if angles not in ('half_open', 'closed'):
+            msg = f"angles must be 'half_open' or 'closed', got {angles!r}"
+            raise ValueError(msg)
+        log_range_min = float(d('range_min', 0.05, 'range_min of log scans [m] (as map-log)',
+                                (0.0, 1e3)))
+        if self._time_scale > 0 and not log_path:
+            msg = f'time_scale {self._time_scale!r} needs a log_path (the scenario has no ' \
+                  'timestamps)'
+            raise ValueError(msg)
         self._matched_at: float | None = None
-        self._scans = load_log(log_path) if log_path else []
+        self._scans = (load_log(log_path, angles=angles, range_min=log_range_min,
+                                exclude=exclude, scan_stride=scan_stride)
+                       if log_path else [])
         truth_msg = None
         if not log_path:
             self._scans, grid, truth = load_scenario(noise_std=noise_std, seed=seed,
@@ -156,6 +251,10 @@ class SimulatorNode(Node):
                                                   frame_id=self._frame)
         if max_scans:
             self._scans = self._scans[:max_scans]
+        self._offsets = (schedule(self._scans, self._time_scale) if self._time_scale > 0
+                         else None)
+        self._t_start = 0.0
+        self._last_index = -1
         robots = sorted({s.robot for s in self._scans})
         self._scan_pubs = {r: self.create_publisher(LaserScan, f'{r}/scan', STREAM_QOS)
                            for r in robots}
@@ -169,10 +268,12 @@ class SimulatorNode(Node):
         self._published = 0
         self._started = not self._wait
         self._done = False
-        self.create_timer(1.0 / rate, self._tick)
+        self.create_timer(0.01 if self._offsets is not None else 1.0 / rate, self._tick)
         self._publish_status()
+        pace = (f'{self._time_scale}x real time' if self._offsets is not None
+                else f'{rate} Hz')
         self.get_logger().info(
-            f'replaying {len(self._scans)} scans of {robots} at {rate} Hz'
+            f'replaying {len(self._scans)} scans of {robots} at {pace}'
             + (' in a loop' if self._loop else '')
             + (' once every topic has a subscriber' if self._wait else ''))
 
@@ -189,7 +290,7 @@ class SimulatorNode(Node):
             return
         if not self._started:
             pubs = [*self._scan_pubs.values(), *self._pose_pubs.values()]
-            if any(p.get_subscription_count() == 0 for p in pubs):
+            if any(p.get_subscription_count() < self._min_subscribers for p in pubs):
                 self._matched_at = None
                 return
             # Matching is seen here before the subscriber's side has finished discovery.
@@ -200,6 +301,18 @@ class SimulatorNode(Node):
                 return
             self._started = True
             self.get_logger().info('subscribers matched, replay starts')
+        if self._offsets is None:
+            self._publish_next()
+            return
+        if self._next == 0 and self._published % len(self._scans) == 0:
+            self._t_start = time.monotonic()
+        elapsed = time.monotonic() - self._t_start
+        while not self._done and self._offsets[self._next] <= elapsed:
+            self._publish_next()
+            if self._next == 0:
+                break  # a loop starts again at the next tick
+
+    def _publish_next(self) -> None:
         scan = self._scans[self._next]
         stamp = self.get_clock().now().nanoseconds
         self._pose_pubs[scan.robot].publish(
@@ -208,6 +321,7 @@ class SimulatorNode(Node):
             scan.angles, scan.ranges, range_min=scan.range_min, range_max=scan.range_max,
             stamp_ns=stamp, frame_id=f'{scan.robot}/laser'))
         self._published += 1
+        self._last_index = scan.index
         self._next += 1
         if self._next == len(self._scans):
             self._next = 0
@@ -219,7 +333,8 @@ class SimulatorNode(Node):
     def _publish_status(self) -> None:
         status = {'published': self._published, 'total_scans': len(self._scans),
                   'done': self._done, 'started': self._started,
-                  'loop': self._loop}
+                  'loop': self._loop, 'last_index': self._last_index,
+                  'time_scale': self._time_scale}
         self._status_pub.publish(String(data=json.dumps(status, sort_keys=True)))
 
 
