@@ -386,3 +386,103 @@ def test_simulator_streams_a_carmen_log():
     finally:
         assert_clean_exit(simulator)
         assert_clean_exit(mapper)
+
+
+def test_parse_exclude_and_schedule():
+    from imgp_mapping.nodes.simulator import parse_exclude, ReplayScan, schedule
+
+    assert parse_exclude('394-433, 864-903,7,') == ((394, 433), (864, 903), (7, 7))
+    assert parse_exclude('') == ()
+    for bad in ('5-3', 'a-b', '-1'):
+        with pytest.raises(ValueError, match='bad scan range'):
+            parse_exclude(bad)
+    scans = [ReplayScan('robot1', (0.0, 0.0, 0.0), np.zeros(2), np.ones(2), 0.0, 1.0,
+                        timestamp=t) for t in (100.0, 101.0, 100.5, 103.0)]
+    # Paced at 10x; the backward step counts as no gap.
+    np.testing.assert_allclose(schedule(scans, 10.0), [0.0, 0.1, 0.1, 0.35])
+
+
+def test_scan_lags_take_the_first_map_that_includes_the_scan():
+    from imgp_mapping.demo import scan_lags
+
+    sec = 1_000_000_000
+    scans = [10 * sec, 11 * sec, 12 * sec, 13 * sec]
+    maps = [(10.5, 10 * sec), (12.5, 12 * sec), (12.9, 12 * sec)]
+    lags = scan_lags(scans, maps)
+    np.testing.assert_allclose(lags[:3], [0.5, 1.5, 0.5])
+    assert math.isnan(lags[3])
+
+
+def intel_log():
+    from imgp_mapping.carmen import data_dir
+
+    log = data_dir() / 'intel-corrected.log.gz'
+    if not log.exists():
+        pytest.skip(f'no CARMEN log at {log}')
+    return log
+
+
+@pytest.mark.data
+def test_simulator_streams_the_map_log_training_set():
+    from imgp_mapping.carmen import read_carmen
+    from imgp_mapping.nodes.simulator import load_log
+
+    log = intel_log()
+    scans = load_log(str(log), exclude=((10, 19), (100, 139)), scan_stride=3)
+    reference = read_carmen(log, convention='half_open')
+    keep = np.ones(len(reference), dtype=bool)
+    keep[10:20] = keep[100:140] = False
+    expected = np.flatnonzero(keep)[::3]
+    assert [s.index for s in scans] == expected.tolist()
+    first = reference.scans[int(expected[1])]
+    np.testing.assert_array_equal(scans[1].angles, first.angles)
+    np.testing.assert_array_equal(scans[1].ranges, first.ranges)
+    assert scans[1].timestamp == first.timestamp and scans[1].range_min == 0.05
+
+
+@pytest.mark.data
+def test_streaming_a_log_keeps_the_backlog_bounded():
+    """Stream the first scans of Intel at 10x real time through simulator + OM_IMGP mapper."""
+    log = intel_log()
+    domain, = domains(1)
+    n = 60  # about 17 s at 10x real time
+    simulator = NodeProcess('simulator', {'log_path': str(log), 'time_scale': 10.0,
+                                          'max_scans': n, 'min_subscribers': 2},
+                            domain_id=domain)
+    mapper = NodeProcess('mapper', {'backend': 'imgp', 'robots': ['robot1'], 'resolution': 0.2,
+                                    'iteration_period': 0.0, 'beam_stride': 10,
+                                    'no_return_range': 0.0, 'predict_margin': 1.0,
+                                    'max_iterations': 3, 'pose_wait': 10.0},
+                         domain_id=domain)
+    try:
+        with Watcher(domain_id=domain, record=('map', 'robot1/scan'),
+                     streams=(('robot1/scan', LaserScan), ('robot1/pose', PoseStamped))) as w:
+            backlog = []
+
+            def caught_up():
+                published = w.simulator_status.get('published', 0)
+                integrated = w.mapper_status.get('scans_integrated', 0)
+                if w.simulator_status.get('started'):
+                    backlog.append(published - integrated)
+                return (w.simulator_status.get('done') and integrated > 0
+                        and integrated == w.mapper_status.get('scans_received'))
+
+            assert w.wait_for(caught_up, 50.0, period=0.25), (w.mapper_status, backlog)
+            status = w.mapper_status
+            assert w.simulator_status['total_scans'] == n
+            assert status['scans_integrated'] == status['scans_received'] >= 0.9 * n
+            # The mapper kept up: it never held back more than a fraction of the stream, and
+            # maps with newer and newer data arrived while the stream went on.
+            assert max(backlog) <= n // 2, backlog
+            stamps = [s for _, s in w.recorded('map')]
+            assert len(set(stamps)) >= 5
+            grid, values = w.map_arrays('map')
+            assert (values >= 65).sum() > 50 and ((values >= 0) & (values <= 25)).sum() > 500
+            from imgp_mapping.demo import scan_lags
+
+            lags = scan_lags([s for _, s in w.recorded('robot1/scan')], w.recorded('map'))
+            print(f'backlog max {max(backlog)}, lag median {np.nanmedian(lags):.2f} s, '
+                  f'max {np.nanmax(lags):.2f} s over {len(lags)} scans')
+    finally:
+        assert_clean_exit(simulator)
+        assert_clean_exit(mapper)

@@ -42,10 +42,15 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
 __all__ = ['NodeProcess', 'Watcher', 'ros_args']
+
+STREAM_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
 
 
 def ros_args(params: dict[str, Any]) -> list[str]:
@@ -133,17 +138,29 @@ class Watcher:
         the mapper's node name (for its services and status).
     simulator
         the simulator's node name.
+    record
+        topics whose every message is kept in :attr:`history` with its arrival wall time
+        (``time.time()`` [s]): ``(t, header stamp [ns])`` for grids and scans, ``(t, dict)``
+        for a status (``'/mapper/status'``).
+    streams
+        ``(topic, message type)`` of sensor streams to watch too (e.g.
+        ``('robot1/scan', LaserScan)``), best effort, depth 100.
 
     """
 
     def __init__(self, *, domain_id: int, mapper: str = '/mapper',
-                 simulator: str = '/simulator') -> None:
+                 simulator: str = '/simulator', record: Sequence[str] = (),
+                 streams: Sequence[tuple[str, Any]] = ()) -> None:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = Node('imgp_watcher', context=self.context)
         self._lock = threading.Lock()
         self.latest: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
+        self.history: dict[str, list[tuple[float, Any]]] = {k: [] for k in record}
+        for topic, msg_type in streams:
+            self.node.create_subscription(msg_type, topic,
+                                          lambda m, t=topic: self._store(t, m), STREAM_QOS)
         for topic in ('map', 'map_variance', 'ground_truth_map'):
             self.node.create_subscription(OccupancyGrid, topic,
                                           lambda m, t=topic: self._store(t, m), LATCHED_QOS)
@@ -168,9 +185,19 @@ class Watcher:
             self._executor.spin_once(timeout_sec=0.05)
 
     def _store(self, key: str, value: Any) -> None:
+        arrived = time.time()
         with self._lock:
             self.latest[key] = value
             self.counts[key] = self.counts.get(key, 0) + 1
+            if key in self.history:
+                header = getattr(value, 'header', None)
+                self.history[key].append(
+                    (arrived, value if header is None else convert.stamp_to_ns(header.stamp)))
+
+    def recorded(self, key: str) -> list[tuple[float, Any]]:
+        """Return a copy of the recorded ``(arrival time [s], stamp or status)`` of a topic."""
+        with self._lock:
+            return list(self.history.get(key, ()))
 
     def get(self, key: str) -> Any:
         """Return the latest message (or status dict) of a topic, or None."""
