@@ -380,6 +380,21 @@ class GPExpert:
         return self._jitter
 
     @property
+    def chol(self) -> NDArray[np.float64]:
+        """``(n, n)`` lower Cholesky factor of ``K + (sn2 + jitter) I`` (read-only)."""
+        return self._chol
+
+    @property
+    def alpha(self) -> NDArray[np.float64]:
+        """``(n,)`` ``(K + sn2 I)^-1 y`` at the current hyperparameters (read-only)."""
+        return self._alpha
+
+    @property
+    def reference_length(self) -> float:
+        """Return the length-scale [m] the quadrature nodes were made for."""
+        return float(self._reference_length)
+
+    @property
     def _chol(self) -> NDArray[np.float64]:
         """``(n, n)`` lower Cholesky factor of ``K + (sn2 + jitter) I``."""
         if self._factor is None:

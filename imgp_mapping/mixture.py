@@ -117,18 +117,8 @@ def _single_blas(func: Any) -> Any:
 
 
 def _factor(expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """
-    Return an expert's cached Cholesky factor and ``K^-1 y``.
-
-    The sweep evaluates Eq. 17 for thousands of (observation, expert) pairs; going through
-    these caches directly saves re-deriving the observation's quadrature nodes on every call.
-
-    """
-    chol = getattr(expert, 'chol', None)
-    alpha = getattr(expert, 'alpha', None)
-    if chol is None or alpha is None:
-        chol, alpha = expert._chol, expert._alpha  # noqa: SLF001 - see the docstring
-    return chol, alpha
+    """Return an expert's cached Cholesky factor and ``K^-1 y``."""
+    return expert.chol, expert.alpha
 
 
 def _small_cross(kern: Any, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
@@ -151,12 +141,6 @@ def _lower_solve(chol: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[n
     else:
         x, _ = dtrtrs(chol, b, lower=1)
     return x
-
-
-def _reference_length(expert: GPExpert) -> float:
-    """Return the length-scale the expert's quadrature nodes were made for."""
-    return float(getattr(expert, 'reference_length', getattr(expert, '_reference_length',
-                                                             expert.hyper.length_scale)))
 
 
 class IMGPError(ValueError):
@@ -555,7 +539,7 @@ class IMGPMap:
         expert = self._experts[k]
         chol, alpha = _factor(expert)
         kern = expert.hyper.kernel
-        ns = self._nodes_of(idx, _reference_length(expert))
+        ns = self._nodes_of(idx, expert.reference_length)
         ks = _small_cross(kern, ns, expert.nodes)
         pkey = (id(ns), kern.length_scale, kern.signal_var)
         prior = self._prior_self.get(pkey)

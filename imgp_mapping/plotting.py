@@ -36,7 +36,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
 __all__ = ['plot_scenario', 'plot_map', 'plot_variance', 'plot_roc', 'draw_world', 'new_figure',
-           'save_figure']
+           'save_figure', 'plot_toy']
 
 PathLike = str | os.PathLike[str]
 

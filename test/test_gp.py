@@ -167,3 +167,17 @@ def test_updates_before_the_first_factorisation():
     fresh = GPExpert(obs.subset(np.delete(np.arange(len(obs)), [1, 2])), hyper=hyper)
     assert lazy.nlml() == pytest.approx(fresh.nlml(), rel=1e-12)
     assert lazy.jitter == 0.0
+
+
+def test_public_factor_properties():
+    rng = np.random.default_rng(7)
+    x = rng.uniform(0.0, 5.0, (30, 2))
+    y = np.sin(x[:, 0]) + 0.1 * rng.standard_normal(30)
+    hyper = Hyperparameters(0.8, 1.7, 0.05)
+    expert = GPExpert(Observations(x, x.copy(), y, np.zeros(30, dtype=bool)), hyper=hyper)
+    ref = sklearn_gp(hyper, x, y)
+    cov = ref.kernel_(x)
+    np.testing.assert_allclose(expert.chol @ expert.chol.T, cov, atol=1e-10)
+    np.testing.assert_allclose(expert.alpha, np.linalg.solve(cov, y), rtol=1e-8, atol=1e-8)
+    assert np.allclose(np.triu(expert.chol, 1), 0.0)
+    assert expert.reference_length == 0.8
