@@ -498,6 +498,7 @@ def run_log(args: argparse.Namespace) -> int:
                                           None),
             'lag_s': _summary(lags),
             'scans_never_mapped': int(np.isnan(lags).sum()),
+            'lags_s': [None if not math.isfinite(v) else round(float(v), 3) for v in lags],
             'iterations_s': {**_summary(totals),
                              'by_phase_mean': {k: float(np.mean([v.get(k, 0.0)
                                                                  for v in steps.values()]))
