@@ -16,7 +16,7 @@
 Launch the simulator and the mapper with ``config/*.yaml`` (full ROS 2 installs only).
 
 ``ros2 launch imgp_mapping imgp_mapping.launch.py [backend:=ogm] [simulate:=false]
-[log_path:=/path/to/intel.gfs.log.gz]``. View ``map`` and ``map_variance`` in RViz with a Map
+[log_path:=/path/to/intel.gfs.log.gz] [time_scale:=10.0]``. View ``map`` and ``map_variance`` in RViz with a Map
 display, durability Transient Local.
 """
 
@@ -34,6 +34,7 @@ def generate_launch_description():
     share = get_package_share_directory('imgp_mapping')
     backend = LaunchConfiguration('backend')
     log_path = LaunchConfiguration('log_path')
+    time_scale = LaunchConfiguration('time_scale')
     return LaunchDescription([
         DeclareLaunchArgument('backend', default_value='imgp',
                               description="mapper backend: 'imgp' or 'ogm'"),
@@ -41,10 +42,13 @@ def generate_launch_description():
                               description='start the scan simulator'),
         DeclareLaunchArgument('log_path', default_value='',
                               description='CARMEN log for the simulator (empty: two robots)'),
+        DeclareLaunchArgument('time_scale', default_value='0.0',
+                              description='pace the log this many times faster than real time '
+                                          '(0: the rate of config/simulator.yaml)'),
         Node(package='imgp_mapping', executable='simulator', name='simulator', output='screen',
              condition=IfCondition(LaunchConfiguration('simulate')),
              parameters=[os.path.join(share, 'config', 'simulator.yaml'),
-                         {'log_path': log_path}]),
+                         {'log_path': log_path, 'time_scale': time_scale}]),
         Node(package='imgp_mapping', executable='mapper', name='mapper', output='screen',
              parameters=[os.path.join(share, 'config', 'mapper.yaml'), {'backend': backend}]),
     ])
