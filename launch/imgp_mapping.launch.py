@@ -16,8 +16,8 @@
 Launch the simulator and the mapper with ``config/*.yaml`` (full ROS 2 installs only).
 
 ``ros2 launch imgp_mapping imgp_mapping.launch.py [backend:=ogm] [simulate:=false]
-[log_path:=/path/to/intel.gfs.log.gz] [time_scale:=10.0]``. View ``map`` and ``map_variance`` in RViz with a Map
-display, durability Transient Local.
+[log_path:=/path/to/intel.gfs.log.gz] [time_scale:=10.0]``. View ``map`` and
+``map_variance`` in RViz with a Map display, durability Transient Local.
 """
 
 import os
