@@ -60,7 +60,8 @@ from imgp_mapping.observations import Observations
 from imgp_mapping.quadrature import QuadratureConfig
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import cho_solve, cholesky, lapack, LinAlgError, solve_triangular
+from scipy.linalg import (cho_solve, cholesky, lapack, LinAlgError, qr_delete,
+                          solve_triangular)
 from scipy.optimize import minimize
 
 __all__ = ['GPError', 'GPExpert', 'HyperBounds', 'Hyperparameters', 'QuadratureConfig',
@@ -229,21 +230,28 @@ def cholesky_jitter(a: NDArray[np.float64], *, max_tries: int = 6
     raise LinAlgError(msg)
 
 
-def _chol_update(lower: NDArray[np.float64], x: NDArray[np.float64]) -> None:
-    """Overwrite ``lower`` (``(m, m)``) with the factor of ``L L^T + x x^T`` (rank one)."""
-    x = x.copy()
-    m = x.shape[0]
-    for k in range(m):
-        lkk = lower[k, k]
-        r = math.hypot(lkk, x[k])
-        c, s = r / lkk, x[k] / lkk
-        lower[k, k] = r
-        if k + 1 < m:
-            col = lower[k + 1:, k]
-            col += s * x[k + 1:]
-            col /= c
-            x[k + 1:] *= c
-            x[k + 1:] -= s * col
+def _delete_rows(lower: NDArray[np.float64], index: NDArray[np.intp]) -> NDArray[np.float64]:
+    """
+    Return the factor of ``L L^T`` without the rows and columns ``index`` (sorted, unique).
+
+    With ``R = L^T``, ``L L^T = R^T R`` is the Gram matrix of ``R``'s columns, so dropping
+    observation ``p`` is dropping column ``p`` of ``R`` and re-triangularising by Givens
+    rotations: LAPACK-backed :func:`scipy.linalg.qr_delete` (``Q = I``), O(n^2) per row instead
+    of a rank-one update in Python.
+
+    """
+    r = lower.T
+    for count, p in enumerate(index[::-1].tolist()):
+        m = r.shape[0]
+        if m == 1:
+            return np.zeros((0, 0))
+        # The caller's factor is never overwritten, only the copies made here.
+        _, r = qr_delete(np.eye(m), r, p, 1, which='col', overwrite_qr=count > 0,
+                         check_finite=False)
+        r = r[:m - 1]
+    # Rows of R may come back with negative diagonals; flipping a row keeps R^T R.
+    sign = np.where(np.diag(r) < 0.0, -1.0, 1.0)
+    return np.ascontiguousarray((r * sign[:, None]).T)
 
 
 class _LengthKnots:
@@ -262,6 +270,10 @@ class _LengthKnots:
         self._h = h
         self._cache: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
 
+    def knot(self, j: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return the exact ``K1`` and ``dK1/dt`` at knot ``j`` (do not modify them)."""
+        return self._knot(j)
+
     def _knot(self, j: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         if j not in self._cache:
             unit = Matern32(math.exp(self._t0 + j * self._h), 1.0)
@@ -279,6 +291,10 @@ class _LengthKnots:
     def h(self) -> float:
         """Return the knot spacing in log length-scale."""
         return self._h
+
+    def has_knot(self, j: int) -> bool:
+        """Whether knot ``j`` has been evaluated."""
+        return j in self._cache
 
     @property
     def evaluations(self) -> int:
@@ -576,8 +592,31 @@ class GPExpert:
                 break
             self._renode()
             distances = None
-        self._factorise(distances)
+        if not self._factorise_at_knot(knots):
+            self._factorise(distances)
         return self.nlml()
+
+    def _factorise_at_knot(self, knots: _LengthKnots | None) -> bool:
+        """
+        Factorise from an exact knot when the learned ``l`` sits on one (e.g. at a bound).
+
+        Returns whether it did; the factor is then exact without new node kernels.
+
+        """
+        if knots is None:
+            return False
+        u = (math.log(self.hyper.length_scale) - knots.t0) / knots.h
+        j = round(u)
+        if abs(u - j) > 1e-9 or not knots.has_knot(j):
+            return False
+        k = self.hyper.signal_var * knots.knot(j)[0]
+        k[np.diag_indices_from(k)] += self.hyper.noise_var
+        try:
+            self._factor, self._jitter = cholesky_jitter(k)
+        except LinAlgError:
+            return False
+        self._solve_alpha()
+        return True
 
     @staticmethod
     def _window(t: float, knots: _LengthKnots | None, width: int) -> NDArray[np.float64]:
@@ -613,6 +652,28 @@ class GPExpert:
         if res.fun < _BAD_NLML:
             out[sub] = res.x
         return out
+
+    @_one_blas_thread
+    def set_hyper(self, hyper: Hyperparameters) -> None:
+        """
+        Set the hyperparameters and refactorise (the shared-theta learning of the mixture).
+
+        The quadrature nodes are re-derived when ``l`` moved more than ``renode_ratio`` from
+        the length-scale they were made for.
+
+        Parameters
+        ----------
+        hyper
+            the new hyperparameters.
+
+        """
+        self.hyper = hyper
+        ratio = hyper.length_scale / self._reference_length
+        if max(ratio, 1.0 / ratio) > self.renode_ratio:
+            self._renode()
+        self._factor = None
+        if self.n:
+            self._factorise()
 
     def _renode(self) -> None:
         self._reference_length = self.hyper.length_scale
@@ -778,15 +839,7 @@ class GPExpert:
             self.obs = self.obs.subset(keep)
             self._nodes = self._nodes.subset(keep)
             return
-        chol = self._chol
-        for p in index[::-1]:
-            tail = chol[p + 1:, p + 1:].copy()
-            if tail.shape[0]:
-                _chol_update(tail, chol[p + 1:, p])
-            rest = np.delete(np.arange(chol.shape[0]), p)
-            chol = chol[np.ix_(rest, rest)]
-            chol[p:, p:] = tail
-        self._chol = chol
+        self._chol = _delete_rows(self._chol, index)
         self.obs = self.obs.subset(keep)
         self._nodes = self._nodes.subset(keep)
         self._solve_alpha()
