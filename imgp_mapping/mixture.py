@@ -69,12 +69,13 @@ from imgp_mapping.classification import fit_plsc, loo_class_moments, PLSC, plsc_
 from imgp_mapping.gate import DirichletGate, GateConfig, LocationMode
 from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters, QuadratureConfig
 from imgp_mapping.grid import GridSpec
-from imgp_mapping.kernels import expand_observations, NodeSet
+from imgp_mapping.kernels import expand_observations, node_distance_blocks, NodeSet
 from imgp_mapping.observations import Observations
 import numpy as np
 from numpy.typing import NDArray
 from scipy.cluster.vq import kmeans2
 from scipy.linalg.lapack import dtrtrs
+from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
@@ -213,6 +214,10 @@ class IMGPConfig:
         no learning at all, ``min_expert_size`` above ``n``: 0.933-0.935).
     learn_signal_var
         learn the signal variance too (the paper's theta is ``{sn2, l}``, ``sf2 = 1``).
+    hyper_sharing
+        ``'expert'``: every expert learns its own theta on its own data (Section 2.4);
+        ``'pooled'``: one theta shared by all experts, learned on the sum of the NLMLs of
+        the experts with at least ``min_expert_size`` observations (Eq. 9 given ``c``).
     sweep_quadrature
         quadrature of the observation being resampled in Eq. 17 against another expert's
         nodes (coarser than ``quadrature``: the sweep needs densities, not maps).
@@ -244,6 +249,7 @@ class IMGPConfig:
     bounds: HyperBounds = field(
         default_factory=lambda: HyperBounds(length_scale=(0.05, 1.0), noise_var=(0.1, 10.0)))
     learn_signal_var: bool = False
+    hyper_sharing: Literal['expert', 'pooled'] = 'expert'
     sweep_quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
 
@@ -339,6 +345,7 @@ class IMGPMap:
         self._unit_nodes: dict[tuple[float, int, int], NodeSet] = {}
         self._unit_gate: dict[int, tuple[NDArray[np.intp], NDArray[np.float64]]] = {}
         self._prior_self: dict[tuple[int, float, float], NDArray[np.float64]] = {}
+        self._shared_hyper: Hyperparameters | None = None
         self.iterations = 0
 
     # -- state -------------------------------------------------------------------------------
@@ -615,7 +622,7 @@ class IMGPMap:
             return False, False, False  # a lone unit's "new expert" is the one it has
         removed = self._leave(members) if k0 >= 0 else False
         if choice == -1:
-            self._new_expert(members, self.config.hyper)
+            self._new_expert(members, self._shared_hyper or self.config.hyper)
             self._n_assigned += m
             return True, True, removed
         self._join(members, choice)
@@ -680,10 +687,44 @@ class IMGPMap:
     def _train(self, max_iter: int) -> None:
         """Learn the experts' hyperparameters and the squashing of Eq. 8."""
         cfg = self.config
-        for expert in self._experts.values():
-            if expert.n >= max(cfg.min_expert_size, 2) and max_iter > 0:
-                expert.fit(max_iter=max_iter)
+        if cfg.hyper_sharing == 'pooled':
+            self._train_pooled(max_iter)
+        else:
+            for expert in self._experts.values():
+                if expert.n >= max(cfg.min_expert_size, 2) and max_iter > 0:
+                    expert.fit(max_iter=max_iter)
         self._fit_plsc()
+
+    def _train_pooled(self, max_iter: int) -> None:
+        """Learn one theta for all experts on the sum of their NLMLs (Eq. 9 given ``c``)."""
+        cfg = self.config
+        big = [e for e in self._experts.values() if e.n >= max(cfg.min_expert_size, 2)]
+        if not big or max_iter <= 0:
+            return
+        start = big[0].hyper.to_log()
+        bounds = cfg.bounds.log_bounds()
+        start = np.clip(start, bounds[:, 0], bounds[:, 1])
+        free = np.array([True, cfg.learn_signal_var, True])
+        dist = [node_distance_blocks(e.nodes) for e in big]
+
+        def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+            full = start.copy()
+            full[free] = v
+            total, grad = 0.0, np.zeros(3)
+            for e, d in zip(big, dist):
+                value, g = e.nlml_and_gradient(full, distances=d)
+                total += value
+                grad += g
+            return total, grad[free]
+
+        res = minimize(objective, start[free], jac=True, method='L-BFGS-B',
+                       bounds=bounds[free], options={'maxiter': int(max_iter)})
+        best = start.copy()
+        best[free] = res.x
+        hyper = Hyperparameters.from_log(best)
+        self._shared_hyper = hyper
+        for e in self._experts.values():
+            e.set_hyper(hyper)
 
     def _fit_plsc(self) -> None:
         cfg = self.config

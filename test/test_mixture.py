@@ -14,7 +14,7 @@
 
 """OM_IMGP: Gibbs bookkeeping, Eq. 17 moments against fresh experts, prediction, median."""
 
-from imgp_mapping.gp import GPExpert, Hyperparameters
+from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.kernels import expand_observations, observation_covariance
 from imgp_mapping.mixture import (_factor, beam_units, IMGPConfig, IMGPError, IMGPMap, MedianMap,
@@ -269,3 +269,24 @@ def test_room_map_separates_walls_from_free_space(obs):
     wall = np.minimum.reduce([c[:, 0], 6 - c[:, 0], c[:, 1], 4 - c[:, 1]]) < 0.25
     score = roc_auc_score(wall, r.probability.ravel())
     assert score > 0.85, score
+
+
+def test_pooled_hyperparameters_are_shared_and_lower_the_summed_nlml(obs):
+    cfg = IMGPConfig(**{**SMALL, 'hyper_sharing': 'pooled', 'initial_learn_iters': 0,
+                        'learn_iters': 10, 'bounds': HyperBounds()})
+    model = IMGPMap(cfg, rng=np.random.default_rng(0))
+    model.add(obs)
+    big = [k for k, e in model.experts.items() if e.n >= cfg.min_expert_size]
+    assert big
+    before = sum(model.experts[k].nlml() for k in big)
+    model._train(cfg.learn_iters)
+    hypers = {e.hyper for e in model.experts.values()}
+    assert len(hypers) == 1 and hypers != {cfg.hyper}
+    after = sum(model.experts[k].nlml() for k in big)
+    assert after < before
+    # Each expert's factor is that of a fresh expert at the shared hyperparameters.
+    k = big[0]
+    fresh = GPExpert(model.experts[k].obs, hyper=model.experts[k].hyper,
+                     quadrature=cfg.quadrature)
+    assert model.experts[k].nlml() == pytest.approx(fresh.nlml(), rel=1e-6)
+    check_invariants(model)
