@@ -452,7 +452,9 @@ class IMGPMap:
         for level, ns in self._node_cache.items():
             self._node_cache[level] = NodeSet.concat(ns, expand_observations(
                 obs, length_scale=level, quadrature=self.config.sweep_quadrature))
-        self._unit_gate.clear()
+        # Only units with an observation whose gate row changed need new neighbour lists.
+        for u in np.unique(self._unit_of[self._gate.changed]).tolist():
+            self._unit_gate.pop(u, None)
         if self.config.units == 'beam':
             groups = beam_units(obs)
         else:

@@ -164,3 +164,34 @@ def test_config_is_validated():
         GateConfig(phi=0.0)
     with pytest.raises(GateError, match='location'):
         GateConfig(location='centroid')
+
+
+def test_many_small_adds_with_isolated_observations_equal_batch():
+    rng = np.random.default_rng(5)
+    obs = random_obs(rng, 50, 20, size=25.0)  # sparse: many rows fall back on neighbours
+    cfg = GateConfig(phi=0.8, cutoff=3.0)
+    batch = DirichletGate(cfg)
+    batch.add(obs)
+    inc = DirichletGate(cfg)
+    inc.add(obs.subset(np.array([0])))
+    bounds = [1, 2, 9, 16, 23, 30, 37, 44, 51, 58, 65, 70]
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        before = inc.weights.toarray() if inc.n else None
+        inc.add(obs.subset(np.arange(lo, hi)))
+        after = inc.weights.toarray()
+        # Old rows that changed are exactly those reported.
+        diff = np.flatnonzero(np.any(after[:lo, :lo] != before, axis=1)
+                              | np.any(after[:lo, lo:] != 0, axis=1))
+        assert set(diff.tolist()) <= set(inc.changed.tolist())
+    ref = batch.weights.toarray()
+    assert len(batch._fallback) >= 5  # the case under test: isolated rows
+    assert np.all(np.diff(batch.weights.indptr) > 0)  # every row has weight
+    np.testing.assert_allclose(inc.weights.toarray(), ref, rtol=1e-12, atol=1e-15)
+    for i in range(len(obs)):
+        idx, w = inc.neighbours(i)
+        row = np.zeros(len(obs))
+        np.add.at(row, idx, w)
+        np.testing.assert_allclose(row, ref[i], rtol=1e-12, atol=1e-15)
+    pts = rng.uniform(0, 25.0, (40, 2))
+    np.testing.assert_allclose(inc.point_weights(pts).toarray(),
+                               batch.point_weights(pts).toarray(), rtol=1e-12, atol=1e-15)
