@@ -794,12 +794,13 @@ class GPExpert:
         k_bb = observation_covariance(kern, new)
         k_bb[np.diag_indices_from(k_bb)] += self.hyper.noise_var + self._jitter
         n = self.n
+        old_nodes = self._nodes
         self.obs = Observations.concat([self.obs, obs]) if n else obs
         self._nodes = NodeSet.concat(self._nodes, new) if n else new
         if n == 0:
             self._factorise()
             return
-        k_ab = node_cross_covariance(kern, self._nodes.subset(np.arange(n)), new)
+        k_ab = node_cross_covariance(kern, old_nodes, new)
         l21 = solve_triangular(self._chol, k_ab, lower=True, check_finite=False).T
         try:
             l22 = cholesky(k_bb - l21 @ l21.T, lower=True, check_finite=False)
