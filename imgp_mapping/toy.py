@@ -23,6 +23,35 @@ fits all three with the element-wise median of its sampled predictions (see
 
 The 1-D inputs are embedded as points ``(x, 0)`` so the 2-D experts and gate serve unchanged.
 
+What the measurements say (RMSE against the truth per region, mean over seeds 0-9; 600 test
+inputs; the GP learns ``l`` = 0.22-0.37, ``sf2`` and ``sn2`` within the GP's default bounds):
+
+==================================  =====  =====  =====
+fit                                 [0,1)  [1,2)  [2,3)
+==================================  =====  =====  =====
+single GP                           0.364  0.569  0.770
+three GPs on the true regions       0.079  0.574  0.658
+IMGP, phi = 0.1 (default)           0.091  0.560  0.694
+IMGP, phi = 0.01 (the paper)        0.131  0.655  0.693
+==================================  =====  =====  =====
+
+- The single GP fits the third region honestly (its learned ``l`` is short enough for the
+  period 0.25): even three GPs trained on the true regions gain only 15% there, and nothing
+  in the second. What a mixture wins is the first region, where one expert can learn a long,
+  flat fit the single GP's short length-scale cannot.
+- At phi = 0.01, a tenth of the mean spacing of the inputs (0.02), the gate of Eq. 15 is a
+  nearest-neighbour rule: singletons opened by Eq. 16 grow by their neighbours into experts
+  of 2-7 points (5-10 experts instead of 3-4), too small to learn from, and each test point
+  near them is gated to them. Their zero-mean fits of a few noisy points (noise variance 1
+  and 1.5) make the steps of Fig. 2c and cost the second region; started from the true
+  regions the sampler still fragments them (0.147, 0.613, 0.730 on seeds 0-4), so it is not
+  the k-means start; a prior cut-off of 0 or a cut-off of 5 phi change nothing, training
+  experts down to 3 points neither, and 100 iterations fragment further (0.244, 0.703,
+  0.798). With phi = 0.1 the gate pools about five neighbours and the mixture is within
+  0.04 of the true-region fit everywhere.
+- The paper's Eq. 15 writes ``K_phi`` with ``phi_d^2``; a reading with 0.01 as ``phi^2``
+  would be our phi = 0.1. Either way phi is :func:`toy_config`'s one change from the paper.
+
 """
 
 from __future__ import annotations
@@ -108,9 +137,11 @@ def toy_config(**changes: Any) -> IMGPConfig:
 
     The paper's phi = 0.01 is a tenth of the mean spacing of the inputs (0.02), so most
     points gate on their one or two nearest neighbours and the mixture breaks into many small
-    experts with jumps between them: over seeds 0-4 its RMSE is 0.604 against the single
-    GP's 0.599. With phi = 0.1 it is 0.526 (phi = 0.03: 0.569), so 0.1 is the default;
-    ``toy_config(phi=0.01)`` is the paper's setting.
+    experts with jumps between them (see the module docstring): over seeds 0-9 its RMSE
+    over all three regions is 0.565 against the single GP's 0.601 and phi = 0.1's 0.528
+    (phi = 0.03: 0.561), so 0.1 is the default; ``toy_config(phi=0.01)`` is the paper's
+    setting. ``prediction='mixture'`` (gate-weighted, instead of sampled test indicators)
+    gives 0.560 at phi = 0.01 and 0.534 at phi = 0.1.
 
     One indicator per point; k-means starts three experts (Alg. 1, line 3); experts of at
     least 10 points learn all three hyperparameters within the GP's default bounds from an
@@ -214,7 +245,7 @@ def fit_toy(rng: np.random.Generator, *, config: IMGPConfig | None = None,
     samples = []
     for it in range(cfg.max_iterations):
         model.iterate()
-        mean, var, _ = model.predict_latent(pts, mode='median')
+        mean, var, _ = model.predict_latent(pts)
         median.update(mean, var)
         if it >= cfg.burn_in:
             samples.append(mean)

@@ -53,3 +53,10 @@ def test_run_toy_reports_and_draws(tmp_path):
     assert report['rmse_gp'] < 1.2 and report['rmse_imgp'] < 1.2
     for name in ('fig2a_toy_data.png', 'fig2b_toy_gp.png', 'fig2c_toy_imgp.png'):
         assert (tmp_path / name).stat().st_size > 1000
+
+
+def test_toy_honours_the_prediction_mode():
+    cfg = toy_config(max_iterations=3, burn_in=1, prediction='mixture')
+    report = run_toy(rng=np.random.default_rng(1), config=cfg)
+    assert report['iterations'] == 3 and len(report['rmse_imgp_regions']) == 3
+    assert report['rmse_imgp'] < 1.5
