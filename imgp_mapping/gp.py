@@ -337,6 +337,9 @@ class GPExpert:
     renode_ratio
         re-derive the quadrature nodes in :meth:`fit` when the length-scale moved by more
         than this factor from the one they were made for.
+    length_prior
+        ``(median [m], sd of log l)`` of a log-normal prior on ``l``: :meth:`fit` then
+        minimises the NLML plus its negative log density (MAP); ``None``: maximum likelihood.
     length_knot_ratio
         during :meth:`fit`, interpolate the covariance in ``log l`` between knots this factor
         apart (cubic Hermite on exact values and derivatives); ``None`` evaluates it exactly at
@@ -349,7 +352,12 @@ class GPExpert:
     def __init__(self, obs: Observations, *, hyper: Hyperparameters = Hyperparameters(),
                  quadrature: QuadratureConfig = QuadratureConfig(),
                  bounds: HyperBounds = HyperBounds(), learn_signal_var: bool = True,
-                 renode_ratio: float = 1.5, length_knot_ratio: float | None = 1.2) -> None:
+                 renode_ratio: float = 1.5, length_knot_ratio: float | None = 1.2,
+                 length_prior: tuple[float, float] | None = None) -> None:
+        if length_prior is not None and not (length_prior[0] > 0 and length_prior[1] > 0):
+            msg = f'length_prior must be (median > 0, log sd > 0), got {length_prior!r}'
+            raise GPError(msg)
+        self.length_prior = length_prior
         if renode_ratio <= 1.0:
             msg = f'renode_ratio must be > 1, got {renode_ratio!r}'
             raise GPError(msg)
@@ -552,6 +560,12 @@ class GPExpert:
                     value, grad = self.nlml_and_gradient(full, distances=distances)
                 else:
                     value, grad = self._nlml_from_unit(*knots(full[0]), full)
+                if self.length_prior is not None and value < _BAD_NLML:
+                    # MAP: a log-normal prior on l adds 0.5 ((log l - log m) / s)^2.
+                    z = (full[0] - math.log(self.length_prior[0])) / self.length_prior[1]
+                    value += 0.5 * z * z
+                    grad = grad.copy()
+                    grad[0] += z / self.length_prior[1]
                 return value, grad[free] / scale
 
             start = np.clip(start, self._log_bounds[:, 0], self._log_bounds[:, 1])

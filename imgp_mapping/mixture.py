@@ -211,13 +211,25 @@ class IMGPConfig:
         integrals of ``f``; without bounds its marginal likelihood drives ``l`` to 20 m and
         ``sn2`` to 1e-4 and the map degrades (AUC 0.75-0.85 instead of 0.93). With ``l`` at
         most 1 m and ``sn2`` at least 0.1 the AUC is 0.930-0.934 (``l <= 1.5`` m: 0.918-0.922;
-        no learning at all, ``min_expert_size`` above ``n``: 0.933-0.935).
+        no learning at all, ``min_expert_size`` above ``n``: 0.933-0.935). Every expert then
+        ends on the bounds: ``sn2`` because the simulated labels are exact (OM_GP on all the
+        data also ends on its lower bound, 1e-4), ``l`` because a subset's likelihood keeps
+        asking for longer ones. Measured alternatives (seeds 0-2), none interior without
+        losing AUC: one pooled theta (``hyper_sharing='pooled'``) stays on the same bounds
+        (AUC unchanged) and unbounded goes to ``l`` = 2.7-3.7 m, ``sn2`` = 1e-4 (0.902-0.918);
+        a log-normal prior on ``l`` (``length_prior``, median 1 m) with ``l <= 20`` m gives
+        interior ``l`` = 1.1-10 m at sd 0.25 (0.875-0.907) and 1.1-20 m at sd 0.5
+        (0.857-0.858); the segment-mean form stays on the bounds (0.928-0.929) and unbounded
+        leaves them at 0.836-0.881; learning only experts of 150 or more unbounded: 0.916.
     learn_signal_var
         learn the signal variance too (the paper's theta is ``{sn2, l}``, ``sf2 = 1``).
     hyper_sharing
         ``'expert'``: every expert learns its own theta on its own data (Section 2.4);
         ``'pooled'``: one theta shared by all experts, learned on the sum of the NLMLs of
         the experts with at least ``min_expert_size`` observations (Eq. 9 given ``c``).
+    length_prior
+        ``(median [m], sd of log l)``: a log-normal prior on every expert's ``l`` (MAP
+        learning; see :class:`~imgp_mapping.gp.GPExpert`), or ``None``.
     sweep_quadrature
         quadrature of the observation being resampled in Eq. 17 against another expert's
         nodes (coarser than ``quadrature``: the sweep needs densities, not maps).
@@ -250,6 +262,7 @@ class IMGPConfig:
         default_factory=lambda: HyperBounds(length_scale=(0.05, 1.0), noise_var=(0.1, 10.0)))
     learn_signal_var: bool = False
     hyper_sharing: Literal['expert', 'pooled'] = 'expert'
+    length_prior: tuple[float, float] | None = None
     sweep_quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
 
@@ -406,7 +419,8 @@ class IMGPMap:
         members = np.asarray(members, dtype=np.intp)
         self._experts[k] = GPExpert(self._obs.subset(members), hyper=hyper,
                                     quadrature=cfg.quadrature, bounds=cfg.bounds,
-                                    learn_signal_var=cfg.learn_signal_var)
+                                    learn_signal_var=cfg.learn_signal_var,
+                                    length_prior=cfg.length_prior)
         self._members[k] = members
         self._labels[members] = k
         self._pos[members] = np.arange(members.shape[0])

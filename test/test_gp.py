@@ -181,3 +181,19 @@ def test_public_factor_properties():
     np.testing.assert_allclose(expert.alpha, np.linalg.solve(cov, y), rtol=1e-8, atol=1e-8)
     assert np.allclose(np.triu(expert.chol, 1), 0.0)
     assert expert.reference_length == 0.8
+
+
+def test_length_prior_pulls_the_fit_towards_its_median():
+    rng = np.random.default_rng(8)
+    obs = point_obs(rng, 60)
+    ml = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1))
+    ml.fit(max_iter=100)
+    median = 0.3 * ml.hyper.length_scale
+    strong = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1), length_prior=(median, 0.05))
+    strong.fit(max_iter=100)
+    weak = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1), length_prior=(median, 5.0))
+    weak.fit(max_iter=100)
+    assert median < strong.hyper.length_scale < 1.3 * median
+    assert weak.hyper.length_scale == pytest.approx(ml.hyper.length_scale, rel=0.05)
+    with pytest.raises(GPError):
+        GPExpert(obs, length_prior=(0.0, 1.0))
