@@ -56,14 +56,13 @@ from imgp_mapping import mapio
 from imgp_mapping.incremental import (MappingSession, ScanPairer, SessionConfig, SessionError,
                                       Snapshot)
 from imgp_mapping.nodes import convert
+from imgp_mapping.nodes.spin import spin_node
 from imgp_mapping.observations import ObservationError
 from nav_msgs.msg import MapMetaData, OccupancyGrid
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -477,29 +476,8 @@ class MapperNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the mapper node until Ctrl-C; ROS arguments (``--ros-args ...``) pass through."""
-    args = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = MapperNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # Ctrl-C shuts the context down under the executor, which may then fail to take a
-        # message it was already taking: that is the shutdown, not an error.
-        if rclpy.ok():
-            raise
-    except (ValueError, ParameterException) as e:
-        print(f'mapper: invalid configuration: {e}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return spin_node(MapperNode, name='mapper', argv=argv,
+                     config_errors=(ValueError,), error_prefix='invalid configuration: ')
 
 
 if __name__ == '__main__':

@@ -53,14 +53,13 @@ import time
 from typing import Any, Sequence
 
 from geometry_msgs.msg import PoseStamped
+from imgp_mapping.maplog import parse_ranges as parse_exclude
 from imgp_mapping.nodes import convert
+from imgp_mapping.nodes.spin import spin_node
 from nav_msgs.msg import OccupancyGrid
 import numpy as np
 from numpy.typing import NDArray
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
@@ -127,25 +126,6 @@ def load_scenario(*, noise_std: float = 0.0, seed: int = 0,
     grid = scenario.grid(resolution)
     truth = np.where(scenario.world.ground_truth(grid), 100, 0).astype(np.int8)
     return scans, grid, truth
-
-
-def parse_exclude(text: str) -> tuple[tuple[int, int], ...]:
-    """Parse ``'394-433,864-903,7'`` into inclusive ``(first, last)`` scan index pairs."""
-    out: list[tuple[int, int]] = []
-    for part in (p.strip() for p in text.split(',')):
-        if not part:
-            continue
-        first, sep, last = part.partition('-')
-        try:
-            a, b = int(first), int(last if sep else first)
-        except ValueError:
-            msg = f'bad scan range {part!r} in exclude (want FIRST-LAST or INDEX)'
-            raise ValueError(msg) from None
-        if a < 0 or b < a:
-            msg = f'bad scan range {part!r} in exclude (need 0 <= first <= last)'
-            raise ValueError(msg)
-        out.append((a, b))
-    return tuple(out)
 
 
 def load_log(path: str, *, angles: str = 'half_open', range_min: float = 0.05,
@@ -340,28 +320,8 @@ class SimulatorNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the simulator node until Ctrl-C; ROS arguments (``--ros-args ...``) pass through."""
-    args = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = SimulatorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:
-        # Ctrl-C shuts the context down under the executor, which may then fail to take a
-        # message it was already taking: that is the shutdown, not an error.
-        if rclpy.ok():
-            raise
-    except (ValueError, OSError, ParameterException) as e:
-        print(f'simulator: {e}', file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return spin_node(SimulatorNode, name='simulator', argv=argv,
+                     config_errors=(ValueError, OSError), error_prefix='')
 
 
 if __name__ == '__main__':

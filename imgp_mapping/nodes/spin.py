@@ -1,0 +1,80 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The standard ``main()`` of a node: init, spin until Ctrl-C, clean up, exit code."""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+__all__ = ['spin_node']
+
+
+def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | None,
+              config_errors: tuple[type[BaseException], ...] = (ValueError,),
+              error_prefix: str = '') -> int:
+    """
+    Run a node until Ctrl-C or shutdown and return the process exit code.
+
+    Parameters
+    ----------
+    factory
+        builds the node once ``rclpy`` is initialised.
+    name
+        the executable's name, shown before a configuration error.
+    argv
+        command-line arguments after the program name (``--ros-args ...`` pass through);
+        ``None`` reads ``sys.argv``.
+    config_errors
+        exceptions that mean the node was configured wrongly: printed with their reason,
+        exit code 2, no traceback.
+    error_prefix
+        text between ``name:`` and the reason of a configuration error.
+
+    Returns
+    -------
+    code
+        0 after a clean shutdown, 2 after a configuration error.
+
+    """
+    rclpy.init(args=[sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RuntimeError:
+        # Ctrl-C shuts the context down under the executor, which may then fail to take a
+        # message it was already taking: that is the shutdown, not an error.
+        if rclpy.ok():
+            raise
+    except (*config_errors, ParameterException) as e:
+        print(f'{name}: {error_prefix}{e}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
