@@ -1,6 +1,6 @@
 # Defaults of the mapper node (imgp_mapping/nodes/mapper.py declares each with its range).
 # The paper (Kim & Kim 2011, Section 4.2): alpha = 5, phi = 1 m, 30 iterations at most;
-# quadrature and hyperparameter initialisation are the IMGPConfig defaults.
+# hyperparameter initialisation and bounds are the IMGPConfig defaults.
 # Read-only parameters take effect at start-up; the others may change at run time.
 mapper:
   ros__parameters:
@@ -30,6 +30,10 @@ mapper:
     alpha: 5.0
     # gating length-scale (Eq. 15) [m] [0.001, 1000]
     phi: 1.0
+    # Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7) [0.05, 100]
+    quadrature_panel_length: 2.0
+    # Clenshaw-Curtis nodes per panel [2, 1023]
+    quadrature_panel_nodes: 5
     # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
     prediction: 'median'
     # iterations after new data before maps enter the median [0, 1000]

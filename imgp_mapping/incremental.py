@@ -59,6 +59,7 @@ from typing import Any, Callable, Generic, Hashable, Literal, TypeVar
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.observations import (Beams, beams_to_observations, concat_beams,
                                        scan_to_beams, SEGMENT_FORMS)
+from imgp_mapping.quadrature import QuadratureConfig
 import numpy as np
 from numpy.typing import NDArray
 
@@ -124,6 +125,10 @@ class SessionConfig:
     predict_margin
         ``'imgp'`` predicts only cells within this distance of an observed cell [m] (None:
         every cell); the same rule as ``map-log --predict-margin``.
+    quadrature_panel_length
+        Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7).
+    quadrature_panel_nodes
+        Clenshaw-Curtis nodes per panel (the mixture's default 5).
 
     """
 
@@ -144,6 +149,8 @@ class SessionConfig:
     max_cells: int = 4_000_000
     integration_delay: float = 0.0
     predict_margin: float | None = None
+    quadrature_panel_length: float = 2.0
+    quadrature_panel_nodes: int = 5
 
     def __post_init__(self) -> None:
         checks = [
@@ -158,6 +165,10 @@ class SessionConfig:
             (math.isfinite(self.tolerance) and self.tolerance >= 0, 'tolerance', '>= 0'),
             (self.max_iterations >= 1, 'max_iterations', '>= 1'),
             (_finite_positive(self.alpha), 'alpha', 'a finite number > 0'),
+            (_finite_positive(self.quadrature_panel_length), 'quadrature_panel_length',
+             'a finite number > 0'),
+            (2 <= self.quadrature_panel_nodes <= 1023, 'quadrature_panel_nodes',
+             'from 2 to 1023'),
             (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
             (self.prediction in PREDICTIONS, 'prediction', f'one of {PREDICTIONS}'),
             (self.max_cells >= 1, 'max_cells', '>= 1'),
@@ -269,7 +280,10 @@ class _ImgpBackend:
                                   'prediction': config.prediction, 'burn_in': config.burn_in,
                                   'tolerance': config.tolerance,
                                   'min_samples': config.min_samples,
-                                  'max_iterations': config.max_iterations}
+                                  'max_iterations': config.max_iterations,
+                                  'quadrature': QuadratureConfig(
+                                      panel_length=config.quadrature_panel_length,
+                                      panel_nodes=config.quadrature_panel_nodes)}
         self._model = mixture.IMGPMap(
             mixture.IMGPConfig(**{k: v for k, v in wanted.items() if k in names}), rng=rng)
 

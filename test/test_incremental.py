@@ -120,10 +120,20 @@ def test_scan_pairer_drops_scans_that_wait_too_long_or_cannot_pair():
     ({'median_window': 0}, 'median_window'),
     ({'alpha': -1.0}, 'alpha'),
     ({'prediction': 'mean'}, 'prediction'),
+    ({'quadrature_panel_nodes': 1}, 'quadrature_panel_nodes'),
+    ({'quadrature_panel_length': 0.0}, 'quadrature_panel_length'),
 ])
 def test_invalid_configuration_is_refused_with_the_value(kwargs, match):
     with pytest.raises(SessionError, match=match):
         SessionConfig(**kwargs)
+
+
+def test_quadrature_settings_reach_the_mixture():
+    from imgp_mapping.incremental import _ImgpBackend
+
+    config = SessionConfig(quadrature_panel_length=1.5, quadrature_panel_nodes=9)
+    quadrature = _ImgpBackend(config, np.random.default_rng(0))._model.config.quadrature
+    assert (quadrature.panel_length, quadrature.panel_nodes) == (1.5, 9)
 
 
 def test_session_without_data_does_nothing():

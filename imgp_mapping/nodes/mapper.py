@@ -116,6 +116,9 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param('segment_form', 'integral', "free segments: 'integral' (label -length) or 'mean'"),
     _Param('alpha', 5.0, 'Dirichlet-process concentration (Eq. 14)', 1e-6, 1e6),
     _Param('phi', 1.0, 'gating length-scale (Eq. 15) [m]', 1e-3, 1e3),
+    _Param('quadrature_panel_length', 2.0, 'Clenshaw-Curtis panel length of the integral '
+           'kernels, in length-scales (Eq. 7)', 0.05, 100.0),
+    _Param('quadrature_panel_nodes', 5, 'Clenshaw-Curtis nodes per panel', 2, 1023),
     _Param('prediction', 'median',
            "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)"),
     _Param('burn_in', 5, 'iterations after new data before maps enter the median', 0, 1000),
@@ -200,6 +203,8 @@ class MapperConfig:
             min_samples=int(values['min_samples']),
             tolerance=float(values['tolerance']), max_iterations=int(values['max_iterations']),
             alpha=float(values['alpha']), phi=float(values['phi']),
+            quadrature_panel_length=float(values['quadrature_panel_length']),
+            quadrature_panel_nodes=int(values['quadrature_panel_nodes']),
             prediction=str(values['prediction']),  # type: ignore[arg-type]
             max_cells=int(values['max_cells']),
             integration_delay=float(values['integration_delay']),
