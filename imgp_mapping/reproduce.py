@@ -156,8 +156,17 @@ def _markdown(report: dict[str, Any]) -> str:
     if 'toy' in report:
         toy = report['toy']
         lines += ['', '## Toy example (Fig. 2)', '',
-                  f'RMSE against the true function: GP {toy["rmse_gp"]:.3f}, '
-                  f'IMGP {toy["rmse_imgp"]:.3f} with {toy["experts"]} experts.']
+                  f'RMSE against the true function, seed {toy["over_seeds"]["seeds"][0]} '
+                  f'(the figures): GP {toy["rmse_gp"]:.3f}, IMGP {toy["rmse_imgp"]:.3f} with '
+                  f'{toy["experts"]} experts (alpha {toy["alpha"]:g}, phi {toy["phi"]:g}).', '',
+                  f'Mean over seeds {toy["over_seeds"]["seeds"]}, all three regions and '
+                  'per region [0,1), [1,2), [2,3):', '',
+                  '| phi | GP | IMGP | GP per region | IMGP per region |', '|---|---|---|---|---|']
+        for name, m in toy['over_seeds']['mean'].items():
+            gp_r = ', '.join(f'{v:.3f}' for v in m['rmse_gp_regions'])
+            im_r = ', '.join(f'{v:.3f}' for v in m['rmse_imgp_regions'])
+            lines.append(f'| {name[4:]} | {m["rmse_gp"]:.3f} | {m["rmse_imgp"]:.3f} | {gp_r} | '
+                         f'{im_r} |')
     lines += ['', f'Machine: {report["machine"]}.', '']
     return '\n'.join(lines)
 
@@ -175,7 +184,8 @@ def _json_ready(value: Any) -> Any:
 
 
 def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: int,
-        segment_form: str, iterations: int, toy: bool, figures: bool) -> dict[str, Any]:
+        segment_form: str, iterations: int, toy: bool, figures: bool,
+        toy_seeds: int = 5) -> dict[str, Any]:
     """Run the experiments and write the report; return it."""
     from imgp_mapping.world import two_robot_scenario
 
@@ -218,12 +228,29 @@ def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: i
               file=sys.stderr, flush=True)
         result.extra['_roc'] = (*scored['roc'], scored['auc'])
     if toy:
-        from imgp_mapping.toy import run_toy
-        report['toy'] = run_toy(rng=np.random.default_rng(seed), out=out if figures else None)
+        report['toy'] = _toy(seed, toy_seeds, out if figures else None)
     if figures:
         _figures(out, scenario, grid, results)
     (out / 'report.json').write_text(json.dumps(_json_ready(report), indent=2) + '\n')
     (out / 'report.md').write_text(_markdown(report))
+    return report
+
+
+def _toy(seed: int, seeds: int, out: pathlib.Path | None) -> dict[str, Any]:
+    """Fig. 2 for ``seed``, and mean RMSEs over ``seeds`` seeds at our phi and the paper's."""
+    from imgp_mapping.toy import run_toy, toy_config
+
+    report = run_toy(rng=np.random.default_rng(seed), out=out)
+    # One seed of 150 noisy points says little: the mean over seeds is the figure to compare.
+    means: dict[str, Any] = {}
+    for phi in sorted({float(report['phi']), 0.01}):
+        config = toy_config(phi=phi)
+        runs = [run_toy(rng=np.random.default_rng(s), config=config)
+                for s in range(seed, seed + seeds)]
+        means[f'phi={phi:g}'] = {
+            key: np.mean([r[key] for r in runs], axis=0).tolist()
+            for key in ('rmse_gp', 'rmse_imgp', 'rmse_gp_regions', 'rmse_imgp_regions')}
+    report['over_seeds'] = {'seeds': list(range(seed, seed + seeds)), 'mean': means}
     return report
 
 
@@ -261,16 +288,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--iterations', type=int, default=30,
                         help='maximum IMGP iterations (the paper: 30)')
     parser.add_argument('--no-toy', action='store_true', help='skip the toy example (Fig. 2)')
+    parser.add_argument('--toy-seeds', type=int, default=5,
+                        help='seeds the toy RMSEs are averaged over (default 5)')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
     args = parser.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(',') if m.strip()]
     unknown = sorted(set(methods) - set(METHODS))
     if unknown or not methods:
         parser.error(f'--methods takes a subset of {",".join(METHODS)}, got {args.methods!r}')
+    if args.toy_seeds < 1:
+        parser.error(f'--toy-seeds must be >= 1, got {args.toy_seeds!r}')
     if not args.resolution > 0:
         parser.error(f'--resolution must be > 0, got {args.resolution!r}')
     report = run(out=args.out, methods=methods, resolution=args.resolution, seed=args.seed,
                  segment_form=args.segment_form, iterations=args.iterations,
-                 toy='imgp' in methods and not args.no_toy, figures=not args.no_figures)
+                 toy='imgp' in methods and not args.no_toy, figures=not args.no_figures,
+                 toy_seeds=args.toy_seeds)
     print(_markdown(report))
     return 0
