@@ -235,7 +235,8 @@ class Observations:
 
 def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
                           segment_form: SegmentForm = 'integral',
-                          min_segment: float = 1e-6) -> Observations:
+                          min_segment: float = 1e-6,
+                          max_segment_length: float | None = None) -> Observations:
     """
     Training observations of beams (Alg. 1, lines 1-2).
 
@@ -250,6 +251,12 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
         ``'integral'`` (label ``-length``) or ``'mean'`` (label -1).
     min_segment
         segments shorter than this are dropped [m].
+    max_segment_length
+        split each free segment into equal pieces no longer than this [m], each its own
+        observation (labelled ``-piece length`` in the integral form). ``None``: one segment
+        per beam, the paper's model. An extension: one integral over a whole beam pins only
+        the beam's average, and the latent function drifts up along its far part; the
+        pieces' integrals sum to the beam's, so splitting only adds what the laser says.
 
     """
     if segment_form not in SEGMENT_FORMS:
@@ -258,14 +265,27 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
     if stop_short < 0:
         msg = f'stop_short must be >= 0, got {stop_short!r}'
         raise ObservationError(msg)
+    if max_segment_length is not None and not (np.isfinite(max_segment_length)
+                                               and max_segment_length > 0):
+        msg = f'max_segment_length must be a finite number > 0, got {max_segment_length!r}'
+        raise ObservationError(msg)
     delta = beams.endpoints - beams.origins
     full = np.linalg.norm(delta, axis=1)
     seg_len = np.where(beams.hit, full - stop_short, full)
     keep = seg_len > min_segment
     unit = delta[keep] / np.maximum(full[keep], 1e-12)[:, None]
     seg_start = beams.origins[keep]
-    seg_end = seg_start + seg_len[keep, None] * unit
-    labels = -seg_len[keep] if segment_form == 'integral' else -np.ones(int(keep.sum()))
+    lengths = seg_len[keep]
+    if max_segment_length is not None and lengths.size:
+        pieces = np.maximum(np.ceil(lengths / max_segment_length - 1e-9), 1).astype(np.intp)
+        owner = np.repeat(np.arange(lengths.size), pieces)
+        first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+        frac0 = (np.arange(owner.size) - first) / pieces[owner]
+        piece = lengths[owner] / pieces[owner]
+        seg_start = seg_start[owner] + (frac0 * lengths[owner])[:, None] * unit[owner]
+        unit, lengths = unit[owner], piece
+    seg_end = seg_start + lengths[:, None] * unit
+    labels = -lengths if segment_form == 'integral' else -np.ones(lengths.size)
     hits = beams.endpoints[beams.hit]
     n_p, n_s = hits.shape[0], seg_start.shape[0]
     return Observations(

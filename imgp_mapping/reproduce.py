@@ -185,7 +185,7 @@ def _json_ready(value: Any) -> Any:
 
 def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: int,
         segment_form: str, iterations: int, toy: bool, figures: bool,
-        toy_seeds: int = 5) -> dict[str, Any]:
+        toy_seeds: int = 5, max_segment_length: float | None = None) -> dict[str, Any]:
     """Run the experiments and write the report; return it."""
     from imgp_mapping.world import two_robot_scenario
 
@@ -194,7 +194,8 @@ def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: i
     beams = scenario.beams()
     grid = scenario.grid(resolution)
     obs = beams_to_observations(beams, stop_short=0.5 * resolution,
-                                segment_form=segment_form)  # type: ignore[arg-type]
+                                segment_form=segment_form,  # type: ignore[arg-type]
+                                max_segment_length=max_segment_length)
     exp = Experiment(scenario, grid, obs, seed, iterations)
     truth = scenario.world.ground_truth(grid)
 
@@ -208,6 +209,7 @@ def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: i
                      'returns': beams.returns, 'no_returns': beams.no_returns,
                      'observations': len(obs), 'resolution': resolution,
                      'extent_m': list(scenario.extent_m), 'segment_form': segment_form,
+                     'max_segment_length': max_segment_length,
                      'cells': grid.size, 'observed_cells': int(observed.sum())},
         'methods': {},
         'machine': f'{platform.processor() or platform.machine()}, Python '
@@ -285,6 +287,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=0, help='random seed')
     parser.add_argument('--segment-form', choices=SEGMENT_FORMS, default='integral',
                         help='free-segment labels: integral (-length) or mean (-1)')
+    parser.add_argument('--max-segment-length', type=float, default=None,
+                        help='split free segments into pieces no longer than this [m] '
+                        "(an extension; default: one segment per beam, the paper's model)")
     parser.add_argument('--iterations', type=int, default=30,
                         help='maximum IMGP iterations (the paper: 30)')
     parser.add_argument('--no-toy', action='store_true', help='skip the toy example (Fig. 2)')
@@ -303,6 +308,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = run(out=args.out, methods=methods, resolution=args.resolution, seed=args.seed,
                  segment_form=args.segment_form, iterations=args.iterations,
                  toy='imgp' in methods and not args.no_toy, figures=not args.no_figures,
-                 toy_seeds=args.toy_seeds)
+                 toy_seeds=args.toy_seeds, max_segment_length=args.max_segment_length)
     print(_markdown(report))
     return 0

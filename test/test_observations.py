@@ -75,3 +75,22 @@ def test_subset_concat_and_mismatch_errors():
         scan_to_beams((0, 0, 0), np.zeros(3), np.zeros(2), range_min=0.0, range_max=1.0)
     with pytest.raises(ObservationError, match='pose'):
         scan_to_beams((0, np.nan, 0), np.zeros(1), np.ones(1), range_min=0.0, range_max=2.0)
+
+
+def test_splitting_free_segments_keeps_each_beams_integral():
+    beams = _scan([5.0, np.inf, 1.0])
+    whole = beams_to_observations(beams, stop_short=0.1)
+    split = beams_to_observations(beams, stop_short=0.1, max_segment_length=2.0)
+    assert split.n_points == whole.n_points == 2
+    # 4.9 m -> 3 pieces, 8 m -> 4 pieces, 0.9 m stays one.
+    assert split.n_segments == 3 + 4 + 1
+    assert np.all(split.lengths[split.is_segment] <= 2.0 + 1e-12)
+    np.testing.assert_allclose(split.y[split.is_segment].sum(), whole.y[whole.is_segment].sum())
+    np.testing.assert_allclose(split.y[split.is_segment], -split.lengths[split.is_segment])
+    # The pieces tile the beam: each starts where the previous one ended.
+    segs = split.subset(split.is_segment)
+    np.testing.assert_allclose(segs.start[1:3], segs.end[0:2], atol=1e-12)
+    mean = beams_to_observations(beams, segment_form='mean', max_segment_length=2.0)
+    np.testing.assert_allclose(mean.y[mean.is_segment], -1.0)
+    with pytest.raises(ObservationError, match='max_segment_length'):
+        beams_to_observations(beams, max_segment_length=0.0)
