@@ -34,6 +34,9 @@ mapper:
     quadrature_panel_length: 2.0
     # Clenshaw-Curtis nodes per panel [2, 1023]
     quadrature_panel_nodes: 5
+    # split free segments into pieces no longer than this [m] (an extension); 0: one segment per
+    # beam, the paper's model [0, 10000]
+    max_segment_length: 0.0
     # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
     prediction: 'median'
     # iterations after new data before maps enter the median [0, 1000]

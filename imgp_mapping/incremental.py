@@ -129,6 +129,10 @@ class SessionConfig:
         Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7).
     quadrature_panel_nodes
         Clenshaw-Curtis nodes per panel (the mixture's default 5).
+    max_segment_length
+        split free segments into pieces no longer than this [m] (an extension of the paper's
+        one segment per beam, :func:`~imgp_mapping.observations.beams_to_observations`);
+        None: do not split.
 
     """
 
@@ -151,6 +155,7 @@ class SessionConfig:
     predict_margin: float | None = None
     quadrature_panel_length: float = 2.0
     quadrature_panel_nodes: int = 5
+    max_segment_length: float | None = None
 
     def __post_init__(self) -> None:
         checks = [
@@ -169,6 +174,8 @@ class SessionConfig:
              'a finite number > 0'),
             (2 <= self.quadrature_panel_nodes <= 1023, 'quadrature_panel_nodes',
              'from 2 to 1023'),
+            (self.max_segment_length is None or _finite_positive(self.max_segment_length),
+             'max_segment_length', 'None or a finite number > 0'),
             (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
             (self.prediction in PREDICTIONS, 'prediction', f'one of {PREDICTIONS}'),
             (self.max_cells >= 1, 'max_cells', '>= 1'),
@@ -543,7 +550,8 @@ class MappingSession:
 
     def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
         obs = beams_to_observations(beams, stop_short=self.config.stop_short,
-                                    segment_form=self.config.segment_form)
+                                    segment_form=self.config.segment_form,
+                                    max_segment_length=self.config.max_segment_length)
         if self._backend is None:
             self._backend = _make_backend(self.config, self._rng)
         if self.config.bounds is None:

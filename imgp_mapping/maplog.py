@@ -178,6 +178,9 @@ class MapLogConfig:
         a returned beam's free segment ends this far before the hit [m].
     segment_form
         ``'integral'`` or ``'mean'`` (:mod:`imgp_mapping.observations`).
+    max_segment_length
+        split free segments into pieces no longer than this [m] (an extension; ``None``: one
+        segment per beam, the paper's model).
     margin
         margin of the grid around the data [m].
     lookup
@@ -210,6 +213,7 @@ class MapLogConfig:
     no_return_range: float = 0.0
     stop_short: float = 0.05
     segment_form: str = 'integral'
+    max_segment_length: float | None = None
     margin: float = 1.0
     lookup: str = 'bilinear'
     iterations: int = 30
@@ -493,7 +497,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     mask = _training_mask(n, config, split)
     beams = _beams(log, mask, config)
     obs = beams_to_observations(beams, stop_short=config.stop_short,
-                                segment_form=config.segment_form)  # type: ignore[arg-type]
+                                segment_form=config.segment_form,  # type: ignore[arg-type]
+                                max_segment_length=config.max_segment_length)
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:
@@ -613,6 +618,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--stop-short', type=float, default=d.stop_short,
                    help='free segment ends this far before the hit [m]')
     p.add_argument('--segment-form', choices=('integral', 'mean'), default=d.segment_form)
+    p.add_argument('--max-segment-length', type=float, default=d.max_segment_length,
+                   help='split free segments into pieces no longer than this [m] (an '
+                   "extension; default: one segment per beam, the paper's model)")
     p.add_argument('--margin', type=float, default=d.margin, help='grid margin [m]')
     p.add_argument('--lookup', choices=LOOKUPS, default=d.lookup,
                    help='how held-out points read the map')
@@ -637,7 +645,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             beam_stride=args.beam_stride, exclude=args.exclude, heldout_seed=args.heldout_seed,
             angles=args.angles, range_min=args.range_min, max_range=args.max_range,
             no_return_range=args.no_return_range, stop_short=args.stop_short,
-            segment_form=args.segment_form, margin=args.margin, lookup=args.lookup,
+            segment_form=args.segment_form, max_segment_length=args.max_segment_length,
+            margin=args.margin, lookup=args.lookup,
             iterations=args.iterations, seed=args.seed, prediction=args.prediction,
             predict_margin=args.predict_margin)
         result = map_log(args.log, config, show_progress=not args.quiet)

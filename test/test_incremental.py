@@ -122,6 +122,7 @@ def test_scan_pairer_drops_scans_that_wait_too_long_or_cannot_pair():
     ({'prediction': 'mean'}, 'prediction'),
     ({'quadrature_panel_nodes': 1}, 'quadrature_panel_nodes'),
     ({'quadrature_panel_length': 0.0}, 'quadrature_panel_length'),
+    ({'max_segment_length': 0.0}, 'max_segment_length'),
 ])
 def test_invalid_configuration_is_refused_with_the_value(kwargs, match):
     with pytest.raises(SessionError, match=match):
@@ -134,6 +135,20 @@ def test_quadrature_settings_reach_the_mixture():
     config = SessionConfig(quadrature_panel_length=1.5, quadrature_panel_nodes=9)
     quadrature = _ImgpBackend(config, np.random.default_rng(0))._model.config.quadrature
     assert (quadrature.panel_length, quadrature.panel_nodes) == (1.5, 9)
+
+
+def test_max_segment_length_splits_what_the_session_integrates(ogm):
+    counts = {}
+    for max_len in (None, 2.0):
+        session = MappingSession(SessionConfig(backend='ogm', max_segment_length=max_len),
+                                 rng=np.random.default_rng(0))
+        # One 6 m return: a hit plus a 5.9 m free segment, or the hit plus three pieces.
+        session.add_scan((0.0, 0.0, 0.0), np.array([0.0]), np.array([6.0]), range_min=0.1,
+                         range_max=8.0, stamp_ns=SEC)
+        snap = session.step()
+        assert snap is not None
+        counts[max_len] = snap.stats.n_observations
+    assert counts == {None: 2, 2.0: 4}
 
 
 def test_session_without_data_does_nothing():

@@ -119,6 +119,8 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param('quadrature_panel_length', 2.0, 'Clenshaw-Curtis panel length of the integral '
            'kernels, in length-scales (Eq. 7)', 0.05, 100.0),
     _Param('quadrature_panel_nodes', 5, 'Clenshaw-Curtis nodes per panel', 2, 1023),
+    _Param('max_segment_length', 0.0, 'split free segments into pieces no longer than this '
+           "[m] (an extension); 0: one segment per beam, the paper's model", 0.0, 1e4),
     _Param('prediction', 'median',
            "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)"),
     _Param('burn_in', 5, 'iterations after new data before maps enter the median', 0, 1000),
@@ -205,6 +207,7 @@ class MapperConfig:
             alpha=float(values['alpha']), phi=float(values['phi']),
             quadrature_panel_length=float(values['quadrature_panel_length']),
             quadrature_panel_nodes=int(values['quadrature_panel_nodes']),
+            max_segment_length=(float(values['max_segment_length']) or None),
             prediction=str(values['prediction']),  # type: ignore[arg-type]
             max_cells=int(values['max_cells']),
             integration_delay=float(values['integration_delay']),
