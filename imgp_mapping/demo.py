@@ -101,6 +101,18 @@ def score_map(truth_grid: GridSpec, truth: NDArray[np.int8], grid: GridSpec,
     return scores
 
 
+def _stop_nodes(out: pathlib.Path, watcher: Any, nodes: dict[str, Any]) -> dict[str, Any]:
+    """Close the watcher, end the nodes, write their logs; return exit codes and cleanliness."""
+    watcher.close()
+    codes = {name: node.stop() for name, node in nodes.items()}
+    outputs = {name: node.output() for name, node in nodes.items()}
+    for name, text in outputs.items():
+        (out / f'{name}.log').write_text(text)
+    clean = all(c == 0 for c in codes.values()) and not any('Traceback' in o
+                                                            for o in outputs.values())
+    return {'exit_codes': codes, 'clean_exit': clean}
+
+
 def _save_png(path: pathlib.Path, image: NDArray[np.float64], grid: GridSpec, *,
               title: str, cmap: str, vmax: float, label: str) -> None:
     import matplotlib
@@ -266,16 +278,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             report['files'] = {**saved, 'map_png': str(out / 'map.png'),
                                'variance_png': str(out / 'variance.png')}
     finally:
-        watcher.close()
-        codes = {'simulator': simulator.stop(), 'mapper': mapper.stop()}
-        outputs = {'simulator': simulator.output(), 'mapper': mapper.output()}
-    clean = all(c == 0 for c in codes.values()) and not any('Traceback' in o
-                                                            for o in outputs.values())
-    report.update({'exit_codes': codes, 'clean_exit': clean,
-                   'seconds_total': time.monotonic() - t0})
+        stopped = _stop_nodes(out, watcher, {'simulator': simulator, 'mapper': mapper})
+    report.update({**stopped, 'seconds_total': time.monotonic() - t0})
+    clean, codes = stopped['clean_exit'], stopped['exit_codes']
     (out / 'report.json').write_text(json.dumps(report, indent=2, sort_keys=True, default=str))
-    for name, text in outputs.items():
-        (out / f'{name}.log').write_text(text)
     scores = report.get('scores', {})
     st = report.get('mapper_status', {})
     print(f"[demo] {'OK' if converged and clean else 'FAILED'}: backend {args.backend}, "
@@ -528,14 +534,9 @@ def run_log(args: argparse.Namespace) -> int:
                         'auc_published_grid': heldout_auc(split, pg, published_prob,
                                                           method=offline_cfg.lookup)}
     finally:
-        watcher.close()
-        codes = {'simulator': simulator.stop(), 'mapper': mapper.stop()}
-        outputs = {'simulator': simulator.output(), 'mapper': mapper.output()}
-    clean = all(c == 0 for c in codes.values()) and not any('Traceback' in o
-                                                            for o in outputs.values())
-    report.update({'exit_codes': codes, 'clean_exit': clean})
-    for name, text in outputs.items():
-        (out / f'{name}.log').write_text(text)
+        stopped = _stop_nodes(out, watcher, {'simulator': simulator, 'mapper': mapper})
+    report.update(stopped)
+    clean = stopped['clean_exit']
     if args.offline:
         from imgp_mapping.maplog import map_log
 
