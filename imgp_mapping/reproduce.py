@@ -247,7 +247,9 @@ def _toy(seed: int, seeds: int, out: pathlib.Path | None) -> dict[str, Any]:
     means: dict[str, Any] = {}
     for phi in sorted({float(report['phi']), 0.01}):
         config = toy_config(phi=phi)
-        runs = [run_toy(rng=np.random.default_rng(s), config=config)
+        # The figures' run is the first seed at the default phi: reuse it.
+        runs = [report if s == seed and phi == report['phi']
+                else run_toy(rng=np.random.default_rng(s), config=config)
                 for s in range(seed, seed + seeds)]
         means[f'phi={phi:g}'] = {
             key: np.mean([r[key] for r in runs], axis=0).tolist()
