@@ -160,13 +160,18 @@ def _markdown(report: dict[str, Any]) -> str:
                   f'(the figures): GP {toy["rmse_gp"]:.3f}, IMGP {toy["rmse_imgp"]:.3f} with '
                   f'{toy["experts"]} experts (alpha {toy["alpha"]:g}, phi {toy["phi"]:g}).', '',
                   f'Mean over seeds {toy["over_seeds"]["seeds"]}, all three regions and '
-                  'per region [0,1), [1,2), [2,3):', '',
-                  '| phi | GP | IMGP | GP per region | IMGP per region |', '|---|---|---|---|---|']
-        for name, m in toy['over_seeds']['mean'].items():
-            gp_r = ', '.join(f'{v:.3f}' for v in m['rmse_gp_regions'])
-            im_r = ', '.join(f'{v:.3f}' for v in m['rmse_imgp_regions'])
-            lines.append(f'| {name[4:]} | {m["rmse_gp"]:.3f} | {m["rmse_imgp"]:.3f} | {gp_r} | '
-                         f'{im_r} |')
+                  'per region [0,1), [1,2), [2,3); theta learned = {sf2, sn2, l} (ours), '
+                  'paper = {sn2, l} with sf2 = 1 (Section 2.1), for the GP and every expert; '
+                  'true regions = one GP per true region, the reference:', '',
+                  '| theta | phi | GP | IMGP | GP per region | IMGP per region '
+                  '| true regions per region |', '|---|---|---|---|---|---|---|']
+        for theta, key in (('learned', 'mean'), ('paper', 'paper_theta')):
+            for name, m in toy['over_seeds'][key].items():
+                per = {k: ', '.join(f'{v:.3f}' for v in m[f'rmse_{k}_regions'])
+                       for k in ('gp', 'imgp', 'true')}
+                lines.append(f'| {theta} | {name[4:]} | {m["rmse_gp"]:.3f} | '
+                             f'{m["rmse_imgp"]:.3f} | {per["gp"]} | {per["imgp"]} | '
+                             f'{per["true"]} |')
     lines += ['', f'Machine: {report["machine"]}.', '']
     return '\n'.join(lines)
 
@@ -239,22 +244,31 @@ def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: i
 
 
 def _toy(seed: int, seeds: int, out: pathlib.Path | None) -> dict[str, Any]:
-    """Fig. 2 for ``seed``, and mean RMSEs over ``seeds`` seeds at our phi and the paper's."""
+    """
+    Run Fig. 2 for ``seed``; average the RMSEs over ``seeds`` seeds at our phi and the paper's.
+
+    ``over_seeds['mean']`` is our theta (``sf2`` learned), ``over_seeds['paper_theta']`` the
+    paper's (``sf2 = 1``; see :mod:`imgp_mapping.toy`).
+
+    """
     from imgp_mapping.toy import run_toy, toy_config
 
     report = run_toy(rng=np.random.default_rng(seed), out=out)
     # One seed of 150 noisy points says little: the mean over seeds is the figure to compare.
-    means: dict[str, Any] = {}
-    for phi in sorted({float(report['phi']), 0.01}):
-        config = toy_config(phi=phi)
-        # The figures' run is the first seed at the default phi: reuse it.
-        runs = [report if s == seed and phi == report['phi']
-                else run_toy(rng=np.random.default_rng(s), config=config)
-                for s in range(seed, seed + seeds)]
-        means[f'phi={phi:g}'] = {
-            key: np.mean([r[key] for r in runs], axis=0).tolist()
-            for key in ('rmse_gp', 'rmse_imgp', 'rmse_gp_regions', 'rmse_imgp_regions')}
-    report['over_seeds'] = {'seeds': list(range(seed, seed + seeds)), 'mean': means}
+    keys = ('rmse_gp', 'rmse_imgp', 'rmse_gp_regions', 'rmse_imgp_regions', 'rmse_true_regions')
+    over: dict[str, Any] = {'seeds': list(range(seed, seed + seeds))}
+    for theta, name in (('learned', 'mean'), ('paper', 'paper_theta')):
+        means: dict[str, Any] = {}
+        for phi in sorted({float(report['phi']), 0.01}):
+            config = toy_config(theta=theta, phi=phi)  # type: ignore[arg-type]
+            # The figures' run is the first seed at the default theta and phi: reuse it.
+            runs = [report if s == seed and phi == report['phi'] and theta == 'learned'
+                    else run_toy(rng=np.random.default_rng(s), config=config)
+                    for s in range(seed, seed + seeds)]
+            means[f'phi={phi:g}'] = {key: np.mean([r[key] for r in runs], axis=0).tolist()
+                                     for key in keys}
+        over[name] = means
+    report['over_seeds'] = over
     return report
 
 

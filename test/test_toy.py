@@ -16,6 +16,7 @@
 
 from imgp_mapping.toy import REGIONS, run_toy, toy_config, toy_data, toy_function
 import numpy as np
+import pytest
 
 
 def test_toy_function_matches_the_paper():
@@ -60,3 +61,28 @@ def test_toy_honours_the_prediction_mode():
     report = run_toy(rng=np.random.default_rng(1), config=cfg)
     assert report['iterations'] == 3 and len(report['rmse_imgp_regions']) == 3
     assert report['rmse_imgp'] < 1.5
+
+
+def test_theta_readings_configure_the_gp_and_the_experts():
+    learned, paper = toy_config(), toy_config(theta='paper', phi=0.01)
+    assert learned.learn_signal_var and learned.hyper.signal_var == 100.0
+    assert not paper.learn_signal_var and paper.hyper.signal_var == 1.0 and paper.phi == 0.01
+    # Explicit changes override the reading.
+    assert toy_config(theta='paper', learn_signal_var=True).learn_signal_var
+    with pytest.raises(ValueError, match='nope'):
+        toy_config(theta='nope')
+
+
+def test_the_papers_theta_misfits_the_third_region_for_every_gp():
+    # sf2 = 1 and a zero mean cannot carry the third region's offset of 7: the single GP
+    # misfits it (Fig. 2b), but so do GPs trained on the true regions alone.
+    short = {'max_iterations': 2, 'burn_in': 0}
+    learned = run_toy(rng=np.random.default_rng(0), config=toy_config(**short))
+    paper = run_toy(rng=np.random.default_rng(0), config=toy_config(theta='paper', **short))
+    assert paper['gp_signal_var'] == 1.0 and not paper['learn_signal_var']
+    assert learned['gp_signal_var'] > 5.0
+    assert paper['rmse_gp_regions'][2] > 1.5 * learned['rmse_gp_regions'][2]
+    assert paper['rmse_true_regions'][2] > 1.2 > learned['rmse_true_regions'][2]
+    # With sf2 learned, one GP per true region wins the first region, where the single GP's
+    # short length-scale costs it.
+    assert learned['rmse_true_regions'][0] < 0.2 < learned['rmse_gp_regions'][0]
