@@ -23,6 +23,11 @@ labelled +1 and free points every ``--sk-spacing`` metres along each free segmen
 the approach integral kernels replace. Its map is ``Phi(mu / sqrt(1 + var))`` (Eq. 8 with
 ``alpha = 1``, ``beta = 0``). Every map is scored by AUC against the ground truth (all cells
 and observed cells); the ratios are scikit-learn's total seconds over each method's.
+With ``--max-segment-length L`` the part also runs OM_GP and OM_IMGP on free segments split into
+pieces of at most ``L`` metres (an extension of the paper's one segment per beam, see
+:func:`imgp_mapping.observations.beams_to_observations`), as extra rows ``gp_splitL`` and
+``imgp_splitL`` next to the paper's ``gp`` and ``imgp`` rows, so both models are timed in the
+same run (``bench.json`` records each row's ``max_segment_length`` and observation count).
 
 (b) **Scaling series** on generated worlds (:func:`scaling_world`): a building of 20 m x 20 m
 rooms with doors and random boxes, one room per ~500 beams, scans of 17 beams over 180 degrees
@@ -144,13 +149,26 @@ def _score(prob: NDArray[np.float64], truth: NDArray[np.bool_], seen: NDArray[np
 
 
 def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float,
-                 iterations: int, seed: int, show: bool) -> dict[str, Any]:
-    """Run part (a): every method on the two-robot scenario; return the report section."""
+                 iterations: int, seed: int, show: bool,
+                 max_segment_length: float | None = None) -> dict[str, Any]:
+    """
+    Run part (a): every method on the two-robot scenario; return the report section.
+
+    With ``max_segment_length``, ``gp`` and ``imgp`` also run on split free segments, as rows
+    ``gp_splitL`` and ``imgp_splitL`` (module docstring).
+    """
     from imgp_mapping.world import two_robot_scenario
 
+    if max_segment_length is not None and not (math.isfinite(max_segment_length)
+                                               and max_segment_length > 0):
+        msg = f'max_segment_length must be a finite number > 0, got {max_segment_length!r}'
+        raise BenchError(msg)
     scenario = two_robot_scenario()
     beams = scenario.beams()
     obs = beams_to_observations(beams, stop_short=0.5 * resolution)
+    split = (None if max_segment_length is None else
+             beams_to_observations(beams, stop_short=0.5 * resolution,
+                                   max_segment_length=max_segment_length))
     grid = scenario.grid(resolution)
     truth = np.asarray(scenario.world.ground_truth(grid), dtype=bool)
     seen = observed_cells(grid, beams)
@@ -158,24 +176,34 @@ def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float
         'scenario': {'poses': len(scenario.scans), 'beams': len(beams),
                      'returns': beams.returns, 'no_returns': beams.no_returns,
                      'observations': len(obs), 'resolution': resolution,
-                     'cells': grid.size},
+                     'cells': grid.size, 'max_segment_length': max_segment_length,
+                     'observations_split': None if split is None else len(split)},
         'methods': {}}
     # every cell is predicted, as in the paper's figures
     config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
                           resolution=resolution, predict_margin=None)
+    runs: list[tuple[str, str, Observations, float | None]] = []
     for method in methods:
+        runs.append((method, method, obs, None))
+        if split is not None and method in ('gp', 'imgp'):
+            runs.append((f'{method}_split{max_segment_length:g}', method, split,
+                         max_segment_length))
+    for name, method, method_obs, length in runs:
         if show:
-            sys.stderr.write(f'bench (a): {method}\n')
+            sys.stderr.write(f'bench (a): {name}\n')
         t0 = time.perf_counter()
         if method == 'sklearn':
             prob, _, extra = sklearn_map(beams, grid, spacing=sk_spacing, seed=seed)
         else:
-            prob, _, _, extra = run_method(method, grid, beams, obs, config=config, show=show)
+            prob, _, _, extra = run_method(method, grid, beams, method_obs, config=config,
+                                           show=show)
         total = time.perf_counter() - t0
         entry = {'time_s': extra.pop('time_s'), 'total_s': total}
         entry.update(_score(prob, truth, seen))
+        if method in ('gp', 'imgp'):
+            entry.update({'observations': len(method_obs), 'max_segment_length': length})
         entry.update({k: v for k, v in extra.items() if k != 'history'})
-        out['methods'][method] = entry
+        out['methods'][name] = entry
     if 'sklearn' in out['methods']:
         sk = out['methods']['sklearn']['total_s']
         out['speedup_vs_sklearn'] = {m: sk / max(e['total_s'], 1e-12)
@@ -380,12 +408,18 @@ def _table(report: dict[str, Any]) -> str:
     a = report.get('side_by_side')
     if a:
         lines.append('(a) two-robot scenario: seconds per phase, AUC vs ground truth')
-        lines.append(f"{'method':<9} {'clustering':>10} {'learning':>9} {'prediction':>10} "
-                     f"{'total':>8} {'AUC':>6} {'AUC obs':>7} {'sk/x':>7}")
+        split = a.get('scenario', {}).get('max_segment_length')
+        if split is not None:
+            lines.append(f'(*_split{split:g}: free segments split into pieces of at most '
+                         f'{split:g} m)')
+        lines.append(f"{'method':<12} {'obs':>5} {'clustering':>10} {'learning':>9} "
+                     f"{'prediction':>10} {'total':>8} {'AUC':>6} {'AUC obs':>7} {'sk/x':>7}")
         for m, e in a['methods'].items():
             t = e['time_s']
             ratio = a.get('speedup_vs_sklearn', {}).get(m)
-            lines.append(f"{m:<9} {t.get('clustering', 0.0):10.3f} {t.get('learning', 0.0):9.3f} "
+            n_obs = e.get('observations', e.get('points'))
+            lines.append(f"{m:<12} {'' if n_obs is None else n_obs:>5} "
+                         f"{t.get('clustering', 0.0):10.3f} {t.get('learning', 0.0):9.3f} "
                          f"{t.get('prediction', 0.0):10.3f} {e['total_s']:8.3f} {e['auc']:6.3f} "
                          f"{e['auc_observed']:7.3f} "
                          f"{'' if ratio is None else f'{ratio:7.1f}'}")
@@ -427,6 +461,10 @@ def _parser() -> argparse.ArgumentParser:
                    help='comma-separated beam counts of (b) (default 500 ... 64000)')
     p.add_argument('--gp-limit', type=float, default=60.0,
                    help='stop OM_GP in (b) after a fit takes longer than this [s]')
+    p.add_argument('--max-segment-length', type=float, default=None,
+                   help='part (a): also run gp and imgp on free segments split into pieces '
+                        'of at most this length [m], as rows gp_splitL and imgp_splitL '
+                        "(default: only the paper's one segment per beam)")
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')
     return p
@@ -449,7 +487,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if 'a' in parts:
         report['side_by_side'] = side_by_side(
             methods=methods, resolution=args.resolution, sk_spacing=spacing,
-            iterations=args.iterations or (2 if args.quick else 30), seed=args.seed, show=show)
+            iterations=args.iterations or (2 if args.quick else 30), seed=args.seed, show=show,
+            max_segment_length=args.max_segment_length)
     if 'b' in parts:
         report['scaling'] = scaling_series(
             sizes=sizes, resolution=args.resolution,

@@ -55,12 +55,12 @@ from typing import Any, Callable, TypeVar
 
 from imgp_mapping.kernels import (cross_covariance, expand_observations, Matern32,
                                   node_cross_covariance, node_distance_blocks, NodeSet,
-                                  observation_covariance, self_covariance)
+                                  observation_covariance, self_covariance, unit_covariance)
 from imgp_mapping.observations import Observations
 from imgp_mapping.quadrature import QuadratureConfig
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import (cho_solve, cholesky, lapack, LinAlgError, qr_delete,
+from scipy.linalg import (blas, cho_solve, cholesky, eigh, lapack, LinAlgError, qr_delete,
                           solve_triangular)
 from scipy.optimize import minimize
 
@@ -120,6 +120,13 @@ _LOG_L_STEP = 0.2
 _WINDOW = 0.4
 # Returned by the NLML where K + sn2 I cannot be factorised, so L-BFGS-B backs off.
 _BAD_NLML = 1e25
+# From this many observations on, the first fit of sf2 and sn2 at a fixed l runs on one
+# eigendecomposition of the unit covariance (each step then costs O(n)) instead of a Cholesky
+# and an inverse per step; below, the eigendecomposition costs more than the steps it saves.
+_EIGEN_PRESOLVE_MIN = 256
+
+# A linear combination of symmetric matrices: (coefficient in K1, coefficient in dK1, matrix).
+_Terms = list[tuple[float, float, NDArray[np.float64]]]
 
 
 class GPError(ValueError):
@@ -276,10 +283,10 @@ class _LengthKnots:
 
     def _knot(self, j: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         if j not in self._cache:
-            unit = Matern32(math.exp(self._t0 + j * self._h), 1.0)
-            k, dk = observation_covariance(unit, self._expert.nodes, distances=self._distances,
-                                           eval_gradient=True)
-            self._cache[j] = (k, np.ascontiguousarray(dk[..., 0]))
+            k, dk = unit_covariance(math.exp(self._t0 + j * self._h), self._expert.nodes,
+                                    distances=self._distances, eval_gradient=True)
+            assert dk is not None
+            self._cache[j] = (k, dk)
         return self._cache[j]
 
     @property
@@ -301,21 +308,37 @@ class _LengthKnots:
         """Return the number of exact node-kernel evaluations so far."""
         return len(self._cache)
 
-    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Return ``K1(t)`` and ``dK1/dt``, both ``(n, n)``."""
+    def terms(self, t: float) -> _Terms:
+        """
+        Return ``K1(t)`` and ``dK1/dt`` as combinations of the exact knot matrices.
+
+        Returns
+        -------
+        terms
+            ``(a, b, M)`` triples: ``K1 = sum a M`` and ``dK1/dt = sum b M`` (the cubic Hermite
+            basis on the two knots around ``t``, or the knot itself).
+
+        """
         u = (t - self._t0) / self._h
         j = math.floor(u)
         s = u - j
         if s < 1e-12:
-            return self._knot(j)
+            k0, d0 = self._knot(j)
+            return [(1.0, 0.0, k0), (0.0, 1.0, d0)]
         (k0, d0), (k1, d1) = self._knot(j), self._knot(j + 1)
         h = self._h
         s2, s3 = s * s, s * s * s
-        k = ((2 * s3 - 3 * s2 + 1) * k0 + (s3 - 2 * s2 + s) * h * d0
-             + (-2 * s3 + 3 * s2) * k1 + (s3 - s2) * h * d1)
-        d = ((6 * s2 - 6 * s) * k0 / h + (3 * s2 - 4 * s + 1) * d0
-             + (-6 * s2 + 6 * s) * k1 / h + (3 * s2 - 2 * s) * d1)
-        return k, d
+        return [(2 * s3 - 3 * s2 + 1, (6 * s2 - 6 * s) / h, k0),
+                ((s3 - 2 * s2 + s) * h, 3 * s2 - 4 * s + 1, d0),
+                (-2 * s3 + 3 * s2, (-6 * s2 + 6 * s) / h, k1),
+                ((s3 - s2) * h, 3 * s2 - 2 * s, d1)]
+
+    def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return ``K1(t)`` and ``dK1/dt``, both ``(n, n)``."""
+        terms = self.terms(t)
+        k = sum(a * m for a, _, m in terms)
+        d = sum(b * m for _, b, m in terms)
+        return k, d  # type: ignore[return-value]
 
 
 class GPExpert:
@@ -380,6 +403,8 @@ class GPExpert:
         self._factor: NDArray[np.float64] | None = None
         self._weights: NDArray[np.float64] = np.zeros(0)
         self._jitter = 0.0
+        # (factor, its inverse) of the last prediction that used the inverse.
+        self._inverse: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -494,35 +519,62 @@ class GPExpert:
         if self.n == 0:
             return 0.0, np.zeros(3)
         log_theta = np.asarray(log_theta, dtype=float)
-        unit = Matern32(float(np.exp(log_theta[0])), 1.0)
-        k1, dk = observation_covariance(unit, self._nodes, distances=distances,
-                                        eval_gradient=True)
-        return self._nlml_from_unit(k1, dk[..., 0], log_theta)
+        k1, d1 = unit_covariance(float(np.exp(log_theta[0])), self._nodes, distances=distances,
+                                 eval_gradient=True)
+        assert d1 is not None
+        return self._nlml_from_unit(k1, d1, log_theta)
 
     def _nlml_from_unit(self, k1: NDArray[np.float64], d1: NDArray[np.float64],
                         log_theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
         """NLML and gradient from the unit-``sf2`` covariance ``k1`` and its ``d/dlog l``."""
+        return self._nlml_from_terms([(1.0, 0.0, k1), (0.0, 1.0, d1)], log_theta)
+
+    def _nlml_from_terms(self, terms: _Terms, log_theta: NDArray[np.float64],
+                         buffer: NDArray[np.float64] | None = None
+                         ) -> tuple[float, NDArray[np.float64]]:
+        """
+        Return the NLML and gradient with ``K1 = sum a M`` and ``dK1/dlog l = sum b M``.
+
+        ``buffer`` (``(n, n)``, C order) receives ``K`` and then its factor and inverse; the
+        matrices ``M`` are only read.
+        """
         sf2, sn2 = float(np.exp(log_theta[1])), float(np.exp(log_theta[2]))
-        k = sf2 * k1
-        k[np.diag_indices_from(k)] += sn2
+        n = self.n
+        if buffer is None:
+            buffer = np.empty((n, n))
+        scratch = None
+        np.multiply(terms[0][2], sf2 * terms[0][0], out=buffer)
+        for a, _, m in terms[1:]:
+            if a != 0.0:
+                if scratch is None:
+                    scratch = np.empty((n, n))
+                buffer += np.multiply(m, sf2 * a, out=scratch)
+        buffer.flat[::n + 1] += sn2
+        # K is symmetric, so its transpose (Fortran order) is factorised in place.
         try:
-            chol = cholesky(k, lower=True, check_finite=False)
+            chol = cholesky(buffer.T, lower=True, overwrite_a=True, check_finite=False)
         except LinAlgError:
             return _BAD_NLML, np.zeros(3)
         y = self.obs.y
         alpha = cho_solve((chol, True), y, check_finite=False)
-        value = 0.5 * y @ alpha + np.log(np.diag(chol)).sum() + 0.5 * self.n * _LOG_2PI
-        # dNLML/dtheta = 0.5 tr((K^-1 - alpha alpha^T) dK/dtheta) (GPML Eq. 5.9); K^-1 from
-        # the factor by LAPACK potri (lower triangle), symmetrised.
-        kinv, info = lapack.dpotri(chol, lower=1)
+        value = 0.5 * y @ alpha + np.log(np.diag(chol)).sum() + 0.5 * n * _LOG_2PI
+        # dNLML/dtheta = 0.5 tr((K^-1 - alpha alpha^T) dK/dtheta) (GPML Eq. 5.9), with K^-1
+        # from the factor by LAPACK potri: its lower triangle, the upper one zero. For a
+        # symmetric M, tr(K^-1 M) = 2 <tril(K^-1), M> - <diag K^-1, diag M> (kinv.T is the
+        # C-order view, and M^T = M).
+        kinv, info = lapack.dpotri(chol, lower=1, overwrite_c=1)
         if info != 0:
             return _BAD_NLML, np.zeros(3)
-        inner = np.tril(kinv) + np.tril(kinv, -1).T
-        inner -= np.outer(alpha, alpha)
-        grad = np.empty(3)
-        grad[0] = 0.5 * sf2 * np.einsum('ij,ij->', inner, d1)
-        grad[1] = 0.5 * sf2 * np.einsum('ij,ij->', inner, k1)
-        grad[2] = 0.5 * sn2 * np.trace(inner)
+        kinv_diag = np.diag(kinv).copy()
+        grad = np.zeros(3)
+        for a, b, m in terms:
+            inner = (2.0 * np.vdot(kinv.T, m) - kinv_diag @ np.diag(m)
+                     - alpha @ (m @ alpha))
+            grad[0] += b * inner
+            grad[1] += a * inner
+        grad[0] *= 0.5 * sf2
+        grad[1] *= 0.5 * sf2
+        grad[2] = 0.5 * sn2 * (kinv_diag.sum() - alpha @ alpha)
         return float(value), grad
 
     @_one_blas_thread
@@ -547,19 +599,32 @@ class GPExpert:
             return self.nlml()
         free = np.array([True, self.learn_signal_var, True])
         for rounds_left in range(_MAX_RENODES, -1, -1):
-            big = self._nodes.n_nodes * (self._nodes.n_nodes + 1) // 2 > _MAX_CACHED_DISTANCES
-            distances = None if big else node_distance_blocks(self._nodes)
             start = self.hyper.to_log()
+            # Exact steps reuse the node distances; knots are few, and each computes its
+            # distances tile by tile in cache, cheaper than storing and reading them back.
+            big = self._nodes.n_nodes * (self._nodes.n_nodes + 1) // 2 > _MAX_CACHED_DISTANCES
+            distances = (node_distance_blocks(self._nodes)
+                         if self.length_knot_ratio is None and not big else None)
             knots = (None if self.length_knot_ratio is None else
                      _LengthKnots(self, distances, start[0], math.log(self.length_knot_ratio)))
+            buffer = np.empty((self.n, self.n))
+            # L-BFGS-B evaluates each new start (after a window move) once more: keep the
+            # last values.
+            seen: dict[bytes, tuple[float, NDArray[np.float64]]] = {}
 
             def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
                 full = start.copy()
                 full[free] = v / scale
-                if knots is None:
+                key = full.tobytes()
+                if key in seen:
+                    value, grad = seen[key]
+                elif knots is None:
                     value, grad = self.nlml_and_gradient(full, distances=distances)
                 else:
-                    value, grad = self._nlml_from_unit(*knots(full[0]), full)
+                    value, grad = self._nlml_from_terms(knots.terms(full[0]), full, buffer)
+                if len(seen) > 8:
+                    seen.clear()
+                seen[key] = (value, grad)
                 if self.length_prior is not None and value < _BAD_NLML:
                     # MAP: a log-normal prior on l adds 0.5 ((log l - log m) / s)^2.
                     z = (full[0] - math.log(self.length_prior[0])) / self.length_prior[1]
@@ -648,17 +713,25 @@ class GPExpert:
         A start far from the noise and signal optimum sends L-BFGS-B's first step to the
         bounds of ``l`` as well, which costs node-kernel knots there for nothing.
         """
-        k1, d1 = knots(float(start[0]))
         sub = free.copy()
         sub[0] = False
         if not sub.any():
             return start
+        terms = knots.terms(float(start[0]))
+        if self.n >= _EIGEN_PRESOLVE_MIN:
+            spectral = self._spectral_nlml(sum(a * m for a, _, m in terms))
 
-        def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
-            full = start.copy()
-            full[sub] = v
-            value, grad = self._nlml_from_unit(k1, d1, full)
-            return value, grad[sub]
+            def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+                full = start.copy()
+                full[sub] = v
+                value, grad = spectral(full)
+                return value, grad[sub]
+        else:
+            def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+                full = start.copy()
+                full[sub] = v
+                value, grad = self._nlml_from_terms(terms, full)
+                return value, grad[sub]
 
         res = minimize(objective, start[sub], jac=True, method='L-BFGS-B',
                        bounds=self._log_bounds[sub], options={'maxiter': int(max_iter)})
@@ -666,6 +739,43 @@ class GPExpert:
         if res.fun < _BAD_NLML:
             out[sub] = res.x
         return out
+
+    def _spectral_nlml(self, k1: NDArray[np.float64]
+                       ) -> Callable[[NDArray[np.float64]], tuple[float, NDArray[np.float64]]]:
+        """
+        Return the NLML and its ``sf2``, ``sn2`` gradient at a fixed ``l``, by eigenvalues.
+
+        With ``K1 = Q diag(lam) Q^T`` and ``z = Q^T y``, ``K = Q diag(sf2 lam + sn2) Q^T``, so
+        every evaluation costs O(n) (GPML Eqs. 2.30, 5.9); the ``l`` entry of the gradient is
+        zero (not computed).
+
+        Parameters
+        ----------
+        k1
+            ``(n, n)`` unit-``sf2`` covariance at the fixed ``l``.
+
+        Returns
+        -------
+        nlml
+            function of ``(3,)`` log hyperparameters returning the value and ``(3,)`` gradient.
+
+        """
+        lam, q = eigh(k1, check_finite=False)
+        z2 = (q.T @ self.obs.y) ** 2
+        const = 0.5 * self.n * _LOG_2PI
+
+        def nlml(log_theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+            sf2, sn2 = float(np.exp(log_theta[1])), float(np.exp(log_theta[2]))
+            ev = sf2 * lam + sn2
+            if ev.min() <= 0.0:
+                return _BAD_NLML, np.zeros(3)
+            inv = 1.0 / ev
+            fit = z2 * inv
+            value = 0.5 * fit.sum() + 0.5 * np.log(ev).sum() + const
+            inner = inv - fit * inv
+            return float(value), np.array([0.0, 0.5 * sf2 * (lam @ inner),
+                                           0.5 * sn2 * inner.sum()])
+        return nlml
 
     @_one_blas_thread
     def set_hyper(self, hyper: Hyperparameters) -> None:
@@ -722,12 +832,31 @@ class GPExpert:
             return np.zeros(m), kern.diag(x)
         mean = np.empty(m)
         var = np.empty(m)
+        # Many points: multiply by L^-1 (BLAS trmm, made once per factor) instead of solving
+        # with L (trsm) for every block; the same flops, but trmm runs faster.
+        inverse = self._inverse_factor() if m >= self.n // 2 else None
         for j in range(0, m, max(int(block), 1)):
-            ks = cross_covariance(kern, x[j:j + block], self._nodes)
-            mean[j:j + block] = ks @ self._alpha
-            v = solve_triangular(self._chol, ks.T, lower=True, check_finite=False)
+            ks = cross_covariance(kern, x[j:j + block], self._nodes, transpose=True)
+            mean[j:j + block] = self._alpha @ ks
+            if inverse is None:
+                v = solve_triangular(self._chol, ks, lower=True, check_finite=False)
+            else:
+                v = blas.dtrmm(1.0, inverse, ks, lower=1)
             var[j:j + block] = kern.signal_var - np.einsum('ij,ij->j', v, v)
         return mean, np.maximum(var, 0.0)
+
+    def _inverse_factor(self) -> NDArray[np.float64]:
+        """Return ``(n, n)`` ``L^-1`` of the current factor (cached while it is current)."""
+        chol = self._chol
+        cached = self._inverse
+        if cached is not None and cached[0] is chol:
+            return cached[1]
+        inverse, info = lapack.dtrtri(chol, lower=1)
+        if info != 0:
+            msg = f'singular Cholesky factor (trtri info {info!r})'
+            raise GPError(msg)
+        self._inverse = (chol, inverse)
+        return inverse
 
     @_one_blas_thread
     def predict_obs(self, obs: Observations) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -774,7 +903,11 @@ class GPExpert:
         """
         if self.n == 0:
             return np.zeros(0), np.zeros(0)
-        inv_chol = solve_triangular(self._chol, np.eye(self.n), lower=True, check_finite=False)
+        # L^-1 by LAPACK trtri (a third of the work of solving against the identity).
+        inv_chol, info = lapack.dtrtri(self._chol, lower=1)
+        if info != 0:
+            msg = f'singular Cholesky factor (trtri info {info!r})'
+            raise GPError(msg)
         kinv_diag = np.einsum('ij,ij->j', inv_chol, inv_chol)
         return self.obs.y - self._alpha / kinv_diag, 1.0 / kinv_diag
 

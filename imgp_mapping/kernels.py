@@ -43,14 +43,19 @@ from scipy.spatial.distance import cdist
 
 __all__ = ['Matern32', 'NodeSet', 'SQRT3', 'cross_covariance', 'expand_observations',
            'node_cross_covariance', 'node_distance_blocks', 'observation_covariance',
-           'self_covariance']
+           'self_covariance', 'unit_covariance']
 
 SQRT3 = float(np.sqrt(3.0))
 # Nodes per row block of node-kernel matrices: bounds memory to about
 # ``_BLOCK_ROWS * n_nodes`` floats per temporary and keeps the work cache-friendly.
 _BLOCK_ROWS = 256
-# Entries per block of a point-to-node kernel matrix.
-_BLOCK_ENTRIES = 1 << 20
+# Row blocks per tile of :func:`unit_covariance` (a tile of 256 x 1024 nodes is 2 MiB).
+_TILE_GROUP = 4
+# Entries of a point-to-node kernel matrix computed in one piece; larger ones are tiled by
+# about _CROSS_TILE_NODES nodes and _CROSS_TILE_POINTS points.
+_BLOCK_ENTRIES = 1 << 18
+_CROSS_TILE_NODES = 2048
+_CROSS_TILE_POINTS = 128
 
 
 @dataclass(frozen=True)
@@ -407,7 +412,8 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
     """
     Return the covariance of observations ``W^T K(nodes, nodes) W`` (Eq. 7).
 
-    Only the lower block triangle is evaluated, in blocks of about 256 nodes.
+    Only the lower block triangle is evaluated, in tiles of about 256 x 1024 nodes
+    (:func:`unit_covariance`).
 
     Parameters
     ----------
@@ -417,7 +423,7 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
         the observations' nodes.
     distances
         the node distances of :func:`node_distance_blocks` to reuse, or ``None`` to compute
-        them block by block.
+        them tile by tile.
     eval_gradient
         also return ``(n, n, 2)`` derivatives w.r.t. ``(log l, log sf2)``.
 
@@ -427,31 +433,110 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
         ``(n, n)`` covariance of the observations, and its gradient.
 
     """
-    n = len(ns)
-    out = np.zeros((n, n))
-    d_l = np.zeros((n, n)) if eval_gradient else out
-    size = ns.n_nodes * _BLOCK_ROWS
-    buffers = [np.empty(size) for _ in range(3 if eval_gradient else 2)]
-    for b, (i0, i1, a0, a1) in enumerate(ns.row_blocks()):
-        r = cdist(ns.nodes[a0:], ns.nodes[a0:a1]) if distances is None else distances[b]
-        views = [buf[:r.size].reshape(r.shape) for buf in buffers]
-        wt = ns.weight_matrix(i0)
-        cols = NodeSet(ns.nodes[a0:a1], ns.weights[a0:a1], ns.starts[i0:i1] - a0,
-                       ns.counts[i0:i1])
-        if eval_gradient:
-            k = kernel.evaluate_unit(r, out=views[0], scratch=views[1], d_length=views[2])
-            out[i0:, i0:i1] = cols.reduce(wt @ k, 1)
-            d_l[i0:, i0:i1] = cols.reduce(wt @ views[2], 1)
-        else:
-            k = kernel.evaluate_unit(r, out=views[0], scratch=views[1])
-            out[i0:, i0:i1] = cols.reduce(wt @ k, 1)
-    out = np.tril(out) + np.tril(out, -1).T
+    out, d_l = unit_covariance(kernel.length_scale, ns, distances=distances,
+                               eval_gradient=eval_gradient)
     out *= kernel.signal_var
-    if not eval_gradient:
+    if d_l is None:
         return out
-    d_l = np.tril(d_l) + np.tril(d_l, -1).T
     d_l *= kernel.signal_var
     return out, np.stack([d_l, out], axis=-1)
+
+
+def _symmetrise_blocks(a: NDArray[np.float64],
+                       blocks: list[tuple[int, int, int, int]]) -> None:
+    """Copy the lower block triangle of ``a`` onto the upper one, in place."""
+    for i0, i1, _, _ in blocks:
+        diag = a[i0:i1, i0:i1]
+        a[i0:i1, i0:i1] = np.tril(diag) + np.tril(diag, -1).T
+        a[i0:i1, i1:] = a[i1:, i0:i1].T
+
+
+def unit_covariance(length_scale: float, ns: NodeSet, *,
+                    distances: list[NDArray[np.float64]] | None = None,
+                    eval_gradient: bool = False
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """
+    Return the unit-``sf2`` observation covariance and its ``d/dlog l`` (Eq. 7).
+
+    The node pairs of the lower block triangle are visited in tiles of one column block of
+    about 256 nodes (:meth:`NodeSet.row_blocks`) by up to ``_TILE_GROUP`` row blocks, so the
+    kernel's temporaries stay in cache; each tile is reduced over its rows' nodes and then its
+    columns' (``W^T K W``).
+
+    Parameters
+    ----------
+    length_scale
+        ``l`` [m].
+    ns
+        the observations' nodes.
+    distances
+        the node distances of :func:`node_distance_blocks` to reuse, or ``None`` to compute
+        them tile by tile.
+    eval_gradient
+        also return the derivative.
+
+    Returns
+    -------
+    K1, dK1
+        ``(n, n)`` symmetric covariance at ``sf2 = 1``, and its derivative w.r.t. ``log l``
+        (``None`` without ``eval_gradient``); both freshly allocated.
+
+    """
+    n = len(ns)
+    out = np.zeros((n, n))
+    d_l = np.zeros((n, n)) if eval_gradient else None
+    if n == 0:
+        return out, d_l
+    blocks = list(ns.row_blocks())
+    nodes, weights, starts = ns.nodes, ns.weights, ns.starts
+    coef = -SQRT3 / float(length_scale)
+    rows_max = max(a1 - a0 for _, _, a0, a1 in blocks)
+    size = rows_max * rows_max * _TILE_GROUP
+    r_buf, a_buf, e_buf = np.empty(size), np.empty(size), np.empty(size)
+    d_buf = np.empty(size) if eval_gradient else e_buf
+    row_weights: dict[int, sp.csr_matrix] = {}
+    for b, (i0, i1, a0, a1) in enumerate(blocks):
+        ncol = a1 - a0
+        col_w = weights[a0:a1]
+        col_starts = starts[i0:i1] - a0
+        for g in range(b, len(blocks), _TILE_GROUP):
+            j0, _, c0, _ = blocks[g]
+            _, j1, _, c1 = blocks[min(g + _TILE_GROUP, len(blocks)) - 1]
+            wt = row_weights.get(g)
+            if wt is None:
+                indptr = np.append(starts[j0:j1] - c0, c1 - c0)
+                wt = sp.csr_matrix((weights[c0:c1], np.arange(c1 - c0), indptr),
+                                   shape=(j1 - j0, c1 - c0))
+                row_weights[g] = wt
+            shape = (c1 - c0, ncol)
+            if distances is None:
+                r = r_buf[:shape[0] * ncol].reshape(shape)
+                cdist(nodes[c0:c1], nodes[a0:a1], out=r)
+            else:
+                r = distances[b][c0 - a0:c1 - a0]
+            a = np.multiply(r, coef, out=a_buf[:r.size].reshape(shape))
+            e = np.exp(a, out=e_buf[:r.size].reshape(shape))
+            if d_l is not None:
+                # With s = sqrt(3) / l: k = (1 + s r) exp(-s r) = e - a e for a = -s r, and
+                # d/dlog l of k is (s r)^2 exp(-s r) = a (a e).
+                ae = np.multiply(a, e, out=d_buf[:r.size].reshape(shape))
+                np.subtract(e, ae, out=e)
+                ae *= a
+                red = wt @ ae
+                red *= col_w
+                d_l[j0:j1, i0:i1] = np.add.reduceat(red, col_starts, axis=1)
+                k = e
+            else:
+                np.subtract(1.0, a, out=a)
+                a *= e
+                k = a
+            red = wt @ k
+            red *= col_w
+            out[j0:j1, i0:i1] = np.add.reduceat(red, col_starts, axis=1)
+    _symmetrise_blocks(out, blocks)
+    if d_l is not None:
+        _symmetrise_blocks(d_l, blocks)
+    return out, d_l
 
 
 def node_cross_covariance(kernel: Matern32, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
@@ -487,13 +572,26 @@ def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet, *,
     m = x.shape[0]
     out = np.empty((len(ns), m))
     if len(ns) and m:
-        wt = ns.weight_matrix()
-        step = max(1, _BLOCK_ENTRIES // ns.n_nodes)
-        scratch = np.empty(ns.n_nodes * min(step, m))
-        for j in range(0, m, step):
-            r = cdist(ns.nodes, x[j:j + step])
-            k = kernel.evaluate_unit(r, out=r, scratch=scratch[:r.size].reshape(r.shape))
-            out[:, j:j + step] = wt @ k
+        if ns.n_nodes * m <= _BLOCK_ENTRIES:
+            r = cdist(ns.nodes, x)
+            k = kernel.evaluate_unit(r, out=r, scratch=np.empty_like(r))
+            out[:] = ns.weight_matrix() @ k
+        else:
+            # Tiles of up to _CROSS_TILE_NODES nodes (whole observations) by
+            # _CROSS_TILE_POINTS points, so the kernel's temporaries stay in cache.
+            step = min(m, _CROSS_TILE_POINTS)
+            rows = max(a1 - a0 for _, _, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES))
+            r_buf, e_buf = np.empty(rows * step), np.empty(rows * step)
+            for i0, i1, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES):
+                indptr = np.append(ns.starts[i0:i1] - a0, a1 - a0)
+                wt = sp.csr_matrix((ns.weights[a0:a1], np.arange(a1 - a0), indptr),
+                                   shape=(i1 - i0, a1 - a0))
+                for j in range(0, m, step):
+                    pts = x[j:j + step]
+                    r = r_buf[:(a1 - a0) * pts.shape[0]].reshape(a1 - a0, pts.shape[0])
+                    cdist(ns.nodes[a0:a1], pts, out=r)
+                    k = kernel.evaluate_unit(r, out=r, scratch=e_buf[:r.size].reshape(r.shape))
+                    out[i0:i1, j:j + step] = wt @ k
         out *= kernel.signal_var
     return out if transpose else out.T
 

@@ -107,3 +107,34 @@ def test_quick_scaling_series(tmp_path: Path) -> None:
         assert p['imgp']['iterations'] == 1 and p['imgp']['seconds_per_iteration'] > 0
         assert p['imgp']['peak_memory_mb'] > 0 and 'gp' in p
     assert b['exponents']['imgp_seconds_per_iteration'] is not None
+
+
+def test_split_rows_run_gp_and_imgp_on_split_segments(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import imgp_mapping.bench as bench
+
+    seen: list[tuple[str, int]] = []
+
+    def fake_run(method, grid, beams, obs, *, config=None, show=False):  # noqa: ANN001, ANN202
+        seen.append((method, len(obs)))
+        prob = np.full(grid.shape, 0.5)
+        return prob, prob, None, {'time_s': {'learning': 0.0, 'prediction': 0.0}}
+
+    monkeypatch.setattr(bench, 'run_method', fake_run)
+    rc = main(['--out', str(tmp_path), '--parts', 'a', '--methods', 'gp,imgp',
+               '--max-segment-length', '2', '--resolution', '0.5', '--quiet'])
+    assert rc == 0
+    a = json.loads((tmp_path / 'bench.json').read_text())['side_by_side']
+    assert list(a['methods']) == ['gp', 'gp_split2', 'imgp', 'imgp_split2']
+    n_obs, n_split = a['scenario']['observations'], a['scenario']['observations_split']
+    assert n_split > n_obs and a['scenario']['max_segment_length'] == 2.0
+    assert seen == [('gp', n_obs), ('gp', n_split), ('imgp', n_obs), ('imgp', n_split)]
+    assert a['methods']['gp_split2']['max_segment_length'] == 2.0
+    assert a['methods']['gp']['max_segment_length'] is None
+    assert a['methods']['imgp_split2']['observations'] == n_split
+    out = capsys.readouterr().out
+    assert 'gp_split2' in out and 'at most 2 m' in out
+    with pytest.raises(bench.BenchError):
+        bench.side_by_side(methods=['gp'], resolution=0.5, sk_spacing=1.0, iterations=1,
+                           seed=0, show=False, max_segment_length=0.0)
