@@ -198,6 +198,13 @@ class MapLogConfig:
         predicted variance, and are written as unknown in the nav2 map.
     block
         cells predicted per block (bounds memory).
+    sampler
+        IMGP indicator updates: ``'gibbs'`` (Eq. 17 over every candidate expert) or
+        ``'metropolis'`` (one expert proposed by the gate, accepted by the likelihood ratio;
+        see :class:`~imgp_mapping.mixture.IMGPConfig`).
+    gate
+        IMGP gate backend: ``'field'`` (per-expert fields on a lattice) or ``'graph'`` (the
+        observation neighbour graph, whose memory grows with the density of the data).
 
     """
 
@@ -221,6 +228,8 @@ class MapLogConfig:
     prediction: str = 'median'
     predict_margin: float | None = 1.0
     block: int = 16384
+    sampler: str = 'gibbs'
+    gate: str = 'field'
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -389,7 +398,9 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
 
     rng = np.random.default_rng(config.seed)
     imgp_config = mixture.IMGPConfig(max_iterations=config.iterations,
-                                     prediction=config.prediction)  # type: ignore[arg-type]
+                                     prediction=config.prediction,  # type: ignore[arg-type]
+                                     sampler=config.sampler,  # type: ignore[arg-type]
+                                     gate_backend=config.gate)  # type: ignore[arg-type]
     times = {'setup': 0.0, 'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
     if show:
         sys.stderr.write(f'imgp: partition and initial training of {len(obs)} observations\n')
@@ -632,6 +643,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--predict-margin', type=float, default=d.predict_margin,
                    help='gp/imgp predict cells within this distance of observed cells [m] '
                         '(negative: all cells)')
+    p.add_argument('--sampler', choices=('gibbs', 'metropolis'), default=d.sampler,
+                   help='IMGP indicator updates: Gibbs over all candidates (Eq. 17) or '
+                        'Metropolis-Hastings with the gate as proposal')
+    p.add_argument('--gate', choices=('field', 'graph'), default=d.gate,
+                   help='IMGP gate: per-expert fields on a lattice, or the neighbour graph')
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 
@@ -648,7 +664,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             segment_form=args.segment_form, max_segment_length=args.max_segment_length,
             margin=args.margin, lookup=args.lookup,
             iterations=args.iterations, seed=args.seed, prediction=args.prediction,
-            predict_margin=args.predict_margin)
+            predict_margin=args.predict_margin, sampler=args.sampler, gate=args.gate)
         result = map_log(args.log, config, show_progress=not args.quiet)
     except (MapLogError, ValueError, OSError) as err:
         sys.stderr.write(f'map-log: {err}\n')

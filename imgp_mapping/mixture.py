@@ -66,6 +66,7 @@ import time
 from typing import Any, Iterator, Literal
 
 from imgp_mapping.classification import fit_plsc, loo_class_moments, PLSC, plsc_from_expert
+from imgp_mapping.fieldgate import FieldGate
 from imgp_mapping.gate import DirichletGate, GateConfig, LocationMode
 from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters, QuadratureConfig
 from imgp_mapping.grid import GridSpec
@@ -233,6 +234,19 @@ class IMGPConfig:
     sweep_quadrature
         quadrature of the observation being resampled in Eq. 17 against another expert's
         nodes (coarser than ``quadrature``: the sweep needs densities, not maps).
+    gate_backend
+        ``'field'``: per-expert ``K_phi`` fields on a lattice
+        (:mod:`imgp_mapping.fieldgate`), whose memory and cost per Gibbs step do not grow
+        with the density of the data; ``'graph'``: the observation-by-observation neighbour
+        graph of :mod:`imgp_mapping.gate` (exact disk cut-off, but 3 GB at 12k observations
+        of a real log).
+    gate_spacing
+        lattice spacing of the field gate [m] (default ``phi / 4``).
+    sampler
+        ``'gibbs'``: every indicator is drawn from Eq. 17 over all candidate experts (Alg. 1,
+        line 6); ``'metropolis'``: a Metropolis-Hastings step proposes one expert from the
+        gate and accepts it by the likelihood ratio (the same stationary distribution, about
+        a sixth of the predictive densities per unit on a real log).
 
     """
 
@@ -265,6 +279,9 @@ class IMGPConfig:
     length_prior: tuple[float, float] | None = None
     sweep_quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
+    gate_backend: Literal['field', 'graph'] = 'field'
+    gate_spacing: float | None = None
+    sampler: Literal['gibbs', 'metropolis'] = 'gibbs'
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTION_MODES:
@@ -281,6 +298,16 @@ class IMGPConfig:
                 raise IMGPError(msg)
         if 0 < self.max_expert_size < 2:
             msg = f'max_expert_size must be 0 or >= 2, got {self.max_expert_size!r}'
+            raise IMGPError(msg)
+        if self.sampler not in ('gibbs', 'metropolis'):
+            msg = f"sampler must be 'gibbs' or 'metropolis', got {self.sampler!r}"
+            raise IMGPError(msg)
+        if self.gate_backend not in ('field', 'graph'):
+            msg = f"gate_backend must be 'field' or 'graph', got {self.gate_backend!r}"
+            raise IMGPError(msg)
+        if self.gate_spacing is not None and not (math.isfinite(self.gate_spacing)
+                                                  and self.gate_spacing > 0):
+            msg = f'gate_spacing must be None or a finite number > 0, got {self.gate_spacing!r}'
             raise IMGPError(msg)
         if not (self.tolerance >= 0):
             msg = f'tolerance must be >= 0, got {self.tolerance!r}'
@@ -340,6 +367,9 @@ class IMGPMap:
         self.config = config
         self._rng = rng
         self._gate = DirichletGate(config.gate_config())
+        self._fgate: FieldGate | None = None
+        if config.gate_backend == 'field':
+            self._fgate = FieldGate(config.gate_config(), spacing=config.gate_spacing)
         self._obs: Observations | None = None
         self._labels = np.zeros(0, dtype=np.intp)
         self._pos = np.zeros(0, dtype=np.intp)
@@ -396,9 +426,9 @@ class IMGPMap:
         return dict(self._experts)
 
     @property
-    def gate(self) -> DirichletGate:
-        """Return the gate over the training observations."""
-        return self._gate
+    def gate(self) -> DirichletGate | FieldGate:
+        """Return the gate over the training observations (its backend's class)."""
+        return self._gate if self._fgate is None else self._fgate
 
     def expert_sizes(self) -> NDArray[np.intp]:
         """``(K,)`` observations per expert, in id order."""
@@ -424,12 +454,16 @@ class IMGPMap:
         self._members[k] = members
         self._labels[members] = k
         self._pos[members] = np.arange(members.shape[0])
+        if self._fgate is not None:
+            self._fgate.set_expert(k, np.unique(self._unit_of[members]))
         return k
 
     def _drop_expert(self, k: int) -> None:
         del self._experts[k]
         del self._members[k]
         self._plsc.pop(k, None)
+        if self._fgate is not None:
+            self._fgate.drop_expert(k)
 
     @_single_blas
     def add(self, obs: Observations) -> None:
@@ -460,19 +494,23 @@ class IMGPMap:
         n_old = self.n_observations
         u_old = self.n_units
         self._obs = obs if first else Observations.concat([self.observations, obs])
-        self._gate.add(obs)
+        if self._fgate is None:
+            self._gate.add(obs)
         self._point_cache = None
         # Old observations keep their nodes; the gate rows near the new ones change.
         for level, ns in self._node_cache.items():
             self._node_cache[level] = NodeSet.concat(ns, expand_observations(
                 obs, length_scale=level, quadrature=self.config.sweep_quadrature))
-        # Only units with an observation whose gate row changed need new neighbour lists.
-        for u in np.unique(self._unit_of[self._gate.changed]).tolist():
-            self._unit_gate.pop(u, None)
+        if self._fgate is None:
+            # Only units with an observation whose gate row changed need new neighbour lists.
+            for u in np.unique(self._unit_of[self._gate.changed]).tolist():
+                self._unit_gate.pop(u, None)
         if self.config.units == 'beam':
             groups = beam_units(obs)
         else:
             groups = [np.array([i], dtype=np.intp) for i in range(len(obs))]
+        if self._fgate is not None:
+            self._fgate.add_units(obs, groups)
         unit_of = np.empty(len(obs), dtype=np.intp)
         for g, members in enumerate(groups):
             unit_of[members] = u_old + g
@@ -597,26 +635,31 @@ class IMGPMap:
             whether the unit changed expert, opened a new one, emptied its old one.
 
         """
+        candidates, logp = self._conditional(u)
+        lp = np.asarray(logp)
+        prob = np.cumsum(np.exp(lp - lp.max()))
+        pick = int(np.searchsorted(prob, self._rng.random() * prob[-1], side='right'))
+        k0 = int(self._labels[self._units[u][0]])
+        return self._apply(u, k0, candidates[min(pick, len(candidates) - 1)])
+
+    def _conditional(self, u: int) -> tuple[list[int], list[float]]:
+        """Return Eq. 17's candidate experts of unit ``u`` (-1: new) and log weights."""
         assert self._obs is not None
         alpha = self.config.alpha
         labels = self._labels
         members = self._units[u]
         m = members.shape[0]
         k0 = int(labels[members[0]])
-        idx, w = self._unit_neighbours(u)
-        lab = labels[idx]
-        assigned = lab >= 0
         n_other = self._n_assigned - (m if k0 >= 0 else 0)
         y = self._obs.y[members]
         candidates: list[int] = []
         logp: list[float] = []
-        if np.any(assigned):
-            experts, inv = np.unique(lab[assigned], return_inverse=True)
-            share = np.bincount(inv, weights=w[assigned])
+        experts, share = self._gate_shares(u, k0)
+        if share.size and share.sum() > 0:
             # Eqs. 15-16: n_-i,k(X, phi) / (n - 1 + alpha), a unit's weights summed.
             prior = share * (n_other / (share.sum() * (n_other + alpha)))
             floor = self.config.prior_floor * float(prior.max())
-            for k, pk in zip(experts.tolist(), prior.tolist()):
+            for k, pk in zip(experts, prior.tolist()):
                 if pk <= floor:
                     continue
                 if k == k0:
@@ -628,10 +671,73 @@ class IMGPMap:
         p_new = alpha / (n_other + alpha) if candidates else 1.0
         candidates.append(-1)
         logp.append(math.log(p_new) + _log_mvn(y, np.zeros(m), self._prior_moments(u)))
-        lp = np.asarray(logp)
-        prob = np.cumsum(np.exp(lp - lp.max()))
-        pick = int(np.searchsorted(prob, self._rng.random() * prob[-1], side='right'))
-        choice = candidates[min(pick, len(candidates) - 1)]
+        return candidates, logp
+
+    def _metropolis_step(self, u: int) -> tuple[bool, bool, bool]:
+        """
+        Update the indicator of unit ``u`` by Metropolis-Hastings with the gate as proposal.
+
+        The target is Eq. 17's conditional. The proposal is the gate prior (Eqs. 15-16, the
+        new expert included) without the current expert, so the step costs the predictive
+        density of one other expert instead of every candidate's; the acceptance probability
+        ``min(1, L(c*) (1 - p(c)) / (L(c) (1 - p(c*))))`` keeps Eq. 17 invariant (Liu's
+        Metropolised Gibbs sampler). New units (no expert yet) take a Gibbs step.
+
+        Returns
+        -------
+        moved, created, removed
+            as :meth:`_gibbs_step`.
+
+        """
+        assert self._obs is not None
+        alpha = self.config.alpha
+        members = self._units[u]
+        m = members.shape[0]
+        k0 = int(self._labels[members[0]])
+        if k0 < 0:
+            return self._gibbs_step(u)
+        n_other = self._n_assigned - m
+        lone = self._members[k0].shape[0] == m
+        experts, share = self._gate_shares(u, k0)
+        total = float(share.sum()) if share.size else 0.0
+        cands = list(experts) + [-1]
+        if total > 0:
+            prior = np.append(share * (n_other / (total * (n_other + alpha))),
+                              alpha / (n_other + alpha))
+        else:
+            prior = np.append(np.zeros(len(experts)), 1.0)
+        current = -1 if lone else k0
+        ic = cands.index(current) if current in cands else -1
+        p_cur = float(prior[ic]) if ic >= 0 else 0.0
+        q = prior.copy()
+        if ic >= 0:
+            q[ic] = 0.0
+        q_sum = float(q.sum())
+        if q_sum <= 0:
+            return False, False, False
+        j = int(np.searchsorted(np.cumsum(q), self._rng.random() * q_sum, side='right'))
+        j = min(j, len(cands) - 1)
+        proposal = cands[j]
+        y = self._obs.y[members]
+        if lone:
+            mu_c, cov_c = np.zeros(m), self._prior_moments(u)
+        else:
+            mu_c, cov_c = self._moments_own(k0, members)
+        if proposal == -1:
+            mu_p, cov_p = np.zeros(m), self._prior_moments(u)
+        else:
+            mu_p, cov_p = self._moments_other(proposal, members)
+        log_acc = (_log_mvn(y, mu_p, cov_p) - _log_mvn(y, mu_c, cov_c)
+                   + math.log1p(-min(p_cur, 1.0 - 1e-15))
+                   - math.log1p(-min(float(prior[j]), 1.0 - 1e-15)))
+        if log_acc < 0 and math.log(max(self._rng.random(), 1e-300)) >= log_acc:
+            return False, False, False
+        return self._apply(u, k0, proposal)
+
+    def _apply(self, u: int, k0: int, choice: int) -> tuple[bool, bool, bool]:
+        """Move unit ``u`` from expert ``k0`` to ``choice`` (-1: a new expert)."""
+        members = self._units[u]
+        m = members.shape[0]
         if choice == k0 and k0 >= 0:
             return False, False, False
         if choice == -1 and k0 >= 0 and self._members[k0].shape[0] == m:
@@ -644,6 +750,26 @@ class IMGPMap:
         self._join(members, choice)
         return True, False, removed
 
+    def _gate_shares(self, u: int, k0: int) -> tuple[list[int], NDArray[np.float64]]:
+        """Return the assigned experts near unit ``u`` and their Eq. 15 shares."""
+        labels = self._labels
+        if self._fgate is not None:
+            experts, share = self._fgate.shares(u, k0)
+            if not experts or share.sum() <= 0:
+                # No other observation inside the cut-off: the nearest one decides (Eq. 15's
+                # limit as the kernel vanishes).
+                v = self._fgate.nearest_unit(u)
+                k = int(labels[self._units[v][0]]) if v >= 0 else -1
+                return ([k], np.ones(1)) if k >= 0 else ([], np.zeros(0))
+            return experts, share
+        idx, w = self._unit_neighbours(u)
+        lab = labels[idx]
+        assigned = lab >= 0
+        if not np.any(assigned):
+            return [], np.zeros(0)
+        experts_a, inv = np.unique(lab[assigned], return_inverse=True)
+        return experts_a.tolist(), np.bincount(inv, weights=w[assigned])
+
     def _leave(self, idx: NDArray[np.intp]) -> bool:
         k = int(self._labels[idx[0]])
         members = self._members[k]
@@ -655,6 +781,8 @@ class IMGPMap:
             self._drop_expert(k)
             return True
         self._experts[k].remove(np.sort(pos))
+        if self._fgate is not None:
+            self._fgate.move(int(self._unit_of[idx[0]]), k, -1)
         members = np.delete(members, pos)
         self._pos[members] = np.arange(members.shape[0])
         self._members[k] = members
@@ -668,6 +796,8 @@ class IMGPMap:
         self._members[k] = np.concatenate([self._members[k], idx])
         self._labels[idx] = k
         self._n_assigned += idx.shape[0]
+        if self._fgate is not None:
+            self._fgate.move(int(self._unit_of[idx[0]]), -1, k)
 
     def _split_large(self) -> int:
         """Split experts above ``max_expert_size`` at the median along the principal axis."""
@@ -772,8 +902,9 @@ class IMGPMap:
         t0 = time.perf_counter()
         moves = created = removed = 0
         self._prior_self.clear()  # keyed by hyperparameters, which training changed
+        step = self._metropolis_step if self.config.sampler == 'metropolis' else self._gibbs_step
         for u in self._rng.permutation(self.n_units).tolist():
-            mv, cr, rm = self._gibbs_step(u)
+            mv, cr, rm = step(u)
             moves += mv
             created += cr
             removed += rm
@@ -836,6 +967,8 @@ class IMGPMap:
             msg = f'no experts to predict with ({self.n_observations!r} observations)'
             raise IMGPError(msg)
         m = points.shape[0]
+        if self._fgate is not None:
+            return self._predict_field(points, mode)
         weights = self._point_weights(points)
         mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
         if mode == 'median':
@@ -869,6 +1002,67 @@ class IMGPMap:
         prob /= total
         var = np.maximum(second / total - mean ** 2, 0.0)
         return mean, var, prob
+
+    def _predict_field(self, points: NDArray[np.float64], mode: str
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                  NDArray[np.float64]]:
+        """:meth:`predict_latent` with the field gate: fields read at the points (Eq. 16)."""
+        assert self._fgate is not None
+        m = points.shape[0]
+        experts, rows, values, total = self._fgate.expert_weights(points)
+        lonely = np.flatnonzero(total <= 0)
+        if lonely.size:
+            # Beyond every expert's window: the expert of the nearest gate node.
+            first = np.array([self._units[v][0] for v in
+                              self._fgate.nearest_units(points[lonely]).tolist()],
+                             dtype=np.intp)
+            near = self._labels[first]
+            for k in np.unique(near).tolist():
+                sel = lonely[near == k]
+                if k in experts:
+                    j = experts.index(k)
+                    rows[j] = np.concatenate([rows[j], sel])
+                    values[j] = np.concatenate([values[j], np.ones(sel.shape[0])])
+                else:
+                    experts.append(k)
+                    rows.append(sel)
+                    values.append(np.ones(sel.shape[0]))
+                total[sel] = 1.0
+        mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
+        if mode == 'median':
+            # One categorical draw per point over the experts, streamed expert by expert:
+            # the running choice is replaced by expert k with probability F_k / (sum so far).
+            chosen = np.full(m, -1, dtype=np.intp)
+            seen = np.zeros(m)
+            for k, r, v in zip(experts, rows, values):
+                seen[r] += v
+                take = self._rng.random(r.shape[0]) * seen[r] < v
+                chosen[r[take]] = k
+            order = np.argsort(chosen, kind='stable')
+            bounds = np.flatnonzero(np.diff(chosen[order])) + 1
+            for part in np.split(order, bounds):
+                k = int(chosen[part[0]])
+                mu, v = self._experts[k].predict(points[part])
+                mean[part], var[part] = mu, v
+                prob[part] = self._plsc_of(k).probability(mu, v)
+            return mean, var, prob
+        second = np.zeros(m)
+        weight = np.zeros(m)
+        for k, r, v in zip(experts, rows, values):
+            g = v / total[r]
+            keep = g >= self.config.mixture_threshold
+            r, g = r[keep], g[keep]
+            if r.size == 0:
+                continue
+            mu, vv = self._experts[k].predict(points[r])
+            weight[r] += g
+            mean[r] += g * mu
+            second[r] += g * (vv + mu ** 2)
+            prob[r] += g * self._plsc_of(k).probability(mu, vv)
+        weight = np.where(weight > 0, weight, 1.0)
+        mean /= weight
+        prob /= weight
+        return mean, np.maximum(second / weight - mean ** 2, 0.0), prob
 
     def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64],
                                                             NDArray[np.float64]]:

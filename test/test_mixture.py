@@ -290,3 +290,52 @@ def test_pooled_hyperparameters_are_shared_and_lower_the_summed_nlml(obs):
                      quadrature=cfg.quadrature)
     assert model.experts[k].nlml() == pytest.approx(fresh.nlml(), rel=1e-6)
     check_invariants(model)
+
+
+def _state(model, u):
+    """Return a unit's expert, or -1 if it is alone in it (Eq. 17's 'new expert')."""
+    k = int(model.labels[model._units[u][0]])
+    return -1 if model.members(k).shape[0] == model._units[u].shape[0] else k
+
+
+@pytest.mark.parametrize('backend', ['field', 'graph'])
+def test_metropolis_step_keeps_eq17_conditional(obs, backend):
+    cfg = IMGPConfig(**{**SMALL, 'prior_floor': 0.0}, gate_backend=backend,
+                     sampler='metropolis')
+    model = IMGPMap(cfg, rng=np.random.default_rng(4))
+    model.add(obs)
+    # The unit whose conditional is the most spread out (the least trivial to match).
+    best, best_u = None, -1
+    for u in range(model.n_units):
+        cands, logp = model._conditional(u)
+        p = np.exp(np.array(logp) - max(logp))
+        p /= p.sum()
+        if p.max() < 0.8 and (best is None or p.max() < best[1].max()):
+            best, best_u = (cands, p), u
+    assert best is not None
+    cands, p = best
+    k0 = int(model.labels[model._units[best_u][0]])
+    target = {(-1 if k == k0 and model.members(k0).shape[0] == 1 else k): q
+              for k, q in zip(cands, p)}
+    counts: dict[int, int] = {}
+    n = 4000
+    for _ in range(n):
+        model._metropolis_step(best_u)
+        s = _state(model, best_u)
+        counts[s] = counts.get(s, 0) + 1
+    for k, q in target.items():
+        assert counts.get(k, 0) / n == pytest.approx(q, abs=0.05)
+    assert set(counts) <= set(target)
+
+
+def test_field_and_graph_gates_predict_alike(obs):
+    grid = GridSpec.covering(0.0, 0.0, 6.0, 4.0, 0.2)
+    cells = grid.cell_centers()
+    out = {}
+    for backend in ('field', 'graph'):
+        model = IMGPMap(IMGPConfig(**SMALL, gate_backend=backend), rng=np.random.default_rng(0))
+        model.add(obs)  # the same seed gives the same k-means start and experts
+        out[backend] = (model.labels, model.predict_latent(cells, mode='mixture')[2])
+    np.testing.assert_array_equal(out['field'][0], out['graph'][0])
+    diff = np.abs(out['field'][1] - out['graph'][1])
+    assert np.mean(diff) < 0.005 and np.max(diff) < 0.03
