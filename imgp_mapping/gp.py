@@ -23,10 +23,10 @@ points in blocks, gives closed-form leave-one-out moments and accepts observatio
 leaving with incremental updates of the factor (what the Gibbs sampler of the mixture needs).
 
 Quadrature nodes are derived from a reference length-scale (the length-scale when the nodes were
-made) and fixed during an optimisation, so the node distance matrix is computed once per fit and
-reused at every step. If the learned length-scale ends more than ``renode_ratio`` away from the
-reference, the nodes are re-derived at the new length-scale and the optimisation continues from
-there (at most eight times per fit).
+made) and fixed during an optimisation (with ``length_knot_ratio=None`` the node distance
+matrix is then computed once per fit and reused at every step). If the learned length-scale
+ends more than ``renode_ratio`` away from the reference, the nodes are re-derived at the new
+length-scale and the optimisation continues from there (at most eight times per fit).
 
 Only the length-scale needs node kernels: ``sf2`` scales the covariance and ``sn2`` adds to its
 diagonal. A fit therefore evaluates the unit-``sf2`` covariance and its ``d/dlog l`` exactly at
@@ -37,6 +37,16 @@ optimiser first fits ``sf2`` and ``sn2`` at the starting ``l`` and then moves in
 does not probe ``l`` far away for nothing. On the two-robot scenario (696 observations, 9120
 nodes) a fit from ``l = 1`` evaluates 2 knots and reaches the exact optimiser's NLML to 1e-9
 relative; the final factor is exact.
+
+Costs on large experts (OM_GP; with free segments split into 2 m pieces the two-robot scenario
+has 1653 observations and 11,541 nodes): a step's gradient takes ``tr(K^-1 M)`` from the lower
+triangle LAPACK ``potri`` leaves, for each knot matrix ``M`` of the interpolation, without
+forming ``dK`` or symmetrising ``K^-1``; the first fit of ``sf2`` and ``sn2`` runs on one
+eigendecomposition of the unit covariance (O(n) per step, from ``_EIGEN_PRESOLVE_MIN``
+observations on); L-BFGS-B's repeated evaluation of each new start is served from memory; and
+predicting many points multiplies by ``L^-1`` (``trmm``) instead of solving with ``L``. On that
+scenario learning took 10.0-12.0 s before these changes and 5.9-6.3 s after, prediction of the
+10,304 cells 1.5-1.9 s and 1.2 s, at the same AUC (0.9545734) and ``l`` to 1e-12.
 
 The expert's dense linear algebra runs on one BLAS thread (through ``threadpoolctl`` where it is
 installed; it comes with scikit-learn). Its matrices have hundreds of rows, where one thread is
@@ -124,6 +134,9 @@ _BAD_NLML = 1e25
 # eigendecomposition of the unit covariance (each step then costs O(n)) instead of a Cholesky
 # and an inverse per step; below, the eigendecomposition costs more than the steps it saves.
 _EIGEN_PRESOLVE_MIN = 256
+
+# From this many observations on, predicting many points multiplies by an inverse factor.
+_INVERSE_PREDICT_MIN = 256
 
 # A linear combination of symmetric matrices: (coefficient in K1, coefficient in dK1, matrix).
 _Terms = list[tuple[float, float, NDArray[np.float64]]]
@@ -832,16 +845,21 @@ class GPExpert:
             return np.zeros(m), kern.diag(x)
         mean = np.empty(m)
         var = np.empty(m)
-        # Many points: multiply by L^-1 (BLAS trmm, made once per factor) instead of solving
-        # with L (trsm) for every block; the same flops, but trmm runs faster.
-        inverse = self._inverse_factor() if m >= self.n // 2 else None
+        # A large expert and many points: multiply by L^-1 (BLAS trmm, made once per factor)
+        # instead of solving with L (trsm) for every block; the same flops, but trmm runs
+        # about 1.4 times faster.
+        if self.n < _INVERSE_PREDICT_MIN or m < self.n // 2:
+            for j in range(0, m, max(int(block), 1)):
+                ks = cross_covariance(kern, x[j:j + block], self._nodes)
+                mean[j:j + block] = ks @ self._alpha
+                v = solve_triangular(self._chol, ks.T, lower=True, check_finite=False)
+                var[j:j + block] = kern.signal_var - np.einsum('ij,ij->j', v, v)
+            return mean, np.maximum(var, 0.0)
+        inverse = self._inverse_factor()
         for j in range(0, m, max(int(block), 1)):
-            ks = cross_covariance(kern, x[j:j + block], self._nodes, transpose=True)
-            mean[j:j + block] = self._alpha @ ks
-            if inverse is None:
-                v = solve_triangular(self._chol, ks, lower=True, check_finite=False)
-            else:
-                v = blas.dtrmm(1.0, inverse, ks, lower=1)
+            kt = cross_covariance(kern, x[j:j + block], self._nodes, transpose=True)
+            mean[j:j + block] = self._alpha @ kt
+            v = blas.dtrmm(1.0, inverse, kt, lower=1)
             var[j:j + block] = kern.signal_var - np.einsum('ij,ij->j', v, v)
         return mean, np.maximum(var, 0.0)
 

@@ -26,6 +26,13 @@ with the sparse weight matrix ``W``, positive semi-definite by construction beca
 nodes serve every entry. Node blocks are contiguous, so ``W^T A`` is a weighted
 ``numpy.add.reduceat`` over blocks.
 
+The node-pair work is done in cache-sized tiles (256 x 256 nodes for :func:`unit_covariance`,
+2048 nodes x 128 points for :func:`cross_covariance`), each reduced over its rows' nodes by a
+cached sparse ``W^T`` and over its columns by ``reduceat``; the distances are recomputed per
+tile, which costs less than storing them for a fit (11,541 nodes: 0.5 GB) and reading them
+back. Every observation's row sums run over the same nodes in the same order whatever the
+tiling.
+
 """
 
 from __future__ import annotations
@@ -49,11 +56,12 @@ SQRT3 = float(np.sqrt(3.0))
 # Nodes per row block of node-kernel matrices: bounds memory to about
 # ``_BLOCK_ROWS * n_nodes`` floats per temporary and keeps the work cache-friendly.
 _BLOCK_ROWS = 256
-# Row blocks per tile of :func:`unit_covariance` (a tile of 256 x 1024 nodes is 2 MiB).
-_TILE_GROUP = 4
+# Row blocks per tile of :func:`unit_covariance`: tiles of 256 x 256 nodes (512 KiB) stay in
+# L2 cache and were the fastest of 1, 2, 4 and 8 blocks (11,541 nodes: 0.42 s, 0.44, 0.49).
+_TILE_GROUP = 1
 # Entries of a point-to-node kernel matrix computed in one piece; larger ones are tiled by
 # about _CROSS_TILE_NODES nodes and _CROSS_TILE_POINTS points.
-_BLOCK_ENTRIES = 1 << 18
+_BLOCK_ENTRIES = 1 << 20
 _CROSS_TILE_NODES = 2048
 _CROSS_TILE_POINTS = 128
 
@@ -288,6 +296,32 @@ class NodeSet:
     def _weight_matrix(self) -> sp.csr_matrix:
         return self._make_weight_matrix(0)
 
+    def range_weight_matrix(self, i0: int, i1: int) -> sp.csr_matrix:
+        """
+        Return ``W^T`` of the observations ``[i0, i1)`` over their own nodes (cached).
+
+        Returns
+        -------
+        wt
+            ``(i1 - i0, a1 - a0)`` CSR matrix for the nodes ``[a0, a1)`` of those
+            observations.
+
+        """
+        cache = self._range_weights
+        wt = cache.get((i0, i1))
+        if wt is None:
+            a0 = int(self.starts[i0])
+            a1 = int(self.starts[i1 - 1] + self.counts[i1 - 1])
+            indptr = np.append(self.starts[i0:i1] - a0, a1 - a0)
+            wt = sp.csr_matrix((self.weights[a0:a1], np.arange(a1 - a0), indptr),
+                               shape=(i1 - i0, a1 - a0))
+            cache[(i0, i1)] = wt
+        return wt
+
+    @functools.cached_property
+    def _range_weights(self) -> dict[tuple[int, int], sp.csr_matrix]:
+        return {}
+
     def _make_weight_matrix(self, first: int) -> sp.csr_matrix:
         n = len(self)
         if first >= n:
@@ -412,7 +446,7 @@ def observation_covariance(kernel: Matern32, ns: NodeSet, *,
     """
     Return the covariance of observations ``W^T K(nodes, nodes) W`` (Eq. 7).
 
-    Only the lower block triangle is evaluated, in tiles of about 256 x 1024 nodes
+    Only the lower block triangle is evaluated, in tiles of about 256 x 256 nodes
     (:func:`unit_covariance`).
 
     Parameters
@@ -487,14 +521,13 @@ def unit_covariance(length_scale: float, ns: NodeSet, *,
     d_l = np.zeros((n, n)) if eval_gradient else None
     if n == 0:
         return out, d_l
-    blocks = list(ns.row_blocks())
+    blocks = list(ns.row_blocks(_BLOCK_ROWS))
     nodes, weights, starts = ns.nodes, ns.weights, ns.starts
     coef = -SQRT3 / float(length_scale)
-    rows_max = max(a1 - a0 for _, _, a0, a1 in blocks)
-    size = rows_max * rows_max * _TILE_GROUP
+    cols_max = max(a1 - a0 for _, _, a0, a1 in blocks)
+    size = cols_max * min(ns.n_nodes, cols_max * _TILE_GROUP)
     r_buf, a_buf, e_buf = np.empty(size), np.empty(size), np.empty(size)
     d_buf = np.empty(size) if eval_gradient else e_buf
-    row_weights: dict[int, sp.csr_matrix] = {}
     for b, (i0, i1, a0, a1) in enumerate(blocks):
         ncol = a1 - a0
         col_w = weights[a0:a1]
@@ -502,12 +535,7 @@ def unit_covariance(length_scale: float, ns: NodeSet, *,
         for g in range(b, len(blocks), _TILE_GROUP):
             j0, _, c0, _ = blocks[g]
             _, j1, _, c1 = blocks[min(g + _TILE_GROUP, len(blocks)) - 1]
-            wt = row_weights.get(g)
-            if wt is None:
-                indptr = np.append(starts[j0:j1] - c0, c1 - c0)
-                wt = sp.csr_matrix((weights[c0:c1], np.arange(c1 - c0), indptr),
-                                   shape=(j1 - j0, c1 - c0))
-                row_weights[g] = wt
+            wt = ns.range_weight_matrix(j0, j1)
             shape = (c1 - c0, ncol)
             if distances is None:
                 r = r_buf[:shape[0] * ncol].reshape(shape)
@@ -583,9 +611,7 @@ def cross_covariance(kernel: Matern32, x: NDArray[np.float64], ns: NodeSet, *,
             rows = max(a1 - a0 for _, _, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES))
             r_buf, e_buf = np.empty(rows * step), np.empty(rows * step)
             for i0, i1, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES):
-                indptr = np.append(ns.starts[i0:i1] - a0, a1 - a0)
-                wt = sp.csr_matrix((ns.weights[a0:a1], np.arange(a1 - a0), indptr),
-                                   shape=(i1 - i0, a1 - a0))
+                wt = ns.range_weight_matrix(i0, i1)
                 for j in range(0, m, step):
                     pts = x[j:j + step]
                     r = r_buf[:(a1 - a0) * pts.shape[0]].reshape(a1 - a0, pts.shape[0])

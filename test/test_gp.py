@@ -197,3 +197,64 @@ def test_length_prior_pulls_the_fit_towards_its_median():
     assert weak.hyper.length_scale == pytest.approx(ml.hyper.length_scale, rel=0.05)
     with pytest.raises(GPError):
         GPExpert(obs, length_prior=(0.0, 1.0))
+
+
+def large_obs(rng):
+    # more than 256 observations: the eigendecomposition presolve and trmm prediction paths
+    return Observations.concat([point_obs(rng, n=200), beam_obs(rng, scans=10, per_scan=10)])
+
+
+def test_large_expert_matches_sklearn_on_points_with_many_test_points():
+    rng = np.random.default_rng(7)
+    obs = point_obs(rng, n=300)
+    hyper = Hyperparameters(0.7, 1.3, 0.05)
+    expert = GPExpert(obs, hyper=hyper)
+    ref = sklearn_gp(hyper, obs.start, obs.y)
+    xs = rng.uniform(-1.0, 6.0, (400, 2))
+    mean, var = expert.predict(xs, block=150)
+    ref_mean, ref_std = ref.predict(xs, return_std=True)
+    np.testing.assert_allclose(mean, ref_mean, atol=1e-6)
+    np.testing.assert_allclose(var, ref_std ** 2 - hyper.noise_var, atol=1e-6)
+
+
+def test_inverse_factor_prediction_equals_triangular_solves():
+    rng = np.random.default_rng(8)
+    expert = GPExpert(large_obs(rng), hyper=Hyperparameters(0.9, 1.1, 0.1))
+    assert expert.n >= 256
+    xs = rng.uniform(-1.0, 7.0, (expert.n, 2))
+    mean, var = expert.predict(xs, block=97)
+    # fewer points than n / 2 per call take the triangular-solve path
+    chunks = [expert.predict(xs[s:s + 50]) for s in range(0, xs.shape[0], 50)]
+    np.testing.assert_allclose(mean, np.concatenate([c[0] for c in chunks]), rtol=1e-10,
+                               atol=1e-12)
+    np.testing.assert_allclose(var, np.concatenate([c[1] for c in chunks]), rtol=1e-9,
+                               atol=1e-12)
+    # a new factor invalidates the cached inverse
+    expert.remove(np.arange(10))
+    fresh = GPExpert(expert.obs, hyper=expert.hyper)
+    np.testing.assert_allclose(expert.predict(xs)[1], fresh.predict(xs)[1], rtol=1e-8,
+                               atol=1e-10)
+
+
+def test_spectral_presolve_equals_the_cholesky_nlml(monkeypatch):
+    import imgp_mapping.gp as gp
+    from imgp_mapping.kernels import unit_covariance
+
+    rng = np.random.default_rng(9)
+    obs = large_obs(rng)
+    expert = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
+    k1, _ = unit_covariance(0.9, expert.nodes, eval_gradient=True)
+    spectral = expert._spectral_nlml(k1)
+    for v in ([np.log(0.9), 0.3, -2.0], [np.log(0.9), -1.0, 0.5]):
+        v = np.array(v)
+        value, grad = spectral(v)
+        ref_value, ref_grad = expert.nlml_and_gradient(v)
+        assert value == pytest.approx(ref_value, rel=1e-10)
+        np.testing.assert_allclose(grad[1:], ref_grad[1:], rtol=1e-8, atol=1e-8)
+    fitted = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
+    fitted.fit()
+    monkeypatch.setattr(gp, '_EIGEN_PRESOLVE_MIN', 10 ** 9)
+    plain = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
+    plain.fit()
+    np.testing.assert_allclose(fitted.hyper.to_log(), plain.hyper.to_log(), atol=1e-6)
+    assert fitted.nlml() == pytest.approx(plain.nlml(), abs=1e-8)

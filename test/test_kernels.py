@@ -134,3 +134,30 @@ def test_cross_covariances_are_blocks_of_the_joint_covariance():
     np.testing.assert_allclose(cross_covariance(kern, pts.start, ns),
                                k[np.flatnonzero(~obs.is_segment)], rtol=1e-11, atol=1e-13)
     assert cross_covariance(kern, np.zeros((0, 2)), ns).shape == (0, len(ns))
+
+
+def test_tiled_covariances_equal_the_untiled_sums(monkeypatch):
+    import imgp_mapping.kernels as kernels
+
+    rng = np.random.default_rng(11)
+    obs = scan_obs(rng, scans=6, per_scan=10)
+    ns = expand_observations(obs, length_scale=0.3)
+    kern = Matern32(0.4, 1.3)
+    # one tile (large limits) against many small tiles, and a brute-force W^T K W
+    k, dk = observation_covariance(kern, ns, eval_gradient=True)
+    monkeypatch.setattr(kernels, '_TILE_GROUP', 1)
+    monkeypatch.setattr(kernels, '_BLOCK_ROWS', 16)
+    k_small, dk_small = observation_covariance(kern, ns, eval_gradient=True)
+    np.testing.assert_allclose(k_small, k, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(dk_small, dk, rtol=1e-12, atol=1e-14)
+    w = ns.weight_matrix().toarray()
+    brute = w @ kern(ns.nodes) @ w.T
+    np.testing.assert_allclose(k, brute, rtol=1e-11, atol=1e-13)
+    assert np.array_equal(k, k.T) and np.array_equal(dk[..., 0], dk[..., 0].T)
+    xs = rng.uniform(-2.0, 8.0, (300, 2))
+    full = cross_covariance(kern, xs, ns)
+    monkeypatch.setattr(kernels, '_BLOCK_ENTRIES', 1)
+    monkeypatch.setattr(kernels, '_CROSS_TILE_NODES', 20)
+    monkeypatch.setattr(kernels, '_CROSS_TILE_POINTS', 7)
+    np.testing.assert_allclose(cross_covariance(kern, xs, ns), full, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(full, kern(xs, ns.nodes) @ w.T, rtol=1e-11, atol=1e-13)
