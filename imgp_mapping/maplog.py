@@ -205,6 +205,11 @@ class MapLogConfig:
     gate
         IMGP gate backend: ``'field'`` (per-expert fields on a lattice) or ``'graph'`` (the
         observation neighbour graph, whose memory grows with the density of the data).
+    sweep_fraction
+        share of the IMGP units each iteration updates (random scan; 1: all).
+    learn
+        IMGP expert training each iteration: ``'all'`` or ``'changed'`` (experts whose
+        observations changed).
 
     """
 
@@ -230,6 +235,8 @@ class MapLogConfig:
     block: int = 16384
     sampler: str = 'gibbs'
     gate: str = 'field'
+    sweep_fraction: float = 1.0
+    learn: str = 'all'
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -400,7 +407,9 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
     imgp_config = mixture.IMGPConfig(max_iterations=config.iterations,
                                      prediction=config.prediction,  # type: ignore[arg-type]
                                      sampler=config.sampler,  # type: ignore[arg-type]
-                                     gate_backend=config.gate)  # type: ignore[arg-type]
+                                     gate_backend=config.gate,  # type: ignore[arg-type]
+                                     sweep_fraction=config.sweep_fraction,
+                                     learn=config.learn)  # type: ignore[arg-type]
     times = {'setup': 0.0, 'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
     if show:
         sys.stderr.write(f'imgp: partition and initial training of {len(obs)} observations\n')
@@ -648,6 +657,10 @@ def _parser() -> argparse.ArgumentParser:
                         'Metropolis-Hastings with the gate as proposal')
     p.add_argument('--gate', choices=('field', 'graph'), default=d.gate,
                    help='IMGP gate: per-expert fields on a lattice, or the neighbour graph')
+    p.add_argument('--sweep-fraction', type=float, default=d.sweep_fraction,
+                   help='share of the IMGP units each iteration updates, at random (1: all)')
+    p.add_argument('--learn', choices=('all', 'changed'), default=d.learn,
+                   help='IMGP training each iteration: every expert, or those that changed')
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 
@@ -664,7 +677,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             segment_form=args.segment_form, max_segment_length=args.max_segment_length,
             margin=args.margin, lookup=args.lookup,
             iterations=args.iterations, seed=args.seed, prediction=args.prediction,
-            predict_margin=args.predict_margin, sampler=args.sampler, gate=args.gate)
+            predict_margin=args.predict_margin, sampler=args.sampler, gate=args.gate,
+            sweep_fraction=args.sweep_fraction, learn=args.learn)
         result = map_log(args.log, config, show_progress=not args.quiet)
     except (MapLogError, ValueError, OSError) as err:
         sys.stderr.write(f'map-log: {err}\n')

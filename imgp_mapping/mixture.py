@@ -247,6 +247,15 @@ class IMGPConfig:
         line 6); ``'metropolis'``: a Metropolis-Hastings step proposes one expert from the
         gate and accepts it by the likelihood ratio (the same stationary distribution, about
         a sixth of the predictive densities per unit on a real log).
+    sweep_fraction
+        share of the units an iteration updates, drawn at random each time (a random-scan
+        sampler, with the same stationary distribution); units added since the last
+        iteration are always among them. 1: every unit, the paper's sweep.
+    learn
+        ``'all'``: every expert takes ``learn_iters`` optimiser steps each iteration (Alg. 1,
+        line 7); ``'changed'``: only experts whose observations changed since they were last
+        trained (the others' marginal likelihood is the one they were trained on), and the
+        pooled squashing reuses the unchanged experts' leave-one-out moments.
 
     """
 
@@ -282,6 +291,8 @@ class IMGPConfig:
     gate_backend: Literal['field', 'graph'] = 'field'
     gate_spacing: float | None = None
     sampler: Literal['gibbs', 'metropolis'] = 'gibbs'
+    sweep_fraction: float = 1.0
+    learn: Literal['all', 'changed'] = 'all'
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTION_MODES:
@@ -298,6 +309,12 @@ class IMGPConfig:
                 raise IMGPError(msg)
         if 0 < self.max_expert_size < 2:
             msg = f'max_expert_size must be 0 or >= 2, got {self.max_expert_size!r}'
+            raise IMGPError(msg)
+        if not (0.0 < self.sweep_fraction <= 1.0):
+            msg = f'sweep_fraction must be in (0, 1], got {self.sweep_fraction!r}'
+            raise IMGPError(msg)
+        if self.learn not in ('all', 'changed'):
+            msg = f"learn must be 'all' or 'changed', got {self.learn!r}"
             raise IMGPError(msg)
         if self.sampler not in ('gibbs', 'metropolis'):
             msg = f"sampler must be 'gibbs' or 'metropolis', got {self.sampler!r}"
@@ -339,6 +356,8 @@ class IterationStats:
         experts emptied by the sweep.
     splits
         experts split for exceeding ``max_expert_size``.
+    updated
+        units the sweep visited (all of them unless ``sweep_fraction`` < 1).
 
     """
 
@@ -348,6 +367,7 @@ class IterationStats:
     created: int
     removed: int
     splits: int
+    updated: int = 0
 
 
 class IMGPMap:
@@ -389,6 +409,11 @@ class IMGPMap:
         self._unit_gate: dict[int, tuple[NDArray[np.intp], NDArray[np.float64]]] = {}
         self._prior_self: dict[tuple[int, float, float], NDArray[np.float64]] = {}
         self._shared_hyper: Hyperparameters | None = None
+        # Experts whose observations changed since their last training, and the leave-one-out
+        # moments of the others (learn='changed').
+        self._dirty: set[int] = set()
+        self._loo_cache: dict[int, tuple[NDArray[np.float64], ...]] = {}
+        self._fresh_units: list[int] = []
         self.iterations = 0
 
     # -- state -------------------------------------------------------------------------------
@@ -456,12 +481,15 @@ class IMGPMap:
         self._pos[members] = np.arange(members.shape[0])
         if self._fgate is not None:
             self._fgate.set_expert(k, np.unique(self._unit_of[members]))
+        self._dirty.add(k)
         return k
 
     def _drop_expert(self, k: int) -> None:
         del self._experts[k]
         del self._members[k]
         self._plsc.pop(k, None)
+        self._dirty.discard(k)
+        self._loo_cache.pop(k, None)
         if self._fgate is not None:
             self._fgate.drop_expert(k)
 
@@ -523,6 +551,7 @@ class IMGPMap:
             return
         for u in range(u_old, self.n_units):
             self._gibbs_step(u)
+        self._fresh_units.extend(range(u_old, self.n_units))
 
     def _initial_partition(self) -> None:
         """K-means on locations (Alg. 1, line 3), then train the experts (line 4)."""
@@ -781,6 +810,7 @@ class IMGPMap:
             self._drop_expert(k)
             return True
         self._experts[k].remove(np.sort(pos))
+        self._dirty.add(k)
         if self._fgate is not None:
             self._fgate.move(int(self._unit_of[idx[0]]), k, -1)
         members = np.delete(members, pos)
@@ -791,6 +821,7 @@ class IMGPMap:
     def _join(self, idx: NDArray[np.intp], k: int) -> None:
         assert self._obs is not None
         self._experts[k].append(self._obs.subset(idx))
+        self._dirty.add(k)
         n_k = self._members[k].shape[0]
         self._pos[idx] = n_k + np.arange(idx.shape[0])
         self._members[k] = np.concatenate([self._members[k], idx])
@@ -833,13 +864,19 @@ class IMGPMap:
     def _train(self, max_iter: int) -> None:
         """Learn the experts' hyperparameters and the squashing of Eq. 8."""
         cfg = self.config
+        changed_only = cfg.learn == 'changed' and self.iterations > 0
         if cfg.hyper_sharing == 'pooled':
             self._train_pooled(max_iter)
+            self._loo_cache.clear()
         else:
-            for expert in self._experts.values():
+            for k, expert in self._experts.items():
+                if changed_only and k not in self._dirty:
+                    continue
                 if expert.n >= max(cfg.min_expert_size, 2) and max_iter > 0:
                     expert.fit(max_iter=max_iter)
+                    self._loo_cache.pop(k, None)
         self._fit_plsc()
+        self._dirty.clear()
 
     def _train_pooled(self, max_iter: int) -> None:
         """Learn one theta for all experts on the sum of their NLMLs (Eq. 9 given ``c``)."""
@@ -880,7 +917,18 @@ class IMGPMap:
                 big = expert.n >= max(cfg.min_expert_size, 2)
                 self._plsc[k] = plsc_from_expert(expert) if big else PLSC()
             return
-        parts = [loo_class_moments(e) for e in self._experts.values() if e.n >= 2]
+        if cfg.learn == 'changed':
+            for k in self._dirty:
+                self._loo_cache.pop(k, None)
+            parts = []
+            for k, e in self._experts.items():
+                if e.n < 2:
+                    continue
+                if k not in self._loo_cache:
+                    self._loo_cache[k] = loo_class_moments(e)
+                parts.append(self._loo_cache[k])
+        else:
+            parts = [loo_class_moments(e) for e in self._experts.values() if e.n >= 2]
         if parts:
             mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
             self._pooled = fit_plsc(mu, var, cls, init=self._pooled)
@@ -903,7 +951,8 @@ class IMGPMap:
         moves = created = removed = 0
         self._prior_self.clear()  # keyed by hyperparameters, which training changed
         step = self._metropolis_step if self.config.sampler == 'metropolis' else self._gibbs_step
-        for u in self._rng.permutation(self.n_units).tolist():
+        order = self._sweep_order()
+        for u in order.tolist():
             mv, cr, rm = step(u)
             moves += mv
             created += cr
@@ -915,7 +964,19 @@ class IMGPMap:
         self.iterations += 1
         return IterationStats(timings={'clustering': t1 - t0, 'learning': t2 - t1},
                               n_experts=self.n_experts, moves=moves, created=created,
-                              removed=removed, splits=splits)
+                              removed=removed, splits=splits, updated=int(order.shape[0]))
+
+    def _sweep_order(self) -> NDArray[np.intp]:
+        """Return the units this iteration updates, in random order (``sweep_fraction``)."""
+        n = self.n_units
+        fresh = np.unique(np.asarray(self._fresh_units, dtype=np.intp))
+        self._fresh_units = []
+        frac = self.config.sweep_fraction
+        if frac >= 1.0 or n == 0:
+            return self._rng.permutation(n)
+        size = min(n, max(1, math.ceil(frac * n)))
+        chosen = np.union1d(self._rng.choice(n, size=size, replace=False), fresh)
+        return self._rng.permutation(chosen)
 
     # -- prediction (Alg. 1, lines 8-9) ------------------------------------------------------
 

@@ -14,6 +14,9 @@
 
 """OM_IMGP: Gibbs bookkeeping, Eq. 17 moments against fresh experts, prediction, median."""
 
+import math
+
+from imgp_mapping.classification import fit_plsc, loo_class_moments
 from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.kernels import expand_observations, observation_covariance
@@ -339,3 +342,43 @@ def test_field_and_graph_gates_predict_alike(obs):
     np.testing.assert_array_equal(out['field'][0], out['graph'][0])
     diff = np.abs(out['field'][1] - out['graph'][1])
     assert np.mean(diff) < 0.005 and np.max(diff) < 0.03
+
+
+def test_sweep_fraction_visits_a_random_share_and_every_new_unit(obs):
+    # Keep beam units whole: split the observations by their beam units.
+    units = beam_units(obs)
+    take = np.sort(np.concatenate(units[:len(units) // 2]))
+    rest = np.setdiff1d(np.arange(len(obs)), take)
+    first, second = obs.subset(take), obs.subset(rest)
+    model = IMGPMap(IMGPConfig(**SMALL, sweep_fraction=0.3), rng=np.random.default_rng(2))
+    model.add(first)
+    n = model.n_units
+    stats = model.iterate()
+    assert stats.updated == math.ceil(0.3 * n)
+    model.add(second)
+    new = model.n_units - n
+    stats = model.iterate()
+    low = max(math.ceil(0.3 * model.n_units), new)
+    assert low <= stats.updated <= math.ceil(0.3 * model.n_units) + new
+    check_invariants(model)
+
+
+def test_learning_changed_experts_only_keeps_the_others_and_the_pooled_squashing(obs):
+    cfg = IMGPConfig(**SMALL, learn='changed', sampler='metropolis', sweep_fraction=0.1)
+    model = IMGPMap(cfg, rng=np.random.default_rng(5))
+    model.add(obs)
+    model.iterate()
+    before = {k: (tuple(model.members(k)), e.hyper) for k, e in model.experts.items()}
+    previous = model._pooled
+    model.iterate()
+    kept = 0
+    for k, e in model.experts.items():
+        if k in before and tuple(model.members(k)) == before[k][0]:
+            assert e.hyper == before[k][1]
+            kept += 1
+    assert kept > 0
+    parts = [loo_class_moments(e) for e in model.experts.values() if e.n >= 2]
+    mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
+    fresh = fit_plsc(mu, var, cls, init=previous)
+    assert model._pooled.alpha == pytest.approx(fresh.alpha, rel=1e-9)
+    assert model._pooled.beta == pytest.approx(fresh.beta, rel=1e-9, abs=1e-12)
