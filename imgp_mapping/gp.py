@@ -42,11 +42,12 @@ Costs on large experts (OM_GP; with free segments split into 2 m pieces the two-
 has 1653 observations and 11,541 nodes): a step's gradient takes ``tr(K^-1 M)`` from the lower
 triangle LAPACK ``potri`` leaves, for each knot matrix ``M`` of the interpolation, without
 forming ``dK`` or symmetrising ``K^-1``; the first fit of ``sf2`` and ``sn2`` runs on one
-eigendecomposition of the unit covariance (O(n) per step, from ``_EIGEN_PRESOLVE_MIN``
+tridiagonal reduction of the unit covariance (O(n) per step, from ``_EIGEN_PRESOLVE_MIN``
 observations on); L-BFGS-B's repeated evaluation of each new start is served from memory; and
 predicting many points multiplies by ``L^-1`` (``trmm``) instead of solving with ``L``. On that
-scenario learning took 10.0-12.0 s before these changes and 5.9-6.3 s after, prediction of the
-10,304 cells 1.5-1.9 s and 1.2 s, at the same AUC (0.9545734) and ``l`` to 1e-12.
+scenario (a busy two-core machine, old and new run alternately) learning took 10.0-13.0 s
+before these changes and 5.7-7.1 s after (1.6-2.1x), prediction of the 10,304 cells 1.5-2.2 s
+and 1.2-1.8 s, at the same AUC (0.9545734) and ``l`` to 1e-12.
 
 The expert's dense linear algebra runs on one BLAS thread (through ``threadpoolctl`` where it is
 installed; it comes with scikit-learn). Its matrices have hundreds of rows, where one thread is
@@ -70,7 +71,7 @@ from imgp_mapping.observations import Observations
 from imgp_mapping.quadrature import QuadratureConfig
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import (blas, cho_solve, cholesky, eigh, lapack, LinAlgError, qr_delete,
+from scipy.linalg import (blas, cho_solve, cholesky, lapack, LinAlgError, qr_delete,
                           solve_triangular)
 from scipy.optimize import minimize
 
@@ -131,12 +132,15 @@ _WINDOW = 0.4
 # Returned by the NLML where K + sn2 I cannot be factorised, so L-BFGS-B backs off.
 _BAD_NLML = 1e25
 # From this many observations on, the first fit of sf2 and sn2 at a fixed l runs on one
-# eigendecomposition of the unit covariance (each step then costs O(n)) instead of a Cholesky
-# and an inverse per step; below, the eigendecomposition costs more than the steps it saves.
+# tridiagonal reduction of the unit covariance (each step then costs O(n)) instead of a
+# Cholesky and an inverse per step; below, the reduction costs more than the steps it saves.
 _EIGEN_PRESOLVE_MIN = 256
 
 # From this many observations on, predicting many points multiplies by an inverse factor.
 _INVERSE_PREDICT_MIN = 256
+
+# Rows per block when an optimiser step forms K and its trace terms on one triangle.
+_TERM_ROWS = 256
 
 # A linear combination of symmetric matrices: (coefficient in K1, coefficient in dK1, matrix).
 _Terms = list[tuple[float, float, NDArray[np.float64]]]
@@ -555,15 +559,21 @@ class GPExpert:
         n = self.n
         if buffer is None:
             buffer = np.empty((n, n))
+        # Only the upper triangle (C order) of K is formed, in row blocks: it is the lower
+        # triangle of the Fortran-order transpose that LAPACK factorises in place (potrf then
+        # zeroes the other triangle).
+        blocks = [(r0, min(r0 + _TERM_ROWS, n)) for r0 in range(0, n, _TERM_ROWS)]
         scratch = None
-        np.multiply(terms[0][2], sf2 * terms[0][0], out=buffer)
-        for a, _, m in terms[1:]:
-            if a != 0.0:
-                if scratch is None:
-                    scratch = np.empty((n, n))
-                buffer += np.multiply(m, sf2 * a, out=scratch)
+        for r0, r1 in blocks:
+            dst = buffer[r0:r1, r0:]
+            np.multiply(terms[0][2][r0:r1, r0:], sf2 * terms[0][0], out=dst)
+            for a, _, m in terms[1:]:
+                if a != 0.0:
+                    if scratch is None:
+                        scratch = np.empty(min(n, _TERM_ROWS) * n)
+                    part = scratch[:dst.size].reshape(dst.shape)
+                    dst += np.multiply(m[r0:r1, r0:], sf2 * a, out=part)
         buffer.flat[::n + 1] += sn2
-        # K is symmetric, so its transpose (Fortran order) is factorised in place.
         try:
             chol = cholesky(buffer.T, lower=True, overwrite_a=True, check_finite=False)
         except LinAlgError:
@@ -572,17 +582,19 @@ class GPExpert:
         alpha = cho_solve((chol, True), y, check_finite=False)
         value = 0.5 * y @ alpha + np.log(np.diag(chol)).sum() + 0.5 * n * _LOG_2PI
         # dNLML/dtheta = 0.5 tr((K^-1 - alpha alpha^T) dK/dtheta) (GPML Eq. 5.9), with K^-1
-        # from the factor by LAPACK potri: its lower triangle, the upper one zero. For a
-        # symmetric M, tr(K^-1 M) = 2 <tril(K^-1), M> - <diag K^-1, diag M> (kinv.T is the
-        # C-order view, and M^T = M).
+        # from the factor by LAPACK potri: in the upper triangle of the C-order view, the
+        # lower one zero. For a symmetric M,
+        # tr(K^-1 M) = 2 <triu(K^-1), triu(M)> - <diag K^-1, diag M>.
         kinv, info = lapack.dpotri(chol, lower=1, overwrite_c=1)
         if info != 0:
             return _BAD_NLML, np.zeros(3)
-        kinv_diag = np.diag(kinv).copy()
+        upper = kinv.T
+        kinv_diag = np.diag(upper).copy()
         grad = np.zeros(3)
         for a, b, m in terms:
-            inner = (2.0 * np.vdot(kinv.T, m) - kinv_diag @ np.diag(m)
-                     - alpha @ (m @ alpha))
+            dot = sum(np.einsum('ij,ij->', upper[r0:r1, r0:], m[r0:r1, r0:])
+                      for r0, r1 in blocks)
+            inner = 2.0 * dot - kinv_diag @ np.diag(m) - alpha @ (m @ alpha)
             grad[0] += b * inner
             grad[1] += a * inner
         grad[0] *= 0.5 * sf2
@@ -732,7 +744,10 @@ class GPExpert:
             return start
         terms = knots.terms(float(start[0]))
         if self.n >= _EIGEN_PRESOLVE_MIN:
-            spectral = self._spectral_nlml(sum(a * m for a, _, m in terms))
+            # On a knot K1 is that knot's matrix itself (no weighted sum to form).
+            k1 = (terms[0][2] if terms[0][0] == 1.0 and all(a == 0.0 for a, _, _ in terms[1:])
+                  else sum(a * m for a, _, m in terms))
+            spectral = self._spectral_nlml(k1)
 
             def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
                 full = start.copy()
@@ -756,16 +771,19 @@ class GPExpert:
     def _spectral_nlml(self, k1: NDArray[np.float64]
                        ) -> Callable[[NDArray[np.float64]], tuple[float, NDArray[np.float64]]]:
         """
-        Return the NLML and its ``sf2``, ``sn2`` gradient at a fixed ``l``, by eigenvalues.
+        Return the NLML and its ``sf2``, ``sn2`` gradient at a fixed ``l``, in O(n) a step.
 
-        With ``K1 = Q diag(lam) Q^T`` and ``z = Q^T y``, ``K = Q diag(sf2 lam + sn2) Q^T``, so
-        every evaluation costs O(n) (GPML Eqs. 2.30, 5.9); the ``l`` entry of the gradient is
-        zero (not computed).
+        LAPACK ``sytrd`` reduces ``K1 = Q T Q^T`` to a tridiagonal ``T`` (no eigenvectors: 0.6 s
+        where an eigendecomposition took 1.2 s, at n = 1653); then
+        ``K = Q (sf2 T + sn2 I) Q^T = Q A Q^T``, so with ``z = Q^T y`` the data term is a
+        tridiagonal solve, the log determinant and traces come from the eigenvalues of ``T``
+        (``sterf``), and ``d/dsf2 z^T A^-1 z = -u^T T u`` for ``u = A^-1 z`` (GPML Eqs. 2.30,
+        5.9). The ``l`` entry of the gradient is zero (not computed).
 
         Parameters
         ----------
         k1
-            ``(n, n)`` unit-``sf2`` covariance at the fixed ``l``.
+            ``(n, n)`` symmetric unit-``sf2`` covariance at the fixed ``l``.
 
         Returns
         -------
@@ -773,21 +791,39 @@ class GPExpert:
             function of ``(3,)`` log hyperparameters returning the value and ``(3,)`` gradient.
 
         """
-        lam, q = eigh(k1, check_finite=False)
-        z2 = (q.T @ self.obs.y) ** 2
-        const = 0.5 * self.n * _LOG_2PI
+        n = self.n
+        lwork = int(lapack.dsytrd_lwork(n, lower=1)[0])
+        # The transpose is the Fortran-order view of the symmetric k1 (no copy of the input).
+        c, diag, off, tau, info = lapack.dsytrd(k1.T, lower=1, lwork=max(lwork, 1))
+        if info != 0:
+            msg = f'tridiagonal reduction failed (sytrd info {info!r})'
+            raise GPError(msg)
+        # z = Q^T y = H(n-1) ... H(1) y, with H(i) = I - tau_i v v^T, v = (0.., 1, c[i+2:, i]).
+        z = np.array(self.obs.y, dtype=float)
+        for i in range(n - 1):
+            tail = z[i + 1:]
+            dot = tail[0] + c[i + 2:, i] @ tail[1:]
+            f = tau[i] * dot
+            tail[0] -= f
+            tail[1:] -= f * c[i + 2:, i]
+        lam = lapack.dsterf(diag.copy(), off.copy())[0]
+        const = 0.5 * n * _LOG_2PI
 
         def nlml(log_theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
             sf2, sn2 = float(np.exp(log_theta[1])), float(np.exp(log_theta[2]))
             ev = sf2 * lam + sn2
             if ev.min() <= 0.0:
                 return _BAD_NLML, np.zeros(3)
+            *_, u, info = lapack.dptsv(sf2 * diag + sn2, sf2 * off, z)
+            if info != 0:
+                return _BAD_NLML, np.zeros(3)
+            tu = diag * u
+            tu[:-1] += off * u[1:]
+            tu[1:] += off * u[:-1]
             inv = 1.0 / ev
-            fit = z2 * inv
-            value = 0.5 * fit.sum() + 0.5 * np.log(ev).sum() + const
-            inner = inv - fit * inv
-            return float(value), np.array([0.0, 0.5 * sf2 * (lam @ inner),
-                                           0.5 * sn2 * inner.sum()])
+            value = 0.5 * (z @ u) + 0.5 * np.log(ev).sum() + const
+            return float(value), np.array([0.0, 0.5 * sf2 * (lam @ inv - u @ tu),
+                                           0.5 * sn2 * (inv.sum() - u @ u)])
         return nlml
 
     @_one_blas_thread
