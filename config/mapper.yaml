@@ -37,6 +37,13 @@ mapper:
     # split free segments into pieces no longer than this [m] (an extension); 0: one segment per
     # beam, the paper's model [0, 10000]
     max_segment_length: 0.0
+    # indicator updates: 'gibbs' (Eq. 17 over every candidate expert) or 'metropolis' (one expert
+    # proposed by the gate; cheaper)
+    sampler: 'gibbs'
+    # share of the units an iteration updates, at random (new units always); 1: all [1e-06, 1]
+    sweep_fraction: 1.0
+    # expert training per iteration: 'all' or 'changed' (experts whose data changed)
+    learn: 'all'
     # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
     prediction: 'median'
     # iterations after new data before maps enter the median [0, 1000]

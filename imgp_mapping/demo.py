@@ -205,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'iteration_period': 0.0, 'seed': args.seed, 'map_save_path': str(out / 'map'),
         'integration_delay': args.integration_delay,
     }
-    mapper_params.update(_extra_params(args.param))
+    mapper_params.update(extra)
     sim_params = {'rate': args.rate, 'ground_truth_resolution': args.resolution}
 
     def log(text: str) -> None:
@@ -377,10 +377,14 @@ def run_log(args: argparse.Namespace) -> int:
     out: pathlib.Path = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     domain = args.domain_id if args.domain_id is not None else random.randint(1, 200)
+    extra = _extra_params(args.param)
+    # The offline comparison samples the way the node is told to (--param sampler:=...).
+    sampling = {'sampler': extra.get('sampler', 'gibbs'), 'learn': extra.get('learn', 'all'),
+                'sweep_fraction': float(extra.get('sweep_fraction', 1.0))}
     offline_cfg = MapLogConfig(method='imgp', scan_stride=args.scan_stride,
                                beam_stride=args.beam_stride, exclude=parse_ranges(args.exclude),
                                heldout_seed=args.heldout_seed, iterations=args.iterations,
-                               seed=args.seed)
+                               seed=args.seed, **sampling)  # type: ignore[arg-type]
     resolution = offline_cfg.resolution if args.resolution is None else args.resolution
     log_data = read_carmen(str(args.log), convention=offline_cfg.angles)  # type: ignore
     n = len(log_data)
@@ -413,7 +417,7 @@ def run_log(args: argparse.Namespace) -> int:
     mapper_params.update({'burn_in': mix.burn_in, 'tolerance': mix.tolerance,
                           'min_samples': mix.min_samples,
                           'median_window': max(30, args.iterations)})
-    mapper_params.update(_extra_params(args.param))
+    mapper_params.update(extra)
     sim_params: dict[str, Any] = {
         'log_path': str(args.log.resolve()), 'time_scale': args.time_scale,
         'exclude': ','.join(f'{a}-{b}' for a, b in excluded) or "''",

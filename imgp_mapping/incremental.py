@@ -133,6 +133,14 @@ class SessionConfig:
         split free segments into pieces no longer than this [m] (an extension of the paper's
         one segment per beam, :func:`~imgp_mapping.observations.beams_to_observations`);
         None: do not split.
+    sampler
+        ``'gibbs'`` (Eq. 17 over every candidate expert) or ``'metropolis'`` (the gate
+        proposes one expert, accepted by the likelihood ratio; about three times cheaper per
+        unit on a real log).
+    sweep_fraction
+        share of the units an iteration updates, at random (new units always; 1: all).
+    learn
+        ``'all'`` experts train every iteration, or only those whose data ``'changed'``.
 
     """
 
@@ -156,6 +164,9 @@ class SessionConfig:
     quadrature_panel_length: float = 2.0
     quadrature_panel_nodes: int = 5
     max_segment_length: float | None = None
+    sampler: Literal['gibbs', 'metropolis'] = 'gibbs'
+    sweep_fraction: float = 1.0
+    learn: Literal['all', 'changed'] = 'all'
 
     def __post_init__(self) -> None:
         checks = [
@@ -177,6 +188,10 @@ class SessionConfig:
             (self.max_segment_length is None or _finite_positive(self.max_segment_length),
              'max_segment_length', 'None or a finite number > 0'),
             (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
+            (self.sampler in ('gibbs', 'metropolis'), 'sampler', "'gibbs' or 'metropolis'"),
+            (math.isfinite(self.sweep_fraction) and 0 < self.sweep_fraction <= 1,
+             'sweep_fraction', 'in (0, 1]'),
+            (self.learn in ('all', 'changed'), 'learn', "'all' or 'changed'"),
             (self.prediction in PREDICTIONS, 'prediction', f'one of {PREDICTIONS}'),
             (self.max_cells >= 1, 'max_cells', '>= 1'),
             (math.isfinite(self.integration_delay) and self.integration_delay >= 0,
@@ -288,6 +303,9 @@ class _ImgpBackend:
                                   'tolerance': config.tolerance,
                                   'min_samples': config.min_samples,
                                   'max_iterations': config.max_iterations,
+                                  'sampler': config.sampler,
+                                  'sweep_fraction': config.sweep_fraction,
+                                  'learn': config.learn,
                                   'quadrature': QuadratureConfig(
                                       panel_length=config.quadrature_panel_length,
                                       panel_nodes=config.quadrature_panel_nodes)}

@@ -121,6 +121,12 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param('quadrature_panel_nodes', 5, 'Clenshaw-Curtis nodes per panel', 2, 1023),
     _Param('max_segment_length', 0.0, 'split free segments into pieces no longer than this '
            "[m] (an extension); 0: one segment per beam, the paper's model", 0.0, 1e4),
+    _Param('sampler', 'gibbs', "indicator updates: 'gibbs' (Eq. 17 over every candidate "
+           "expert) or 'metropolis' (one expert proposed by the gate; cheaper)"),
+    _Param('sweep_fraction', 1.0, 'share of the units an iteration updates, at random (new '
+           'units always); 1: all', 1e-6, 1.0),
+    _Param('learn', 'all', "expert training per iteration: 'all' or 'changed' (experts whose "
+           'data changed)'),
     _Param('prediction', 'median',
            "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)"),
     _Param('burn_in', 5, 'iterations after new data before maps enter the median', 0, 1000),
@@ -209,6 +215,9 @@ class MapperConfig:
             quadrature_panel_nodes=int(values['quadrature_panel_nodes']),
             max_segment_length=(float(values['max_segment_length']) or None),
             prediction=str(values['prediction']),  # type: ignore[arg-type]
+            sampler=str(values['sampler']),  # type: ignore[arg-type]
+            sweep_fraction=float(values['sweep_fraction']),
+            learn=str(values['learn']),  # type: ignore[arg-type]
             max_cells=int(values['max_cells']),
             integration_delay=float(values['integration_delay']),
             predict_margin=(None if float(values['predict_margin']) < 0
