@@ -205,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         'iteration_period': 0.0, 'seed': args.seed, 'map_save_path': str(out / 'map'),
         'integration_delay': args.integration_delay,
     }
-    mapper_params.update(extra)
+    mapper_params.update(_extra_params(args.param))
     sim_params = {'rate': args.rate, 'ground_truth_resolution': args.resolution}
 
     def log(text: str) -> None:
