@@ -150,7 +150,8 @@ def _score(prob: NDArray[np.float64], truth: NDArray[np.bool_], seen: NDArray[np
 
 def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float,
                  iterations: int, seed: int, show: bool,
-                 max_segment_length: float | None = None) -> dict[str, Any]:
+                 max_segment_length: float | None = None,
+                 sampler: str = 'gibbs') -> dict[str, Any]:
     """
     Run part (a): every method on the two-robot scenario; return the report section.
 
@@ -178,10 +179,11 @@ def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float
                      'observations': len(obs), 'resolution': resolution,
                      'cells': grid.size, 'max_segment_length': max_segment_length,
                      'observations_split': None if split is None else len(split)},
+        'imgp_sampler': sampler,
         'methods': {}}
     # every cell is predicted, as in the paper's figures
     config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
-                          resolution=resolution, predict_margin=None)
+                          resolution=resolution, predict_margin=None, sampler=sampler)
     runs: list[tuple[str, str, Observations, float | None]] = []
     for method in methods:
         runs.append((method, method, obs, None))
@@ -321,7 +323,7 @@ def _truth_raster(world: Any, grid: GridSpec) -> NDArray[np.bool_]:
 
 
 def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
-                   iterations: int, seed: int) -> dict[str, Any]:
+                   iterations: int, seed: int, sampler: str = 'gibbs') -> dict[str, Any]:
     """Run one size of the series (in a child process); return its figures."""
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
@@ -339,7 +341,7 @@ def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
     truth = _truth_raster(sw.world, grid)
     seen = observed_cells(grid, sw.beams)
     config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
-                          resolution=resolution)
+                          resolution=resolution, sampler=sampler)
     for method in methods:
         t = time.perf_counter()
         prob, _, _, extra = run_method(method, grid, sw.beams, obs, config=config)
@@ -359,12 +361,12 @@ def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
     return out
 
 
-def _in_child(args: tuple[int, tuple[str, ...], float, int, int]) -> dict[str, Any]:
+def _in_child(args: tuple[int, tuple[str, ...], float, int, int, str]) -> dict[str, Any]:
     return _scaling_point(*args)
 
 
 def scaling_series(*, sizes: Sequence[int], resolution: float, iterations: int, seed: int,
-                   gp_limit: float, show: bool) -> dict[str, Any]:
+                   gp_limit: float, show: bool, sampler: str = 'gibbs') -> dict[str, Any]:
     """Run part (b); return the report section."""
     ctx = multiprocessing.get_context('spawn')
     points = []
@@ -377,7 +379,8 @@ def scaling_series(*, sizes: Sequence[int], resolution: float, iterations: int, 
                 sys.stderr.write(f'bench (b): n = {n} beams, {method}\n')
             # one fresh process per method and size, so each peak memory is its own
             with ctx.Pool(1, maxtasksperchild=1) as pool:
-                child = pool.apply(_in_child, ((n, (method,), resolution, iterations, seed),))
+                child = pool.apply(_in_child, ((n, (method,), resolution, iterations, seed,
+                                                sampler),))
             child[method]['peak_memory_mb'] = child.pop('peak_memory_mb')
             child[method]['baseline_memory_mb'] = child.pop('baseline_memory_mb')
             point.update(child)
@@ -400,7 +403,8 @@ def scaling_series(*, sizes: Sequence[int], resolution: float, iterations: int, 
     exps['gp_total_seconds'] = fit_exponent([p['n_beams'] for p in gp_pts],
                                             [p['gp']['total_s'] for p in gp_pts])
     return {'sizes': list(sizes), 'resolution': resolution, 'iterations': iterations,
-            'gp_limit_s': gp_limit, 'points': points, 'exponents': exps}
+            'gp_limit_s': gp_limit, 'imgp_sampler': sampler, 'points': points,
+            'exponents': exps}
 
 
 def _table(report: dict[str, Any]) -> str:
@@ -465,6 +469,8 @@ def _parser() -> argparse.ArgumentParser:
                    help='part (a): also run gp and imgp on free segments split into pieces '
                         'of at most this length [m], as rows gp_splitL and imgp_splitL '
                         "(default: only the paper's one segment per beam)")
+    p.add_argument('--sampler', choices=('gibbs', 'metropolis'), default='gibbs',
+                   help='IMGP indicator updates (map-log --sampler)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')
     return p
@@ -488,12 +494,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         report['side_by_side'] = side_by_side(
             methods=methods, resolution=args.resolution, sk_spacing=spacing,
             iterations=args.iterations or (2 if args.quick else 30), seed=args.seed, show=show,
-            max_segment_length=args.max_segment_length)
+            max_segment_length=args.max_segment_length, sampler=args.sampler)
     if 'b' in parts:
         report['scaling'] = scaling_series(
             sizes=sizes, resolution=args.resolution,
             iterations=args.iterations or (2 if args.quick else 3), seed=args.seed,
-            gp_limit=args.gp_limit, show=show)
+            gp_limit=args.gp_limit, show=show, sampler=args.sampler)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / 'bench.json').write_text(json.dumps(report, indent=2) + '\n')
     print(_table(report))
