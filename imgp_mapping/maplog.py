@@ -42,7 +42,7 @@ origin's y; ``origin`` ``(x, y)`` [m]; ``resolution`` [m]), nav2 ``map.yaml`` + 
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 import json
 import math
 import os
@@ -210,6 +210,9 @@ class MapLogConfig:
     learn
         IMGP expert training each iteration: ``'all'`` or ``'changed'`` (experts whose
         observations changed).
+    max_length_scale
+        upper bound of the IMGP experts' length-scale [m] (None: the mixture's 1 m, tuned on
+        the simulated scenario at 0.2 m); the experts' default length-scale is capped to it.
 
     """
 
@@ -237,6 +240,7 @@ class MapLogConfig:
     gate: str = 'field'
     sweep_fraction: float = 1.0
     learn: str = 'all'
+    max_length_scale: float | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -256,6 +260,10 @@ class MapLogConfig:
             raise MapLogError(msg)
         if self.iterations < 1:
             msg = f'iterations must be >= 1, got {self.iterations!r}'
+            raise MapLogError(msg)
+        if self.max_length_scale is not None and not (math.isfinite(self.max_length_scale)
+                                                      and self.max_length_scale > 0):
+            msg = f'max_length_scale must be a finite number > 0, got {self.max_length_scale!r}'
             raise MapLogError(msg)
 
 
@@ -404,7 +412,15 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
     from imgp_mapping import mixture
 
     rng = np.random.default_rng(config.seed)
-    imgp_config = mixture.IMGPConfig(max_iterations=config.iterations,
+    shape: dict[str, Any] = {}
+    if config.max_length_scale is not None:
+        base = mixture.IMGPConfig()
+        top = float(config.max_length_scale)
+        shape = {'bounds': replace(base.bounds, length_scale=(
+                     min(base.bounds.length_scale[0], 0.5 * top), top)),
+                 'hyper': replace(base.hyper, length_scale=min(base.hyper.length_scale, top))}
+    imgp_config = mixture.IMGPConfig(**shape,  # type: ignore[arg-type]
+                                     max_iterations=config.iterations,
                                      prediction=config.prediction,  # type: ignore[arg-type]
                                      sampler=config.sampler,  # type: ignore[arg-type]
                                      gate_backend=config.gate,  # type: ignore[arg-type]
@@ -449,7 +465,21 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
             {'experts': int(model.n_experts), 'iterations': iterations,
              'converged': bool(median.converged), 'time_s': times,
              'seconds_per_iteration': per_iter['total'], 'per_iteration_s': per_iter,
+             'expert_hyperparameters': _hyper_summary(model, imgp_config),
              'history': history})
+
+
+def _hyper_summary(model: Any, config: Any) -> dict[str, Any]:
+    """Quantiles (0, 0.5, 1) of the experts' theta, and the share on the bounds of ``l``."""
+    hypers = [e.hyper for e in model.experts.values()]
+    length = np.array([h.length_scale for h in hypers])
+    noise = np.array([h.noise_var for h in hypers])
+    lo, hi = config.bounds.length_scale
+    return {'length_scale': np.quantile(length, [0, 0.5, 1]).tolist(),
+            'noise_var': np.quantile(noise, [0, 0.5, 1]).tolist(),
+            'length_scale_bounds': [lo, hi],
+            'share_at_length_bounds': float(np.mean((length <= lo * 1.001)
+                                                    | (length >= hi * 0.999)))}
 
 
 def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
@@ -661,6 +691,8 @@ def _parser() -> argparse.ArgumentParser:
                    help='share of the IMGP units each iteration updates, at random (1: all)')
     p.add_argument('--learn', choices=('all', 'changed'), default=d.learn,
                    help='IMGP training each iteration: every expert, or those that changed')
+    p.add_argument('--max-length-scale', type=float, default=d.max_length_scale,
+                   help="upper bound of the IMGP experts' length-scale [m] (default 1)")
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 
@@ -678,7 +710,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             margin=args.margin, lookup=args.lookup,
             iterations=args.iterations, seed=args.seed, prediction=args.prediction,
             predict_margin=args.predict_margin, sampler=args.sampler, gate=args.gate,
-            sweep_fraction=args.sweep_fraction, learn=args.learn)
+            sweep_fraction=args.sweep_fraction, learn=args.learn,
+            max_length_scale=args.max_length_scale)
         result = map_log(args.log, config, show_progress=not args.quiet)
     except (MapLogError, ValueError, OSError) as err:
         sys.stderr.write(f'map-log: {err}\n')

@@ -104,6 +104,25 @@ def test_simulated_log_end_to_end(tmp_path: Path) -> None:
     assert float(arrays['resolution']) == pytest.approx(0.2)
 
 
+def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=60, n_beams=30)
+    result = map_log(log, MapLogConfig(method='imgp', resolution=0.2, angles='closed',
+                                       scan_stride=3, iterations=3, sampler='metropolis',
+                                       sweep_fraction=0.5, learn='changed',
+                                       max_length_scale=0.3))
+    report = result.report
+    assert report['config']['sampler'] == 'metropolis'
+    hyper = report['expert_hyperparameters']
+    assert hyper['length_scale_bounds'][1] == 0.3
+    assert hyper['length_scale'][2] <= 0.3 + 1e-12
+    assert report['iterations'] == 3
+    with pytest.raises(MapLogError):
+        MapLogConfig(max_length_scale=0.0)
+    with pytest.raises(ValueError):
+        map_log(log, MapLogConfig(method='imgp', sweep_fraction=1.5, iterations=1))
+
+
 def test_simulated_log_heldout_auc(tmp_path: Path) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=400, n_beams=60)
