@@ -39,7 +39,7 @@ mapper:
     max_segment_length: 0.0
     # indicator updates: 'gibbs' (Eq. 17 over every candidate expert) or 'metropolis' (one expert
     # proposed by the gate; cheaper)
-    sampler: 'gibbs'
+    sampler: 'metropolis'
     # share of the units an iteration updates, at random (new units always); 1: all [1e-06, 1]
     sweep_fraction: 1.0
     # expert training per iteration: 'all' or 'changed' (experts whose data changed)

@@ -151,7 +151,7 @@ def _score(prob: NDArray[np.float64], truth: NDArray[np.bool_], seen: NDArray[np
 def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float,
                  iterations: int, seed: int, show: bool,
                  max_segment_length: float | None = None,
-                 sampler: str = 'gibbs') -> dict[str, Any]:
+                 sampler: str = 'metropolis') -> dict[str, Any]:
     """
     Run part (a): every method on the two-robot scenario; return the report section.
 
@@ -323,7 +323,7 @@ def _truth_raster(world: Any, grid: GridSpec) -> NDArray[np.bool_]:
 
 
 def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
-                   iterations: int, seed: int, sampler: str = 'gibbs') -> dict[str, Any]:
+                   iterations: int, seed: int, sampler: str = 'metropolis') -> dict[str, Any]:
     """Run one size of the series (in a child process); return its figures."""
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
@@ -366,7 +366,7 @@ def _in_child(args: tuple[int, tuple[str, ...], float, int, int, str]) -> dict[s
 
 
 def scaling_series(*, sizes: Sequence[int], resolution: float, iterations: int, seed: int,
-                   gp_limit: float, show: bool, sampler: str = 'gibbs') -> dict[str, Any]:
+                   gp_limit: float, show: bool, sampler: str = 'metropolis') -> dict[str, Any]:
     """Run part (b); return the report section."""
     ctx = multiprocessing.get_context('spawn')
     points = []
@@ -469,7 +469,7 @@ def _parser() -> argparse.ArgumentParser:
                    help='part (a): also run gp and imgp on free segments split into pieces '
                         'of at most this length [m], as rows gp_splitL and imgp_splitL '
                         "(default: only the paper's one segment per beam)")
-    p.add_argument('--sampler', choices=('gibbs', 'metropolis'), default='gibbs',
+    p.add_argument('--sampler', choices=('gibbs', 'metropolis'), default='metropolis',
                    help='IMGP indicator updates (map-log --sampler)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')

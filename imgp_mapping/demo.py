@@ -379,7 +379,7 @@ def run_log(args: argparse.Namespace) -> int:
     domain = args.domain_id if args.domain_id is not None else random.randint(1, 200)
     extra = _extra_params(args.param)
     # The offline comparison samples the way the node is told to (--param sampler:=...).
-    sampling = {'sampler': extra.get('sampler', 'gibbs'), 'learn': extra.get('learn', 'all'),
+    sampling = {'sampler': extra.get('sampler', 'metropolis'), 'learn': extra.get('learn', 'all'),
                 'sweep_fraction': float(extra.get('sweep_fraction', 1.0))}
     offline_cfg = MapLogConfig(method='imgp', scan_stride=args.scan_stride,
                                beam_stride=args.beam_stride, exclude=parse_ranges(args.exclude),

@@ -164,7 +164,7 @@ class SessionConfig:
     quadrature_panel_length: float = 2.0
     quadrature_panel_nodes: int = 5
     max_segment_length: float | None = None
-    sampler: Literal['gibbs', 'metropolis'] = 'gibbs'
+    sampler: Literal['gibbs', 'metropolis'] = 'metropolis'
     sweep_fraction: float = 1.0
     learn: Literal['all', 'changed'] = 'all'
 

@@ -236,7 +236,7 @@ class MapLogConfig:
     prediction: str = 'median'
     predict_margin: float | None = 1.0
     block: int = 16384
-    sampler: str = 'gibbs'
+    sampler: str = 'metropolis'
     gate: str = 'field'
     sweep_fraction: float = 1.0
     learn: str = 'all'

@@ -68,6 +68,7 @@ class Experiment:
     observations: Observations
     seed: int
     iterations: int
+    sampler: str = 'metropolis'
 
 
 def _run_ogm(exp: Experiment) -> MethodResult:
@@ -99,12 +100,14 @@ def _run_gp(exp: Experiment) -> MethodResult:
 def _run_imgp(exp: Experiment) -> MethodResult:
     from imgp_mapping.mixture import IMGPConfig, run_imgp
 
-    config = IMGPConfig(max_iterations=exp.iterations)
+    config = IMGPConfig(max_iterations=exp.iterations,
+                        sampler=exp.sampler)  # type: ignore[arg-type]
     result = run_imgp(exp.observations, exp.grid, config, rng=np.random.default_rng(exp.seed))
     return MethodResult(result.probability, result.variance, dict(result.timings),
                         {'iterations': result.iterations, 'experts': result.experts,
                          'converged': result.converged, 'setup_s': result.setup_s,
-                         'alpha': config.alpha, 'phi': config.phi})
+                         'alpha': config.alpha, 'phi': config.phi,
+                         'sampler': config.sampler})
 
 
 RUNNERS: dict[str, Callable[[Experiment], MethodResult]] = {
@@ -190,7 +193,8 @@ def _json_ready(value: Any) -> Any:
 
 def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: int,
         segment_form: str, iterations: int, toy: bool, figures: bool,
-        toy_seeds: int = 5, max_segment_length: float | None = None) -> dict[str, Any]:
+        toy_seeds: int = 5, max_segment_length: float | None = None,
+        sampler: str = 'metropolis') -> dict[str, Any]:
     """Run the experiments and write the report; return it."""
     from imgp_mapping.world import two_robot_scenario
 
@@ -201,7 +205,7 @@ def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: i
     obs = beams_to_observations(beams, stop_short=0.5 * resolution,
                                 segment_form=segment_form,  # type: ignore[arg-type]
                                 max_segment_length=max_segment_length)
-    exp = Experiment(scenario, grid, obs, seed, iterations)
+    exp = Experiment(scenario, grid, obs, seed, iterations, sampler)
     truth = scenario.world.ground_truth(grid)
 
     from imgp_mapping.ogm import OccupancyGridMap
@@ -308,6 +312,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "(an extension; default: one segment per beam, the paper's model)")
     parser.add_argument('--iterations', type=int, default=30,
                         help='maximum IMGP iterations (the paper: 30)')
+    parser.add_argument('--sampler', choices=('metropolis', 'gibbs'), default='metropolis',
+                        help="OM_IMGP's indicator updates: Metropolis-Hastings with the gate as "
+                             "proposal, or Gibbs over every candidate (the paper's)")
     parser.add_argument('--no-toy', action='store_true', help='skip the toy example (Fig. 2)')
     parser.add_argument('--toy-seeds', type=int, default=5,
                         help='seeds the toy RMSEs are averaged over (default 5)')
@@ -324,6 +331,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = run(out=args.out, methods=methods, resolution=args.resolution, seed=args.seed,
                  segment_form=args.segment_form, iterations=args.iterations,
                  toy='imgp' in methods and not args.no_toy, figures=not args.no_figures,
-                 toy_seeds=args.toy_seeds, max_segment_length=args.max_segment_length)
+                 toy_seeds=args.toy_seeds, max_segment_length=args.max_segment_length,
+                 sampler=args.sampler)
     print(_markdown(report))
     return 0

@@ -212,6 +212,9 @@ def toy_config(*, theta: Literal['learned', 'paper'] = 'learned', **changes: Any
         'max_expert_size': 0, 'initial_partition': 'midpoints', 'plsc': 'expert',
         'hyper': Hyperparameters(length_scale=0.3, signal_var=sf2, noise_var=1.0),
         'bounds': HyperBounds(), 'learn_signal_var': theta == 'learned',
+        # The paper's sampler and the exact (disk) gate: the figures above were measured so,
+        # and 150 points need neither the fields nor Metropolis-Hastings of a real log.
+        'sampler': 'gibbs', 'gate_backend': 'graph',
     }
     base.update(changes)
     return IMGPConfig(**base)
