@@ -44,6 +44,9 @@ mapper:
     sweep_fraction: 1.0
     # expert training per iteration: 'all' or 'changed' (experts whose data changed)
     learn: 'all'
+    # upper bound of the experts' length-scale [m] (map-log uses 0.3 on real logs at 0.1 m) [0.001,
+    # 1000]
+    max_length_scale: 1.0
     # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
     prediction: 'median'
     # iterations after new data before maps enter the median [0, 1000]

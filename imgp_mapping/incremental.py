@@ -141,6 +141,9 @@ class SessionConfig:
         share of the units an iteration updates, at random (new units always; 1: all).
     learn
         ``'all'`` experts train every iteration, or only those whose data ``'changed'``.
+    max_length_scale
+        upper bound of the experts' length-scale [m] (None: the mixture's 1 m; ``map-log``
+        uses 0.3 m on real logs at 0.1 m).
 
     """
 
@@ -167,6 +170,7 @@ class SessionConfig:
     sampler: Literal['gibbs', 'metropolis'] = 'metropolis'
     sweep_fraction: float = 1.0
     learn: Literal['all', 'changed'] = 'all'
+    max_length_scale: float | None = None
 
     def __post_init__(self) -> None:
         checks = [
@@ -192,6 +196,8 @@ class SessionConfig:
             (math.isfinite(self.sweep_fraction) and 0 < self.sweep_fraction <= 1,
              'sweep_fraction', 'in (0, 1]'),
             (self.learn in ('all', 'changed'), 'learn', "'all' or 'changed'"),
+            (self.max_length_scale is None or _finite_positive(self.max_length_scale),
+             'max_length_scale', 'None or a finite number > 0'),
             (self.prediction in PREDICTIONS, 'prediction', f'one of {PREDICTIONS}'),
             (self.max_cells >= 1, 'max_cells', '>= 1'),
             (math.isfinite(self.integration_delay) and self.integration_delay >= 0,
@@ -309,8 +315,10 @@ class _ImgpBackend:
                                   'quadrature': QuadratureConfig(
                                       panel_length=config.quadrature_panel_length,
                                       panel_nodes=config.quadrature_panel_nodes)}
-        self._model = mixture.IMGPMap(
-            mixture.IMGPConfig(**{k: v for k, v in wanted.items() if k in names}), rng=rng)
+        mix = mixture.IMGPConfig(**{k: v for k, v in wanted.items() if k in names})
+        if config.max_length_scale is not None:
+            mix = mix.with_max_length_scale(config.max_length_scale)
+        self._model = mixture.IMGPMap(mix, rng=rng)
 
     @property
     def n_experts(self) -> int:

@@ -42,7 +42,7 @@ origin's y; ``origin`` ``(x, y)`` [m]; ``resolution`` [m]), nav2 ``map.yaml`` + 
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 import json
 import math
 import os
@@ -213,6 +213,10 @@ class MapLogConfig:
     max_length_scale
         upper bound of the IMGP experts' length-scale [m] (None: the mixture's 1 m, tuned on
         the simulated scenario at 0.2 m); the experts' default length-scale is capped to it.
+        Every expert ends on this bound, so it sets the map's sharpness. 0.3 m: Intel at
+        scan and beam stride 5, held-out seed 0, AUC 0.955 against 0.936 with 1 m (stride
+        10: 0.904 at 1 m, 0.916 at 0.5, 0.932 at 0.3 and 0.2); ACES at stride 4 x 5, 0.965
+        against 0.960.
 
     """
 
@@ -240,7 +244,7 @@ class MapLogConfig:
     gate: str = 'field'
     sweep_fraction: float = 1.0
     learn: str = 'all'
-    max_length_scale: float | None = None
+    max_length_scale: float | None = 0.3
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -412,20 +416,15 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
     from imgp_mapping import mixture
 
     rng = np.random.default_rng(config.seed)
-    shape: dict[str, Any] = {}
-    if config.max_length_scale is not None:
-        base = mixture.IMGPConfig()
-        top = float(config.max_length_scale)
-        shape = {'bounds': replace(base.bounds, length_scale=(
-                     min(base.bounds.length_scale[0], 0.5 * top), top)),
-                 'hyper': replace(base.hyper, length_scale=min(base.hyper.length_scale, top))}
-    imgp_config = mixture.IMGPConfig(**shape,  # type: ignore[arg-type]
+    imgp_config = mixture.IMGPConfig(
                                      max_iterations=config.iterations,
                                      prediction=config.prediction,  # type: ignore[arg-type]
                                      sampler=config.sampler,  # type: ignore[arg-type]
                                      gate_backend=config.gate,  # type: ignore[arg-type]
                                      sweep_fraction=config.sweep_fraction,
                                      learn=config.learn)  # type: ignore[arg-type]
+    if config.max_length_scale is not None:
+        imgp_config = imgp_config.with_max_length_scale(config.max_length_scale)
     times = {'setup': 0.0, 'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
     if show:
         sys.stderr.write(f'imgp: partition and initial training of {len(obs)} observations\n')
@@ -692,7 +691,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--learn', choices=('all', 'changed'), default=d.learn,
                    help='IMGP training each iteration: every expert, or those that changed')
     p.add_argument('--max-length-scale', type=float, default=d.max_length_scale,
-                   help="upper bound of the IMGP experts' length-scale [m] (default 1)")
+                   help="upper bound of the IMGP experts' length-scale [m]")
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 

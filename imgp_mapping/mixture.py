@@ -59,6 +59,7 @@ scenario at 0.2 m, seeds 0 and 1, up to 30 iterations; OM_GP scores 0.934 there)
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from dataclasses import dataclass, field
 import functools
 import math
@@ -333,6 +334,22 @@ class IMGPConfig:
             msg = f'tolerance must be >= 0, got {self.tolerance!r}'
             raise IMGPError(msg)
         self.gate_config()  # validates alpha, phi, cutoff, location
+
+    def with_max_length_scale(self, top: float) -> IMGPConfig:
+        """
+        Return this configuration with the experts' length-scale bounded by ``top`` [m].
+
+        The default length-scale is capped to ``top`` too, and the lower bound to half of it.
+
+        """
+        if not (math.isfinite(top) and top > 0):
+            msg = f'max length-scale must be a finite number > 0, got {top!r}'
+            raise IMGPError(msg)
+        lo = min(self.bounds.length_scale[0], 0.5 * top)
+        return dataclasses.replace(
+            self, bounds=dataclasses.replace(self.bounds, length_scale=(lo, top)),
+            hyper=dataclasses.replace(self.hyper,
+                                      length_scale=min(self.hyper.length_scale, top)))
 
     def gate_config(self) -> GateConfig:
         """Return the gate's configuration."""

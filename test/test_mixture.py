@@ -382,3 +382,12 @@ def test_learning_changed_experts_only_keeps_the_others_and_the_pooled_squashing
     fresh = fit_plsc(mu, var, cls, init=previous)
     assert model._pooled.alpha == pytest.approx(fresh.alpha, rel=1e-9)
     assert model._pooled.beta == pytest.approx(fresh.beta, rel=1e-9, abs=1e-12)
+
+
+def test_max_length_scale_bounds_the_experts_and_their_default():
+    cfg = IMGPConfig().with_max_length_scale(0.3)
+    assert cfg.bounds.length_scale == (0.05, 0.3)
+    assert cfg.hyper.length_scale == 0.3
+    assert IMGPConfig().with_max_length_scale(0.06).bounds.length_scale == (0.03, 0.06)
+    with pytest.raises(IMGPError):
+        IMGPConfig().with_max_length_scale(0.0)

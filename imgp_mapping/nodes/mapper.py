@@ -127,6 +127,8 @@ PARAMETERS: tuple[_Param, ...] = (
            'units always); 1: all', 1e-6, 1.0),
     _Param('learn', 'all', "expert training per iteration: 'all' or 'changed' (experts whose "
            'data changed)'),
+    _Param('max_length_scale', 1.0, "upper bound of the experts' length-scale [m] (map-log "
+           'uses 0.3 on real logs at 0.1 m)', 1e-3, 1e3),
     _Param('prediction', 'median',
            "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)"),
     _Param('burn_in', 5, 'iterations after new data before maps enter the median', 0, 1000),
@@ -218,6 +220,7 @@ class MapperConfig:
             sampler=str(values['sampler']),  # type: ignore[arg-type]
             sweep_fraction=float(values['sweep_fraction']),
             learn=str(values['learn']),  # type: ignore[arg-type]
+            max_length_scale=float(values['max_length_scale']),
             max_cells=int(values['max_cells']),
             integration_delay=float(values['integration_delay']),
             predict_margin=(None if float(values['predict_margin']) < 0
