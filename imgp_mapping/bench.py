@@ -151,7 +151,8 @@ def _score(prob: NDArray[np.float64], truth: NDArray[np.bool_], seen: NDArray[np
 def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float,
                  iterations: int, seed: int, show: bool,
                  max_segment_length: float | None = None,
-                 sampler: str = 'metropolis') -> dict[str, Any]:
+                 sampler: str = 'metropolis',
+                 max_length_scale: float | None = 0.3) -> dict[str, Any]:
     """
     Run part (a): every method on the two-robot scenario; return the report section.
 
@@ -179,11 +180,12 @@ def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float
                      'observations': len(obs), 'resolution': resolution,
                      'cells': grid.size, 'max_segment_length': max_segment_length,
                      'observations_split': None if split is None else len(split)},
-        'imgp_sampler': sampler,
+        'imgp_sampler': sampler, 'max_length_scale': max_length_scale,
         'methods': {}}
     # every cell is predicted, as in the paper's figures
     config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
-                          resolution=resolution, predict_margin=None, sampler=sampler)
+                          resolution=resolution, predict_margin=None, sampler=sampler,
+                          max_length_scale=max_length_scale)
     runs: list[tuple[str, str, Observations, float | None]] = []
     for method in methods:
         runs.append((method, method, obs, None))
@@ -469,6 +471,9 @@ def _parser() -> argparse.ArgumentParser:
                    help='part (a): also run gp and imgp on free segments split into pieces '
                         'of at most this length [m], as rows gp_splitL and imgp_splitL '
                         "(default: only the paper's one segment per beam)")
+    p.add_argument('--max-length-scale', type=float, default=0.3,
+                   help="part (a): upper bound of the GP's and the experts' length-scale [m], "
+                        "as map-log's; 0: reproduce's settings (OM_GP 20 m, experts 1 m)")
     p.add_argument('--sampler', choices=('gibbs', 'metropolis'), default='metropolis',
                    help='IMGP indicator updates (map-log --sampler)')
     p.add_argument('--seed', type=int, default=0)
@@ -494,7 +499,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         report['side_by_side'] = side_by_side(
             methods=methods, resolution=args.resolution, sk_spacing=spacing,
             iterations=args.iterations or (2 if args.quick else 30), seed=args.seed, show=show,
-            max_segment_length=args.max_segment_length, sampler=args.sampler)
+            max_segment_length=args.max_segment_length, sampler=args.sampler,
+            max_length_scale=args.max_length_scale if args.max_length_scale > 0 else None)
     if 'b' in parts:
         report['scaling'] = scaling_series(
             sizes=sizes, resolution=args.resolution,

@@ -42,7 +42,7 @@ origin's y; ``origin`` ``(x, y)`` [m]; ``resolution`` [m]), nav2 ``map.yaml`` + 
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 import json
 import math
 import os
@@ -211,8 +211,9 @@ class MapLogConfig:
         IMGP expert training each iteration: ``'all'`` or ``'changed'`` (experts whose
         observations changed).
     max_length_scale
-        upper bound of the IMGP experts' length-scale [m] (None: the mixture's 1 m, tuned on
-        the simulated scenario at 0.2 m); the experts' default length-scale is capped to it.
+        upper bound of the length-scale of the GP (``gp``) and of the IMGP experts [m] (None:
+        OM_GP's 20 m and the mixture's 1 m, the settings ``reproduce`` uses); the default
+        length-scale is capped to it.
         Every expert ends on this bound, so it sets the map's sharpness. 0.3 m: Intel at
         scan and beam stride 5, held-out seed 0, AUC 0.955 against 0.936 with 1 m (stride
         10: 0.904 at 1 m, 0.916 at 0.5, 0.932 at 0.3 and 0.2); ACES at stride 4 x 5, 0.965
@@ -399,8 +400,17 @@ def _run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: 
 
     if show:
         sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
+    from imgp_mapping.omgp import OMGPConfig
+
+    gp_config = OMGPConfig()
+    if config.max_length_scale is not None:
+        top = float(config.max_length_scale)
+        low = min(gp_config.bounds.length_scale[0], 0.5 * top)
+        gp_config = replace(
+            gp_config, bounds=replace(gp_config.bounds, length_scale=(low, top)),
+            hyper=replace(gp_config.hyper, length_scale=min(gp_config.hyper.length_scale, top)))
     t0 = time.perf_counter()
-    model = OMGP().fit(obs)
+    model = OMGP(gp_config).fit(obs)
     t1 = time.perf_counter()
     prob, var = _predict_blocks(model.predict, grid, mask, config.block, 'gp predict', show)
     t2 = time.perf_counter()
@@ -691,7 +701,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--learn', choices=('all', 'changed'), default=d.learn,
                    help='IMGP training each iteration: every expert, or those that changed')
     p.add_argument('--max-length-scale', type=float, default=d.max_length_scale,
-                   help="upper bound of the IMGP experts' length-scale [m]")
+                   help="upper bound of the GP's and the IMGP experts' length-scale [m]")
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 
