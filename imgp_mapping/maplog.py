@@ -400,9 +400,12 @@ def _run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: 
 
     if show:
         sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
+    from imgp_mapping.mixture import IMGPConfig
     from imgp_mapping.omgp import OMGPConfig
 
-    gp_config = OMGPConfig()
+    # The experts' quadrature (5 nodes per panel instead of 7): on the two-robot scenario
+    # with l <= 0.3 m, AUC 0.9546 against 0.9544, learning + prediction 2.4 s against 4.2 s.
+    gp_config = OMGPConfig(quadrature=IMGPConfig().quadrature)
     if config.max_length_scale is not None:
         top = float(config.max_length_scale)
         low = min(gp_config.bounds.length_scale[0], 0.5 * top)
