@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 import functools
 import math
 import time
-from typing import Any, Iterator, Literal
+from typing import Any, Iterable, Iterator, Literal
 
 from imgp_mapping.classification import fit_plsc, loo_class_moments, PLSC, plsc_from_expert
 from imgp_mapping.fieldgate import FieldGate
@@ -1047,28 +1047,42 @@ class IMGPMap:
         if self.n_experts == 0:
             msg = f'no experts to predict with ({self.n_observations!r} observations)'
             raise IMGPError(msg)
-        m = points.shape[0]
         if self._fgate is not None:
             return self._predict_field(points, mode)
         weights = self._point_weights(points)
-        mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
         if mode == 'median':
-            chosen = self._gate.sample_test(weights, self._labels, self._rng)
-            order = np.argsort(chosen, kind='stable')
-            bounds = np.flatnonzero(np.diff(chosen[order])) + 1
-            for rows in np.split(order, bounds):
-                k = int(chosen[rows[0]])
-                mu, v = self._experts[k].predict(points[rows])
-                mean[rows], var[rows] = mu, v
-                prob[rows] = self._plsc_of(k).probability(mu, v)
-            return mean, var, prob
+            return self._predict_chosen(points,
+                                        self._gate.sample_test(weights, self._labels, self._rng))
         gate_prob, experts = self._gate.expert_probabilities(weights, self._labels)
         gate_prob = gate_prob.tocsc()
-        second = np.zeros(m)
-        total = np.zeros(m)
-        for col, k in enumerate(experts.tolist()):
-            lo, hi = gate_prob.indptr[col], gate_prob.indptr[col + 1]
-            rows, g = gate_prob.indices[lo:hi], gate_prob.data[lo:hi]
+        return self._predict_mixed(points, (
+            (k, gate_prob.indices[gate_prob.indptr[col]:gate_prob.indptr[col + 1]],
+             gate_prob.data[gate_prob.indptr[col]:gate_prob.indptr[col + 1]])
+            for col, k in enumerate(experts.tolist())))
+
+    def _predict_chosen(self, points: NDArray[np.float64], chosen: NDArray[np.intp]
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                   NDArray[np.float64]]:
+        """Predict every point by its sampled expert ``chosen`` (Alg. 1, line 9; Eq. 8)."""
+        m = points.shape[0]
+        mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
+        order = np.argsort(chosen, kind='stable')
+        bounds = np.flatnonzero(np.diff(chosen[order])) + 1
+        for rows in np.split(order, bounds):
+            k = int(chosen[rows[0]])
+            mu, v = self._experts[k].predict(points[rows])
+            mean[rows], var[rows] = mu, v
+            prob[rows] = self._plsc_of(k).probability(mu, v)
+        return mean, var, prob
+
+    def _predict_mixed(self, points: NDArray[np.float64],
+                       parts: Iterable[tuple[int, NDArray[np.intp], NDArray[np.float64]]]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                  NDArray[np.float64]]:
+        """Mix the experts' predictions with gate probabilities ``(expert, rows, g)``."""
+        m = points.shape[0]
+        mean, prob, second, total = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+        for k, rows, g in parts:
             keep = g >= self.config.mixture_threshold
             rows, g = rows[keep], g[keep]
             if rows.size == 0:
@@ -1081,8 +1095,7 @@ class IMGPMap:
         total = np.where(total > 0, total, 1.0)
         mean /= total
         prob /= total
-        var = np.maximum(second / total - mean ** 2, 0.0)
-        return mean, var, prob
+        return mean, np.maximum(second / total - mean ** 2, 0.0), prob
 
     def _predict_field(self, points: NDArray[np.float64], mode: str
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64],
@@ -1109,7 +1122,6 @@ class IMGPMap:
                     rows.append(sel)
                     values.append(np.ones(sel.shape[0]))
                 total[sel] = 1.0
-        mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
         if mode == 'median':
             # One categorical draw per point over the experts, streamed expert by expert:
             # the running choice is replaced by expert k with probability F_k / (sum so far).
@@ -1119,31 +1131,9 @@ class IMGPMap:
                 seen[r] += v
                 take = self._rng.random(r.shape[0]) * seen[r] < v
                 chosen[r[take]] = k
-            order = np.argsort(chosen, kind='stable')
-            bounds = np.flatnonzero(np.diff(chosen[order])) + 1
-            for part in np.split(order, bounds):
-                k = int(chosen[part[0]])
-                mu, v = self._experts[k].predict(points[part])
-                mean[part], var[part] = mu, v
-                prob[part] = self._plsc_of(k).probability(mu, v)
-            return mean, var, prob
-        second = np.zeros(m)
-        weight = np.zeros(m)
-        for k, r, v in zip(experts, rows, values):
-            g = v / total[r]
-            keep = g >= self.config.mixture_threshold
-            r, g = r[keep], g[keep]
-            if r.size == 0:
-                continue
-            mu, vv = self._experts[k].predict(points[r])
-            weight[r] += g
-            mean[r] += g * mu
-            second[r] += g * (vv + mu ** 2)
-            prob[r] += g * self._plsc_of(k).probability(mu, vv)
-        weight = np.where(weight > 0, weight, 1.0)
-        mean /= weight
-        prob /= weight
-        return mean, np.maximum(second / weight - mean ** 2, 0.0), prob
+            return self._predict_chosen(points, chosen)
+        return self._predict_mixed(points, ((k, r, v / total[r])
+                                            for k, r, v in zip(experts, rows, values)))
 
     def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64],
                                                             NDArray[np.float64]]:

@@ -16,20 +16,9 @@
 
 from imgp_mapping.fieldgate import FieldGate
 from imgp_mapping.gate import DirichletGate, GateConfig, location_nodes
-from imgp_mapping.observations import Observations
 import numpy as np
 import pytest
-
-
-def random_obs(rng, n_points=40, n_segments=40, size=8.0):
-    pts = rng.uniform(0, size, (n_points, 2))
-    s0 = rng.uniform(0, size, (n_segments, 2))
-    ang = rng.uniform(0, 2 * np.pi, n_segments)
-    length = rng.uniform(0.2, 4.0, n_segments)
-    s1 = s0 + length[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
-    return Observations(np.concatenate([pts, s0]), np.concatenate([pts, s1]),
-                        np.concatenate([np.ones(n_points), -length]),
-                        np.concatenate([np.zeros(n_points, bool), np.ones(n_segments, bool)]))
+from test_gate import random_obs
 
 
 def pair_units(n_points, n_segments):
@@ -64,7 +53,7 @@ def brute_shares(obs, units, labels, cfg):
 @pytest.fixture(scope='module')
 def scene():
     rng = np.random.default_rng(3)
-    obs = random_obs(rng)
+    obs = random_obs(rng, n_points=40, n_segments=40, size=8.0)
     units = pair_units(40, 40)
     labels = rng.integers(0, 4, len(units))
     return obs, units, labels
@@ -78,12 +67,8 @@ def build(obs, units, labels, cfg, spacing=None):
     return gate
 
 
-@pytest.mark.parametrize('phi', [1.0, 0.6])
-def test_shares_match_brute_force(scene, phi):
-    obs, units, labels = scene
-    cfg = GateConfig(phi=phi)
-    gate = build(obs, units, labels, cfg)
-    ref = brute_shares(obs, units, labels, cfg)
+def worst_share_error(gate, units, labels, ref):
+    """Return the largest share error over units, relative to each unit's total."""
     worst = 0.0
     for u in range(len(units)):
         experts, share = gate.shares(u, int(labels[u]))
@@ -91,19 +76,21 @@ def test_shares_match_brute_force(scene, phi):
         scale = max(sum(ref[u].values()), 1e-12)
         for e, value in ref[u].items():
             worst = max(worst, abs(got.get(e, 0.0) - value) / scale)
+    return worst
+
+
+@pytest.mark.parametrize('phi', [1.0, 0.6])
+def test_shares_match_brute_force(scene, phi):
+    obs, units, labels = scene
+    cfg = GateConfig(phi=phi)
+    ref = brute_shares(obs, units, labels, cfg)
+    worst = worst_share_error(build(obs, units, labels, cfg), units, labels, ref)
     # Bilinear reads at phi / 4 are within about 1% of the exact sums.
     assert worst < 0.015
     # A finer lattice is closer: the error is interpolation (of the Gaussian, and across the
     # cut-off's step, which shrinks only linearly), not a bookkeeping slip.
     fine = build(obs, units, labels, cfg, spacing=phi / 16)
-    worst_fine = 0.0
-    for u in range(len(units)):
-        experts, share = fine.shares(u, int(labels[u]))
-        got = dict(zip(experts, share))
-        scale = max(sum(ref[u].values()), 1e-12)
-        for e, value in ref[u].items():
-            worst_fine = max(worst_fine, abs(got.get(e, 0.0) - value) / scale)
-    assert worst_fine < 0.8 * worst
+    assert worst_share_error(fine, units, labels, ref) < 0.8 * worst
 
 
 def test_a_lone_unit_has_no_share_in_its_own_expert(scene):
