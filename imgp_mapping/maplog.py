@@ -215,7 +215,7 @@ class MapLogConfig:
         OM_GP's 20 m and the mixture's 1 m, the settings ``reproduce`` uses); the default
         length-scale is capped to it.
         Every expert ends on this bound, so it sets the map's sharpness. 0.3 m: Intel at
-        scan and beam stride 5, held-out seed 0, AUC 0.955 against 0.936 with 1 m (stride
+        scan and beam stride 5, held-out seed 0, AUC 0.951 against 0.936 with 1 m (stride
         10: 0.904 at 1 m, 0.916 at 0.5, 0.932 at 0.3 and 0.2); ACES at stride 4 x 5, 0.965
         against 0.960.
 
