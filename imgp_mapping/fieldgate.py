@@ -77,25 +77,6 @@ class Window:
         """Return ``(r0, c0, r1, c1)``, the last row and column exclusive."""
         return self.r0, self.c0, self.r0 + self.data.shape[0], self.c0 + self.data.shape[1]
 
-    def add(self, other: Window, sign: float = 1.0, *, pad: int = 0) -> bool:
-        """Add ``sign * other`` in place, growing (by ``pad`` more) if needed; True if grown."""
-        r0, c0, r1, c1 = self.bounds
-        o0, p0, o1, p1 = other.bounds
-        grown = o0 < r0 or p0 < c0 or o1 > r1 or p1 > c1
-        if grown:
-            n0, m0 = min(r0, o0 - pad), min(c0, p0 - pad)
-            n1, m1 = max(r1, o1 + pad), max(c1, p1 + pad)
-            data = np.zeros((n1 - n0, m1 - m0))
-            data[r0 - n0:r1 - n0, c0 - m0:c1 - m0] = self.data
-            self.r0, self.c0, self.data = n0, m0, data
-        rs, cs = other.r0 - self.r0, other.c0 - self.c0
-        block = self.data[rs:rs + other.data.shape[0], cs:cs + other.data.shape[1]]
-        if sign == 1.0:
-            block += other.data
-        else:
-            block -= other.data
-        return grown
-
     def read(self, fr: NDArray[np.float64], fc: NDArray[np.float64]) -> NDArray[np.float64]:
         """
         Return the field at fractional lattice coordinates by bilinear interpolation.
@@ -113,22 +94,34 @@ class Window:
 
         """
         h, w = self.data.shape
-        r = fr - self.r0
-        c = fc - self.c0
-        ri = np.floor(r).astype(np.intp)
-        ci = np.floor(c).astype(np.intp)
-        tr = r - ri
-        tc = c - ci
-        out = np.zeros(r.shape[0])
-        for dr, wr in ((0, 1.0 - tr), (1, tr)):
-            rr = ri + dr
-            okr = (rr >= 0) & (rr < h)
-            for dc, wc in ((0, 1.0 - tc), (1, tc)):
-                cc = ci + dc
-                ok = okr & (cc >= 0) & (cc < w)
-                if np.any(ok):
-                    out[ok] += wr[ok] * wc[ok] * self.data[rr[ok], cc[ok]]
-        return out
+        padded = np.pad(self.data, 1)
+        meta = np.array([[self.r0, self.c0, h, w, padded.size, 0]], dtype=np.int64)
+        return _bilinear(padded.ravel(), meta, fr, fc)[0]
+
+
+def _bilinear(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np.float64],
+              fc: NDArray[np.float64]) -> NDArray[np.float64]:
+    """
+    Return ``(K, m)`` bilinear reads of ``K`` zero-bordered blocks stored in ``flat``.
+
+    Row ``k`` of ``meta`` is ``(r0, c0, H, W, size, offset)``: block ``k`` is the
+    ``(H + 2, W + 2)`` array at ``flat[offset:offset + size]`` holding lattice rows
+    ``r0 .. r0 + H - 1`` and columns ``c0 .. c0 + W - 1`` inside a border of zeros, so that
+    coordinates clipped onto the border read 0 beyond the window.
+
+    """
+    hh, ww = meta[:, 2:3], meta[:, 3:4]
+    q_r = np.clip(fr[None, :] - meta[:, 0:1] + 1.0, 0.0, hh + 1.0)
+    q_c = np.clip(fc[None, :] - meta[:, 1:2] + 1.0, 0.0, ww + 1.0)
+    ri = np.minimum(q_r.astype(np.intp), hh)
+    ci = np.minimum(q_c.astype(np.intp), ww)
+    tr = q_r - ri
+    tc = q_c - ci
+    stride = ww + 2
+    idx = meta[:, 5:6] + ri * stride + ci
+    top = flat[idx] * (1.0 - tc) + flat[idx + 1] * tc
+    bottom = flat[idx + stride] * (1.0 - tc) + flat[idx + stride + 1] * tc
+    return top * (1.0 - tr) + bottom * tr
 
 
 class FieldGate:
@@ -238,14 +231,17 @@ class FieldGate:
         self._last_stamp = (u, stamp)
         return stamp
 
+    def _window(self, p: NDArray[np.float64]) -> tuple[int, int, int, int]:
+        """Return the lattice rows ``r0:r1`` and columns ``c0:c1`` that nodes ``p`` reach."""
+        lat = p / self.h
+        reach = self._reach
+        return (int(np.floor(lat[:, 1].min())) - reach, int(np.ceil(lat[:, 1].max())) + reach + 1,
+                int(np.floor(lat[:, 0].min())) - reach, int(np.ceil(lat[:, 0].max())) + reach + 1)
+
     def _field(self, p: NDArray[np.float64], w: NDArray[np.float64]) -> Window:
         """Return ``sum_a w_a K_phi(., p_a)`` on the lattice, cut off per axis (separable)."""
-        h, reach, phi = self.h, self._reach, self.config.phi
-        lat = p / h
-        c0 = int(np.floor(lat[:, 0].min())) - reach
-        c1 = int(np.ceil(lat[:, 0].max())) + reach + 1
-        r0 = int(np.floor(lat[:, 1].min())) - reach
-        r1 = int(np.ceil(lat[:, 1].max())) + reach + 1
+        h, phi = self.h, self.config.phi
+        r0, r1, c0, c1 = self._window(p)
         dx = (np.arange(c0, c1) * h)[None, :] - p[:, 0:1]
         dy = (np.arange(r0, r1) * h)[None, :] - p[:, 1:2]
         lim = self.config.cutoff * phi + 1e-12
@@ -253,28 +249,22 @@ class FieldGate:
         ey = np.where(np.abs(dy) <= lim, np.exp(-0.5 * (dy / phi) ** 2), 0.0)
         return Window(r0, c0, ey.T @ (w[:, None] * ex))
 
-    def field_of(self, units: range | NDArray[np.intp] | list[int],
-                 into: Window | None = None) -> Window:
-        """Return the summed field of ``units`` (added to ``into`` if given)."""
-        idx = np.asarray(list(units) if isinstance(units, range) else units, dtype=np.intp)
-        if idx.size == 0:
-            return into if into is not None else Window(0, 0, np.zeros((0, 0)))
-        lo, hi = self._start[idx], self._start[idx + 1]
+    def field_of(self, units: NDArray[np.intp]) -> Window:
+        """Return the summed field of ``units`` (a non-empty index array)."""
+        lo, hi = self._start[units], self._start[units + 1]
         sel = np.concatenate([np.arange(a, b) for a, b in zip(lo.tolist(), hi.tolist())])
         p, w = self._nodes[sel], self._weight[sel]
-        # Bound the dense product: fields of far-apart nodes are summed in row blocks.
+        r0, r1, c0, c1 = self._window(p)
+        out = np.zeros((r1 - r0, c1 - c0))
+        # Bound the dense product: nodes sorted by y are summed in row blocks.
         order = np.argsort(p[:, 1], kind='stable')
         p, w = p[order], w[order]
         step = max(1, int(4e6 // max(1, 1 + 2 * self._reach) ** 2))
-        out = into
         for s in range(0, p.shape[0], step):
             part = self._field(p[s:s + step], w[s:s + step])
-            if out is None:
-                out = part
-            else:
-                out.add(part, pad=0)
-        assert out is not None
-        return out
+            rs, cs = part.r0 - r0, part.c0 - c0
+            out[rs:rs + part.data.shape[0], cs:cs + part.data.shape[1]] += part.data
+        return Window(r0, c0, out)
 
     # -- experts -----------------------------------------------------------------------------
     #
@@ -400,28 +390,10 @@ class FieldGate:
         for t in self._window_tiles(self._meta[self._slot(k)]):
             self._tile_experts.setdefault(t, set()).add(k)
 
-    @property
-    def experts(self) -> list[int]:
-        """Return the experts with a field, sorted."""
-        return sorted(self._slot_of)
-
     def _gather(self, slots: NDArray[np.intp], fr: NDArray[np.float64],
                 fc: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return ``(K, m)`` fields of expert slots at lattice coordinates (bilinear)."""
-        meta = self._meta[slots]
-        hh, ww = meta[:, 2:3], meta[:, 3:4]
-        q_r = np.clip(fr[None, :] - meta[:, 0:1] + 1.0, 0.0, hh + 1.0)
-        q_c = np.clip(fc[None, :] - meta[:, 1:2] + 1.0, 0.0, ww + 1.0)
-        ri = np.minimum(q_r.astype(np.intp), hh)
-        ci = np.minimum(q_c.astype(np.intp), ww)
-        tr = q_r - ri
-        tc = q_c - ci
-        stride = ww + 2
-        idx = meta[:, 5:6] + ri * stride + ci
-        pool = self._pool
-        top = pool[idx] * (1.0 - tc) + pool[idx + 1] * tc
-        bottom = pool[idx + stride] * (1.0 - tc) + pool[idx + stride + 1] * tc
-        return top * (1.0 - tr) + bottom * tr
+        return _bilinear(self._pool, self._meta[slots], fr, fc)
 
     # -- Eq. 15 ------------------------------------------------------------------------------
 
@@ -537,8 +509,3 @@ class FieldGate:
         """Return the unit of the gate node nearest to each of ``(m, 2)`` points."""
         _, j = self._kd().query(np.asarray(points, dtype=float).reshape(-1, 2), k=1)
         return self._unit[np.asarray(j, dtype=np.intp)]
-
-    def memory_bytes(self) -> int:
-        """Return the bytes held by the fields and node arrays."""
-        return int(self._pool.nbytes + self._meta.nbytes + self._nodes.nbytes
-                   + self._weight.nbytes + self._unit.nbytes)

@@ -694,7 +694,6 @@ class IMGPMap:
     def _conditional(self, u: int) -> tuple[list[int], list[float]]:
         """Return Eq. 17's candidate experts of unit ``u`` (-1: new) and log weights."""
         assert self._obs is not None
-        alpha = self.config.alpha
         labels = self._labels
         members = self._units[u]
         m = members.shape[0]
@@ -703,10 +702,8 @@ class IMGPMap:
         y = self._obs.y[members]
         candidates: list[int] = []
         logp: list[float] = []
-        experts, share = self._gate_shares(u, k0)
-        if share.size and share.sum() > 0:
-            # Eqs. 15-16: n_-i,k(X, phi) / (n - 1 + alpha), a unit's weights summed.
-            prior = share * (n_other / (share.sum() * (n_other + alpha)))
+        experts, prior, p_new = self._gate_prior(u, k0, n_other)
+        if np.any(prior > 0):
             floor = self.config.prior_floor * float(prior.max())
             for k, pk in zip(experts, prior.tolist()):
                 if pk <= floor:
@@ -717,7 +714,7 @@ class IMGPMap:
                     mu, cov = self._moments_other(k, members)
                 candidates.append(k)
                 logp.append(math.log(pk) + _log_mvn(y, mu, cov))
-        p_new = alpha / (n_other + alpha) if candidates else 1.0
+        p_new = p_new if candidates else 1.0
         candidates.append(-1)
         logp.append(math.log(p_new) + _log_mvn(y, np.zeros(m), self._prior_moments(u)))
         return candidates, logp
@@ -739,7 +736,6 @@ class IMGPMap:
 
         """
         assert self._obs is not None
-        alpha = self.config.alpha
         members = self._units[u]
         m = members.shape[0]
         k0 = int(self._labels[members[0]])
@@ -747,14 +743,9 @@ class IMGPMap:
             return self._gibbs_step(u)
         n_other = self._n_assigned - m
         lone = self._members[k0].shape[0] == m
-        experts, share = self._gate_shares(u, k0)
-        total = float(share.sum()) if share.size else 0.0
+        experts, existing, p_new = self._gate_prior(u, k0, n_other)
         cands = list(experts) + [-1]
-        if total > 0:
-            prior = np.append(share * (n_other / (total * (n_other + alpha))),
-                              alpha / (n_other + alpha))
-        else:
-            prior = np.append(np.zeros(len(experts)), 1.0)
+        prior = np.append(existing, p_new)
         current = -1 if lone else k0
         ic = cands.index(current) if current in cands else -1
         p_cur = float(prior[ic]) if ic >= 0 else 0.0
@@ -798,6 +789,26 @@ class IMGPMap:
             return True, True, removed
         self._join(members, choice)
         return True, False, removed
+
+    def _gate_prior(self, u: int, k0: int, n_other: int
+                    ) -> tuple[list[int], NDArray[np.float64], float]:
+        """
+        Return Eqs. 15-16's prior of unit ``u`` joining each expert near it, or a new one.
+
+        Returns
+        -------
+        experts, prior, p_new
+            the assigned experts near ``u``, ``(K,)`` their priors
+            ``n_-i,k(X, phi) / (n - 1 + alpha)`` (a unit's weights summed), and the new
+            expert's ``alpha / (n - 1 + alpha)``; with no weight near ``u``, zeros and 1.
+
+        """
+        alpha = self.config.alpha
+        experts, share = self._gate_shares(u, k0)
+        if not (share.size and share.sum() > 0):
+            return experts, np.zeros(len(experts)), 1.0
+        prior = share * (n_other / (share.sum() * (n_other + alpha)))
+        return experts, prior, alpha / (n_other + alpha)
 
     def _gate_shares(self, u: int, k0: int) -> tuple[list[int], NDArray[np.float64]]:
         """Return the assigned experts near unit ``u`` and their Eq. 15 shares."""
