@@ -58,7 +58,7 @@ seconds per Cholesky after its threads had idled through the element-wise kernel
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import functools
 import math
 import threading
@@ -76,7 +76,7 @@ from scipy.linalg import (blas, cho_solve, cholesky, lapack, LinAlgError, qr_del
 from scipy.optimize import minimize
 
 __all__ = ['GPError', 'GPExpert', 'HyperBounds', 'Hyperparameters', 'QuadratureConfig',
-           'cholesky_jitter']
+           'cap_length_scale', 'cholesky_jitter']
 
 try:
     from threadpoolctl import ThreadpoolController
@@ -208,6 +208,20 @@ class HyperBounds:
             msg = f'bounds must be positive and ordered, got {self!r}'
             raise GPError(msg)
         return b
+
+
+def cap_length_scale(bounds: HyperBounds, hyper: Hyperparameters, top: float
+                     ) -> tuple[HyperBounds, Hyperparameters]:
+    """
+    Return ``bounds`` and ``hyper`` with the length-scale at most ``top`` [m].
+
+    The lower bound drops to ``top / 2`` if it was higher, and the initial length-scale is
+    capped to ``top``.
+
+    """
+    low = min(bounds.length_scale[0], 0.5 * top)
+    return (replace(bounds, length_scale=(low, top)),
+            replace(hyper, length_scale=min(hyper.length_scale, top)))
 
 
 def cholesky_jitter(a: NDArray[np.float64], *, max_tries: int = 6

@@ -396,22 +396,19 @@ def _predict_blocks(predict: Any, grid: GridSpec, mask: NDArray[np.bool_], block
 
 def _run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: MapLogConfig,
             show: bool) -> MethodOutput:
-    from imgp_mapping.omgp import OMGP
+    from imgp_mapping.gp import cap_length_scale
+    from imgp_mapping.mixture import IMGPConfig
+    from imgp_mapping.omgp import OMGP, OMGPConfig
 
     if show:
         sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
-    from imgp_mapping.mixture import IMGPConfig
-    from imgp_mapping.omgp import OMGPConfig
-
     # The experts' quadrature (5 nodes per panel instead of 7): on the two-robot scenario
     # with l <= 0.3 m, AUC 0.9546 against 0.9544, learning + prediction 2.4 s against 4.2 s.
     gp_config = OMGPConfig(quadrature=IMGPConfig().quadrature)
     if config.max_length_scale is not None:
-        top = float(config.max_length_scale)
-        low = min(gp_config.bounds.length_scale[0], 0.5 * top)
-        gp_config = replace(
-            gp_config, bounds=replace(gp_config.bounds, length_scale=(low, top)),
-            hyper=replace(gp_config.hyper, length_scale=min(gp_config.hyper.length_scale, top)))
+        bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
+                                         float(config.max_length_scale))
+        gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
     t0 = time.perf_counter()
     model = OMGP(gp_config).fit(obs)
     t1 = time.perf_counter()

@@ -69,7 +69,8 @@ from typing import Any, Iterable, Iterator, Literal
 from imgp_mapping.classification import fit_plsc, loo_class_moments, PLSC, plsc_from_expert
 from imgp_mapping.fieldgate import FieldGate
 from imgp_mapping.gate import DirichletGate, GateConfig, LocationMode
-from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters, QuadratureConfig
+from imgp_mapping.gp import (cap_length_scale, GPExpert, HyperBounds, Hyperparameters,
+                             QuadratureConfig)
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.kernels import expand_observations, node_distance_blocks, NodeSet
 from imgp_mapping.observations import Observations
@@ -345,11 +346,8 @@ class IMGPConfig:
         if not (math.isfinite(top) and top > 0):
             msg = f'max length-scale must be a finite number > 0, got {top!r}'
             raise IMGPError(msg)
-        lo = min(self.bounds.length_scale[0], 0.5 * top)
-        return dataclasses.replace(
-            self, bounds=dataclasses.replace(self.bounds, length_scale=(lo, top)),
-            hyper=dataclasses.replace(self.hyper,
-                                      length_scale=min(self.hyper.length_scale, top)))
+        bounds, hyper = cap_length_scale(self.bounds, self.hyper, top)
+        return dataclasses.replace(self, bounds=bounds, hyper=hyper)
 
     def gate_config(self) -> GateConfig:
         """Return the gate's configuration."""

@@ -117,6 +117,9 @@ def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
     assert hyper['length_scale_bounds'][1] == 0.3
     assert hyper['length_scale'][2] <= 0.3 + 1e-12
     assert report['iterations'] == 3
+    gp = map_log(log, MapLogConfig(method='gp', resolution=0.2, angles='closed',
+                                   scan_stride=3, max_length_scale=0.3))
+    assert gp.report['hyperparameters']['length_scale'] <= 0.3 + 1e-12
     with pytest.raises(MapLogError):
         MapLogConfig(max_length_scale=0.0)
     with pytest.raises(ValueError):
