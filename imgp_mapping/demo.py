@@ -378,9 +378,11 @@ def run_log(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     domain = args.domain_id if args.domain_id is not None else random.randint(1, 200)
     extra = _extra_params(args.param)
-    # The offline comparison samples the way the node is told to (--param sampler:=...).
-    sampling = {'sampler': extra.get('sampler', 'metropolis'), 'learn': extra.get('learn', 'all'),
-                'sweep_fraction': float(extra.get('sweep_fraction', 1.0))}
+    # The offline comparison maps the way the node is told to (--param sampler:=...); what
+    # is not given keeps map-log's default.
+    sampling: dict[str, Any] = {k: extra[k] for k in ('sampler', 'learn') if k in extra}
+    sampling.update({k: float(extra[k]) for k in ('sweep_fraction', 'max_length_scale')
+                     if k in extra})
     offline_cfg = MapLogConfig(method='imgp', scan_stride=args.scan_stride,
                                beam_stride=args.beam_stride, exclude=parse_ranges(args.exclude),
                                heldout_seed=args.heldout_seed, iterations=args.iterations,
@@ -558,7 +560,8 @@ def run_log(args: argparse.Namespace) -> int:
                                  f'--resolution {resolution}']
                                 + ([f'--exclude {args.exclude}'] if args.exclude else [])
                                 + ([f'--heldout-seed {args.heldout_seed}']
-                                   if args.heldout_seed is not None else [])),
+                                   if args.heldout_seed is not None else [])
+                                + [f"--{k.replace('_', '-')} {v}" for k, v in sampling.items()]),
             'heldout_auc': off.get('heldout', {}).get('auc'), 'experts': off.get('experts'),
             'iterations': off.get('iterations'), 'beams_used': off['beams']['used'],
             'time_s': off.get('time_s')}
