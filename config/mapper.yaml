@@ -37,8 +37,8 @@ mapper:
     # split free segments into pieces no longer than this [m] (an extension); 0: one segment per
     # beam, the paper's model [0, 10000]
     max_segment_length: 0.0
-    # indicator updates: 'gibbs' (Eq. 17 over every candidate expert) or 'metropolis' (one expert
-    # proposed by the gate; cheaper)
+    # indicator updates: 'gibbs' (Eq. 17 over every candidate expert), 'metropolis' (one expert
+    # proposed by the gate; cheaper) or 'parallel' (that step for all units at once, vectorised)
     sampler: 'metropolis'
     # share of the units an iteration updates, at random (new units always); 1: all [1e-06, 1]
     sweep_fraction: 1.0

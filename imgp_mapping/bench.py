@@ -474,7 +474,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--max-length-scale', type=float, default=0.3,
                    help="part (a): upper bound of the GP's and the experts' length-scale [m], "
                         "as map-log's; 0: reproduce's settings (OM_GP 20 m, experts 1 m)")
-    p.add_argument('--sampler', choices=('gibbs', 'metropolis'), default='metropolis',
+    p.add_argument('--sampler', choices=('gibbs', 'metropolis', 'parallel'), default='metropolis',
                    help='IMGP indicator updates (map-log --sampler)')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')

@@ -110,15 +110,27 @@ def _bilinear(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np
     coordinates clipped onto the border read 0 beyond the window.
 
     """
-    hh, ww = meta[:, 2:3], meta[:, 3:4]
-    q_r = np.clip(fr[None, :] - meta[:, 0:1] + 1.0, 0.0, hh + 1.0)
-    q_c = np.clip(fc[None, :] - meta[:, 1:2] + 1.0, 0.0, ww + 1.0)
+    return _bilinear_at(flat, meta[:, None, :], fr[None, :], fc[None, :])
+
+
+def _bilinear_at(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np.float64],
+                 fc: NDArray[np.float64]) -> NDArray[np.float64]:
+    """
+    Return bilinear reads at ``(fr, fc)`` of the blocks that ``meta[..., :]`` describe.
+
+    ``meta[..., j]`` broadcasts against ``fr`` and ``fc``: one block per read
+    (:meth:`FieldGate.shares_many`), or every block at every point (:func:`_bilinear`).
+
+    """
+    hh, ww = meta[..., 2], meta[..., 3]
+    q_r = np.clip(fr - meta[..., 0] + 1.0, 0.0, hh + 1.0)
+    q_c = np.clip(fc - meta[..., 1] + 1.0, 0.0, ww + 1.0)
     ri = np.minimum(q_r.astype(np.intp), hh)
     ci = np.minimum(q_c.astype(np.intp), ww)
     tr = q_r - ri
     tc = q_c - ci
     stride = ww + 2
-    idx = meta[:, 5:6] + ri * stride + ci
+    idx = meta[..., 5] + ri * stride + ci
     top = flat[idx] * (1.0 - tc) + flat[idx + 1] * tc
     bottom = flat[idx + stride] * (1.0 - tc) + flat[idx + stride + 1] * tc
     return top * (1.0 - tr) + bottom * tr
@@ -433,6 +445,73 @@ class FieldGate:
         # Interpolation noise of a subtracted stamp: no share below a millionth of the unit.
         share[share < 1e-6 * float(self._self[u])] = 0.0
         return experts, share
+
+    def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp], *,
+                    chunk: int = 1 << 18
+                    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """
+        Return the shares of many units at once, each as :meth:`shares` gives it.
+
+        Parameters
+        ----------
+        units
+            ``(U,)`` units.
+        own
+            ``(U,)`` their current experts (-1: none).
+        chunk
+            most bilinear reads held in memory at once.
+
+        Returns
+        -------
+        rows, experts, share
+            one triplet per (unit, candidate expert): the unit's position in ``units``
+            (ascending), the expert, and its share.
+
+        """
+        units = np.asarray(units, dtype=np.intp)
+        own = np.asarray(own, dtype=np.intp)
+        rows: list[int] = []
+        experts: list[int] = []
+        tile_experts = self._tile_experts
+        for r, u in enumerate(units.tolist()):
+            cands: set[int] = set()
+            for t in self._tiles_of[u]:
+                s = tile_experts.get(t)
+                if s:
+                    cands |= s
+            if cands:
+                ks = sorted(cands)
+                rows.extend([r] * len(ks))
+                experts.extend(ks)
+        row = np.asarray(rows, dtype=np.intp)
+        expert = np.asarray(experts, dtype=np.intp)
+        share = np.zeros(row.shape[0])
+        if row.size == 0:
+            return row, expert, share
+        slot = np.fromiter((self._slot_of[k] for k in experts), dtype=np.intp,
+                           count=len(experts))
+        unit = units[row]
+        lo = self._start[unit]
+        count = self._start[unit + 1] - lo
+        ends = np.cumsum(count)
+        p0 = 0
+        while p0 < row.shape[0]:
+            p1 = int(np.searchsorted(ends, (ends[p0 - 1] if p0 else 0) + chunk, side='right'))
+            p1 = max(p1, p0 + 1)
+            cnt = count[p0:p1]
+            pair = np.repeat(np.arange(p1 - p0), cnt)
+            first = np.cumsum(cnt) - cnt
+            node = lo[p0:p1][pair] + np.arange(pair.shape[0]) - first[pair]
+            p = self._nodes[node]
+            value = _bilinear_at(self._pool, self._meta[slot[p0:p1][pair]],
+                                 p[:, 1] / self.h, p[:, 0] / self.h)
+            share[p0:p1] = np.bincount(pair, weights=value * self._weight[node],
+                                       minlength=p1 - p0)
+            p0 = p1
+        mine = expert == own[row]
+        share[mine] -= self._self[unit[mine]]
+        share[share < 1e-6 * self._self[unit]] = 0.0
+        return row, expert, share
 
     def nearest_unit(self, u: int) -> int:
         """Return the unit with the gate node nearest to unit ``u``'s nodes (not ``u``)."""

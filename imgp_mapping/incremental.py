@@ -136,7 +136,8 @@ class SessionConfig:
     sampler
         ``'gibbs'`` (Eq. 17 over every candidate expert) or ``'metropolis'`` (the gate
         proposes one expert, accepted by the likelihood ratio; about three times cheaper per
-        unit on a real log).
+        unit on a real log), or ``'parallel'`` (that step for all units at once, against the
+        mixture as the sweep found it; see :class:`~imgp_mapping.mixture.IMGPConfig`).
     sweep_fraction
         share of the units an iteration updates, at random (new units always; 1: all).
     learn
@@ -167,7 +168,7 @@ class SessionConfig:
     quadrature_panel_length: float = 2.0
     quadrature_panel_nodes: int = 5
     max_segment_length: float | None = None
-    sampler: Literal['gibbs', 'metropolis'] = 'metropolis'
+    sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
     sweep_fraction: float = 1.0
     learn: Literal['all', 'changed'] = 'all'
     max_length_scale: float | None = None
@@ -192,7 +193,8 @@ class SessionConfig:
             (self.max_segment_length is None or _finite_positive(self.max_segment_length),
              'max_segment_length', 'None or a finite number > 0'),
             (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
-            (self.sampler in ('gibbs', 'metropolis'), 'sampler', "'gibbs' or 'metropolis'"),
+            (self.sampler in ('gibbs', 'metropolis', 'parallel'), 'sampler',
+             "'gibbs', 'metropolis' or 'parallel'"),
             (math.isfinite(self.sweep_fraction) and 0 < self.sweep_fraction <= 1,
              'sweep_fraction', 'in (0, 1]'),
             (self.learn in ('all', 'changed'), 'learn', "'all' or 'changed'"),

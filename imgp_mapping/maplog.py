@@ -200,8 +200,11 @@ class MapLogConfig:
         cells predicted per block (bounds memory).
     sampler
         IMGP indicator updates: ``'gibbs'`` (Eq. 17 over every candidate expert) or
-        ``'metropolis'`` (one expert proposed by the gate, accepted by the likelihood ratio;
-        see :class:`~imgp_mapping.mixture.IMGPConfig`).
+        ``'metropolis'`` (one expert proposed by the gate, accepted by the likelihood ratio),
+        or ``'parallel'`` (the Metropolis-Hastings step for a batch of units against the same
+        mixture, vectorised per expert; see :class:`~imgp_mapping.mixture.IMGPConfig`).
+    parallel_batches
+        batches per sweep of the ``'parallel'`` sampler.
     gate
         IMGP gate backend: ``'field'`` (per-expert fields on a lattice) or ``'graph'`` (the
         observation neighbour graph, whose memory grows with the density of the data).
@@ -242,6 +245,7 @@ class MapLogConfig:
     predict_margin: float | None = 1.0
     block: int = 16384
     sampler: str = 'metropolis'
+    parallel_batches: int = 1
     gate: str = 'field'
     sweep_fraction: float = 1.0
     learn: str = 'all'
@@ -430,6 +434,7 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
                                      max_iterations=config.iterations,
                                      prediction=config.prediction,  # type: ignore[arg-type]
                                      sampler=config.sampler,  # type: ignore[arg-type]
+                                     parallel_batches=config.parallel_batches,
                                      gate_backend=config.gate,  # type: ignore[arg-type]
                                      sweep_fraction=config.sweep_fraction,
                                      learn=config.learn)  # type: ignore[arg-type]
@@ -691,9 +696,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--predict-margin', type=float, default=d.predict_margin,
                    help='gp/imgp predict cells within this distance of observed cells [m] '
                         '(negative: all cells)')
-    p.add_argument('--sampler', choices=('gibbs', 'metropolis'), default=d.sampler,
-                   help='IMGP indicator updates: Gibbs over all candidates (Eq. 17) or '
-                        'Metropolis-Hastings with the gate as proposal')
+    p.add_argument('--sampler', choices=('gibbs', 'metropolis', 'parallel'), default=d.sampler,
+                   help='IMGP indicator updates: Gibbs over all candidates (Eq. 17), '
+                        'Metropolis-Hastings with the gate as proposal, or the same '
+                        'Metropolis-Hastings step for a whole batch of units at once')
+    p.add_argument('--parallel-batches', type=int, default=d.parallel_batches,
+                   help='batches per sweep of --sampler parallel')
     p.add_argument('--gate', choices=('field', 'graph'), default=d.gate,
                    help='IMGP gate: per-expert fields on a lattice, or the neighbour graph')
     p.add_argument('--sweep-fraction', type=float, default=d.sweep_fraction,
@@ -718,7 +726,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             segment_form=args.segment_form, max_segment_length=args.max_segment_length,
             margin=args.margin, lookup=args.lookup,
             iterations=args.iterations, seed=args.seed, prediction=args.prediction,
-            predict_margin=args.predict_margin, sampler=args.sampler, gate=args.gate,
+            predict_margin=args.predict_margin, sampler=args.sampler,
+            parallel_batches=args.parallel_batches, gate=args.gate,
             sweep_fraction=args.sweep_fraction, learn=args.learn,
             max_length_scale=args.max_length_scale)
         result = map_log(args.log, config, show_progress=not args.quiet)

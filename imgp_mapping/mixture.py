@@ -72,12 +72,14 @@ from imgp_mapping.gate import DirichletGate, GateConfig, LocationMode
 from imgp_mapping.gp import (cap_length_scale, GPExpert, HyperBounds, Hyperparameters,
                              QuadratureConfig)
 from imgp_mapping.grid import GridSpec
-from imgp_mapping.kernels import expand_observations, node_distance_blocks, NodeSet
+from imgp_mapping.kernels import (expand_observations, node_cross_covariance,
+                                  node_distance_blocks, NodeSet)
 from imgp_mapping.observations import Observations
 import numpy as np
 from numpy.typing import NDArray
 from scipy.cluster.vq import kmeans2
-from scipy.linalg.lapack import dtrtrs
+from scipy.linalg import cho_solve
+from scipy.linalg.lapack import dpotri, dtrtrs
 from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
@@ -145,6 +147,9 @@ def _lower_solve(chol: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[n
     else:
         x, _ = dtrtrs(chol, b, lower=1)
     return x
+
+
+SAMPLERS = ('gibbs', 'metropolis', 'parallel')
 
 
 class IMGPError(ValueError):
@@ -251,7 +256,17 @@ class IMGPConfig:
         Eq. 17's distribution; Metropolis-Hastings evaluates one expert's predictive density
         per unit instead of every candidate's (about six on Intel). Two-robot scenario, seeds
         0-2: AUC 0.931 against Gibbs' 0.928; Intel at scan and beam stride 5: held-out AUC
-        0.936 in 261 s against 0.934 in 761 s.
+        0.936 in 261 s against 0.934 in 761 s. ``'parallel'``: the same Metropolis-Hastings
+        proposal and acceptance, but every unit of a batch is evaluated against the mixture
+        as it stood at the start of the batch, and the batch's accepted moves are applied
+        together. The gate shares, leave-one-out moments and cross-covariances are then
+        vectorised per expert, and an expert is edited once per batch and refactorised
+        once when it is trained. It is an approximation (moves within a batch do not see each
+        other), the one of parallel samplers for mixtures.
+    parallel_batches
+        batches per sweep of the ``'parallel'`` sampler (each sees the moves of the ones
+        before it; more batches are closer to the sequential sampler and cost one
+        refactorisation of every changed expert per batch).
     sweep_fraction
         share of the units an iteration updates, drawn at random each time (a random-scan
         sampler, with the same stationary distribution); units added since the last
@@ -295,7 +310,8 @@ class IMGPConfig:
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
     gate_backend: Literal['field', 'graph'] = 'field'
     gate_spacing: float | None = None
-    sampler: Literal['gibbs', 'metropolis'] = 'metropolis'
+    sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
+    parallel_batches: int = 1
     sweep_fraction: float = 1.0
     learn: Literal['all', 'changed'] = 'all'
 
@@ -321,8 +337,11 @@ class IMGPConfig:
         if self.learn not in ('all', 'changed'):
             msg = f"learn must be 'all' or 'changed', got {self.learn!r}"
             raise IMGPError(msg)
-        if self.sampler not in ('gibbs', 'metropolis'):
-            msg = f"sampler must be 'gibbs' or 'metropolis', got {self.sampler!r}"
+        if self.sampler not in SAMPLERS:
+            msg = f'sampler must be one of {SAMPLERS}, got {self.sampler!r}'
+            raise IMGPError(msg)
+        if self.parallel_batches < 1:
+            msg = f'parallel_batches must be >= 1, got {self.parallel_batches!r}'
             raise IMGPError(msg)
         if self.gate_backend not in ('field', 'graph'):
             msg = f"gate_backend must be 'field' or 'graph', got {self.gate_backend!r}"
@@ -414,6 +433,8 @@ class IMGPMap:
         # Indicator units: a beam's hit and free segment share one indicator (units='beam').
         self._unit_of = np.zeros(0, dtype=np.intp)
         self._units: list[NDArray[np.intp]] = []
+        # (units, 2) observations of every unit (-1: a one-observation unit's second).
+        self._unit_pair = np.zeros((0, 2), dtype=np.intp)
         self._prior_cov: dict[int, NDArray[np.float64]] = {}
         self._experts: dict[int, GPExpert] = {}
         self._members: dict[int, NDArray[np.intp]] = {}
@@ -558,10 +579,14 @@ class IMGPMap:
         if self._fgate is not None:
             self._fgate.add_units(obs, groups)
         unit_of = np.empty(len(obs), dtype=np.intp)
+        pair = np.full((len(groups), 2), -1, dtype=np.intp)
         for g, members in enumerate(groups):
             unit_of[members] = u_old + g
             self._units.append(members + n_old)
+            if members.shape[0] <= 2:
+                pair[g, :members.shape[0]] = members + n_old
         self._unit_of = np.concatenate([self._unit_of, unit_of])
+        self._unit_pair = np.concatenate([self._unit_pair, pair])
         self._labels = np.concatenate([self._labels, np.full(len(obs), -1, dtype=np.intp)])
         self._pos = np.concatenate([self._pos, np.full(len(obs), -1, dtype=np.intp)])
         if first:
@@ -604,14 +629,20 @@ class IMGPMap:
         sub = self._unit_nodes.get(key)
         if sub is not None:
             return sub
+        sub = self._sweep_nodes(reference).subset(idx)
+        self._unit_nodes[key] = sub
+        return sub
+
+    def _sweep_nodes(self, reference: float) -> NodeSet:
+        """Return the sweep's quadrature nodes of every observation for ``reference``."""
+        assert self._obs is not None
+        level = 2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0)
         ns = self._node_cache.get(level)
         if ns is None:
             ns = expand_observations(self._obs, length_scale=level,
                                      quadrature=self.config.sweep_quadrature)
             self._node_cache[level] = ns
-        sub = ns.subset(idx)
-        self._unit_nodes[key] = sub
-        return sub
+        return ns
 
     def _unit_neighbours(self, u: int) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
         """Gate neighbours of unit ``u``'s observations outside the unit, and weights."""
@@ -859,6 +890,250 @@ class IMGPMap:
         if self._fgate is not None:
             self._fgate.move(int(self._unit_of[idx[0]]), -1, k)
 
+    # -- parallel Metropolis-Hastings (sampler='parallel') -----------------------------------
+
+    def _parallel_sweep(self, order: NDArray[np.intp]) -> tuple[int, int, int]:
+        """
+        Update the units ``order`` in ``parallel_batches`` batches (``sampler='parallel'``).
+
+        Units without an expert yet take a sequential Gibbs step first.
+
+        Returns
+        -------
+        moves, created, removed
+            totals over the batches.
+
+        """
+        totals = np.zeros(3, dtype=np.int64)
+        if order.size == 0:
+            return 0, 0, 0
+        new = self._labels[self._unit_pair[order, 0]] < 0
+        for u in order[new].tolist():
+            totals += self._gibbs_step(u)
+        rest = order[~new]
+        for batch in np.array_split(rest, min(self.config.parallel_batches, max(1, rest.size))):
+            if batch.size:
+                totals += self._parallel_batch(batch)
+        return int(totals[0]), int(totals[1]), int(totals[2])
+
+    def _shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp]
+                     ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """Return :meth:`_gate_shares` of many units as (row, expert, share) triplets."""
+        if self._fgate is not None:
+            row, expert, share = self._fgate.shares_many(units, own)
+            total = np.bincount(row, weights=share, minlength=units.shape[0])
+            lonely = np.flatnonzero(total <= 0)
+        else:
+            row = np.zeros(0, dtype=np.intp)
+            expert = np.zeros(0, dtype=np.intp)
+            share = np.zeros(0)
+            lonely = np.arange(units.shape[0])
+        if lonely.size == 0:
+            return row, expert, share
+        # Units with no share inside the cut-off (or the graph backend): one at a time.
+        keep = np.isin(row, lonely, invert=True)
+        rows, experts, shares = [row[keep]], [expert[keep]], [share[keep]]
+        for r in lonely.tolist():
+            ks, sh = self._gate_shares(int(units[r]), int(own[r]))
+            rows.append(np.full(len(ks), r, dtype=np.intp))
+            experts.append(np.asarray(ks, dtype=np.intp))
+            shares.append(np.asarray(sh, dtype=float))
+        row, expert, share = (np.concatenate(rows), np.concatenate(experts),
+                              np.concatenate(shares))
+        order = np.argsort(row, kind='stable')
+        return row[order], expert[order], share[order]
+
+    def _parallel_batch(self, units: NDArray[np.intp]) -> NDArray[np.int64]:
+        """
+        One Metropolis-Hastings step of every unit in ``units`` against the same mixture.
+
+        The proposal and acceptance are :meth:`_metropolis_step`'s; the likelihoods are
+        evaluated expert by expert for all the units at once, and the accepted moves are
+        applied together (:meth:`_apply_many`).
+
+        """
+        assert self._obs is not None
+        alpha = self.config.alpha
+        n_u = units.shape[0]
+        pair = self._unit_pair[units]
+        size = 1 + (pair[:, 1] >= 0)
+        k0 = self._labels[pair[:, 0]]
+        n_other = (self._n_assigned - size).astype(float)
+        count = np.fromiter((self._members[k].shape[0] for k in k0.tolist()), dtype=np.intp,
+                            count=n_u)
+        lone = count == size
+        row, expert, share = self._shares_many(units, k0)
+        total = np.bincount(row, weights=share, minlength=n_u)
+        has = total > 0
+        scale = np.where(has, n_other / (np.where(has, total, 1.0) * (n_other + alpha)), 0.0)
+        p_new = np.where(has, alpha / (n_other + alpha), 1.0)
+        # Candidates: the experts near each unit, then a new expert (-1).
+        c_row = np.concatenate([row, np.arange(n_u)])
+        c_k = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
+        c_p = np.concatenate([share * scale[row], p_new])
+        order = np.argsort(c_row, kind='stable')
+        c_row, c_k, c_p = c_row[order], c_k[order], c_p[order]
+        current = np.where(lone, -1, k0)
+        is_cur = c_k == current[c_row]
+        p_cur = np.bincount(c_row, weights=np.where(is_cur, c_p, 0.0), minlength=n_u)
+        q = np.where(is_cur, 0.0, c_p)
+        q_sum = np.bincount(c_row, weights=q, minlength=n_u)
+        start = np.searchsorted(c_row, np.arange(n_u), side='left')
+        end = np.searchsorted(c_row, np.arange(n_u), side='right') - 1
+        cum = np.cumsum(q)
+        target = cum[start] - q[start] + self._rng.random(n_u) * q_sum
+        pick = np.clip(np.searchsorted(cum, target, side='right'), start, end)
+        proposal = c_k[pick]
+        p_prop = c_p[pick]
+        valid = q_sum > 0
+        # Log likelihoods of the current and the proposed expert.
+        lp_cur = np.zeros(n_u)
+        lp_prop = np.zeros(n_u)
+        y = self._obs.y
+        for r in np.flatnonzero(lone | (valid & (proposal == -1))).tolist():
+            u = int(units[r])
+            members = self._units[u]
+            lp = _log_mvn(y[members], np.zeros(members.shape[0]), self._prior_moments(u))
+            if lone[r]:
+                lp_cur[r] = lp
+            if proposal[r] == -1:
+                lp_prop[r] = lp
+        own = np.flatnonzero(~lone & valid)
+        for k, rows in _group_by(k0[own], own):
+            lp_cur[rows] = self._own_logp(k, pair[rows])
+        other = np.flatnonzero(valid & (proposal >= 0))
+        for k, rows in _group_by(proposal[other], other):
+            lp_prop[rows] = self._other_logp(k, pair[rows])
+        log_acc = (lp_prop - lp_cur + np.log1p(-np.minimum(p_cur, 1.0 - 1e-15))
+                   - np.log1p(-np.minimum(p_prop, 1.0 - 1e-15)))
+        draw = np.log(np.maximum(self._rng.random(n_u), 1e-300))
+        accept = valid & ((log_acc >= 0) | (draw < log_acc))
+        return self._apply_many(units[accept], k0[accept], proposal[accept])
+
+    def _own_logp(self, k: int, pair: NDArray[np.intp]) -> NDArray[np.float64]:
+        """Leave-unit-out log densities of units ``pair`` (``(B, 2)``) in their expert ``k``."""
+        assert self._obs is not None
+        chol, alpha = _factor(self._experts[k])
+        inv, info = dpotri(chol, lower=1)
+        if info != 0:
+            inv = cho_solve((chol, True), np.eye(chol.shape[0]), check_finite=False)
+        two = pair[:, 1] >= 0
+        p0 = self._pos[pair[:, 0]]
+        p1 = np.where(two, self._pos[np.maximum(pair[:, 1], 0)], p0)
+        lo, hi = np.minimum(p0, p1), np.maximum(p0, p1)
+        # Block of (K + sn2 I)^-1 over the unit; its inverse is the leave-out covariance.
+        a = inv[p0, p0]
+        d = np.where(two, inv[p1, p1], 1.0)
+        b = np.where(two, inv[hi, lo], 0.0)
+        det = a * d - b * b
+        cov_a, cov_b, cov_d = d / det, -b / det, a / det
+        w0 = alpha[p0]
+        w1 = np.where(two, alpha[p1], 0.0)
+        # y - mu = cov @ alpha_block (GPML 5.12).
+        r0 = cov_a * w0 + cov_b * w1
+        r1 = cov_b * w0 + cov_d * w1
+        return _log_mvn_pairs(r0, r1, cov_a, cov_b, np.where(two, cov_d, 1.0), two)
+
+    def _other_logp(self, k: int, pair: NDArray[np.intp], *, block: int = 256,
+                    max_entries: int = 16_000_000) -> NDArray[np.float64]:
+        """
+        Predictive log densities of units ``pair`` (``(B, 2)``) under expert ``k``.
+
+        Units are taken ``block`` at a time, fewer where their node-by-node cross matrix with
+        the expert would pass ``max_entries``.
+
+        """
+        assert self._obs is not None
+        expert = self._experts[k]
+        chol, alpha = _factor(expert)
+        kern = expert.hyper.kernel
+        sn2 = expert.hyper.noise_var
+        level_nodes = self._sweep_nodes(expert.reference_length)
+        counts = level_nodes.counts
+        unit_nodes = counts[pair[:, 0]] + np.where(pair[:, 1] >= 0, counts[pair[:, 1]], 0)
+        cum = np.cumsum(unit_nodes)
+        room = max(1, max_entries // max(1, expert.nodes.n_nodes))
+        out = np.empty(pair.shape[0])
+        s = 0
+        while s < pair.shape[0]:
+            base = cum[s - 1] if s else 0
+            e = int(np.searchsorted(cum, base + room, side='right'))
+            e = min(max(e, s + 1), s + block)
+            pr = pair[s:e]
+            two = pr[:, 1] >= 0
+            idx = np.concatenate([pr[:, 0], pr[two, 1]])
+            ns = level_nodes.subset(idx)
+            ks = node_cross_covariance(kern, ns, expert.nodes)
+            mu = ks @ alpha
+            v = _lower_solve(chol, ks.T)
+            nb = pr.shape[0]
+            second = nb + np.cumsum(two) - 1  # column of each unit's second observation
+            sq = np.einsum('ij,ij->j', v, v)
+            diag, off = _within_unit_prior(kern, ns, nb, np.flatnonzero(two), second[two])
+            a = diag[:nb] - sq[:nb] + sn2
+            d = np.ones(nb)
+            b = np.zeros(nb)
+            r1 = np.zeros(nb)
+            j2 = second[two]
+            d[two] = diag[j2] - sq[j2] + sn2
+            b[two] = off - np.einsum('ij,ij->j', v[:, :nb][:, two], v[:, j2])
+            r0 = self._obs.y[pr[:, 0]] - mu[:nb]
+            r1[two] = self._obs.y[pr[two, 1]] - mu[j2]
+            out[s:e] = _log_mvn_pairs(r0, r1, a, b, d, two)
+            s = e
+        return out
+
+    def _apply_many(self, units: NDArray[np.intp], old: NDArray[np.intp],
+                    new: NDArray[np.intp]) -> NDArray[np.int64]:
+        """
+        Move ``units`` from experts ``old`` to ``new`` (-1: a new expert each), together.
+
+        Every changed expert is edited once (:meth:`GPExpert.edit`) and refactorised when it
+        is next used, and emptied experts are dropped.
+
+        """
+        assert self._obs is not None
+        created = removed = 0
+        leaving: dict[int, list[NDArray[np.intp]]] = {}
+        joining: dict[int, list[NDArray[np.intp]]] = {}
+        opening: list[int] = []
+        for u, a, b in zip(units.tolist(), old.tolist(), new.tolist()):
+            members = self._units[u]
+            leaving.setdefault(a, []).append(members)
+            if b >= 0:
+                joining.setdefault(b, []).append(members)
+            else:
+                opening.append(u)
+            if self._fgate is not None:
+                self._fgate.move(u, a, b)
+        changed = sorted(set(leaving) | set(joining))
+        # Positions first: the edits below renumber the experts they touch.
+        drops = {k: self._pos[np.concatenate(leaving[k])] for k in leaving}
+        for k in leaving:
+            gone = np.concatenate(leaving[k])
+            self._labels[gone] = -1
+            self._pos[gone] = -1
+        for k in changed:
+            drop = drops.get(k, np.zeros(0, dtype=np.intp))
+            came = (np.concatenate(joining[k]) if k in joining
+                    else np.zeros(0, dtype=np.intp))
+            kept = np.delete(self._members[k], drop)
+            if kept.size + came.size == 0:
+                self._drop_expert(k)
+                removed += 1
+                continue
+            self._experts[k].edit(drop, self._obs.subset(came))
+            members = np.concatenate([kept, came])
+            self._members[k] = members
+            self._labels[members] = k
+            self._pos[members] = np.arange(members.shape[0])
+            self._dirty.add(k)
+        hyper = self._shared_hyper or self.config.hyper
+        for u in opening:
+            self._new_expert(self._units[u], hyper)
+            created += 1
+        return np.array([units.shape[0], created, removed], dtype=np.int64)
+
     def _split_large(self) -> int:
         """Split experts above ``max_expert_size`` at the median along the principal axis."""
         cap = self.config.max_expert_size
@@ -979,13 +1254,17 @@ class IMGPMap:
         t0 = time.perf_counter()
         moves = created = removed = 0
         self._prior_self.clear()  # keyed by hyperparameters, which training changed
-        step = self._metropolis_step if self.config.sampler == 'metropolis' else self._gibbs_step
         order = self._sweep_order()
-        for u in order.tolist():
-            mv, cr, rm = step(u)
-            moves += mv
-            created += cr
-            removed += rm
+        if self.config.sampler == 'parallel':
+            moves, created, removed = self._parallel_sweep(order)
+        else:
+            step = (self._metropolis_step if self.config.sampler == 'metropolis'
+                    else self._gibbs_step)
+            for u in order.tolist():
+                mv, cr, rm = step(u)
+                moves += mv
+                created += cr
+                removed += rm
         splits = self._split_large()
         t1 = time.perf_counter()
         self._train(self.config.learn_iters)
@@ -1178,6 +1457,61 @@ def _log_mvn(y: NDArray[np.float64], mu: NDArray[np.float64], cov: NDArray[np.fl
         return float(-0.5 * (2.0 * _LOG_2PI + math.log(det) + quad))
     sign, logdet = np.linalg.slogdet(cov)
     return float(-0.5 * (r.shape[0] * _LOG_2PI + logdet + r @ np.linalg.solve(cov, r)))
+
+
+def _group_by(keys: NDArray[np.intp], rows: NDArray[np.intp]
+              ) -> Iterator[tuple[int, NDArray[np.intp]]]:
+    """Yield every distinct key with the ``rows`` that carry it."""
+    if keys.size == 0:
+        return
+    order = np.argsort(keys, kind='stable')
+    keys, rows = keys[order], rows[order]
+    cut = np.flatnonzero(np.diff(keys)) + 1
+    for part_k, part_r in zip(np.split(keys, cut), np.split(rows, cut)):
+        yield int(part_k[0]), part_r
+
+
+def _log_mvn_pairs(r0: NDArray[np.float64], r1: NDArray[np.float64], a: NDArray[np.float64],
+                   b: NDArray[np.float64], d: NDArray[np.float64], two: NDArray[np.bool_]
+                   ) -> NDArray[np.float64]:
+    """
+    Return :func:`_log_mvn` of many one- or two-observation units at once.
+
+    Unit ``i`` has residual ``(r0, r1)`` and covariance ``[[a, b], [b, d]]`` if ``two[i]``,
+    else residual ``r0`` and variance ``a`` (``r1``, ``b``, ``d`` unused).
+
+    """
+    var = np.maximum(a, 1e-12)
+    one = -0.5 * (_LOG_2PI + np.log(var) + r0 ** 2 / var)
+    det = np.maximum(a * d - b * b, 1e-24)
+    quad = (d * r0 ** 2 - 2.0 * b * r0 * r1 + a * r1 ** 2) / det
+    both = -0.5 * (2.0 * _LOG_2PI + np.log(det) + quad)
+    return np.where(two, both, one)
+
+
+def _within_unit_prior(kern: Any, ns: NodeSet, n_first: int, with_second: NDArray[np.intp],
+                       second: NDArray[np.intp]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """
+    Return the prior variances of ``ns``'s observations and the covariances within units.
+
+    Observation ``i < n_first`` is the first of unit ``i``; unit ``with_second[j]`` has its
+    second observation at ``second[j]``. The values are ``_small_cross`` entries, summed
+    over node pairs without forming the cross matrix of all the observations.
+
+    """
+    a_obs = np.concatenate([np.arange(len(ns)), with_second])
+    b_obs = np.concatenate([np.arange(len(ns)), second])
+    ca, cb = ns.counts[a_obs], ns.counts[b_obs]
+    n_pairs = ca * cb
+    pair = np.repeat(np.arange(a_obs.shape[0]), n_pairs)
+    local = np.arange(pair.shape[0]) - (np.cumsum(n_pairs) - n_pairs)[pair]
+    i = ns.starts[a_obs][pair] + local // cb[pair]
+    j = ns.starts[b_obs][pair] + local % cb[pair]
+    dist = np.hypot(*(ns.nodes[i] - ns.nodes[j]).T)
+    value = kern.from_distance(dist) * ns.weights[i] * ns.weights[j]
+    total = np.bincount(pair, weights=value, minlength=a_obs.shape[0])
+    return total[:len(ns)], total[len(ns):]
 
 
 def beam_units(obs: Observations, *, max_gap: float = 1.0, tolerance: float = 1e-6

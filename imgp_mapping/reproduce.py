@@ -312,9 +312,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "(an extension; default: one segment per beam, the paper's model)")
     parser.add_argument('--iterations', type=int, default=30,
                         help='maximum IMGP iterations (the paper: 30)')
-    parser.add_argument('--sampler', choices=('metropolis', 'gibbs'), default='metropolis',
+    parser.add_argument('--sampler', choices=('metropolis', 'gibbs', 'parallel'),
+                        default='metropolis',
                         help="OM_IMGP's indicator updates: Metropolis-Hastings with the gate as "
-                             "proposal, or Gibbs over every candidate (the paper's)")
+                             "proposal, Gibbs over every candidate (the paper's), or the "
+                             'Metropolis-Hastings step for all units at once')
     parser.add_argument('--no-toy', action='store_true', help='skip the toy example (Fig. 2)')
     parser.add_argument('--toy-seeds', type=int, default=5,
                         help='seeds the toy RMSEs are averaged over (default 5)')

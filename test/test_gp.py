@@ -109,6 +109,31 @@ def test_append_and_remove_equal_a_fresh_expert():
         full.remove(np.array([len(obs)]))
 
 
+def test_edit_equals_a_fresh_expert_on_the_kept_and_added_observations():
+    rng = np.random.default_rng(5)
+    obs = beam_obs(rng, scans=4)
+    hyper = Hyperparameters(0.7, 1.3, 0.05)
+    n = len(obs)
+    expert = GPExpert(obs.subset(np.arange(n - 6)), hyper=hyper)
+    expert.nlml()  # factorised before the edit
+    drop = np.array([1, 3, 8])
+    expert.edit(drop, obs.subset(np.arange(n - 6, n)))
+    keep = np.concatenate([np.setdiff1d(np.arange(n - 6), drop), np.arange(n - 6, n)])
+    fresh = GPExpert(obs.subset(keep), hyper=hyper)
+    np.testing.assert_array_equal(expert.obs.y, fresh.obs.y)
+    np.testing.assert_allclose(expert._chol, fresh._chol, atol=1e-10)
+    assert expert.nlml() == pytest.approx(fresh.nlml(), rel=1e-10)
+    xs = rng.uniform(0.0, 6.0, (20, 2))
+    np.testing.assert_allclose(expert.predict(xs), fresh.predict(xs), atol=1e-10)
+    # Every observation out, others in; and nothing at all.
+    expert.edit(np.arange(expert.n), obs.subset(np.arange(4)))
+    np.testing.assert_array_equal(expert.obs.y, obs.y[:4])
+    expert.edit(np.zeros(0, dtype=np.intp), Observations.empty())
+    assert expert.n == 4
+    with pytest.raises(GPError):
+        expert.edit(np.array([4]), Observations.empty())
+
+
 def test_empty_expert_gives_the_prior():
     hyper = Hyperparameters(1.0, 2.0, 0.1)
     expert = GPExpert(Observations.empty(), hyper=hyper)

@@ -20,8 +20,8 @@ from imgp_mapping.classification import fit_plsc, loo_class_moments
 from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.kernels import expand_observations, observation_covariance
-from imgp_mapping.mixture import (_factor, beam_units, IMGPConfig, IMGPError, IMGPMap, MedianMap,
-                                  run_imgp)
+from imgp_mapping.mixture import (_factor, _log_mvn, beam_units, IMGPConfig, IMGPError, IMGPMap,
+                                  MedianMap, run_imgp)
 from imgp_mapping.observations import Beams, beams_to_observations, Observations
 import numpy as np
 import pytest
@@ -76,6 +76,16 @@ def check_invariants(model):
             assert np.unique(labels[unit]).size == 1
 
 
+def check_factors(model):
+    """Check that the updated (or rebuilt) factors are those of the experts' covariances."""
+    for expert in model.experts.values():
+        chol, alpha = _factor(expert)
+        k = observation_covariance(expert.hyper.kernel, expert.nodes)
+        k[np.diag_indices_from(k)] += expert.hyper.noise_var + expert.jitter
+        np.testing.assert_allclose(chol @ chol.T, k, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(k @ alpha, expert.obs.y, rtol=1e-6, atol=1e-6)
+
+
 def test_beam_units_pair_each_hit_with_its_segment():
     beams = room_beams()
     obs = beams_to_observations(beams, stop_short=0.1)
@@ -92,9 +102,12 @@ def test_beam_units_pair_each_hit_with_its_segment():
     assert all(obs.is_segment[u[0]] for u in singles)
 
 
+@pytest.mark.parametrize('sampler, batches', [('metropolis', 1), ('gibbs', 1), ('parallel', 1),
+                                              ('parallel', 3)])
 @pytest.mark.parametrize('units', ['beam', 'observation'])
-def test_sweeps_keep_experts_consistent_with_labels(obs, units):
-    model = IMGPMap(IMGPConfig(**SMALL, units=units), rng=np.random.default_rng(1))
+def test_sweeps_keep_experts_consistent_with_labels(obs, units, sampler, batches):
+    cfg = IMGPConfig(**SMALL, units=units, sampler=sampler, parallel_batches=batches)
+    model = IMGPMap(cfg, rng=np.random.default_rng(1))
     model.add(obs)
     check_invariants(model)
     moves = 0
@@ -105,13 +118,7 @@ def test_sweeps_keep_experts_consistent_with_labels(obs, units):
         assert stats.n_experts == model.n_experts
         assert set(stats.timings) == {'clustering', 'learning'}
     assert moves > 0
-    # The incrementally updated factors are those of the experts' covariances.
-    for expert in model.experts.values():
-        chol, alpha = _factor(expert)
-        k = observation_covariance(expert.hyper.kernel, expert.nodes)
-        k[np.diag_indices_from(k)] += expert.hyper.noise_var + expert.jitter
-        np.testing.assert_allclose(chol @ chol.T, k, rtol=1e-8, atol=1e-8)
-        np.testing.assert_allclose(k @ alpha, expert.obs.y, rtol=1e-6, atol=1e-6)
+    check_factors(model)
 
 
 def test_eq17_moments_match_fresh_experts(obs):
@@ -301,10 +308,11 @@ def _state(model, u):
     return -1 if model.members(k).shape[0] == model._units[u].shape[0] else k
 
 
+@pytest.mark.parametrize('sampler', ['metropolis', 'parallel'])
 @pytest.mark.parametrize('backend', ['field', 'graph'])
-def test_metropolis_step_keeps_eq17_conditional(obs, backend):
-    cfg = IMGPConfig(**{**SMALL, 'prior_floor': 0.0}, gate_backend=backend,
-                     sampler='metropolis')
+def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler):
+    # The parallel sampler's batch of one unit is the sequential step, vectorised.
+    cfg = IMGPConfig(**{**SMALL, 'prior_floor': 0.0}, gate_backend=backend, sampler=sampler)
     model = IMGPMap(cfg, rng=np.random.default_rng(4))
     model.add(obs)
     # The unit whose conditional is the most spread out (the least trivial to match).
@@ -323,7 +331,10 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend):
     counts: dict[int, int] = {}
     n = 4000
     for _ in range(n):
-        model._metropolis_step(best_u)
+        if sampler == 'metropolis':
+            model._metropolis_step(best_u)
+        else:
+            model._parallel_batch(np.array([best_u]))
         s = _state(model, best_u)
         counts[s] = counts.get(s, 0) + 1
     for k, q in target.items():
@@ -391,3 +402,38 @@ def test_max_length_scale_bounds_the_experts_and_their_default():
     assert IMGPConfig().with_max_length_scale(0.06).bounds.length_scale == (0.03, 0.06)
     with pytest.raises(IMGPError):
         IMGPConfig().with_max_length_scale(0.0)
+
+
+def test_parallel_likelihoods_equal_the_sequential_ones(obs):
+    model = IMGPMap(IMGPConfig(**SMALL), rng=np.random.default_rng(2))
+    model.add(obs)
+    units = np.arange(model.n_units)
+    pair = model._unit_pair[units]
+    k0 = model.labels[pair[:, 0]]
+    y = model.observations.y
+    for k in model.experts:
+        mine = units[(k0 == k)]
+        if model.members(k).shape[0] > model._units[int(mine[0])].shape[0]:
+            own = model._own_logp(k, pair[mine])
+            ref = [_log_mvn(y[model._units[u]], *model._moments_own(k, model._units[u]))
+                   for u in mine]
+            np.testing.assert_allclose(own, ref, rtol=1e-9, atol=1e-9)
+        others = units[k0 != k]
+        ref = [_log_mvn(y[model._units[u]], *model._moments_other(k, model._units[u]))
+               for u in others]
+        for blocks in ({}, {'block': 7}, {'max_entries': 1}):  # one, several, one per unit
+            other = model._other_logp(k, pair[others], **blocks)
+            np.testing.assert_allclose(other, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_parallel_sampler_same_seed_same_map(obs):
+    grid = GridSpec.covering(0, 0, 6, 4, 0.25)
+    cfg = IMGPConfig(**SMALL, sampler='parallel', parallel_batches=2)
+    a = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    b = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(a.probability, b.probability)
+    np.testing.assert_array_equal(a.model.labels, b.model.labels)
+    with pytest.raises(IMGPError, match='parallel_batches'):
+        IMGPConfig(sampler='parallel', parallel_batches=0)
+    with pytest.raises(IMGPError, match='sampler'):
+        IMGPConfig(sampler='hogwild')

@@ -122,7 +122,8 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param('max_segment_length', 0.0, 'split free segments into pieces no longer than this '
            "[m] (an extension); 0: one segment per beam, the paper's model", 0.0, 1e4),
     _Param('sampler', 'metropolis', "indicator updates: 'gibbs' (Eq. 17 over every candidate "
-           "expert) or 'metropolis' (one expert proposed by the gate; cheaper)"),
+           "expert), 'metropolis' (one expert proposed by the gate; cheaper) or 'parallel' "
+           '(that step for all units at once, vectorised)'),
     _Param('sweep_fraction', 1.0, 'share of the units an iteration updates, at random (new '
            'units always); 1: all', 1e-6, 1.0),
     _Param('learn', 'all', "expert training per iteration: 'all' or 'changed' (experts whose "
