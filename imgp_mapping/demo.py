@@ -413,6 +413,7 @@ def run_log(args: argparse.Namespace) -> int:
         'predict_margin': offline_cfg.predict_margin, 'max_cells': max(grid.size, 4_000_000),
         'max_iterations': args.iterations, 'pose_wait': 10.0,
         'max_length_scale': offline_cfg.max_length_scale or 1.0,
+        'sampler': offline_cfg.sampler,
     }
     from imgp_mapping import mixture
 

@@ -55,6 +55,7 @@ from scipy.spatial import cKDTree
 __all__ = ['FieldGate', 'Window']
 
 _TILE = 16  # lattice cells per side of a tile of the candidate index
+_CODE = 1 << 31  # a tile's flat code: row * _CODE + column
 
 
 class Window:
@@ -446,11 +447,13 @@ class FieldGate:
         share[share < 1e-6 * float(self._self[u])] = 0.0
         return experts, share
 
-    def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp], *,
-                    chunk: int = 1 << 18
+    def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp]
                     ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
         """
-        Return the shares of many units at once, each as :meth:`shares` gives it.
+        Return the positive shares of many units at once, each as :meth:`shares` gives it.
+
+        Expert by expert, the units' gate nodes inside the expert's window (found through
+        their tiles, sorted once) read its field; a unit's share is its nodes' weighted sum.
 
         Parameters
         ----------
@@ -458,60 +461,61 @@ class FieldGate:
             ``(U,)`` units.
         own
             ``(U,)`` their current experts (-1: none).
-        chunk
-            most bilinear reads held in memory at once.
 
         Returns
         -------
         rows, experts, share
-            one triplet per (unit, candidate expert): the unit's position in ``units``
-            (ascending), the expert, and its share.
+            one triplet per unit and expert with a positive share: the unit's position in
+            ``units``, the expert, and its share; by row, then expert.
 
         """
         units = np.asarray(units, dtype=np.intp)
         own = np.asarray(own, dtype=np.intp)
-        rows: list[int] = []
-        experts: list[int] = []
-        tile_experts = self._tile_experts
-        for r, u in enumerate(units.tolist()):
-            cands: set[int] = set()
-            for t in self._tiles_of[u]:
-                s = tile_experts.get(t)
-                if s:
-                    cands |= s
-            if cands:
-                ks = sorted(cands)
-                rows.extend([r] * len(ks))
-                experts.extend(ks)
-        row = np.asarray(rows, dtype=np.intp)
-        expert = np.asarray(experts, dtype=np.intp)
-        share = np.zeros(row.shape[0])
-        if row.size == 0:
-            return row, expert, share
-        slot = np.fromiter((self._slot_of[k] for k in experts), dtype=np.intp,
-                           count=len(experts))
+        empty = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), np.zeros(0))
+        if units.size == 0 or not self._slot_of:
+            return empty
+        lo = self._start[units]
+        count = self._start[units + 1] - lo
+        node_row = np.repeat(np.arange(units.shape[0]), count)
+        node = np.repeat(lo - (np.cumsum(count) - count), count) + np.arange(int(count.sum()))
+        p = self._nodes[node]
+        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
+        wt = self._weight[node]
+        code = (np.floor(fr / _TILE).astype(np.int64) * _CODE
+                + np.floor(fc / _TILE).astype(np.int64))
+        order = np.argsort(code, kind='stable')
+        scode = code[order]
+        rows, experts, shares = [], [], []
+        for k in sorted(self._slot_of):
+            slot = self._slot_of[k]
+            r0, c0, hh, ww = (int(v) for v in self._meta[slot, :4])
+            # Reads from one lattice step before the window on touch its first row / column.
+            t_c0, t_c1 = (c0 - 1) // _TILE, (c0 + ww) // _TILE
+            sel = []
+            for t_r in range((r0 - 1) // _TILE, (r0 + hh) // _TILE + 1):
+                i0 = int(np.searchsorted(scode, t_r * _CODE + t_c0, side='left'))
+                i1 = int(np.searchsorted(scode, t_r * _CODE + t_c1, side='right'))
+                if i1 > i0:
+                    sel.append(order[i0:i1])
+            if not sel:
+                continue
+            idx = np.concatenate(sel)
+            val = _bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
+            r, inv = np.unique(node_row[idx], return_inverse=True)
+            rows.append(r)
+            experts.append(np.full(r.shape[0], k, dtype=np.intp))
+            shares.append(np.bincount(inv, weights=val * wt[idx], minlength=r.shape[0]))
+        if not rows:
+            return empty
+        row, expert, share = (np.concatenate(rows), np.concatenate(experts),
+                              np.concatenate(shares))
         unit = units[row]
-        lo = self._start[unit]
-        count = self._start[unit + 1] - lo
-        ends = np.cumsum(count)
-        p0 = 0
-        while p0 < row.shape[0]:
-            p1 = int(np.searchsorted(ends, (ends[p0 - 1] if p0 else 0) + chunk, side='right'))
-            p1 = max(p1, p0 + 1)
-            cnt = count[p0:p1]
-            pair = np.repeat(np.arange(p1 - p0), cnt)
-            first = np.cumsum(cnt) - cnt
-            node = lo[p0:p1][pair] + np.arange(pair.shape[0]) - first[pair]
-            p = self._nodes[node]
-            value = _bilinear_at(self._pool, self._meta[slot[p0:p1][pair]],
-                                 p[:, 1] / self.h, p[:, 0] / self.h)
-            share[p0:p1] = np.bincount(pair, weights=value * self._weight[node],
-                                       minlength=p1 - p0)
-            p0 = p1
         mine = expert == own[row]
         share[mine] -= self._self[unit[mine]]
-        share[share < 1e-6 * self._self[unit]] = 0.0
-        return row, expert, share
+        keep = share >= 1e-6 * self._self[unit]
+        row, expert, share = row[keep], expert[keep], share[keep]
+        by_row = np.argsort(row, kind='stable')  # experts were visited in order
+        return row[by_row], expert[by_row], share[by_row]
 
     def nearest_unit(self, u: int) -> int:
         """Return the unit with the gate node nearest to unit ``u``'s nodes (not ``u``)."""

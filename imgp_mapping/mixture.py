@@ -610,8 +610,7 @@ class IMGPMap:
         if k0 == 1:
             groups = np.zeros(self.n_units, dtype=np.intp)
         else:
-            seed = int(self._rng.integers(2 ** 31 - 1))
-            _, groups = kmeans2(locations, k0, minit='++', seed=seed)
+            groups = _kmeans(locations, k0, self._rng)
         obs_group = groups[self._unit_of]
         for g in np.unique(groups):
             self._new_expert(np.flatnonzero(obs_group == g), cfg.hyper)
@@ -1457,6 +1456,45 @@ def _log_mvn(y: NDArray[np.float64], mu: NDArray[np.float64], cov: NDArray[np.fl
         return float(-0.5 * (2.0 * _LOG_2PI + math.log(det) + quad))
     sign, logdet = np.linalg.slogdet(cov)
     return float(-0.5 * (r.shape[0] * _LOG_2PI + logdet + r @ np.linalg.solve(cov, r)))
+
+
+def _kmeans(points: NDArray[np.float64], k: int, rng: np.random.Generator, *,
+            max_seeding: float = 2e9, iterations: int = 10) -> NDArray[np.intp]:
+    """
+    Return k-means labels of ``points`` (Alg. 1, line 3), seeded by k-means++.
+
+    scipy's ``kmeans2`` seeds in O(k^2 n), hours for a whole log's 3,000 experts; beyond
+    ``max_seeding`` operations the seeding keeps each point's distance to its nearest seed
+    (O(k n)) and Lloyd's steps assign points through a k-d tree of the centroids.
+
+    """
+    seed = int(rng.integers(2 ** 31 - 1))
+    n = points.shape[0]
+    if float(k) * k * n <= max_seeding:
+        _, labels = kmeans2(points, k, minit='++', seed=seed)
+        return np.asarray(labels, dtype=np.intp)
+    gen = np.random.default_rng(seed)
+    centres = np.empty((k, points.shape[1]))
+    centres[0] = points[gen.integers(n)]
+    d2 = ((points - centres[0]) ** 2).sum(axis=1)
+    for i in range(1, k):
+        total = float(d2.sum())
+        j = (int(np.searchsorted(np.cumsum(d2), gen.random() * total)) if total > 0
+             else int(gen.integers(n)))
+        centres[i] = points[min(j, n - 1)]
+        np.minimum(d2, ((points - centres[i]) ** 2).sum(axis=1), out=d2)
+    labels = np.zeros(n, dtype=np.intp)
+    for _ in range(iterations):
+        _, labels = cKDTree(centres).query(points, k=1)
+        labels = np.asarray(labels, dtype=np.intp)
+        counts = np.bincount(labels, minlength=k)
+        used = counts > 0
+        for dim in range(points.shape[1]):
+            sums = np.bincount(labels, weights=points[:, dim], minlength=k)
+            centres[used, dim] = sums[used] / counts[used]
+    # Number the non-empty clusters 0..K-1, as kmeans2's labels may skip none.
+    _, labels = np.unique(labels, return_inverse=True)
+    return labels.astype(np.intp)
 
 
 def _group_by(keys: NDArray[np.intp], rows: NDArray[np.intp]

@@ -156,18 +156,18 @@ def test_test_point_weights_match_the_graph_gate(scene):
     assert gate.nearest_units(far)[0] in range(len(units))
 
 
-@pytest.mark.parametrize('chunk', [1 << 18, 5])
-def test_shares_of_many_units_equal_one_at_a_time(scene, chunk):
+def test_shares_of_many_units_equal_one_at_a_time(scene):
     obs, units, labels = scene
     gate = build(obs, units, labels, GateConfig())
     gate.set_expert(99, [5])  # a lone unit: no share in its own expert
     own = labels.copy()
     own[5] = 99
     order = np.random.default_rng(1).permutation(len(units))
-    rows, experts, share = gate.shares_many(order, own[order], chunk=chunk)
-    assert np.all(np.diff(rows) >= 0)
+    rows, experts, share = gate.shares_many(order, own[order])
+    assert np.all(np.diff(rows) >= 0) and np.all(share > 0)
     for r, u in enumerate(order.tolist()):
         e1, s1 = gate.shares(u, int(own[u]))
         sel = rows == r
-        assert experts[sel].tolist() == e1
-        np.testing.assert_allclose(share[sel], s1, rtol=1e-12, atol=1e-12)
+        positive = s1 > 0  # shares_many leaves out the zero shares
+        assert experts[sel].tolist() == np.asarray(e1)[positive].tolist()
+        np.testing.assert_allclose(share[sel], s1[positive], rtol=1e-12, atol=1e-12)
