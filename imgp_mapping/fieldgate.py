@@ -501,6 +501,11 @@ class FieldGate:
                 continue
             idx = np.concatenate(sel)
             val = _bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
+            # A window is a box around the expert's nodes; most of it may read 0.
+            nz = val > 0
+            if not np.any(nz):
+                continue
+            idx, val = idx[nz], val[nz]
             r, inv = np.unique(node_row[idx], return_inverse=True)
             rows.append(r)
             experts.append(np.full(r.shape[0], k, dtype=np.intp))

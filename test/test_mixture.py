@@ -20,8 +20,8 @@ from imgp_mapping.classification import fit_plsc, loo_class_moments
 from imgp_mapping.gp import GPExpert, HyperBounds, Hyperparameters
 from imgp_mapping.grid import GridSpec
 from imgp_mapping.kernels import expand_observations, observation_covariance
-from imgp_mapping.mixture import (_factor, _log_mvn, beam_units, IMGPConfig, IMGPError, IMGPMap,
-                                  MedianMap, run_imgp)
+from imgp_mapping.mixture import (_factor, _kmeans, _log_mvn, beam_units, IMGPConfig, IMGPError,
+                                  IMGPMap, MedianMap, run_imgp)
 from imgp_mapping.observations import Beams, beams_to_observations, Observations
 import numpy as np
 import pytest
@@ -437,3 +437,30 @@ def test_parallel_sampler_same_seed_same_map(obs):
         IMGPConfig(sampler='parallel', parallel_batches=0)
     with pytest.raises(IMGPError, match='sampler'):
         IMGPConfig(sampler='hogwild')
+
+
+def test_kmeans_seeding_in_linear_time_matches_kmeans2_quality():
+    rng = np.random.default_rng(0)
+    points = rng.random((3000, 2)) * 30.0
+    inertia = {}
+    for name, budget in (('kmeans2', 2e9), ('linear', 0.0)):
+        labels = _kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
+        assert labels.shape == (3000,) and labels.min() == 0
+        np.testing.assert_array_equal(np.unique(labels), np.arange(labels.max() + 1))
+        centres = np.array([points[labels == g].mean(axis=0) for g in range(labels.max() + 1)])
+        inertia[name] = float(((points - centres[labels]) ** 2).sum())
+        again = _kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
+        np.testing.assert_array_equal(labels, again)
+    # The O(k n) seeding and k-d tree steps land within 10% of scipy's inertia.
+    assert inertia['linear'] < 1.1 * inertia['kmeans2']
+
+
+def test_parallel_batch_in_chunks_keeps_experts_consistent(obs):
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel'), rng=np.random.default_rng(5))
+    model.add(obs)
+    moved = 0
+    for _ in range(3):
+        moved += int(model._parallel_batch(np.arange(model.n_units), chunk=7)[0])
+        check_invariants(model)
+    assert moved > 0
+    check_factors(model)
