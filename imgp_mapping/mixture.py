@@ -597,8 +597,11 @@ class IMGPMap:
         if first:
             self._initial_partition()
             return
-        for u in range(u_old, self.n_units):
-            self._gibbs_step(u)
+        if self.config.sampler == 'parallel':
+            self._parallel_gibbs(np.arange(u_old, self.n_units))
+        else:
+            for u in range(u_old, self.n_units):
+                self._gibbs_step(u)
         self._fresh_units.extend(range(u_old, self.n_units))
 
     def _initial_partition(self) -> None:
@@ -1026,6 +1029,98 @@ class IMGPMap:
         accept = valid & ((log_acc >= 0) | (draw < log_acc))
         return units[accept], k0[accept], proposal[accept]
 
+    def _parallel_gibbs(self, units: NDArray[np.intp], *, chunk: int = 8192) -> None:
+        """
+        Assign new units by Eq. 17, all against the mixture as it stands (``'parallel'``).
+
+        The vectorised form of :meth:`_gibbs_step` for units without an expert: each draws
+        from :meth:`_conditional_many`, and the draws are applied together. Units that draw
+        a new expert do not see each other, so instead of one expert each they are
+        partitioned like the first batch (k-means, ``initial_expert_size``).
+
+        """
+        assert self._obs is not None
+        for s in range(0, units.shape[0], chunk):
+            part = units[s:s + chunk]
+            row, cand, logp = self._conditional_many(part)
+            # Gumbel-max: one draw per unit from its candidates' normalised weights.
+            score = logp - np.log(-np.log(np.maximum(self._rng.random(row.shape[0]), 1e-300)))
+            order = np.lexsort((-score, row))
+            first = np.ones(order.shape[0], dtype=bool)
+            first[1:] = row[order][1:] != row[order][:-1]
+            pick = order[first]
+            chosen, target = part[row[pick]], cand[pick]
+            joins = target >= 0
+            self._apply_many(chosen[joins], np.full(int(joins.sum()), -1, dtype=np.intp),
+                             target[joins])
+            fresh = chosen[~joins]
+            if fresh.size == 0:
+                continue
+            members = [self._units[u] for u in fresh.tolist()]
+            n_obs = sum(m.shape[0] for m in members)
+            k = max(1, min(fresh.size, math.ceil(n_obs / self.config.initial_expert_size)))
+            groups = np.zeros(fresh.size, dtype=np.intp)
+            if k > 1:
+                groups = _kmeans(np.array([self._obs.end[m].mean(axis=0) for m in members]),
+                                 k, self._rng)
+            hyper = self._shared_hyper or self.config.hyper
+            for g in np.unique(groups).tolist():
+                idx = np.concatenate([members[i] for i in np.flatnonzero(groups == g)])
+                self._new_expert(np.sort(idx), hyper)
+                self._n_assigned += idx.shape[0]
+
+    def _conditional_many(self, units: NDArray[np.intp]
+                          ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """
+        Return :meth:`_conditional` of units without an expert, vectorised.
+
+        Returns
+        -------
+        row, candidate, logp
+            per candidate (an expert, or -1: new) of each unit (its position in ``units``):
+            Eq. 17's log weight; by row.
+
+        """
+        assert self._obs is not None
+        cfg = self.config
+        n_u = units.shape[0]
+        pair = self._unit_pair[units]
+        two = pair[:, 1] >= 0
+        n_other = float(self._n_assigned)
+        row, expert, share = self._shares_many(units, np.full(n_u, -1, dtype=np.intp))
+        total = np.bincount(row, weights=share, minlength=n_u)
+        has = total > 0
+        prior = share * (n_other / (np.where(has, total, 1.0)[row] * (n_other + cfg.alpha)))
+        top = np.zeros(n_u)
+        np.maximum.at(top, row, prior)
+        keep = (prior > 0) & (prior > cfg.prior_floor * top[row])
+        row, expert, prior = row[keep], expert[keep], prior[keep]
+        logp = np.log(prior)
+        for k, rows in _group_by(expert, np.arange(row.shape[0])):
+            logp[rows] += self._other_logp(k, pair[row[rows]])
+        # A new expert: the prior predictive under the default hyperparameters.
+        hyper = self.config.hyper
+        ns_all = self._sweep_nodes(hyper.length_scale)
+        idx = np.concatenate([pair[:, 0], pair[two, 1]])
+        ns = ns_all.subset(idx)
+        second = n_u + np.cumsum(two) - 1
+        diag, off = _within_unit_prior(hyper.kernel, ns, n_u, np.flatnonzero(two), second[two])
+        a = diag[:n_u] + hyper.noise_var
+        d = np.ones(n_u)
+        b = np.zeros(n_u)
+        d[two] = diag[second[two]] + hyper.noise_var
+        b[two] = off
+        y0 = self._obs.y[pair[:, 0]]
+        y1 = np.where(two, self._obs.y[np.maximum(pair[:, 1], 0)], 0.0)
+        p_new = np.where(has & np.isin(np.arange(n_u), row), cfg.alpha / (n_other + cfg.alpha),
+                         1.0)
+        lp_new = np.log(p_new) + _log_mvn_pairs(y0, y1, a, b, d, two)
+        row = np.concatenate([row, np.arange(n_u)])
+        cand = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
+        logp = np.concatenate([logp, lp_new])
+        order = np.argsort(row, kind='stable')
+        return row[order], cand[order], logp[order]
+
     def _own_logp(self, k: int, pair: NDArray[np.intp]) -> NDArray[np.float64]:
         """Leave-unit-out log densities of units ``pair`` (``(B, 2)``) in their expert ``k``."""
         assert self._obs is not None
@@ -1108,7 +1203,7 @@ class IMGPMap:
     def _apply_many(self, units: NDArray[np.intp], old: NDArray[np.intp],
                     new: NDArray[np.intp]) -> NDArray[np.int64]:
         """
-        Move ``units`` from experts ``old`` to ``new`` (-1: a new expert each), together.
+        Move ``units`` from experts ``old`` (-1: none yet) to ``new`` (-1: a new expert each).
 
         Every changed expert is edited once (:meth:`GPExpert.edit`) and refactorised when it
         is next used, and emptied experts are dropped.
@@ -1121,7 +1216,10 @@ class IMGPMap:
         opening: list[int] = []
         for u, a, b in zip(units.tolist(), old.tolist(), new.tolist()):
             members = self._units[u]
-            leaving.setdefault(a, []).append(members)
+            if a >= 0:
+                leaving.setdefault(a, []).append(members)
+            else:
+                self._n_assigned += members.shape[0]  # a new unit joins the mixture
             if b >= 0:
                 joining.setdefault(b, []).append(members)
             else:

@@ -165,15 +165,22 @@ def test_same_seed_same_map_and_new_experts_appear(obs):
     check_invariants(model)
 
 
-def test_incremental_add_joins_existing_mixture():
+def two_batches():
+    """Return the room's observations, and its beams' first and second halves."""
     beams = room_beams(n_poses=4, seed=4)
     obs = beams_to_observations(beams, stop_short=0.1)
-    half = int(np.searchsorted(np.arange(len(beams)), len(beams) // 2))
+    half = len(beams) // 2
     first = beams_to_observations(Beams(beams.origins[:half], beams.endpoints[:half],
                                         beams.hit[:half]), stop_short=0.1)
     second = beams_to_observations(Beams(beams.origins[half:], beams.endpoints[half:],
                                          beams.hit[half:]), stop_short=0.1)
-    model = IMGPMap(IMGPConfig(**SMALL), rng=np.random.default_rng(5))
+    return beams, obs, first, second
+
+
+@pytest.mark.parametrize('sampler', ['metropolis', 'parallel'])
+def test_incremental_add_joins_existing_mixture(sampler):
+    beams, obs, first, second = two_batches()
+    model = IMGPMap(IMGPConfig(**SMALL, sampler=sampler), rng=np.random.default_rng(5))
     model.add(first)
     model.iterate()
     before = set(model.experts)
@@ -464,3 +471,25 @@ def test_parallel_batch_in_chunks_keeps_experts_consistent(obs):
         check_invariants(model)
     assert moved > 0
     check_factors(model)
+
+
+def test_new_units_weights_equal_eq17_conditional():
+    _, _, first, second = two_batches()
+    model = IMGPMap(IMGPConfig(**{**SMALL, 'alpha': 50.0}, sampler='parallel'),
+                    rng=np.random.default_rng(6))
+    model.add(first)
+    model.iterate()
+    assign = model._parallel_gibbs
+    model._parallel_gibbs = lambda units: None  # keep the second batch unassigned
+    u0 = model.n_units
+    model.add(second)
+    new = np.arange(u0, model.n_units)
+    row, cand, logp = model._conditional_many(new)
+    for r, u in enumerate(new.tolist()):
+        cands, ref = model._conditional(u)
+        sel = row == r
+        assert cand[sel].tolist() == cands
+        np.testing.assert_allclose(logp[sel], ref, rtol=1e-9, atol=1e-9)
+    assign(new)
+    check_invariants(model)
+    assert model._n_assigned == model.n_observations
