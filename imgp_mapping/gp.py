@@ -994,9 +994,7 @@ class GPExpert:
         """
         if len(obs) == 0:
             return
-        if self.n and obs.segment_form != self.obs.segment_form:
-            msg = f'segment form {obs.segment_form!r} differs from {self.obs.segment_form!r}'
-            raise GPError(msg)
+        self._check_form(obs)
         if self._factor is None:
             new = expand_observations(obs, length_scale=self._reference_length,
                                       quadrature=self.quadrature)
@@ -1030,6 +1028,12 @@ class GPExpert:
         self._chol = chol
         self._solve_alpha()
 
+    def _check_form(self, obs: Observations) -> None:
+        """Raise unless ``obs`` has this expert's segment form (any, while it is empty)."""
+        if self.n and obs.segment_form != self.obs.segment_form:
+            msg = f'segment form {obs.segment_form!r} differs from {self.obs.segment_form!r}'
+            raise GPError(msg)
+
     def edit(self, remove: NDArray[np.intp], obs: Observations) -> None:
         """
         Drop observations by position and append others, and drop the factor.
@@ -1046,24 +1050,13 @@ class GPExpert:
             observations to append after the kept ones (same segment form).
 
         """
-        remove = np.unique(np.asarray(remove, dtype=np.intp).ravel())
-        if remove.size and (remove[0] < 0 or remove[-1] >= self.n):
-            msg = f'remove index out of range for {self.n} observations: {remove!r}'
-            raise GPError(msg)
-        if len(obs) and self.n and obs.segment_form != self.obs.segment_form:
-            msg = f'segment form {obs.segment_form!r} differs from {self.obs.segment_form!r}'
-            raise GPError(msg)
-        if remove.size:
-            keep = np.setdiff1d(np.arange(self.n), remove)
-            self.obs = self.obs.subset(keep)
-            self._nodes = self._nodes.subset(keep)
         if len(obs):
-            new = expand_observations(obs, length_scale=self._reference_length,
-                                      quadrature=self.quadrature)
-            self.obs = Observations.concat([self.obs, obs]) if self.n else obs
-            self._nodes = NodeSet.concat(self._nodes, new) if len(self._nodes) else new
+            self._check_form(obs)  # before anything changes
+        # Without a factor, remove and append only edit the observations and their nodes.
         self._factor = None
         self._inverse = None
+        self.remove(remove)
+        self.append(obs)
 
     @_one_blas_thread
     def remove(self, index: NDArray[np.intp]) -> None:
