@@ -606,24 +606,32 @@ class IMGPMap:
 
     def _initial_partition(self) -> None:
         """K-means on locations (Alg. 1, line 3), then train the experts (line 4)."""
+        cfg = self.config
+        self._partition(np.arange(self.n_units), cfg.hyper)
+        self._train(cfg.initial_learn_iters)
+
+    def _partition(self, units: NDArray[np.intp], hyper: Hyperparameters) -> None:
+        """
+        K-means ``units`` into new experts of about ``initial_expert_size`` observations.
+
+        Alg. 1, line 3 for the first batch; :meth:`_parallel_gibbs` partitions the new units
+        that drew a new expert the same way.
+
+        """
         assert self._obs is not None
         cfg = self.config
-        n = self.n_observations
-        k0 = max(1, min(self.n_units, math.ceil(n / cfg.initial_expert_size)))
-        if cfg.initial_partition == 'endpoints':
-            points = self._obs.end
-        else:
-            points = self._obs.midpoints
-        locations = np.array([points[m].mean(axis=0) for m in self._units])
-        if k0 == 1:
-            groups = np.zeros(self.n_units, dtype=np.intp)
-        else:
-            groups = _kmeans(locations, k0, self._rng)
-        obs_group = groups[self._unit_of]
-        for g in np.unique(groups):
-            self._new_expert(np.flatnonzero(obs_group == g), cfg.hyper)
-        self._n_assigned = n
-        self._train(cfg.initial_learn_iters)
+        points = self._obs.end if cfg.initial_partition == 'endpoints' else self._obs.midpoints
+        members = [self._units[u] for u in units.tolist()]
+        n = sum(m.shape[0] for m in members)
+        k = max(1, min(units.shape[0], math.ceil(n / cfg.initial_expert_size)))
+        groups = np.zeros(units.shape[0], dtype=np.intp)
+        if k > 1:
+            groups = _kmeans(np.array([points[m].mean(axis=0) for m in members]), k, self._rng)
+        order = np.argsort(groups, kind='stable')
+        for part in np.split(order, np.flatnonzero(np.diff(groups[order])) + 1):
+            idx = np.sort(np.concatenate([members[i] for i in part.tolist()]))
+            self._new_expert(idx, hyper)
+            self._n_assigned += idx.shape[0]
 
     # -- Gibbs sampling (Eq. 17) -------------------------------------------------------------
 
@@ -1054,20 +1062,8 @@ class IMGPMap:
             self._apply_many(chosen[joins], np.full(int(joins.sum()), -1, dtype=np.intp),
                              target[joins])
             fresh = chosen[~joins]
-            if fresh.size == 0:
-                continue
-            members = [self._units[u] for u in fresh.tolist()]
-            n_obs = sum(m.shape[0] for m in members)
-            k = max(1, min(fresh.size, math.ceil(n_obs / self.config.initial_expert_size)))
-            groups = np.zeros(fresh.size, dtype=np.intp)
-            if k > 1:
-                groups = _kmeans(np.array([self._obs.end[m].mean(axis=0) for m in members]),
-                                 k, self._rng)
-            hyper = self._shared_hyper or self.config.hyper
-            for g in np.unique(groups).tolist():
-                idx = np.concatenate([members[i] for i in np.flatnonzero(groups == g)])
-                self._new_expert(np.sort(idx), hyper)
-                self._n_assigned += idx.shape[0]
+            if fresh.size:
+                self._partition(fresh, self._shared_hyper or self.config.hyper)
 
     def _conditional_many(self, units: NDArray[np.intp]
                           ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
