@@ -456,8 +456,6 @@ class IMGPMap:
         self._dirty: set[int] = set()
         self._loo_cache: dict[int, tuple[NDArray[np.float64], ...]] = {}
         self._fresh_units: list[int] = []
-        # (K + sn2 I)^-1 of the experts during one parallel batch, which does not change them.
-        self._inverse_cache: dict[int, NDArray[np.float64]] = {}
         self.iterations = 0
 
     # -- state -------------------------------------------------------------------------------
@@ -911,7 +909,7 @@ class IMGPMap:
         """
         Update the units ``order`` in ``parallel_batches`` batches (``sampler='parallel'``).
 
-        Units without an expert yet take a sequential Gibbs step first.
+        Units without an expert yet are assigned first (:meth:`_parallel_gibbs`).
 
         Returns
         -------
@@ -923,8 +921,8 @@ class IMGPMap:
         if order.size == 0:
             return 0, 0, 0
         new = self._labels[self._unit_pair[order, 0]] < 0
-        for u in order[new].tolist():
-            totals += self._gibbs_step(u)
+        if np.any(new):
+            self._parallel_gibbs(order[new])
         rest = order[~new]
         for batch in np.array_split(rest, min(self.config.parallel_batches, max(1, rest.size))):
             if batch.size:
@@ -958,6 +956,23 @@ class IMGPMap:
         order = np.argsort(row, kind='stable')
         return row[order], expert[order], share[order]
 
+    def _gate_prior_many(self, units: NDArray[np.intp], own: NDArray[np.intp],
+                         n_other: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64],
+                                    NDArray[np.float64]]:
+        """
+        Return :meth:`_gate_prior` of many units: (row, expert, prior) triplets and p_new.
+
+        ``n_other`` is each unit's count of assigned observations besides its own.
+
+        """
+        alpha = self.config.alpha
+        row, expert, share = self._shares_many(units, own)
+        total = np.bincount(row, weights=share, minlength=units.shape[0])
+        has = total > 0
+        scale = np.where(has, n_other / (np.where(has, total, 1.0) * (n_other + alpha)), 0.0)
+        return row, expert, share * scale[row], np.where(has, alpha / (n_other + alpha), 1.0)
+
     def _parallel_batch(self, units: NDArray[np.intp], *, chunk: int = 8192
                         ) -> NDArray[np.int64]:
         """
@@ -969,18 +984,18 @@ class IMGPMap:
         (:meth:`_apply_many`).
 
         """
-        self._inverse_cache.clear()
-        parts = [self._propose_chunk(units[s:s + chunk]) for s in range(0, units.shape[0], chunk)]
-        self._inverse_cache.clear()
+        # Each expert's (K + sn2 I)^-1, once for the batch, which does not change the experts.
+        inverses: dict[int, NDArray[np.float64]] = {}
+        parts = [self._propose_chunk(units[s:s + chunk], inverses)
+                 for s in range(0, units.shape[0], chunk)]
         moved = np.concatenate([p[0] for p in parts])
         return self._apply_many(moved, np.concatenate([p[1] for p in parts]),
                                 np.concatenate([p[2] for p in parts]))
 
-    def _propose_chunk(self, units: NDArray[np.intp]
+    def _propose_chunk(self, units: NDArray[np.intp], inverses: dict[int, NDArray[np.float64]]
                        ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
         """Return the accepted units of a chunk, their current and their new experts."""
         assert self._obs is not None
-        alpha = self.config.alpha
         n_u = units.shape[0]
         pair = self._unit_pair[units]
         size = 1 + (pair[:, 1] >= 0)
@@ -989,15 +1004,11 @@ class IMGPMap:
         count = np.fromiter((self._members[k].shape[0] for k in k0.tolist()), dtype=np.intp,
                             count=n_u)
         lone = count == size
-        row, expert, share = self._shares_many(units, k0)
-        total = np.bincount(row, weights=share, minlength=n_u)
-        has = total > 0
-        scale = np.where(has, n_other / (np.where(has, total, 1.0) * (n_other + alpha)), 0.0)
-        p_new = np.where(has, alpha / (n_other + alpha), 1.0)
+        row, expert, prior, p_new = self._gate_prior_many(units, k0, n_other)
         # Candidates: the experts near each unit, then a new expert (-1).
         c_row = np.concatenate([row, np.arange(n_u)])
         c_k = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
-        c_p = np.concatenate([share * scale[row], p_new])
+        c_p = np.concatenate([prior, p_new])
         order = np.argsort(c_row, kind='stable')
         c_row, c_k, c_p = c_row[order], c_k[order], c_p[order]
         current = np.where(lone, -1, k0)
@@ -1013,21 +1024,17 @@ class IMGPMap:
         proposal = c_k[pick]
         p_prop = c_p[pick]
         valid = q_sum > 0
-        # Log likelihoods of the current and the proposed expert.
-        lp_cur = np.zeros(n_u)
-        lp_prop = np.zeros(n_u)
-        y = self._obs.y
-        for r in np.flatnonzero(lone | (valid & (proposal == -1))).tolist():
-            u = int(units[r])
-            members = self._units[u]
-            lp = _log_mvn(y[members], np.zeros(members.shape[0]), self._prior_moments(u))
-            if lone[r]:
-                lp_cur[r] = lp
-            if proposal[r] == -1:
-                lp_prop[r] = lp
+        # Log likelihoods of the current and the proposed expert (a lone unit's current one,
+        # and a proposed new one, are the prior).
+        need = lone | (valid & (proposal == -1))
+        lp_prior = np.zeros(n_u)
+        if np.any(need):
+            lp_prior[need] = self._prior_logp(pair[need])
+        lp_cur = np.where(lone, lp_prior, 0.0)
+        lp_prop = np.where(proposal == -1, lp_prior, 0.0)
         own = np.flatnonzero(~lone & valid)
         for k, rows in _group_by(k0[own], own):
-            lp_cur[rows] = self._own_logp(k, pair[rows])
+            lp_cur[rows] = self._own_logp(k, pair[rows], inverses)
         other = np.flatnonzero(valid & (proposal >= 0))
         for k, rows in _group_by(proposal[other], other):
             lp_prop[rows] = self._other_logp(k, pair[rows])
@@ -1081,12 +1088,8 @@ class IMGPMap:
         cfg = self.config
         n_u = units.shape[0]
         pair = self._unit_pair[units]
-        two = pair[:, 1] >= 0
-        n_other = float(self._n_assigned)
-        row, expert, share = self._shares_many(units, np.full(n_u, -1, dtype=np.intp))
-        total = np.bincount(row, weights=share, minlength=n_u)
-        has = total > 0
-        prior = share * (n_other / (np.where(has, total, 1.0)[row] * (n_other + cfg.alpha)))
+        row, expert, prior, p_new = self._gate_prior_many(
+            units, np.full(n_u, -1, dtype=np.intp), np.full(n_u, float(self._n_assigned)))
         top = np.zeros(n_u)
         np.maximum.at(top, row, prior)
         keep = (prior > 0) & (prior > cfg.prior_floor * top[row])
@@ -1095,39 +1098,32 @@ class IMGPMap:
         for k, rows in _group_by(expert, np.arange(row.shape[0])):
             logp[rows] += self._other_logp(k, pair[row[rows]])
         # A new expert: the prior predictive under the default hyperparameters.
-        hyper = self.config.hyper
-        ns_all = self._sweep_nodes(hyper.length_scale)
-        idx = np.concatenate([pair[:, 0], pair[two, 1]])
-        ns = ns_all.subset(idx)
-        second = n_u + np.cumsum(two) - 1
-        diag, off = _within_unit_prior(hyper.kernel, ns, n_u, np.flatnonzero(two), second[two])
-        a = diag[:n_u] + hyper.noise_var
-        d = np.ones(n_u)
-        b = np.zeros(n_u)
-        d[two] = diag[second[two]] + hyper.noise_var
-        b[two] = off
-        y0 = self._obs.y[pair[:, 0]]
-        y1 = np.where(two, self._obs.y[np.maximum(pair[:, 1], 0)], 0.0)
-        p_new = np.where(has & np.isin(np.arange(n_u), row), cfg.alpha / (n_other + cfg.alpha),
-                         1.0)
-        lp_new = np.log(p_new) + _log_mvn_pairs(y0, y1, a, b, d, two)
+        p_new = np.where(np.isin(np.arange(n_u), row), p_new, 1.0)
+        lp_new = np.log(p_new) + self._prior_logp(pair)
         row = np.concatenate([row, np.arange(n_u)])
         cand = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
         logp = np.concatenate([logp, lp_new])
         order = np.argsort(row, kind='stable')
         return row[order], cand[order], logp[order]
 
-    def _own_logp(self, k: int, pair: NDArray[np.intp]) -> NDArray[np.float64]:
-        """Leave-unit-out log densities of units ``pair`` (``(B, 2)``) in their expert ``k``."""
+    def _own_logp(self, k: int, pair: NDArray[np.intp],
+                  inverses: dict[int, NDArray[np.float64]] | None = None
+                  ) -> NDArray[np.float64]:
+        """
+        Leave-unit-out log densities of units ``pair`` (``(B, 2)``) in their expert ``k``.
+
+        ``inverses`` caches each expert's ``(K + sn2 I)^-1`` (lower triangle) across calls.
+
+        """
         assert self._obs is not None
         chol, alpha = _factor(self._experts[k])
-        cache = self._inverse_cache
-        inv = cache.get(k)
+        inverses = {} if inverses is None else inverses
+        inv = inverses.get(k)
         if inv is None:
             inv, info = dpotri(chol, lower=1)
             if info != 0:
                 inv = cho_solve((chol, True), np.eye(chol.shape[0]), check_finite=False)
-            cache[k] = inv
+            inverses[k] = inv
         two = pair[:, 1] >= 0
         p0 = self._pos[pair[:, 0]]
         p1 = np.where(two, self._pos[np.maximum(pair[:, 1], 0)], p0)
@@ -1145,26 +1141,38 @@ class IMGPMap:
         r1 = cov_b * w0 + cov_d * w1
         return _log_mvn_pairs(r0, r1, cov_a, cov_b, np.where(two, cov_d, 1.0), two)
 
-    def _other_logp(self, k: int, pair: NDArray[np.intp], *, block: int = 256,
-                    max_entries: int = 4_000_000) -> NDArray[np.float64]:
+    def _other_logp(self, k: int, pair: NDArray[np.intp], **blocks: int
+                    ) -> NDArray[np.float64]:
+        """Predictive log densities of units ``pair`` (``(B, 2)``) under expert ``k``."""
+        expert = self._experts[k]
+        return self._predictive_logp(pair, expert.hyper, expert.reference_length, expert,
+                                     **blocks)
+
+    def _prior_logp(self, pair: NDArray[np.intp]) -> NDArray[np.float64]:
+        """Log densities of units ``pair`` under a new expert (the default prior)."""
+        hyper = self.config.hyper
+        return self._predictive_logp(pair, hyper, hyper.length_scale, None)
+
+    def _predictive_logp(self, pair: NDArray[np.intp], hyper: Hyperparameters,
+                         reference: float, expert: GPExpert | None, *, block: int = 256,
+                         max_entries: int = 4_000_000) -> NDArray[np.float64]:
         """
-        Predictive log densities of units ``pair`` (``(B, 2)``) under expert ``k``.
+        Predictive log densities of units ``pair`` under ``expert`` (None: the prior).
 
         Units are taken ``block`` at a time, fewer where their node-by-node cross matrix with
         the expert, or the node pairs within the units, would pass ``max_entries``.
 
         """
         assert self._obs is not None
-        expert = self._experts[k]
-        chol, alpha = _factor(expert)
-        kern = expert.hyper.kernel
-        sn2 = expert.hyper.noise_var
-        level_nodes = self._sweep_nodes(expert.reference_length)
+        kern = hyper.kernel
+        sn2 = hyper.noise_var
+        level_nodes = self._sweep_nodes(reference)
         counts = level_nodes.counts
         c0 = counts[pair[:, 0]]
         c1 = np.where(pair[:, 1] >= 0, counts[np.maximum(pair[:, 1], 0)], 0)
         # Entries per unit: its nodes' row of the cross matrix, and its node pairs.
-        cost = np.maximum((c0 + c1) * max(1, expert.nodes.n_nodes), c0 * c0 + c1 * c1 + c0 * c1)
+        width = max(1, expert.nodes.n_nodes if expert is not None else 0)
+        cost = np.maximum((c0 + c1) * width, c0 * c0 + c1 * c1 + c0 * c1)
         cum = np.cumsum(cost)
         out = np.empty(pair.shape[0])
         s = 0
@@ -1176,20 +1184,25 @@ class IMGPMap:
             two = pr[:, 1] >= 0
             idx = np.concatenate([pr[:, 0], pr[two, 1]])
             ns = level_nodes.subset(idx)
-            ks = node_cross_covariance(kern, ns, expert.nodes)
-            mu = ks @ alpha
-            v = _lower_solve(chol, ks.T)
             nb = pr.shape[0]
             second = nb + np.cumsum(two) - 1  # column of each unit's second observation
-            sq = np.einsum('ij,ij->j', v, v)
-            diag, off = _within_unit_prior(kern, ns, nb, np.flatnonzero(two), second[two])
+            j2 = second[two]
+            diag, off = _within_unit_prior(kern, ns, nb, np.flatnonzero(two), j2)
+            if expert is None:
+                mu, sq, cross = np.zeros(len(ns)), np.zeros(len(ns)), np.zeros(j2.shape[0])
+            else:
+                chol, alpha = _factor(expert)
+                ks = node_cross_covariance(kern, ns, expert.nodes)
+                mu = ks @ alpha
+                v = _lower_solve(chol, ks.T)
+                sq = np.einsum('ij,ij->j', v, v)
+                cross = np.einsum('ij,ij->j', v[:, :nb][:, two], v[:, j2])
             a = diag[:nb] - sq[:nb] + sn2
             d = np.ones(nb)
             b = np.zeros(nb)
             r1 = np.zeros(nb)
-            j2 = second[two]
             d[two] = diag[j2] - sq[j2] + sn2
-            b[two] = off - np.einsum('ij,ij->j', v[:, :nb][:, two], v[:, j2])
+            b[two] = off - cross
             r0 = self._obs.y[pr[:, 0]] - mu[:nb]
             r1[two] = self._obs.y[pr[two, 1]] - mu[j2]
             out[s:e] = _log_mvn_pairs(r0, r1, a, b, d, two)
