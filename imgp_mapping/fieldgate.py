@@ -45,6 +45,7 @@ of Eq. 15 as the kernel vanishes).
 from __future__ import annotations
 
 import math
+from typing import Iterator
 
 from imgp_mapping.gate import GateConfig, location_nodes
 from imgp_mapping.observations import Observations
@@ -481,31 +482,9 @@ class FieldGate:
         p = self._nodes[node]
         fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
         wt = self._weight[node]
-        code = (np.floor(fr / _TILE).astype(np.int64) * _CODE
-                + np.floor(fc / _TILE).astype(np.int64))
-        order = np.argsort(code, kind='stable')
-        scode = code[order]
         rows, experts, shares = [], [], []
-        for k in sorted(self._slot_of):
-            slot = self._slot_of[k]
-            r0, c0, hh, ww = (int(v) for v in self._meta[slot, :4])
-            # Reads from one lattice step before the window on touch its first row / column.
-            t_c0, t_c1 = (c0 - 1) // _TILE, (c0 + ww) // _TILE
-            sel = []
-            for t_r in range((r0 - 1) // _TILE, (r0 + hh) // _TILE + 1):
-                i0 = int(np.searchsorted(scode, t_r * _CODE + t_c0, side='left'))
-                i1 = int(np.searchsorted(scode, t_r * _CODE + t_c1, side='right'))
-                if i1 > i0:
-                    sel.append(order[i0:i1])
-            if not sel:
-                continue
-            idx = np.concatenate(sel)
-            val = _bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
-            # A window is a box around the expert's nodes; most of it may read 0.
-            nz = val > 0
-            if not np.any(nz):
-                continue
-            idx, val = idx[nz], val[nz]
+        # Reads from one lattice step before a window on touch its first row / column.
+        for k, idx, val in self._window_reads(fr, fc, border=1):
             r, inv = np.unique(node_row[idx], return_inverse=True)
             rows.append(r)
             experts.append(np.full(r.shape[0], k, dtype=np.intp))
@@ -521,6 +500,43 @@ class FieldGate:
         row, expert, share = row[keep], expert[keep], share[keep]
         by_row = np.argsort(row, kind='stable')  # experts were visited in order
         return row[by_row], expert[by_row], share[by_row]
+
+    def _window_reads(self, fr: NDArray[np.float64], fc: NDArray[np.float64], *, border: int
+                      ) -> Iterator[tuple[int, NDArray[np.intp], NDArray[np.float64]]]:
+        """
+        Yield every expert's positive field at the points in the tiles its window covers.
+
+        The points (lattice coordinates ``fr``, ``fc``) are sorted by tile once; an expert
+        reads those in the tiles of its window widened by ``border`` lattice steps.
+
+        Yields
+        ------
+        expert, points, field
+            the expert, the indices of the points where its field is positive, and the field.
+
+        """
+        code = (np.floor(fr / _TILE).astype(np.int64) * _CODE
+                + np.floor(fc / _TILE).astype(np.int64))
+        order = np.argsort(code, kind='stable')
+        scode = code[order]
+        for k in sorted(self._slot_of):
+            slot = self._slot_of[k]
+            r0, c0, hh, ww = (int(v) for v in self._meta[slot, :4])
+            t_c0, t_c1 = (c0 - border) // _TILE, (c0 + ww - 1 + border) // _TILE
+            sel = []
+            for t_r in range((r0 - border) // _TILE, (r0 + hh - 1 + border) // _TILE + 1):
+                i0 = int(np.searchsorted(scode, t_r * _CODE + t_c0, side='left'))
+                i1 = int(np.searchsorted(scode, t_r * _CODE + t_c1, side='right'))
+                if i1 > i0:
+                    sel.append(order[i0:i1])
+            if not sel:
+                continue
+            idx = np.concatenate(sel)
+            val = _bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
+            # A window is a box around the expert's nodes; most of it may read 0.
+            keep = val > 0
+            if np.any(keep):
+                yield k, idx[keep], val[keep]
 
     def nearest_unit(self, u: int) -> int:
         """Return the unit with the gate node nearest to unit ``u``'s nodes (not ``u``)."""
@@ -562,31 +578,9 @@ class FieldGate:
         """
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         fr, fc = points[:, 1] / self.h, points[:, 0] / self.h
-        tile = np.floor(np.column_stack([fr, fc]) / _TILE).astype(np.intp)
-        key = tile[:, 0] * 1_000_003 + tile[:, 1]
-        order = np.argsort(key, kind='stable')
-        skey = key[order]
         experts, rows, values = [], [], []
         total = np.zeros(points.shape[0])
-        for k in sorted(self._slot_of):
-            r0, c0, hh, ww = (int(v) for v in self._meta[self._slot_of[k], :4])
-            r1, c1 = r0 + hh, c0 + ww
-            sel = []
-            for tr in range(r0 // _TILE, (r1 - 1) // _TILE + 1):
-                lo_k = tr * 1_000_003 + c0 // _TILE
-                hi_k = tr * 1_000_003 + (c1 - 1) // _TILE
-                a = np.searchsorted(skey, lo_k, side='left')
-                b = np.searchsorted(skey, hi_k, side='right')
-                if b > a:
-                    sel.append(order[a:b])
-            if not sel:
-                continue
-            idx = np.concatenate(sel)
-            val = self._gather(np.array([self._slot_of[k]]), fr[idx], fc[idx])[0]
-            keep = val > 0
-            if not np.any(keep):
-                continue
-            idx, val = idx[keep], val[keep]
+        for k, idx, val in self._window_reads(fr, fc, border=0):
             experts.append(k)
             rows.append(idx)
             values.append(val)
