@@ -40,6 +40,9 @@ mapper:
     # indicator updates: 'gibbs' (Eq. 17 over every candidate expert), 'metropolis' (one expert
     # proposed by the gate; cheaper) or 'parallel' (that step for all units at once, vectorised)
     sampler: 'metropolis'
+    # how 'parallel' draws from the gate: 'shares' (every nearby expert's share) or 'lattice' (one
+    # draw through the summed field; cheaper where experts overlap)
+    proposal: 'shares'
     # share of the units an iteration updates, at random (new units always); 1: all [1e-06, 1]
     sweep_fraction: 1.0
     # expert training per iteration: 'all' or 'changed' (experts whose data changed)

@@ -448,6 +448,15 @@ class FieldGate:
         share[share < 1e-6 * float(self._self[u])] = 0.0
         return experts, share
 
+    def _nodes_of(self, units: NDArray[np.intp]
+                  ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """Return the gate nodes of ``units``: each node's row in ``units``, index, and counts."""
+        lo = self._start[units]
+        count = self._start[units + 1] - lo
+        node_row = np.repeat(np.arange(units.shape[0]), count)
+        node = np.repeat(lo - (np.cumsum(count) - count), count) + np.arange(int(count.sum()))
+        return node_row, node, count
+
     def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp]
                     ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
         """
@@ -475,10 +484,7 @@ class FieldGate:
         empty = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), np.zeros(0))
         if units.size == 0 or not self._slot_of:
             return empty
-        lo = self._start[units]
-        count = self._start[units + 1] - lo
-        node_row = np.repeat(np.arange(units.shape[0]), count)
-        node = np.repeat(lo - (np.cumsum(count) - count), count) + np.arange(int(count.sum()))
+        node_row, node, count = self._nodes_of(units)
         p = self._nodes[node]
         fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
         wt = self._weight[node]
@@ -537,6 +543,117 @@ class FieldGate:
             keep = val > 0
             if np.any(keep):
                 yield k, idx[keep], val[keep]
+
+    # -- Eq. 15 by ancestral sampling (the parallel sampler's 'lattice' proposal) -------------
+
+    def total_field(self) -> Window:
+        """Return the sum of every expert's field, on the box that holds their windows."""
+        if not self._slot_of:
+            return Window(0, 0, np.zeros((0, 0)))
+        meta = self._meta[sorted(self._slot_of.values())]
+        r0, c0 = int(meta[:, 0].min()), int(meta[:, 1].min())
+        r1, c1 = int((meta[:, 0] + meta[:, 2]).max()), int((meta[:, 1] + meta[:, 3]).max())
+        out = np.zeros((r1 - r0, c1 - c0))
+        for m in meta.tolist():
+            hh, ww = m[2], m[3]
+            block = self._pool[m[5]:m[5] + m[4]].reshape(hh + 2, ww + 2)
+            out[m[0] - r0:m[0] - r0 + hh, m[1] - c0:m[1] - c0 + ww] += block[1:-1, 1:-1]
+        return Window(r0, c0, out)
+
+    def self_shares(self, units: NDArray[np.intp]) -> NDArray[np.float64]:
+        """Return ``S_u``, each unit's own stamp read at its own gate nodes."""
+        return self._self[np.asarray(units, dtype=np.intp)]
+
+    def draw_experts(self, units: NDArray[np.intp], rng: np.random.Generator
+                     ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """
+        Draw one expert per unit with probability ``A_k(u) / T(u)``, reading one lattice point.
+
+        ``A_k(u) = sum_a w_a F_k(a)`` is the field of expert ``k`` at the unit's gate nodes
+        (its own stamp included, so ``A_k(u) = s_k(u) + [c_u = k] S_u``) and ``T(u)`` their
+        sum over the experts, read from the summed field (:meth:`total_field`). The draw is
+        ancestral: a gate node ``a`` with probability ``w_a T(a) / T(u)``, one of the four
+        lattice points of its bilinear read with probability ``beta_c T(c) / T(a)``, then an
+        expert with probability ``F_k(c) / T(c)`` among those indexed in the point's tile.
+        Since bilinear reads are linear, the product is ``A_k(u) / T(u)`` exactly; the cost per
+        unit is its nodes plus the experts of one tile, not its nodes times the experts.
+
+        Parameters
+        ----------
+        units
+            ``(U,)`` units.
+        rng
+            source of the draws.
+
+        Returns
+        -------
+        expert, total
+            ``(U,)`` the drawn experts (-1 where no field reaches the unit) and ``T(u)``.
+
+        """
+        units = np.asarray(units, dtype=np.intp)
+        n_u = units.shape[0]
+        drawn = np.full(n_u, -1, dtype=np.intp)
+        if n_u == 0 or not self._slot_of:
+            return drawn, np.zeros(n_u)
+        node_row, node, count = self._nodes_of(units)
+        p = self._nodes[node]
+        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
+        total = self.total_field()
+        th, tw = total.data.shape
+        padded = np.pad(total.data, 1)
+
+        def at(r: NDArray[np.intp], c: NDArray[np.intp]) -> NDArray[np.float64]:
+            # Lattice values of the summed field, 0 outside its box (the zero border).
+            rr = np.clip(r - total.r0 + 1, 0, th + 1)
+            cc = np.clip(c - total.c0 + 1, 0, tw + 1)
+            return padded[rr, cc]
+
+        ri, ci = np.floor(fr).astype(np.intp), np.floor(fc).astype(np.intp)
+        tr, tc = fr - ri, fc - ci
+        # Corners (0, 0), (0, 1), (1, 0), (1, 1) of each node's bilinear read.
+        corner = np.stack([(1 - tr) * (1 - tc) * at(ri, ci), (1 - tr) * tc * at(ri, ci + 1),
+                           tr * (1 - tc) * at(ri + 1, ci), tr * tc * at(ri + 1, ci + 1)], 1)
+        node_t = corner.sum(axis=1)
+        weight = self._weight[node] * node_t
+        t_u = np.bincount(node_row, weights=weight, minlength=n_u)
+        has = t_u > 0
+        if not np.any(has):
+            return drawn, t_u
+        # A node per unit (rows are contiguous), then a corner of its read.
+        cum = np.cumsum(weight)
+        start = np.cumsum(count) - count
+        end = np.maximum(start + count - 1, start)
+        target = cum[start] - weight[start] + rng.random(n_u) * t_u
+        pick = np.clip(np.searchsorted(cum, target, side='right'), start, end)[has]
+        rows = np.flatnonzero(has)
+        c_cum = np.cumsum(corner[pick], axis=1)
+        which = (c_cum < rng.random(rows.shape[0])[:, None] * c_cum[:, 3:4]).sum(axis=1)
+        which = np.minimum(which, 3)
+        lr = ri[pick] + which // 2
+        lc = ci[pick] + which % 2
+        # An expert per lattice point, among those whose window covers the point's tile.
+        u01 = rng.random(rows.shape[0])
+        code = (lr // _TILE).astype(np.int64) * _CODE + (lc // _TILE).astype(np.int64)
+        order = np.argsort(code, kind='stable')
+        bounds = np.flatnonzero(np.diff(code[order])) + 1
+        for group in np.split(order, bounds):
+            tile = (int(lr[group[0]]) // _TILE, int(lc[group[0]]) // _TILE)
+            experts = sorted(self._tile_experts.get(tile, ()))
+            if not experts:
+                continue
+            meta = self._meta[[self._slot_of[k] for k in experts]]
+            hh, ww = meta[:, 2:3], meta[:, 3:4]
+            rr = np.clip(lr[group][None, :] - meta[:, 0:1] + 1, 0, hh + 1)
+            cc = np.clip(lc[group][None, :] - meta[:, 1:2] + 1, 0, ww + 1)
+            value = self._pool[meta[:, 5:6] + rr * (ww + 2) + cc]
+            v_cum = np.cumsum(value, axis=0)
+            top = v_cum[-1]
+            k = (v_cum < (u01[group] * top)[None, :]).sum(axis=0)
+            ok = top > 0
+            drawn[rows[group[ok]]] = np.asarray(experts, dtype=np.intp)[
+                np.minimum(k[ok], len(experts) - 1)]
+        return drawn, t_u
 
     def nearest_unit(self, u: int) -> int:
         """Return the unit with the gate node nearest to unit ``u``'s nodes (not ``u``)."""

@@ -138,6 +138,9 @@ class SessionConfig:
         proposes one expert, accepted by the likelihood ratio; about three times cheaper per
         unit on a real log), or ``'parallel'`` (that step for all units at once, against the
         mixture as the sweep found it; see :class:`~imgp_mapping.mixture.IMGPConfig`).
+    proposal
+        how ``'parallel'`` draws from the gate: ``'shares'`` (every nearby expert's share) or
+        ``'lattice'`` (one ancestral draw through the summed field).
     sweep_fraction
         share of the units an iteration updates, at random (new units always; 1: all).
     learn
@@ -169,6 +172,7 @@ class SessionConfig:
     quadrature_panel_nodes: int = 5
     max_segment_length: float | None = None
     sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
+    proposal: Literal['shares', 'lattice'] = 'shares'
     sweep_fraction: float = 1.0
     learn: Literal['all', 'changed'] = 'all'
     max_length_scale: float | None = None
@@ -195,6 +199,7 @@ class SessionConfig:
             (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
             (self.sampler in ('gibbs', 'metropolis', 'parallel'), 'sampler',
              "'gibbs', 'metropolis' or 'parallel'"),
+            (self.proposal in ('shares', 'lattice'), 'proposal', "'shares' or 'lattice'"),
             (math.isfinite(self.sweep_fraction) and 0 < self.sweep_fraction <= 1,
              'sweep_fraction', 'in (0, 1]'),
             (self.learn in ('all', 'changed'), 'learn', "'all' or 'changed'"),
@@ -312,6 +317,7 @@ class _ImgpBackend:
                                   'min_samples': config.min_samples,
                                   'max_iterations': config.max_iterations,
                                   'sampler': config.sampler,
+                                  'proposal': config.proposal,
                                   'sweep_fraction': config.sweep_fraction,
                                   'learn': config.learn,
                                   'quadrature': QuadratureConfig(

@@ -207,6 +207,11 @@ class MapLogConfig:
         against the sequential sampler's 0.951 / 0.963 / 0.960, at 1.6 times the speed.
     parallel_batches
         batches per sweep of the ``'parallel'`` sampler.
+    proposal
+        how the ``'parallel'`` sampler draws from the gate: ``'shares'`` (every nearby
+        expert's Eq. 15 share) or ``'lattice'`` (one ancestral draw through the summed field,
+        whose cost does not grow with the experts near a unit); see
+        :class:`~imgp_mapping.mixture.IMGPConfig`.
     gate
         IMGP gate backend: ``'field'`` (per-expert fields on a lattice) or ``'graph'`` (the
         observation neighbour graph, whose memory grows with the density of the data).
@@ -248,6 +253,7 @@ class MapLogConfig:
     block: int = 16384
     sampler: str = 'parallel'
     parallel_batches: int = 1
+    proposal: str = 'shares'
     gate: str = 'field'
     sweep_fraction: float = 1.0
     learn: str = 'all'
@@ -437,6 +443,7 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
                                      prediction=config.prediction,  # type: ignore[arg-type]
                                      sampler=config.sampler,  # type: ignore[arg-type]
                                      parallel_batches=config.parallel_batches,
+                                     proposal=config.proposal,  # type: ignore[arg-type]
                                      gate_backend=config.gate,  # type: ignore[arg-type]
                                      sweep_fraction=config.sweep_fraction,
                                      learn=config.learn)  # type: ignore[arg-type]
@@ -704,6 +711,10 @@ def _parser() -> argparse.ArgumentParser:
                         'Metropolis-Hastings step for a whole batch of units at once')
     p.add_argument('--parallel-batches', type=int, default=d.parallel_batches,
                    help='batches per sweep of --sampler parallel')
+    p.add_argument('--proposal', choices=('shares', 'lattice'), default=d.proposal,
+                   help="how --sampler parallel draws from the gate: every nearby expert's "
+                        'share, or one draw through the summed field (cheaper where experts '
+                        'overlap)')
     p.add_argument('--gate', choices=('field', 'graph'), default=d.gate,
                    help='IMGP gate: per-expert fields on a lattice, or the neighbour graph')
     p.add_argument('--sweep-fraction', type=float, default=d.sweep_fraction,
@@ -729,7 +740,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             margin=args.margin, lookup=args.lookup,
             iterations=args.iterations, seed=args.seed, prediction=args.prediction,
             predict_margin=args.predict_margin, sampler=args.sampler,
-            parallel_batches=args.parallel_batches, gate=args.gate,
+            parallel_batches=args.parallel_batches, proposal=args.proposal, gate=args.gate,
             sweep_fraction=args.sweep_fraction, learn=args.learn,
             max_length_scale=args.max_length_scale)
         result = map_log(args.log, config, show_progress=not args.quiet)

@@ -150,6 +150,7 @@ def _lower_solve(chol: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[n
 
 
 SAMPLERS = ('gibbs', 'metropolis', 'parallel')
+PROPOSALS = ('shares', 'lattice')
 
 
 class IMGPError(ValueError):
@@ -270,6 +271,13 @@ class IMGPConfig:
         batches per sweep of the ``'parallel'`` sampler (each sees the moves of the ones
         before it; more batches are closer to the sequential sampler and cost one
         refactorisation of every changed expert per batch).
+    proposal
+        how the ``'parallel'`` sampler draws from the gate prior. ``'shares'``: Eq. 15's share
+        of every expert near the unit, then the Metropolised proposal of ``'metropolis'``
+        (the cost per unit grows with the experts whose field reaches it, which grow with the
+        density of the data); ``'lattice'``: one ancestral draw through the summed field
+        (:meth:`FieldGate.draw_experts`), which reads one lattice point's experts per unit
+        and no share at all. Both keep Eq. 17 invariant for a batch of one unit.
     sweep_fraction
         share of the units an iteration updates, drawn at random each time (a random-scan
         sampler, with the same stationary distribution); units added since the last
@@ -315,6 +323,7 @@ class IMGPConfig:
     gate_spacing: float | None = None
     sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
     parallel_batches: int = 1
+    proposal: Literal['shares', 'lattice'] = 'shares'
     sweep_fraction: float = 1.0
     learn: Literal['all', 'changed'] = 'all'
 
@@ -345,6 +354,12 @@ class IMGPConfig:
             raise IMGPError(msg)
         if self.parallel_batches < 1:
             msg = f'parallel_batches must be >= 1, got {self.parallel_batches!r}'
+            raise IMGPError(msg)
+        if self.proposal not in PROPOSALS:
+            msg = f'proposal must be one of {PROPOSALS}, got {self.proposal!r}'
+            raise IMGPError(msg)
+        if self.proposal == 'lattice' and self.gate_backend != 'field':
+            msg = "proposal 'lattice' draws from the field gate: it needs gate_backend 'field'"
             raise IMGPError(msg)
         if self.gate_backend not in ('field', 'graph'):
             msg = f"gate_backend must be 'field' or 'graph', got {self.gate_backend!r}"
@@ -1004,26 +1019,11 @@ class IMGPMap:
         count = np.fromiter((self._members[k].shape[0] for k in k0.tolist()), dtype=np.intp,
                             count=n_u)
         lone = count == size
-        row, expert, prior, p_new = self._gate_prior_many(units, k0, n_other)
-        # Candidates: the experts near each unit, then a new expert (-1).
-        c_row = np.concatenate([row, np.arange(n_u)])
-        c_k = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
-        c_p = np.concatenate([prior, p_new])
-        order = np.argsort(c_row, kind='stable')
-        c_row, c_k, c_p = c_row[order], c_k[order], c_p[order]
         current = np.where(lone, -1, k0)
-        is_cur = c_k == current[c_row]
-        p_cur = np.bincount(c_row, weights=np.where(is_cur, c_p, 0.0), minlength=n_u)
-        q = np.where(is_cur, 0.0, c_p)
-        q_sum = np.bincount(c_row, weights=q, minlength=n_u)
-        start = np.searchsorted(c_row, np.arange(n_u), side='left')
-        end = np.searchsorted(c_row, np.arange(n_u), side='right') - 1
-        cum = np.cumsum(q)
-        target = cum[start] - q[start] + self._rng.random(n_u) * q_sum
-        pick = np.clip(np.searchsorted(cum, target, side='right'), start, end)
-        proposal = c_k[pick]
-        p_prop = c_p[pick]
-        valid = q_sum > 0
+        if self.config.proposal == 'lattice' and self._fgate is not None:
+            proposal, log_q, valid = self._lattice_proposal(units, k0, lone, n_other)
+        else:
+            proposal, log_q, valid = self._gate_proposal(units, k0, current, n_other)
         # Log likelihoods of the current and the proposed expert (a lone unit's current one,
         # and a proposed new one, are the prior).
         need = lone | (valid & (proposal == -1))
@@ -1038,11 +1038,90 @@ class IMGPMap:
         other = np.flatnonzero(valid & (proposal >= 0))
         for k, rows in _group_by(proposal[other], other):
             lp_prop[rows] = self._other_logp(k, pair[rows])
-        log_acc = (lp_prop - lp_cur + np.log1p(-np.minimum(p_cur, 1.0 - 1e-15))
-                   - np.log1p(-np.minimum(p_prop, 1.0 - 1e-15)))
+        log_acc = lp_prop - lp_cur + log_q
         draw = np.log(np.maximum(self._rng.random(n_u), 1e-300))
         accept = valid & ((log_acc >= 0) | (draw < log_acc))
         return units[accept], k0[accept], proposal[accept]
+
+    def _gate_proposal(self, units: NDArray[np.intp], k0: NDArray[np.intp],
+                       current: NDArray[np.intp], n_other: NDArray[np.float64]
+                       ) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.bool_]]:
+        """
+        Propose from the gate prior without the current expert (:meth:`_metropolis_step`'s).
+
+        Returns
+        -------
+        proposal, log_q, valid
+            per unit: the proposed expert (-1: new), the log of the prior and proposal terms
+            of the acceptance ratio, ``log((1 - p(c)) / (1 - p(c*)))``, and whether there was
+            anything to propose.
+
+        """
+        n_u = units.shape[0]
+        row, expert, prior, p_new = self._gate_prior_many(units, k0, n_other)
+        # Candidates: the experts near each unit, then a new expert (-1).
+        c_row = np.concatenate([row, np.arange(n_u)])
+        c_k = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
+        c_p = np.concatenate([prior, p_new])
+        order = np.argsort(c_row, kind='stable')
+        c_row, c_k, c_p = c_row[order], c_k[order], c_p[order]
+        is_cur = c_k == current[c_row]
+        p_cur = np.bincount(c_row, weights=np.where(is_cur, c_p, 0.0), minlength=n_u)
+        q = np.where(is_cur, 0.0, c_p)
+        q_sum = np.bincount(c_row, weights=q, minlength=n_u)
+        start = np.searchsorted(c_row, np.arange(n_u), side='left')
+        end = np.searchsorted(c_row, np.arange(n_u), side='right') - 1
+        cum = np.cumsum(q)
+        target = cum[start] - q[start] + self._rng.random(n_u) * q_sum
+        pick = np.clip(np.searchsorted(cum, target, side='right'), start, end)
+        p_prop = c_p[pick]
+        log_q = (np.log1p(-np.minimum(p_cur, 1.0 - 1e-15))
+                 - np.log1p(-np.minimum(p_prop, 1.0 - 1e-15)))
+        return c_k[pick], log_q, q_sum > 0
+
+    def _lattice_proposal(self, units: NDArray[np.intp], k0: NDArray[np.intp],
+                          lone: NDArray[np.bool_], n_other: NDArray[np.float64]
+                          ) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.bool_]]:
+        """
+        Propose from the gate prior by one ancestral draw per unit (``proposal='lattice'``).
+
+        With probability ``p_new = alpha / (n - 1 + alpha)`` (Eq. 16) the proposal is a new
+        expert; otherwise expert ``k`` with probability ``A_k(u) / T(u)``, the field gate's
+        share with the unit's own stamp ``S_u`` left in (:meth:`FieldGate.draw_experts`), so
+        that drawing the current expert means staying. Between existing experts the prior
+        and proposal terms of the acceptance ratio cancel exactly, leaving the likelihood
+        ratio; to and from a new expert they leave ``(T(u) - S_u) / T(u)``. No candidate's
+        share is computed. Units that no other field reaches take :meth:`_gate_proposal`
+        (whose nearest-unit rule covers them); which units those are does not depend on
+        the unit's own expert.
+
+        Returns
+        -------
+        proposal, log_q, valid
+            as :meth:`_gate_proposal`.
+
+        """
+        assert self._fgate is not None
+        alpha = self.config.alpha
+        n_u = units.shape[0]
+        drawn, t_u = self._fgate.draw_experts(units, self._rng)
+        s_u = self._fgate.self_shares(units)
+        others = t_u - s_u
+        isolated = ~(others > 1e-6 * s_u)
+        go_new = self._rng.random(n_u) < alpha / (n_other + alpha)
+        proposal = np.where(go_new, -1, drawn)
+        log_q = np.zeros(n_u)
+        ratio = np.log(np.where(isolated, 1.0, others) / np.where(t_u > 0, t_u, 1.0))
+        # Joining a new expert from a shared one, and joining an expert from being alone.
+        log_q[go_new & ~lone] = ratio[go_new & ~lone]
+        log_q[~go_new & lone] = -ratio[~go_new & lone]
+        valid = np.where(go_new, ~lone, (drawn >= 0) & (drawn != k0))
+        if np.any(isolated):
+            rows = np.flatnonzero(isolated)
+            current = np.where(lone[rows], -1, k0[rows])
+            proposal[rows], log_q[rows], valid[rows] = self._gate_proposal(
+                units[rows], k0[rows], current, n_other[rows])
+        return proposal, log_q, valid
 
     def _parallel_gibbs(self, units: NDArray[np.intp], *, chunk: int = 8192) -> None:
         """

@@ -16,6 +16,7 @@
 
 from imgp_mapping.fieldgate import FieldGate
 from imgp_mapping.gate import DirichletGate, GateConfig, location_nodes
+from imgp_mapping.observations import Observations
 import numpy as np
 import pytest
 from test_gate import random_obs
@@ -171,3 +172,30 @@ def test_shares_of_many_units_equal_one_at_a_time(scene):
         positive = s1 > 0  # shares_many leaves out the zero shares
         assert experts[sel].tolist() == np.asarray(e1)[positive].tolist()
         np.testing.assert_allclose(share[sel], s1[positive], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize('shift', [0.0, -5.0])
+def test_ancestral_draws_follow_the_fields_with_the_own_stamp(scene, shift):
+    obs, units, labels = scene
+    # Shifted, the scene spans tiles of negative index too.
+    obs = Observations(obs.start + shift, obs.end + shift, obs.y, obs.is_segment)
+    gate = build(obs, units, labels, GateConfig())
+    picks = np.array([0, 7, 19, 23, 39])
+    n = 20000
+    drawn, total = gate.draw_experts(np.repeat(picks, n), np.random.default_rng(2))
+    for i, u in enumerate(picks.tolist()):
+        experts, share = gate.shares(u, int(labels[u]))
+        a = dict(zip(experts, share))
+        a[int(labels[u])] = a.get(int(labels[u]), 0.0) + float(gate.self_shares([u])[0])
+        t = sum(a.values())
+        # T(u) is read from the summed field: the experts' reads, summed.
+        np.testing.assert_allclose(total[i * n:(i + 1) * n], t, rtol=1e-9)
+        got = drawn[i * n:(i + 1) * n]
+        assert set(np.unique(got).tolist()) <= {k for k, v in a.items() if v > 0}
+        for k, v in a.items():
+            assert np.mean(got == k) == pytest.approx(v / t, abs=0.015)
+    # No field at all: nothing to draw.
+    empty = FieldGate(GateConfig())
+    empty.add_units(obs, units)
+    d, t = empty.draw_experts(picks, np.random.default_rng(0))
+    assert np.all(d == -1) and np.all(t == 0)

@@ -102,11 +102,13 @@ def test_beam_units_pair_each_hit_with_its_segment():
     assert all(obs.is_segment[u[0]] for u in singles)
 
 
-@pytest.mark.parametrize('sampler, batches', [('metropolis', 1), ('gibbs', 1), ('parallel', 1),
-                                              ('parallel', 3)])
+@pytest.mark.parametrize('sampler, batches, proposal', [
+    ('metropolis', 1, 'shares'), ('gibbs', 1, 'shares'), ('parallel', 1, 'shares'),
+    ('parallel', 3, 'shares'), ('parallel', 1, 'lattice'), ('parallel', 3, 'lattice')])
 @pytest.mark.parametrize('units', ['beam', 'observation'])
-def test_sweeps_keep_experts_consistent_with_labels(obs, units, sampler, batches):
-    cfg = IMGPConfig(**SMALL, units=units, sampler=sampler, parallel_batches=batches)
+def test_sweeps_keep_experts_consistent_with_labels(obs, units, sampler, batches, proposal):
+    cfg = IMGPConfig(**SMALL, units=units, sampler=sampler, parallel_batches=batches,
+                     proposal=proposal)
     model = IMGPMap(cfg, rng=np.random.default_rng(1))
     model.add(obs)
     check_invariants(model)
@@ -315,11 +317,16 @@ def _state(model, u):
     return -1 if model.members(k).shape[0] == model._units[u].shape[0] else k
 
 
-@pytest.mark.parametrize('sampler', ['metropolis', 'parallel'])
-@pytest.mark.parametrize('backend', ['field', 'graph'])
-def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler):
-    # The parallel sampler's batch of one unit is the sequential step, vectorised.
-    cfg = IMGPConfig(**{**SMALL, 'prior_floor': 0.0}, gate_backend=backend, sampler=sampler)
+@pytest.mark.parametrize('backend, sampler, proposal, alpha', [
+    ('field', 'metropolis', 'shares', 5.0), ('graph', 'metropolis', 'shares', 5.0),
+    ('field', 'parallel', 'shares', 5.0), ('graph', 'parallel', 'shares', 5.0),
+    ('field', 'parallel', 'lattice', 5.0), ('field', 'parallel', 'lattice', 400.0)])
+def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal, alpha):
+    # The parallel sampler's batch of one unit is the sequential step, vectorised; the
+    # lattice proposal is another proposal for the same target. A large alpha gives the
+    # new expert a share of the target, which the moves to and from it must keep.
+    cfg = IMGPConfig(**{**SMALL, 'prior_floor': 0.0, 'alpha': alpha}, gate_backend=backend,
+                     sampler=sampler, proposal=proposal)
     model = IMGPMap(cfg, rng=np.random.default_rng(4))
     model.add(obs)
     # The unit whose conditional is the most spread out (the least trivial to match).
@@ -332,6 +339,8 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler):
             best, best_u = (cands, p), u
     assert best is not None
     cands, p = best
+    if alpha > 100:
+        assert 0.1 < p[cands.index(-1)] < 0.9
     k0 = int(model.labels[model._units[best_u][0]])
     target = {(-1 if k == k0 and model.members(k0).shape[0] == 1 else k): q
               for k, q in zip(cands, p)}
@@ -444,6 +453,10 @@ def test_parallel_sampler_same_seed_same_map(obs):
         IMGPConfig(sampler='parallel', parallel_batches=0)
     with pytest.raises(IMGPError, match='sampler'):
         IMGPConfig(sampler='hogwild')
+    with pytest.raises(IMGPError, match='proposal'):
+        IMGPConfig(proposal='oracle')
+    with pytest.raises(IMGPError, match='gate_backend'):
+        IMGPConfig(proposal='lattice', gate_backend='graph')
 
 
 def test_kmeans_seeding_in_linear_time_matches_kmeans2_quality():

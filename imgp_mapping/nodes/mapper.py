@@ -124,6 +124,9 @@ PARAMETERS: tuple[_Param, ...] = (
     _Param('sampler', 'metropolis', "indicator updates: 'gibbs' (Eq. 17 over every candidate "
            "expert), 'metropolis' (one expert proposed by the gate; cheaper) or 'parallel' "
            '(that step for all units at once, vectorised)'),
+    _Param('proposal', 'shares', "how 'parallel' draws from the gate: 'shares' (every nearby "
+           "expert's share) or 'lattice' (one draw through the summed field; cheaper where "
+           'experts overlap)'),
     _Param('sweep_fraction', 1.0, 'share of the units an iteration updates, at random (new '
            'units always); 1: all', 1e-6, 1.0),
     _Param('learn', 'all', "expert training per iteration: 'all' or 'changed' (experts whose "
@@ -219,6 +222,7 @@ class MapperConfig:
             max_segment_length=(float(values['max_segment_length']) or None),
             prediction=str(values['prediction']),  # type: ignore[arg-type]
             sampler=str(values['sampler']),  # type: ignore[arg-type]
+            proposal=str(values['proposal']),  # type: ignore[arg-type]
             sweep_fraction=float(values['sweep_fraction']),
             learn=str(values['learn']),  # type: ignore[arg-type]
             max_length_scale=float(values['max_length_scale']),
