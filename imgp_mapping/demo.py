@@ -380,7 +380,8 @@ def run_log(args: argparse.Namespace) -> int:
     extra = _extra_params(args.param)
     # The offline comparison maps the way the node is told to (--param sampler:=...); what
     # is not given keeps map-log's default.
-    sampling: dict[str, Any] = {k: extra[k] for k in ('sampler', 'learn') if k in extra}
+    sampling: dict[str, Any] = {k: extra[k] for k in ('sampler', 'proposal', 'learn')
+                                if k in extra}
     sampling.update({k: float(extra[k]) for k in ('sweep_fraction', 'max_length_scale')
                      if k in extra})
     offline_cfg = MapLogConfig(method='imgp', scan_stride=args.scan_stride,
@@ -413,7 +414,7 @@ def run_log(args: argparse.Namespace) -> int:
         'predict_margin': offline_cfg.predict_margin, 'max_cells': max(grid.size, 4_000_000),
         'max_iterations': args.iterations, 'pose_wait': 10.0,
         'max_length_scale': offline_cfg.max_length_scale or 1.0,
-        'sampler': offline_cfg.sampler,
+        'sampler': offline_cfg.sampler, 'proposal': offline_cfg.proposal,
     }
     from imgp_mapping import mixture
 

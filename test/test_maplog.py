@@ -120,6 +120,11 @@ def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
     gp = map_log(log, MapLogConfig(method='gp', resolution=0.2, angles='closed',
                                    scan_stride=3, max_length_scale=0.3))
     assert gp.report['hyperparameters']['length_scale'] <= 0.3 + 1e-12
+    lattice = map_log(log, MapLogConfig(method='imgp', resolution=0.2, angles='closed',
+                                        scan_stride=3, iterations=2, sampler='parallel',
+                                        proposal='lattice'))
+    assert lattice.report['config']['proposal'] == 'lattice'
+    assert lattice.report['iterations'] == 2 and lattice.report['experts'] >= 1
     with pytest.raises(MapLogError):
         MapLogConfig(max_length_scale=0.0)
     with pytest.raises(ValueError):

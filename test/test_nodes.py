@@ -441,8 +441,9 @@ def test_simulator_streams_the_map_log_training_set():
 
 
 @pytest.mark.data
-@pytest.mark.parametrize('sampler', ['metropolis', 'parallel'])
-def test_streaming_a_log_keeps_the_backlog_bounded(sampler):
+@pytest.mark.parametrize('sampler, proposal', [('metropolis', 'shares'), ('parallel', 'shares'),
+                                               ('parallel', 'lattice')])
+def test_streaming_a_log_keeps_the_backlog_bounded(sampler, proposal):
     """Stream the first scans of Intel at 10x real time through simulator + OM_IMGP mapper."""
     log = intel_log()
     domain, = domains(1)
@@ -454,7 +455,7 @@ def test_streaming_a_log_keeps_the_backlog_bounded(sampler):
                                     'iteration_period': 0.0, 'beam_stride': 10,
                                     'no_return_range': 0.0, 'predict_margin': 1.0,
                                     'max_iterations': 3, 'pose_wait': 10.0,
-                                    'sampler': sampler},
+                                    'sampler': sampler, 'proposal': proposal},
                          domain_id=domain)
     try:
         with Watcher(domain_id=domain, record=('map', 'robot1/scan'),
