@@ -1091,7 +1091,10 @@ class IMGPMap:
         that drawing the current expert means staying. Between existing experts the prior
         and proposal terms of the acceptance ratio cancel exactly, leaving the likelihood
         ratio; to and from a new expert they leave ``(T(u) - S_u) / T(u)``. No candidate's
-        share is computed. Units that no other field reaches take :meth:`_gate_proposal`
+        share is computed. (The cancellation needs the current expert's share to be positive;
+        a unit whose own expert does not reach it, which the simultaneous moves of a batch
+        can leave, is moved by the likelihood ratio alone as well, its current state having
+        no prior weight.) Units that no other field reaches take :meth:`_gate_proposal`
         (whose nearest-unit rule covers them); which units those are does not depend on
         the unit's own expert.
 
