@@ -1020,8 +1020,8 @@ class IMGPMap:
                             count=n_u)
         lone = count == size
         current = np.where(lone, -1, k0)
-        if self.config.proposal == 'lattice' and self._fgate is not None:
-            proposal, log_q, valid = self._lattice_proposal(units, k0, lone, n_other)
+        if self.config.proposal == 'lattice':  # validated: the field gate is there
+            proposal, log_q, valid = self._lattice_proposal(units, k0, current, n_other)
         else:
             proposal, log_q, valid = self._gate_proposal(units, k0, current, n_other)
         # Log likelihoods of the current and the proposed expert (a lone unit's current one,
@@ -1080,7 +1080,7 @@ class IMGPMap:
         return c_k[pick], log_q, q_sum > 0
 
     def _lattice_proposal(self, units: NDArray[np.intp], k0: NDArray[np.intp],
-                          lone: NDArray[np.bool_], n_other: NDArray[np.float64]
+                          current: NDArray[np.intp], n_other: NDArray[np.float64]
                           ) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.bool_]]:
         """
         Propose from the gate prior by one ancestral draw per unit (``proposal='lattice'``).
@@ -1107,6 +1107,7 @@ class IMGPMap:
         assert self._fgate is not None
         alpha = self.config.alpha
         n_u = units.shape[0]
+        lone = current < 0  # the units of a batch all have an expert
         drawn, t_u = self._fgate.draw_experts(units, self._rng)
         s_u = self._fgate.self_shares(units)
         others = t_u - s_u
@@ -1121,9 +1122,8 @@ class IMGPMap:
         valid = np.where(go_new, ~lone, (drawn >= 0) & (drawn != k0))
         if np.any(isolated):
             rows = np.flatnonzero(isolated)
-            current = np.where(lone[rows], -1, k0[rows])
             proposal[rows], log_q[rows], valid[rows] = self._gate_proposal(
-                units[rows], k0[rows], current, n_other[rows])
+                units[rows], k0[rows], current[rows], n_other[rows])
         return proposal, log_q, valid
 
     def _parallel_gibbs(self, units: NDArray[np.intp], *, chunk: int = 8192) -> None:
