@@ -65,8 +65,10 @@ and 0.27 (paper, phi = 0.01, second region), so read differences below that as n
 - With ``sf2`` learned, the single GP fits the third region honestly (its ``l`` is short
   enough for the period 0.25; its optimum is the same from ``l`` = 0.1, 0.3, 1 and 3, so it
   is not a local minimum): three GPs on the true regions gain only 15% there, and nothing in
-  the second. What a mixture wins is the first region, where one expert can learn a long,
-  flat fit the single GP's short length-scale cannot.
+  the second. scikit-learn's GP with the same kernel and bounds learns the same length-scale
+  and misses each region by the same RMSE within 5%, under either reading (``test_toy``).
+  What a mixture wins is the first region, where one expert can learn a long, flat fit the
+  single GP's short length-scale cannot.
 - At phi = 0.01, a tenth of the mean spacing of the inputs (0.02), the gate of Eq. 15 is a
   nearest-neighbour rule: singletons opened by Eq. 16 grow by their neighbours into experts
   of 2-7 points (5-10 experts instead of 3-4), too small to learn from, and each test point

@@ -14,7 +14,7 @@
 
 """The toy example of Fig. 2: data as Section 4.1 describes, fits, report and figures."""
 
-from imgp_mapping.toy import REGIONS, run_toy, toy_config, toy_data, toy_function
+from imgp_mapping.toy import fit_toy, REGIONS, run_toy, toy_config, toy_data, toy_function
 import numpy as np
 import pytest
 
@@ -86,3 +86,33 @@ def test_the_papers_theta_misfits_the_third_region_for_every_gp():
     # With sf2 learned, one GP per true region wins the first region, where the single GP's
     # short length-scale costs it.
     assert learned['rmse_true_regions'][0] < 0.2 < learned['rmse_gp_regions'][0]
+
+
+@pytest.mark.parametrize('theta', ['learned', 'paper'])
+def test_the_single_gp_fits_the_regions_as_scikit_learn_does(theta):
+    # The toy's verdict on the single GP (it fits the third region once sf2 is learned, and
+    # misfits it with sf2 = 1) rests on our GP's learning; an independent GP must agree.
+    gaussian_process = pytest.importorskip('sklearn.gaussian_process')
+    kernels = pytest.importorskip('sklearn.gaussian_process.kernels')
+    cfg = toy_config(theta=theta)
+    b = cfg.bounds
+    grid = (np.arange(600) + 0.5) * 0.005
+    truth = toy_function(grid)
+    for seed in (0, 1):
+        x, y = toy_data(np.random.default_rng(seed))
+        result = fit_toy(np.random.default_rng(seed), config=toy_config(
+            theta=theta, max_iterations=1, burn_in=0))
+        signal = (kernels.ConstantKernel(cfg.hyper.signal_var, b.signal_var)
+                  if theta == 'learned' else kernels.ConstantKernel(1.0, 'fixed'))
+        kernel = (signal * kernels.Matern(cfg.hyper.length_scale, b.length_scale, nu=1.5)
+                  + kernels.WhiteKernel(cfg.hyper.noise_var, b.noise_var))
+        ref = gaussian_process.GaussianProcessRegressor(
+            kernel, n_restarts_optimizer=3, random_state=0).fit(x[:, None], y)
+        ref_mean = ref.predict(grid[:, None])
+        for lo, hi in REGIONS:
+            inside = (grid >= lo) & (grid < hi)
+            ours = np.sqrt(np.mean((result.gp_mean - truth)[inside] ** 2))
+            theirs = np.sqrt(np.mean((ref_mean - truth)[inside] ** 2))
+            assert abs(ours - theirs) < 0.05 * theirs + 0.01, (seed, lo, ours, theirs)
+        assert result.gp_hyper.length_scale == pytest.approx(
+            ref.kernel_.k1.k2.length_scale, rel=0.05)
