@@ -988,7 +988,7 @@ class IMGPMap:
         scale = np.where(has, n_other / (np.where(has, total, 1.0) * (n_other + alpha)), 0.0)
         return row, expert, share * scale[row], np.where(has, alpha / (n_other + alpha), 1.0)
 
-    def _parallel_batch(self, units: NDArray[np.intp], *, chunk: int = 8192
+    def _parallel_batch(self, units: NDArray[np.intp], *, chunk: int | None = None
                         ) -> NDArray[np.int64]:
         """
         One Metropolis-Hastings step of every unit in ``units`` against the same mixture.
@@ -996,9 +996,16 @@ class IMGPMap:
         The proposal and acceptance are :meth:`_metropolis_step`'s; the likelihoods are
         evaluated expert by expert for ``chunk`` units at a time (which bounds the memory of
         their candidate lists), and the accepted moves of all of them are applied together
-        (:meth:`_apply_many`).
+        (:meth:`_apply_many`). By default a chunk is 8,192 units under the shares proposal and
+        32,768 under the lattice proposal: a lattice unit has one candidate, so bigger chunks
+        cost little memory and give each expert's likelihood call more units (on Intel at
+        every second scan, 125k units, the proposals took 11.7 s per sweep instead of 17.0 s,
+        and peak memory rose from 744 to 765 MB; under the shares proposal the chunk's size
+        changes the time little and the whole batch at once needed 4 GB).
 
         """
+        if chunk is None:
+            chunk = 32768 if self.config.proposal == 'lattice' else 8192
         # Each expert's (K + sn2 I)^-1, once for the batch, which does not change the experts.
         inverses: dict[int, NDArray[np.float64]] = {}
         parts = [self._propose_chunk(units[s:s + chunk], inverses)

@@ -475,12 +475,15 @@ def test_kmeans_seeding_in_linear_time_matches_kmeans2_quality():
     assert inertia['linear'] < 1.1 * inertia['kmeans2']
 
 
-def test_parallel_batch_in_chunks_keeps_experts_consistent(obs):
-    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel'), rng=np.random.default_rng(5))
+@pytest.mark.parametrize('proposal', ['shares', 'lattice'])
+@pytest.mark.parametrize('chunk', [7, None])
+def test_parallel_batch_in_chunks_keeps_experts_consistent(obs, proposal, chunk):
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel', proposal=proposal),
+                    rng=np.random.default_rng(5))
     model.add(obs)
     moved = 0
     for _ in range(3):
-        moved += int(model._parallel_batch(np.arange(model.n_units), chunk=7)[0])
+        moved += int(model._parallel_batch(np.arange(model.n_units), chunk=chunk)[0])
         check_invariants(model)
     assert moved > 0
     check_factors(model)
