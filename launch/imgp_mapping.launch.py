@@ -16,7 +16,9 @@
 Launch the simulator and the mapper with ``config/*.yaml`` (full ROS 2 installs only).
 
 ``ros2 launch imgp_mapping imgp_mapping.launch.py [backend:=ogm] [simulate:=false]
-[log_path:=/path/to/intel.gfs.log.gz] [time_scale:=10.0]``. View ``map`` and
+[log_path:=/path/to/intel.gfs.log.gz] [time_scale:=10.0] [params_file:=/path/to/mapper.yaml]``;
+``params_file`` defaults to ``config/mapper.yaml`` (the paper's scenario), and
+``config/mapper_real.yaml`` holds the settings measured on real logs. View ``map`` and
 ``map_variance`` in RViz with a Map display, durability Transient Local.
 """
 
@@ -35,6 +37,7 @@ def generate_launch_description():
     backend = LaunchConfiguration('backend')
     log_path = LaunchConfiguration('log_path')
     time_scale = LaunchConfiguration('time_scale')
+    params_file = LaunchConfiguration('params_file')
     return LaunchDescription([
         DeclareLaunchArgument('backend', default_value='imgp',
                               description="mapper backend: 'imgp' or 'ogm'"),
@@ -45,10 +48,14 @@ def generate_launch_description():
         DeclareLaunchArgument('time_scale', default_value='0.0',
                               description='pace the log this many times faster than real time '
                                           '(0: the rate of config/simulator.yaml)'),
+        DeclareLaunchArgument('params_file',
+                              default_value=os.path.join(share, 'config', 'mapper.yaml'),
+                              description='mapper parameters (config/mapper_real.yaml: '
+                                          'settings for a real laser)'),
         Node(package='imgp_mapping', executable='simulator', name='simulator', output='screen',
              condition=IfCondition(LaunchConfiguration('simulate')),
              parameters=[os.path.join(share, 'config', 'simulator.yaml'),
                          {'log_path': log_path, 'time_scale': time_scale}]),
         Node(package='imgp_mapping', executable='mapper', name='mapper', output='screen',
-             parameters=[os.path.join(share, 'config', 'mapper.yaml'), {'backend': backend}]),
+             parameters=[params_file, {'backend': backend}]),
     ])

@@ -489,3 +489,51 @@ def test_streaming_a_log_keeps_the_backlog_bounded(sampler, proposal):
     finally:
         assert_clean_exit(simulator)
         assert_clean_exit(mapper)
+
+
+@pytest.mark.data
+def test_real_laser_config_file_maps_a_streamed_log():
+    """Start the mapper from config/mapper_real.yaml and map the first scans of Intel."""
+    from rcl_interfaces.srv import GetParameters
+
+    log = intel_log()
+    path = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'mapper_real.yaml'
+    values = yaml.safe_load(path.read_text())['mapper']['ros__parameters']
+    declared = {p.name for p in PARAMETERS}
+    assert set(values) <= declared, set(values) - declared
+    domain, = domains(1)
+    n = 40
+    simulator = NodeProcess('simulator', {'log_path': str(log), 'time_scale': 10.0,
+                                          'max_scans': n, 'min_subscribers': 1},
+                            domain_id=domain)
+    # Only what the file does not set: one robot, and a short run.
+    mapper = NodeProcess('mapper', {'robots': ['robot1'], 'iteration_period': 0.0,
+                                    'max_iterations': 3, 'pose_wait': 10.0},
+                         domain_id=domain, extra_args=['--params-file', str(path)])
+    try:
+        with Watcher(domain_id=domain, record=('map',)) as w:
+            client = w.node.create_client(GetParameters, '/mapper/get_parameters')
+            assert client.wait_for_service(timeout_sec=30.0), mapper.output()[-2000:]
+            future = client.call_async(GetParameters.Request(names=sorted(values)))
+            assert w.wait_for(future.done, 10.0)
+            got = {}
+            for name, v in zip(sorted(values), future.result().values):
+                got[name] = {ParameterType.PARAMETER_DOUBLE: v.double_value,
+                             ParameterType.PARAMETER_INTEGER: v.integer_value,
+                             ParameterType.PARAMETER_STRING: v.string_value}[v.type]
+            assert got == values
+
+            def caught_up():
+                integrated = w.mapper_status.get('scans_integrated', 0)
+                return (w.simulator_status.get('done') and integrated > 0
+                        and integrated == w.mapper_status.get('scans_received'))
+
+            assert w.wait_for(caught_up, 60.0, period=0.25), (w.mapper_status, w.simulator_status)
+            assert w.wait_for(lambda: w.mapper_status.get('iteration', 0) >= 1, 60.0)
+            grid, occupancy = w.map_arrays('map')
+            assert grid.resolution == pytest.approx(values['resolution'])
+            free = (occupancy >= 0) & (occupancy <= 25)
+            assert (occupancy >= 65).sum() > 50 and free.sum() > 500
+    finally:
+        assert_clean_exit(simulator)
+        assert_clean_exit(mapper)

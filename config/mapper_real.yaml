@@ -1,0 +1,28 @@
+# Mapper settings for a real 2-D laser, on top of the defaults of mapper.yaml.
+# These are the settings `map-log` uses on the CARMEN logs (Intel, ACES, Freiburg 079) and
+# that `python3 -m imgp_mapping demo --log ...` hands the node; the README's "Streaming a
+# real log" figures were measured with them (Intel at 10x real time, lattice proposal:
+# held-out AUC 0.9608, lag median 17 s). Start the mapper with
+#   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/mapper_real.yaml
+# or launch with params_file:=<share>/config/mapper_real.yaml.
+# Parameters not set here keep the defaults that mapper.yaml lists.
+mapper:
+  ros__parameters:
+    # 0.1 m cells: the held-out protocol of the real-log figures
+    resolution: 0.1
+    # experts' length-scale at most 0.3 m: every expert ends on this bound, which sets the
+    # map's sharpness (0.932 at 0.3 m against 0.904 at 1 m on Intel, see the README)
+    max_length_scale: 0.3
+    # every unit's Metropolis-Hastings step at once, vectorised; the proposal's cost does
+    # not grow with the experts that overlap a unit
+    sampler: 'parallel'
+    proposal: 'lattice'
+    # every third beam: a sixth of Intel's beams (with every second scan) kept the node
+    # within 0.003 of the offline map at 10x real time
+    beam_stride: 3
+    # free segments stop 5 cm before the hit
+    stop_short: 0.05
+    # beams without a return are dropped rather than taken as free to range_max
+    no_return_range: 0.0
+    # cells farther than 1 m from any beam stay unknown
+    predict_margin: 1.0
