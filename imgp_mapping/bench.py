@@ -490,6 +490,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if bad or not parts <= {'a', 'b'}:
         sys.stderr.write(f'bench: unknown methods {bad!r} or parts {sorted(parts)!r}\n')
         return 2
+    from imgp_mapping.cli import output_folder_error
+
+    problem = output_folder_error(args.out)
+    if problem:
+        sys.stderr.write(f'bench: {problem}\n')
+        return 2
     sizes = (QUICK_SIZES if args.quick else DEFAULT_SIZES) if args.sizes is None else tuple(
         int(s) for s in args.sizes.split(','))
     spacing = args.sk_spacing or (2.0 if args.quick else 1.0)
@@ -506,7 +512,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             sizes=sizes, resolution=args.resolution,
             iterations=args.iterations or (2 if args.quick else 3), seed=args.seed,
             gp_limit=args.gp_limit, show=show, sampler=args.sampler)
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / 'bench.json').write_text(json.dumps(report, indent=2) + '\n')
     print(_table(report))
     print(f"wrote {args.out / 'bench.json'}")

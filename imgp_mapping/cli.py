@@ -24,10 +24,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import pathlib
 import sys
 from typing import Sequence
 
-__all__ = ['COMMANDS', 'main']
+__all__ = ['COMMANDS', 'main', 'output_folder_error']
 
 #: command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -41,6 +43,23 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'simulator': ('imgp_mapping.nodes.simulator',
                   'the scan-simulator ROS 2 node (ROS arguments pass through)'),
 }
+
+
+def output_folder_error(path: pathlib.Path) -> str | None:
+    """
+    Create the output folder ``path`` if needed; return why it cannot be written, or None.
+
+    The commands call this before they compute anything, so that an unwritable ``--out``
+    does not throw away a finished map or benchmark.
+
+    """
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        return f'cannot create the output folder {os.fspath(path)!r}: {err.strerror or err}'
+    if not os.access(path, os.W_OK | os.X_OK):
+        return f'the output folder {os.fspath(path)!r} is not writable'
+    return None
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -187,7 +187,13 @@ def _extra_params(items: Sequence[str]) -> dict[str, str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; return 0 when the map converged and both nodes ended cleanly."""
+    from imgp_mapping.cli import output_folder_error
+
     args = _parser().parse_args(argv)
+    problem = output_folder_error(args.out)
+    if problem:
+        sys.stderr.write(f'demo: {problem}\n')
+        return 2
     if args.log is not None:
         return run_log(args)
     from imgp_mapping import world

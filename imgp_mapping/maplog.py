@@ -729,7 +729,13 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``map-log``; return the exit code."""
+    from imgp_mapping.cli import output_folder_error
+
     args = _parser().parse_args(argv)
+    problem = output_folder_error(args.out)
+    if problem:
+        sys.stderr.write(f'map-log: {problem}\n')
+        return 2
     try:
         config = MapLogConfig(
             method=args.method, resolution=args.resolution, scan_stride=args.scan_stride,
@@ -747,7 +753,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (MapLogError, ValueError, OSError) as err:
         sys.stderr.write(f'map-log: {err}\n')
         return 2
-    write_outputs(result, args.out)
+    try:
+        write_outputs(result, args.out)
+    except OSError as err:
+        sys.stderr.write(f'map-log: mapped, but could not write {args.out}: {err}\n')
+        return 2
     r = result.report
     line = (f"{r['method']}: {r['beams']['used']} beams, {r['time_s']['total']:.1f} s, "
             f"peak {r['peak_memory_mb']:.0f} MiB")

@@ -170,3 +170,31 @@ def test_aces_thinned_ogm(tmp_path: Path) -> None:
     assert r['beams']['available'] == 440 * 180
     assert r['beams']['used'] <= 100 * 45
     assert r['heldout']['auc'] > 0.8
+
+
+@pytest.mark.parametrize('command', ['map-log', 'bench', 'reproduce', 'demo'])
+def test_unwritable_output_is_refused_before_any_work(tmp_path: Path, command: str,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    from imgp_mapping.cli import main as cli_main
+
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('not a folder')
+    out = str(blocker / 'out')
+    # map-log is given a log that does not exist: the folder is checked first, so no map
+    # is computed only to be lost when it is written.
+    extra = {'map-log': [str(tmp_path / 'missing.log')], 'bench': ['--quick']}.get(command, [])
+    assert cli_main([command, *extra, '--out', out]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f'{command}: cannot create the output folder'), err
+    assert 'Traceback' not in err and not (blocker / 'out').exists()
+
+
+def test_failed_write_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=20, n_beams=10)
+    out = tmp_path / 'o'
+    (out / 'map.npz').mkdir(parents=True)  # a folder where the map file should go
+    assert main([str(log), '--out', str(out), '--method', 'ogm', '--quiet']) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('map-log: mapped, but could not write'), err
