@@ -11,7 +11,8 @@ mapper:
     # 0.1 m cells: the held-out protocol of the real-log figures
     resolution: 0.1
     # experts' length-scale at most 0.3 m: every expert ends on this bound, which sets the
-    # map's sharpness (0.932 at 0.3 m against 0.904 at 1 m on Intel, see the README)
+    # map's sharpness (0.932 at 0.3 m against 0.904 at 1 m on Intel, see the README);
+    # 0.15 m matched the grid on dense Intel beams, at twice the cost per iteration
     max_length_scale: 0.3
     # every unit's Metropolis-Hastings step at once, vectorised; the proposal's cost does
     # not grow with the experts that overlap a unit
