@@ -628,11 +628,13 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
 
 
 def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:
-    """Write ``map.npz``, ``map.yaml``/``map.pgm``, ``variance.pgm``, PNGs, ``report.json``."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
+    """
+    Write ``map.npz``, ``map.yaml``/``map.pgm``, ``variance.pgm``, PNGs, ``report.json``.
 
+    The map files come first and need only numpy. The PNGs need matplotlib: without it they
+    are skipped with a warning, and ``report.json`` says why, so a finished map is kept.
+
+    """
     from imgp_mapping.mapio import save_map
 
     t0 = time.perf_counter()
@@ -643,6 +645,23 @@ def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:
     saved = save_map(out / 'map', grid, result.probability, result.variance, unknown=unknown,
                      var_max=var_max if var_max > 0 else 1.0)
     os.replace(saved.variance_pgm, out / 'variance.pgm')
+    try:
+        _write_figures(result, out)
+    except ImportError as err:
+        result.report['figures_skipped'] = f'matplotlib is not importable: {err}'
+        sys.stderr.write(f'map-log: wrote no PNG figures ({result.report["figures_skipped"]})\n')
+    result.report['time_s']['write'] = time.perf_counter() - t0
+    result.report['files'] = sorted(p.name for p in out.iterdir())
+    (out / 'report.json').write_text(json.dumps(result.report, indent=2) + '\n')
+
+
+def _write_figures(result: MapLogResult, out: pathlib.Path) -> None:
+    """Write ``probability.png`` and ``variance.png`` (raises ImportError without matplotlib)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    grid = result.grid
     for name, image, cmap, label in (
             ('probability', result.probability, 'gray_r', 'occupancy probability'),
             ('variance', result.variance, 'viridis', 'variance')):
@@ -658,9 +677,6 @@ def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:
         ax.set_title(title)
         fig.savefig(out / f'{name}.png', dpi=120, bbox_inches='tight')
         plt.close(fig)
-    result.report['time_s']['write'] = time.perf_counter() - t0
-    result.report['files'] = sorted(p.name for p in out.iterdir())
-    (out / 'report.json').write_text(json.dumps(result.report, indent=2) + '\n')
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -198,3 +198,20 @@ def test_failed_write_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main([str(log), '--out', str(out), '--method', 'ogm', '--quiet']) == 2
     err = capsys.readouterr().err
     assert err.startswith('map-log: mapped, but could not write'), err
+
+
+def test_map_files_are_written_without_matplotlib(tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=20, n_beams=10)
+    for name in [m for m in sys.modules if m == 'matplotlib' or m.startswith('matplotlib.')]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, 'matplotlib', None)  # import matplotlib now fails
+    out = tmp_path / 'o'
+    assert main([str(log), '--out', str(out), '--method', 'ogm', '--quiet']) == 0
+    report = json.loads((out / 'report.json').read_text())
+    assert 'matplotlib' in report['figures_skipped']
+    assert {'map.yaml', 'map.pgm', 'map.npz', 'variance.pgm'} <= set(report['files'])
+    assert not list(out.glob('*.png'))
