@@ -490,11 +490,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if bad or not parts <= {'a', 'b'}:
         sys.stderr.write(f'bench: unknown methods {bad!r} or parts {sorted(parts)!r}\n')
         return 2
-    from imgp_mapping.cli import output_folder_error
+    from imgp_mapping.cli import refuse_output_folder
 
-    problem = output_folder_error(args.out)
-    if problem:
-        sys.stderr.write(f'bench: {problem}\n')
+    if refuse_output_folder('bench', args.out):
         return 2
     sizes = (QUICK_SIZES if args.quick else DEFAULT_SIZES) if args.sizes is None else tuple(
         int(s) for s in args.sizes.split(','))

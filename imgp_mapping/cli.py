@@ -29,7 +29,7 @@ import pathlib
 import sys
 from typing import Sequence
 
-__all__ = ['COMMANDS', 'main', 'output_folder_error']
+__all__ = ['COMMANDS', 'main', 'refuse_output_folder']
 
 #: command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -45,21 +45,30 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def output_folder_error(path: pathlib.Path) -> str | None:
+def refuse_output_folder(command: str, path: pathlib.Path) -> bool:
     """
-    Create the output folder ``path`` if needed; return why it cannot be written, or None.
+    Create the output folder ``path`` if needed; say on stderr why it cannot be written.
 
     The commands call this before they compute anything, so that an unwritable ``--out``
     does not throw away a finished map or benchmark.
 
+    Returns
+    -------
+    refused
+        True (after writing ``<command>: <reason>`` to stderr) if the folder is unusable.
+
     """
+    problem = None
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        return f'cannot create the output folder {os.fspath(path)!r}: {err.strerror or err}'
-    if not os.access(path, os.W_OK | os.X_OK):
-        return f'the output folder {os.fspath(path)!r} is not writable'
-    return None
+        problem = f'cannot create the output folder {os.fspath(path)!r}: {err.strerror or err}'
+    else:
+        if not os.access(path, os.W_OK | os.X_OK):
+            problem = f'the output folder {os.fspath(path)!r} is not writable'
+    if problem:
+        sys.stderr.write(f'{command}: {problem}\n')
+    return problem is not None
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -187,12 +187,10 @@ def _extra_params(items: Sequence[str]) -> dict[str, str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; return 0 when the map converged and both nodes ended cleanly."""
-    from imgp_mapping.cli import output_folder_error
+    from imgp_mapping.cli import refuse_output_folder
 
     args = _parser().parse_args(argv)
-    problem = output_folder_error(args.out)
-    if problem:
-        sys.stderr.write(f'demo: {problem}\n')
+    if refuse_output_folder('demo', args.out):
         return 2
     if args.log is not None:
         return run_log(args)
@@ -202,7 +200,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.resolution is None:
         args.resolution = 0.2
     out: pathlib.Path = args.out.resolve()
-    out.mkdir(parents=True, exist_ok=True)
     domain = args.domain_id if args.domain_id is not None else random.randint(1, 200)
     grid = world.TWO_ROBOT_WORLD.grid(args.resolution)
     x0, x1, y0, y1 = grid.extent
@@ -381,7 +378,6 @@ def run_log(args: argparse.Namespace) -> int:
     from sensor_msgs.msg import LaserScan
 
     out: pathlib.Path = args.out.resolve()
-    out.mkdir(parents=True, exist_ok=True)
     domain = args.domain_id if args.domain_id is not None else random.randint(1, 200)
     extra = _extra_params(args.param)
     # The offline comparison maps the way the node is told to (--param sampler:=...); what

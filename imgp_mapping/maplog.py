@@ -745,12 +745,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``map-log``; return the exit code."""
-    from imgp_mapping.cli import output_folder_error
+    from imgp_mapping.cli import refuse_output_folder
 
     args = _parser().parse_args(argv)
-    problem = output_folder_error(args.out)
-    if problem:
-        sys.stderr.write(f'map-log: {problem}\n')
+    if refuse_output_folder('map-log', args.out):
         return 2
     try:
         config = MapLogConfig(

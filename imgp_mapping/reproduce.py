@@ -330,11 +330,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f'--toy-seeds must be >= 1, got {args.toy_seeds!r}')
     if not args.resolution > 0:
         parser.error(f'--resolution must be > 0, got {args.resolution!r}')
-    from imgp_mapping.cli import output_folder_error
+    from imgp_mapping.cli import refuse_output_folder
 
-    problem = output_folder_error(args.out)
-    if problem:
-        sys.stderr.write(f'reproduce: {problem}\n')
+    if refuse_output_folder('reproduce', args.out):
         return 2
     report = run(out=args.out, methods=methods, resolution=args.resolution, seed=args.seed,
                  segment_form=args.segment_form, iterations=args.iterations,
