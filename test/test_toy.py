@@ -96,12 +96,10 @@ def test_the_single_gp_fits_the_regions_as_scikit_learn_does(theta):
     kernels = pytest.importorskip('sklearn.gaussian_process.kernels')
     cfg = toy_config(theta=theta)
     b = cfg.bounds
-    grid = (np.arange(600) + 0.5) * 0.005
-    truth = toy_function(grid)
     for seed in (0, 1):
-        x, y = toy_data(np.random.default_rng(seed))
         result = fit_toy(np.random.default_rng(seed), config=toy_config(
             theta=theta, max_iterations=1, burn_in=0))
+        x, y, grid, truth = result.x, result.y, result.grid, result.truth
         signal = (kernels.ConstantKernel(cfg.hyper.signal_var, b.signal_var)
                   if theta == 'learned' else kernels.ConstantKernel(1.0, 'fixed'))
         kernel = (signal * kernels.Matern(cfg.hyper.length_scale, b.length_scale, nu=1.5)
