@@ -1,0 +1,39 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The code reproduces the seeded outputs recorded before the redesign (to 1e-9)."""
+
+import golden_cases
+import numpy as np
+import pytest
+
+
+def _params():
+    for name in golden_cases.CASES:
+        marks = [pytest.mark.data] if name in golden_cases.DATA_CASES else []
+        yield pytest.param(name, marks=marks, id=name)
+
+
+@pytest.mark.parametrize('name', list(_params()))
+def test_reproduces_the_recorded_outputs(name):
+    if name in golden_cases.DATA_CASES and not golden_cases._data_dir().is_dir():
+        pytest.skip(f'real logs not found in {golden_cases._data_dir()} (IMGP_DATA_DIR)')
+    with np.load(golden_cases.golden_path(name)) as saved:
+        want = {key: saved[key] for key in saved.files}
+    got = golden_cases.CASES[name]()
+    assert sorted(got) == sorted(want)
+    for key, value in want.items():
+        assert got[key].shape == value.shape, key
+        np.testing.assert_allclose(got[key], value, rtol=0, atol=1e-9, equal_nan=True,
+                                   err_msg=f'{name}: {key}')
