@@ -39,8 +39,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'mapper = imgp_mapping.nodes.mapper:main',
-            'simulator = imgp_mapping.nodes.simulator:main',
+            'mapper = imgp_mapping.ros.mapper:main',
+            'simulator = imgp_mapping.ros.simulator:main',
         ],
     },
 )

@@ -15,7 +15,7 @@
 """
 Occupancy maps from laser scans with an infinite mixture of Gaussian-process experts.
 
-The mapping core (every module but :mod:`imgp_mapping.nodes`) is plain numpy/scipy and never
+The mapping core (every module but :mod:`imgp_mapping.ros`) is plain numpy/scipy and never
 imports ``rclpy`` or message packages.
 
 """

@@ -24,51 +24,25 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
-import pathlib
 import sys
 from typing import Sequence
 
-__all__ = ['COMMANDS', 'main', 'refuse_output_folder']
+__all__ = ['COMMANDS', 'main']
 
 #: command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    'reproduce': ('imgp_mapping.reproduce',
+    'reproduce': ('imgp_mapping.experiments.reproduce',
                   "run the paper's experiments offline and write a report with figures"),
-    'map-log': ('imgp_mapping.maplog', 'map a CARMEN laser log offline (plain or gzip)'),
-    'bench': ('imgp_mapping.bench', 'benchmarks: methods side by side and a scaling series'),
-    'demo': ('imgp_mapping.demo',
+    'map-log': ('imgp_mapping.experiments.maplog',
+                'map a CARMEN laser log offline (plain or gzip)'),
+    'bench': ('imgp_mapping.experiments.bench',
+              'benchmarks: methods side by side and a scaling series'),
+    'demo': ('imgp_mapping.ros.demo',
              'start simulator and mapper nodes, wait for the map, save and score it'),
-    'mapper': ('imgp_mapping.nodes.mapper', 'the mapper ROS 2 node (ROS arguments pass through)'),
-    'simulator': ('imgp_mapping.nodes.simulator',
+    'mapper': ('imgp_mapping.ros.mapper', 'the mapper ROS 2 node (ROS arguments pass through)'),
+    'simulator': ('imgp_mapping.ros.simulator',
                   'the scan-simulator ROS 2 node (ROS arguments pass through)'),
 }
-
-
-def refuse_output_folder(command: str, path: pathlib.Path) -> bool:
-    """
-    Create the output folder ``path`` if needed; say on stderr why it cannot be written.
-
-    The commands call this before they compute anything, so that an unwritable ``--out``
-    does not throw away a finished map or benchmark.
-
-    Returns
-    -------
-    refused
-        True (after writing ``<command>: <reason>`` to stderr) if the folder is unusable.
-
-    """
-    problem = None
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        problem = f'cannot create the output folder {os.fspath(path)!r}: {err.strerror or err}'
-    else:
-        if not os.access(path, os.W_OK | os.X_OK):
-            problem = f'the output folder {os.fspath(path)!r} is not writable'
-    if problem:
-        sys.stderr.write(f'{command}: {problem}\n')
-    return problem is not None
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -24,8 +24,6 @@ behaviour, and the commit that does it says which case changed and why.
 
 from __future__ import annotations
 
-import math
-import os
 import pathlib
 import sys
 from typing import Callable
@@ -37,17 +35,17 @@ ITERATIONS = 3
 
 
 def _scenario():
-    from imgp_mapping.world import two_robot_scenario
+    from imgp_mapping.sim.world import two_robot_scenario
     return two_robot_scenario()
 
 
 def _observations(scenario):
-    from imgp_mapping.observations import beams_to_observations
+    from imgp_mapping.geometry.observations import beams_to_observations
     return beams_to_observations(scenario.beams())
 
 
 def case_ogm() -> dict[str, np.ndarray]:
-    from imgp_mapping.ogm import OccupancyGridMap
+    from imgp_mapping.models.ogm import OccupancyGridMap
     sc = _scenario()
     ogm = OccupancyGridMap(sc.grid(0.2))
     ogm.update(sc.beams())
@@ -55,7 +53,7 @@ def case_ogm() -> dict[str, np.ndarray]:
 
 
 def case_omgp() -> dict[str, np.ndarray]:
-    from imgp_mapping.omgp import OMGP
+    from imgp_mapping.models.omgp import OMGP
     sc = _scenario()
     grid = sc.grid(0.2)
     prob, var = OMGP().fit(_observations(sc)).predict(grid.cell_centers())
@@ -63,7 +61,7 @@ def case_omgp() -> dict[str, np.ndarray]:
 
 
 def _imgp(**options: object) -> dict[str, np.ndarray]:
-    from imgp_mapping.mixture import IMGPConfig, run_imgp
+    from imgp_mapping.models.imgp import IMGPConfig, run_imgp
     sc = _scenario()
     config = IMGPConfig(max_iterations=ITERATIONS, **options)  # type: ignore[arg-type]
     result = run_imgp(_observations(sc), sc.grid(0.2), config, rng=np.random.default_rng(0))
@@ -96,8 +94,8 @@ def case_imgp_mixture_prediction() -> dict[str, np.ndarray]:
 
 
 def case_session() -> dict[str, np.ndarray]:
-    """The online session on the scenario: scans arrive in three bursts, two steps each."""
-    from imgp_mapping.incremental import MappingSession, SessionConfig
+    """Map the scenario with the online session: scans in three bursts, two steps each."""
+    from imgp_mapping.online.session import MappingSession, SessionConfig
     sc = _scenario()
     session = MappingSession(SessionConfig(sampler='parallel'), rng=np.random.default_rng(0))
     out: dict[str, np.ndarray] = {}
@@ -117,8 +115,8 @@ def case_session() -> dict[str, np.ndarray]:
 
 def case_map_log_simulated() -> dict[str, np.ndarray]:
     """``map-log`` on a small CARMEN log written from the simulated scenario."""
+    from imgp_mapping.experiments.maplog import map_log, MapLogConfig
     import tempfile
-    from imgp_mapping.maplog import map_log, MapLogConfig
     sc = _scenario()
     with tempfile.TemporaryDirectory() as tmp:
         path = pathlib.Path(tmp) / 'sim.log'
@@ -140,7 +138,7 @@ def case_map_log_simulated() -> dict[str, np.ndarray]:
 
 def case_map_log_intel() -> dict[str, np.ndarray]:
     """``map-log`` on a slice of Intel (every 20th scan, every 6th beam)."""
-    from imgp_mapping.maplog import map_log, MapLogConfig
+    from imgp_mapping.experiments.maplog import map_log, MapLogConfig
     path = _data_dir() / 'intel-corrected.log.gz'
     result = map_log(path, MapLogConfig(method='imgp', scan_stride=20, beam_stride=6,
                                         iterations=ITERATIONS, heldout_seed=0),
@@ -150,8 +148,8 @@ def case_map_log_intel() -> dict[str, np.ndarray]:
 
 
 def _data_dir() -> pathlib.Path:
-    here = pathlib.Path(__file__).resolve().parent.parent
-    return pathlib.Path(os.environ.get('IMGP_DATA_DIR', here.parent / 'shared' / 'data'))
+    from imgp_mapping.files.logs.carmen import data_dir
+    return data_dir()
 
 
 CASES: dict[str, Callable[[], dict[str, np.ndarray]]] = {
@@ -177,4 +175,3 @@ if __name__ == '__main__':
     if sys.argv[1:2] != ['--record']:
         sys.exit('usage: golden_cases.py --record [CASE ...]')
     record(sys.argv[2:] or list(CASES))
-    del math

@@ -29,7 +29,7 @@ def core_modules():
     names = []
     for path in sorted(PACKAGE.rglob('*.py')):
         rel = path.relative_to(PACKAGE.parent).with_suffix('')
-        if 'nodes' in rel.parts or rel.name == '__main__':
+        if {'ros', 'experiments'} & set(rel.parts) or rel.name in ('__main__', 'cli'):
             continue
         names.append('.'.join(rel.parts).removesuffix('.__init__'))
     return names
@@ -37,7 +37,7 @@ def core_modules():
 
 def test_core_modules_found():
     names = core_modules()
-    assert 'imgp_mapping.grid' in names and 'imgp_mapping.observations' in names
+    assert 'imgp_mapping.geometry.grid' in names and 'imgp_mapping.geometry.observations' in names
 
 
 def test_core_never_imports_ros():

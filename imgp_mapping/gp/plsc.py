@@ -1,0 +1,190 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+Probabilistic least-squares classification (Eq. 8; GPML Section 6.5).
+
+The regression output is squashed into an occupancy probability
+``p(y* = +1 | x*) = Phi((alpha mu* + beta) / sqrt(1 + alpha^2 var*))`` (the printed ``f_*`` in
+front of Eq. 8 is the class label ``+1``, ``PAPER_NOTES.md``). ``alpha`` and ``beta`` maximise
+the leave-one-out log predictive probability ``sum_i log Phi(y_i (alpha mu_-i + beta) /
+sqrt(1 + alpha^2 var_-i))`` with the closed-form LOO moments of the expert (GPML Eqs. 6.42-6.43).
+
+``alpha`` is kept in ``[1e-3, 1e3]``: a positive lower bound because a negative ``alpha`` would
+turn the map upside down (occupied where the regression says free), which the LOO criterion can
+only prefer for a regression that is worse than chance; a finite upper bound because on
+separable data the criterion keeps growing with ``alpha`` and the probabilities would saturate
+at 0 and 1.
+
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import minimize
+from scipy.special import log_ndtr, ndtr
+
+if TYPE_CHECKING:
+    from imgp_mapping.gp.expert import GPExpert
+
+__all__ = ['PLSC', 'fit_plsc', 'loo_class_moments', 'plsc_from_expert']
+
+ALPHA_BOUNDS = (1e-3, 1e3)
+BETA_BOUNDS = (-1e3, 1e3)
+
+
+@dataclass(frozen=True)
+class PLSC:
+    """
+    The squashing of Eq. 8.
+
+    Attributes
+    ----------
+    alpha
+        slope (> 0).
+    beta
+        offset.
+
+    """
+
+    alpha: float = 1.0
+    beta: float = 0.0
+
+    def probability(self, mean: NDArray[np.float64], var: NDArray[np.float64]
+                    ) -> NDArray[np.float64]:
+        """
+        Return the occupancy probability of latent moments (Eq. 8).
+
+        Parameters
+        ----------
+        mean
+            ``(m,)`` latent predictive mean.
+        var
+            ``(m,)`` latent predictive variance.
+
+        Returns
+        -------
+        p
+            ``(m,)`` ``p(y = +1)`` in [0, 1].
+
+        """
+        mean = np.asarray(mean, dtype=float)
+        var = np.maximum(np.asarray(var, dtype=float), 0.0)
+        return ndtr((self.alpha * mean + self.beta) / np.sqrt(1.0 + self.alpha ** 2 * var))
+
+
+def _neg_loo(params: NDArray[np.float64], mu: NDArray[np.float64], var: NDArray[np.float64],
+             classes: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+    alpha, beta = float(params[0]), float(params[1])
+    s = np.sqrt(1.0 + alpha ** 2 * var)
+    a = alpha * mu + beta
+    z = classes * a / s
+    logp = log_ndtr(z)
+    # d log Phi(z) / dz = N(z) / Phi(z), evaluated in log space for large negative z.
+    ratio = np.exp(-0.5 * z * z - 0.5 * np.log(2.0 * np.pi) - logp)
+    dz_dalpha = classes * (mu / s - a * alpha * var / s ** 3)
+    dz_dbeta = classes / s
+    grad = np.array([-(ratio * dz_dalpha).sum(), -(ratio * dz_dbeta).sum()])
+    return float(-logp.sum()), grad
+
+
+def fit_plsc(loo_mu: NDArray[np.float64], loo_var: NDArray[np.float64],
+             classes: NDArray[np.float64], *, init: PLSC = PLSC(),
+             alpha_bounds: tuple[float, float] = ALPHA_BOUNDS,
+             beta_bounds: tuple[float, float] = BETA_BOUNDS, max_iter: int = 100) -> PLSC:
+    """
+    Fit ``alpha`` and ``beta`` by the LOO log predictive probability (GPML Eq. 6.42).
+
+    Parameters
+    ----------
+    loo_mu
+        ``(n,)`` LOO means of the class-scaled labels.
+    loo_var
+        ``(n,)`` LOO variances.
+    classes
+        ``(n,)`` class labels +1 (occupied) or -1 (free).
+    init
+        starting point.
+    alpha_bounds
+        bounds of ``alpha`` (positive; see the module docstring).
+    beta_bounds
+        bounds of ``beta``.
+    max_iter
+        L-BFGS-B iterations.
+
+    Returns
+    -------
+    plsc
+        the fitted squashing; ``init`` when there is nothing to fit.
+
+    """
+    mu = np.asarray(loo_mu, dtype=float).ravel()
+    var = np.maximum(np.asarray(loo_var, dtype=float).ravel(), 0.0)
+    cls = np.asarray(classes, dtype=float).ravel()
+    if not (mu.shape == var.shape == cls.shape):
+        msg = f'shapes differ: mu {mu.shape}, var {var.shape}, classes {cls.shape}'
+        raise ValueError(msg)
+    if not np.all(np.isin(cls, (-1.0, 1.0))):
+        msg = f'classes must be +1 or -1, got {np.unique(cls)!r}'
+        raise ValueError(msg)
+    if not 0.0 < alpha_bounds[0] <= alpha_bounds[1]:
+        msg = f'alpha bounds must be positive and ordered, got {alpha_bounds!r}'
+        raise ValueError(msg)
+    if mu.size == 0:
+        return init
+    x0 = np.clip([init.alpha, init.beta], [alpha_bounds[0], beta_bounds[0]],
+                 [alpha_bounds[1], beta_bounds[1]])
+    res = minimize(_neg_loo, x0, args=(mu, var, cls), jac=True, method='L-BFGS-B',
+                   bounds=[alpha_bounds, beta_bounds], options={'maxiter': int(max_iter)})
+    return PLSC(float(res.x[0]), float(res.x[1]))
+
+
+def loo_class_moments(
+        expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """
+    Return an expert's LOO moments on the class scale, and the classes.
+
+    In the integral form a segment's label is ``-L`` and its LOO moments are those of the
+    integral, so the mean is divided by ``L`` and the variance by ``L^2`` before the comparison
+    with class -1 (``PAPER_NOTES.md``).
+
+    Parameters
+    ----------
+    expert
+        a factorised expert.
+
+    Returns
+    -------
+    mu, var, classes
+        ``(n,)`` each; classes +1 for positive labels (hits), -1 otherwise.
+
+    """
+    mu, var = expert.loo()
+    obs = expert.obs
+    if obs.segment_form == 'integral':
+        length = np.where(obs.is_segment, np.maximum(obs.lengths, 1e-12), 1.0)
+        mu = mu / length
+        var = var / length ** 2
+    return mu, var, np.where(obs.y > 0, 1.0, -1.0)
+
+
+def plsc_from_expert(expert: GPExpert, **kwargs: object) -> PLSC:
+    """Fit the squashing of Eq. 8 to an expert's LOO moments (keywords go to fit_plsc)."""
+    mu, var, classes = loo_class_moments(expert)
+    return fit_plsc(mu, var, classes, **kwargs)  # type: ignore[arg-type]

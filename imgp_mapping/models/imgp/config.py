@@ -1,0 +1,276 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""The configuration of OM_IMGP (:class:`IMGPConfig`) and the mixture's error."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+import math
+from typing import Literal
+
+from imgp_mapping.gp.expert import cap_length_scale, HyperBounds, Hyperparameters
+from imgp_mapping.gp.quadrature import QuadratureConfig
+from imgp_mapping.models.imgp.gates.graph import GateConfig, LocationMode
+
+__all__ = ['IMGPConfig', 'IMGPError', 'PREDICTION_MODES', 'PredictionMode', 'PROPOSALS',
+           'SAMPLERS']
+
+PredictionMode = Literal['median', 'mixture']
+PREDICTION_MODES: tuple[str, ...] = ('median', 'mixture')
+
+SAMPLERS = ('gibbs', 'metropolis', 'parallel')
+PROPOSALS = ('shares', 'lattice')
+
+
+class IMGPError(ValueError):
+    """An invalid mixture configuration or use."""
+
+
+@dataclass(frozen=True)
+class IMGPConfig:
+    """
+    Parameters of OM_IMGP (Alg. 1).
+
+    Attributes
+    ----------
+    alpha
+        Dirichlet-process concentration (Eq. 16; 5 in the paper).
+    phi
+        gating length-scale [m] (Eq. 15; 1 in the paper).
+    gate_cutoff
+        ``K_phi`` is cut off beyond ``gate_cutoff * phi``.
+    gate_location
+        segment location for the gate: ``'nodes'`` (average over nodes) or ``'midpoint'``.
+    max_iterations
+        most Gibbs iterations (Alg. 1, line 11; 30 in the paper).
+    burn_in
+        iterations left out of the median (Alg. 1, line 10).
+    tolerance
+        converged when the median map's mean absolute change falls below this.
+    min_samples
+        fewest maps in the median before convergence is tested.
+    learn_iters
+        optimiser iterations per expert and Gibbs iteration (Alg. 1, line 7), warm-started.
+    initial_learn_iters
+        optimiser iterations of the initial training (Alg. 1, line 4).
+    min_expert_size
+        experts with fewer observations keep ``hyper`` and a default PLSC.
+    max_expert_size
+        an expert larger than this after a sweep is split along its principal axis
+        (0 disables).
+    initial_expert_size
+        the first batch is k-means partitioned into ``ceil(n / initial_expert_size)`` experts
+        (Alg. 1, line 3).
+    initial_partition
+        k-means on segment end points (``'endpoints'``: each expert starts with a stretch of
+        obstacle and the beams that end at it, so it sees both classes) or on midpoints.
+    units
+        ``'beam'``: a hit and its beam's free segment share one indicator (a blocked Gibbs
+        step on both); ``'observation'``: one indicator per observation, as Eq. 17 reads.
+    plsc
+        ``'pooled'``: one squashing (Eq. 8) fitted to every observation's leave-one-out
+        moments in its own expert, so all experts share one threshold; ``'expert'``: one per
+        expert (small experts' thresholds scatter and speckle the sampled map).
+    prediction
+        ``'median'`` (sampled test indicators, Eq. 16; AUC 0.930-0.934) or ``'mixture'``
+        (gate-weighted; 0.927-0.928, and its prediction costs three times as much).
+    mixture_threshold
+        gate weights below this are dropped in the mixture prediction.
+    prior_floor
+        in the sweep, experts whose gate prior is below this fraction of the largest
+        are skipped (their Eq. 17 weight is negligible unless the likelihood is extreme).
+    hyper
+        default / initial hyperparameters of every expert.
+    quadrature
+        quadrature of the integral kernels (5 nodes per panel: the same AUC as 7 on the
+        two-robot scenario, fewer nodes in every kernel matrix).
+    bounds
+        hyperparameter bounds. An expert sees a subset, where free segments constrain only
+        integrals of ``f``; without bounds its marginal likelihood drives ``l`` to 20 m and
+        ``sn2`` to 1e-4 and the map degrades (AUC 0.75-0.85 instead of 0.93). With ``l`` at
+        most 1 m and ``sn2`` at least 0.1 the AUC is 0.930-0.934 (``l <= 1.5`` m: 0.918-0.922;
+        no learning at all, ``min_expert_size`` above ``n``: 0.933-0.935). Every expert then
+        ends on the bounds: ``sn2`` because the simulated labels are exact (OM_GP on all the
+        data also ends on its lower bound, 1e-4), ``l`` because a subset's likelihood keeps
+        asking for longer ones. Measured alternatives (seeds 0-2), none interior without
+        losing AUC: one pooled theta (``hyper_sharing='pooled'``) stays on the same bounds
+        (AUC unchanged) and unbounded goes to ``l`` = 2.7-3.7 m, ``sn2`` = 1e-4 (0.902-0.918);
+        a log-normal prior on ``l`` (``length_prior``, median 1 m) with ``l <= 20`` m gives
+        interior ``l`` = 1.1-10 m at sd 0.25 (0.875-0.907) and 1.1-20 m at sd 0.5
+        (0.857-0.858); the segment-mean form stays on the bounds (0.928-0.929) and unbounded
+        leaves them at 0.836-0.881; learning only experts of 150 or more unbounded: 0.916.
+    learn_signal_var
+        learn the signal variance too (the paper's theta is ``{sn2, l}``, ``sf2 = 1``).
+    hyper_sharing
+        ``'expert'``: every expert learns its own theta on its own data (Section 2.4);
+        ``'pooled'``: one theta shared by all experts, learned on the sum of the NLMLs of
+        the experts with at least ``min_expert_size`` observations (Eq. 9 given ``c``).
+    length_prior
+        ``(median [m], sd of log l)``: a log-normal prior on every expert's ``l`` (MAP
+        learning; see :class:`~imgp_mapping.gp.expert.GPExpert`), or ``None``.
+    sweep_quadrature
+        quadrature of the observation being resampled in Eq. 17 against another expert's
+        nodes (coarser than ``quadrature``: the sweep needs densities, not maps).
+    gate_backend
+        ``'field'``: per-expert ``K_phi`` fields on a lattice
+        (:mod:`imgp_mapping.models.imgp.gates.field`), whose memory and cost per Gibbs step do not
+        grow
+        with the density of the data; ``'graph'``: the observation-by-observation neighbour
+        graph of :mod:`imgp_mapping.models.imgp.gates.graph` (exact disk cut-off, but 3 GB at 12k
+        observations
+        of a real log).
+    gate_spacing
+        lattice spacing of the field gate [m] (default ``phi / 4``).
+    sampler
+        ``'gibbs'``: every indicator is drawn from Eq. 17 over all candidate experts (Alg. 1,
+        line 6, the paper's sampler); ``'metropolis'`` (default): a Metropolis-Hastings step
+        proposes one expert from the gate and accepts it by the likelihood ratio. Both keep
+        Eq. 17's distribution; Metropolis-Hastings evaluates one expert's predictive density
+        per unit instead of every candidate's (about six on Intel). Two-robot scenario, seeds
+        0-2: AUC 0.931 against Gibbs' 0.928; Intel at scan and beam stride 5: held-out AUC
+        0.936 in 261 s against 0.934 in 761 s. ``'parallel'``: the same Metropolis-Hastings
+        proposal and acceptance, but every unit of a batch is evaluated against the mixture
+        as it stood at the start of the batch, and the batch's accepted moves are applied
+        together. The gate shares, leave-one-out moments and cross-covariances are then
+        vectorised per expert, and an expert is edited once per batch and refactorised
+        once when it is trained. It is an approximation (moves within a batch do not see each
+        other), the one of parallel samplers for mixtures; a batch of one unit is exactly
+        the sequential step. Two-robot scenario, seed 0: AUC 0.932 at 0.16 s per iteration
+        against 0.929 at 0.42 s; Intel at scan and beam stride 5, seeds 0-2: held-out AUC
+        0.957 / 0.962 / 0.960 against 0.951 / 0.963 / 0.960, in 174 s against 277 s.
+    parallel_batches
+        batches per sweep of the ``'parallel'`` sampler (each sees the moves of the ones
+        before it; more batches are closer to the sequential sampler and cost one
+        refactorisation of every changed expert per batch).
+    proposal
+        how the ``'parallel'`` sampler draws from the gate prior. ``'shares'``: Eq. 15's share
+        of every expert near the unit, then the Metropolised proposal of ``'metropolis'``
+        (the cost per unit grows with the experts whose field reaches it, which grow with the
+        density of the data); ``'lattice'``: one ancestral draw through the summed field
+        (:meth:`FieldGate.draw_experts`), which reads one lattice point's experts per unit
+        and no share at all. Both keep Eq. 17 invariant for a batch of one unit.
+    sweep_fraction
+        share of the units an iteration updates, drawn at random each time (a random-scan
+        sampler, with the same stationary distribution); units added since the last
+        iteration are always among them. 1: every unit, the paper's sweep.
+    learn
+        ``'all'``: every expert takes ``learn_iters`` optimiser steps each iteration (Alg. 1,
+        line 7); ``'changed'``: only experts whose observations changed since they were last
+        trained (the others' marginal likelihood is the one they were trained on), and the
+        pooled squashing reuses the unchanged experts' leave-one-out moments.
+
+    """
+
+    alpha: float = 5.0
+    phi: float = 1.0
+    gate_cutoff: float = 3.0
+    gate_location: LocationMode = 'nodes'
+    max_iterations: int = 30
+    burn_in: int = 5
+    tolerance: float = 5e-3
+    min_samples: int = 10
+    learn_iters: int = 2
+    initial_learn_iters: int = 30
+    min_expert_size: int = 20
+    max_expert_size: int = 300
+    initial_expert_size: int = 100
+    initial_partition: Literal['endpoints', 'midpoints'] = 'endpoints'
+    units: Literal['beam', 'observation'] = 'beam'
+    plsc: Literal['pooled', 'expert'] = 'pooled'
+    prediction: PredictionMode = 'median'
+    mixture_threshold: float = 1e-3
+    prior_floor: float = 5e-2
+    hyper: Hyperparameters = field(default_factory=Hyperparameters)
+    quadrature: QuadratureConfig = field(
+        default_factory=lambda: QuadratureConfig(panel_nodes=5))
+    bounds: HyperBounds = field(
+        default_factory=lambda: HyperBounds(length_scale=(0.05, 1.0), noise_var=(0.1, 10.0)))
+    learn_signal_var: bool = False
+    hyper_sharing: Literal['expert', 'pooled'] = 'expert'
+    length_prior: tuple[float, float] | None = None
+    sweep_quadrature: QuadratureConfig = field(
+        default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
+    gate_backend: Literal['field', 'graph'] = 'field'
+    gate_spacing: float | None = None
+    sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
+    parallel_batches: int = 1
+    proposal: Literal['shares', 'lattice'] = 'shares'
+    sweep_fraction: float = 1.0
+    learn: Literal['all', 'changed'] = 'all'
+
+    def __post_init__(self) -> None:
+        if self.prediction not in PREDICTION_MODES:
+            msg = f'prediction must be one of {PREDICTION_MODES}, got {self.prediction!r}'
+            raise IMGPError(msg)
+        for name in ('max_iterations', 'initial_expert_size', 'min_samples'):
+            if getattr(self, name) < 1:
+                msg = f'{name} must be >= 1, got {getattr(self, name)!r}'
+                raise IMGPError(msg)
+        for name in ('burn_in', 'learn_iters', 'initial_learn_iters', 'min_expert_size',
+                     'max_expert_size'):
+            if getattr(self, name) < 0:
+                msg = f'{name} must be >= 0, got {getattr(self, name)!r}'
+                raise IMGPError(msg)
+        if 0 < self.max_expert_size < 2:
+            msg = f'max_expert_size must be 0 or >= 2, got {self.max_expert_size!r}'
+            raise IMGPError(msg)
+        if not (0.0 < self.sweep_fraction <= 1.0):
+            msg = f'sweep_fraction must be in (0, 1], got {self.sweep_fraction!r}'
+            raise IMGPError(msg)
+        if self.learn not in ('all', 'changed'):
+            msg = f"learn must be 'all' or 'changed', got {self.learn!r}"
+            raise IMGPError(msg)
+        if self.sampler not in SAMPLERS:
+            msg = f'sampler must be one of {SAMPLERS}, got {self.sampler!r}'
+            raise IMGPError(msg)
+        if self.parallel_batches < 1:
+            msg = f'parallel_batches must be >= 1, got {self.parallel_batches!r}'
+            raise IMGPError(msg)
+        if self.proposal not in PROPOSALS:
+            msg = f'proposal must be one of {PROPOSALS}, got {self.proposal!r}'
+            raise IMGPError(msg)
+        if self.proposal == 'lattice' and self.gate_backend != 'field':
+            msg = "proposal 'lattice' draws from the field gate: it needs gate_backend 'field'"
+            raise IMGPError(msg)
+        if self.gate_backend not in ('field', 'graph'):
+            msg = f"gate_backend must be 'field' or 'graph', got {self.gate_backend!r}"
+            raise IMGPError(msg)
+        if self.gate_spacing is not None and not (math.isfinite(self.gate_spacing)
+                                                  and self.gate_spacing > 0):
+            msg = f'gate_spacing must be None or a finite number > 0, got {self.gate_spacing!r}'
+            raise IMGPError(msg)
+        if not (self.tolerance >= 0):
+            msg = f'tolerance must be >= 0, got {self.tolerance!r}'
+            raise IMGPError(msg)
+        self.gate_config()  # validates alpha, phi, cutoff, location
+
+    def with_max_length_scale(self, top: float) -> IMGPConfig:
+        """
+        Return this configuration with the experts' length-scale bounded by ``top`` [m].
+
+        The default length-scale is capped to ``top`` too, and the lower bound to half of it.
+
+        """
+        if not (math.isfinite(top) and top > 0):
+            msg = f'max length-scale must be a finite number > 0, got {top!r}'
+            raise IMGPError(msg)
+        bounds, hyper = cap_length_scale(self.bounds, self.hyper, top)
+        return dataclasses.replace(self, bounds=bounds, hyper=hyper)
+
+    def gate_config(self) -> GateConfig:
+        """Return the gate's configuration."""
+        return GateConfig(alpha=self.alpha, phi=self.phi, cutoff=self.gate_cutoff,
+                          location=self.gate_location)

@@ -1,0 +1,711 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The Dirichlet-process gate (Eqs. 15-16) as per-expert fields on a lattice, for large maps.
+
+Eq. 15 needs, for an indicator unit ``u`` and an expert ``k``, the kernel-weighted share
+
+    s_k(u) = sum_{i in u} sum_{i' not in u, c_i' = k} K_phi(x_i, x_i'),
+
+and the sum of those shares over every expert.
+:class:`~imgp_mapping.models.imgp.gates.graph.DirichletGate`
+stores the observation-by-observation neighbour graph, whose size grows with the density of
+the data: a real log has thousands of gate nodes within the cut-off of each observation, and
+the graph of 12k observations took 3 GB. Here each expert keeps instead the field
+
+    F_k(x) = sum_{i' : c_i' = k} K_phi(x, x_i')
+
+sampled on a lattice of spacing ``h`` (``phi / 4`` by default) over the expert's window, and
+``s_k(u) = sum_{a in u} w_a F_k(a) - [c_u = k] S_u``: the unit's gate nodes read the field by
+bilinear interpolation and its own contribution ``S_u`` (read from its own stamp the same way,
+so a lone unit's share is exactly 0) is taken out. Eq. 15's denominator is the sum of the
+shares over the experts whose windows reach the unit. A move subtracts the unit's stamp from
+one field and adds it to another, so a Gibbs step costs in proportion to the unit and its
+candidate experts, never to the data near it, and the memory is that of the experts' windows.
+
+Differences from the graph (both are measured in the tests): ``K_phi`` is cut off per axis,
+``|dx|, |dy| <= cutoff * phi`` (a box instead of a disk), and interpolation changes weights by
+at most about 1% at ``h = phi / 4``. Test points beyond every window, and units with no other
+observation inside the cut-off, fall back to the expert of their nearest gate node (the limit
+of Eq. 15 as the kernel vanishes).
+
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterator
+
+from imgp_mapping.geometry.observations import Observations
+from imgp_mapping.models.imgp.gates.graph import GateConfig, location_nodes
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+__all__ = ['FieldGate', 'Window']
+
+_TILE = 16  # lattice cells per side of a tile of the candidate index
+_CODE = 1 << 31  # a tile's flat code: row * _CODE + column
+
+
+class Window:
+    """
+    A field sampled on lattice rows ``r0 .. r0 + H - 1`` and columns ``c0 .. c0 + W - 1``.
+
+    Lattice point ``(r, c)`` sits at ``(c h, r h)`` [m].
+
+    """
+
+    __slots__ = ('r0', 'c0', 'data')
+
+    def __init__(self, r0: int, c0: int, data: NDArray[np.float64]) -> None:
+        self.r0 = r0
+        self.c0 = c0
+        self.data = data
+
+    @property
+    def bounds(self) -> tuple[int, int, int, int]:
+        """Return ``(r0, c0, r1, c1)``, the last row and column exclusive."""
+        return self.r0, self.c0, self.r0 + self.data.shape[0], self.c0 + self.data.shape[1]
+
+    def read(self, fr: NDArray[np.float64], fc: NDArray[np.float64]) -> NDArray[np.float64]:
+        """
+        Return the field at fractional lattice coordinates by bilinear interpolation.
+
+        Parameters
+        ----------
+        fr, fc
+            ``(m,)`` row and column coordinates (``y / h``, ``x / h``); outside the window
+            the field is 0.
+
+        Returns
+        -------
+        value
+            ``(m,)`` interpolated field.
+
+        """
+        h, w = self.data.shape
+        padded = np.pad(self.data, 1)
+        meta = np.array([[self.r0, self.c0, h, w, padded.size, 0]], dtype=np.int64)
+        return _bilinear(padded.ravel(), meta, fr, fc)[0]
+
+
+def _bilinear(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np.float64],
+              fc: NDArray[np.float64]) -> NDArray[np.float64]:
+    """
+    Return ``(K, m)`` bilinear reads of ``K`` zero-bordered blocks stored in ``flat``.
+
+    Row ``k`` of ``meta`` is ``(r0, c0, H, W, size, offset)``: block ``k`` is the
+    ``(H + 2, W + 2)`` array at ``flat[offset:offset + size]`` holding lattice rows
+    ``r0 .. r0 + H - 1`` and columns ``c0 .. c0 + W - 1`` inside a border of zeros, so that
+    coordinates clipped onto the border read 0 beyond the window.
+
+    """
+    return _bilinear_at(flat, meta[:, None, :], fr[None, :], fc[None, :])
+
+
+def _bilinear_at(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np.float64],
+                 fc: NDArray[np.float64]) -> NDArray[np.float64]:
+    """
+    Return bilinear reads at ``(fr, fc)`` of the blocks that ``meta[..., :]`` describe.
+
+    ``meta[..., j]`` broadcasts against ``fr`` and ``fc``: one block per read
+    (:meth:`FieldGate.shares_many`), or every block at every point (:func:`_bilinear`).
+
+    """
+    hh, ww = meta[..., 2], meta[..., 3]
+    q_r = np.clip(fr - meta[..., 0] + 1.0, 0.0, hh + 1.0)
+    q_c = np.clip(fc - meta[..., 1] + 1.0, 0.0, ww + 1.0)
+    ri = np.minimum(q_r.astype(np.intp), hh)
+    ci = np.minimum(q_c.astype(np.intp), ww)
+    tr = q_r - ri
+    tc = q_c - ci
+    stride = ww + 2
+    idx = meta[..., 5] + ri * stride + ci
+    top = flat[idx] * (1.0 - tc) + flat[idx + 1] * tc
+    bottom = flat[idx + stride] * (1.0 - tc) + flat[idx + stride + 1] * tc
+    return top * (1.0 - tr) + bottom * tr
+
+
+class FieldGate:
+    """
+    Per-expert ``K_phi`` fields over indicator units (Eqs. 15-16).
+
+    Parameters
+    ----------
+    config
+        gate parameters (``alpha``, ``phi``, ``cutoff``, ``location``, ``node_spacing``).
+    spacing
+        lattice spacing [m] (default ``phi / 4``).
+
+    """
+
+    def __init__(self, config: GateConfig = GateConfig(), *, spacing: float | None = None
+                 ) -> None:
+        self.config = config
+        self.h = float(config.phi / 4.0 if spacing is None else spacing)
+        if not (math.isfinite(self.h) and self.h > 0):
+            msg = f'spacing must be a finite number > 0, got {spacing!r}'
+            raise ValueError(msg)
+        self._reach = int(math.floor(config.cutoff * config.phi / self.h + 1e-9))
+        # Gate nodes grouped by unit: unit u owns nodes _start[u]:_start[u + 1].
+        self._nodes = np.zeros((0, 2))
+        self._weight = np.zeros(0)
+        self._unit = np.zeros(0, dtype=np.intp)
+        self._start = np.zeros(1, dtype=np.intp)
+        self._self = np.zeros(0)
+        self._tiles_of: list[tuple[tuple[int, int], ...]] = []
+        self._pool = np.zeros(1 << 16)
+        self._used = 0
+        # Per slot: r0, c0, H, W, block size, pool offset.
+        self._meta = np.zeros((64, 6), dtype=np.int64)
+        self._n_slots = 0
+        self._free: list[int] = []
+        self._slot_of: dict[int, int] = {}
+        self._tile_experts: dict[tuple[int, int], set[int]] = {}
+        self._tree: cKDTree | None = None
+        self._last_stamp: tuple[int, Window] | None = None
+
+    # -- units -------------------------------------------------------------------------------
+
+    @property
+    def n_units(self) -> int:
+        """Return the number of units."""
+        return int(self._start.shape[0] - 1)
+
+    def unit_nodes(self, u: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return the ``(m, 2)`` gate nodes [m] and ``(m,)`` weights of unit ``u``."""
+        lo, hi = self._start[u], self._start[u + 1]
+        return self._nodes[lo:hi], self._weight[lo:hi]
+
+    def add_units(self, obs: Observations, units: list[NDArray[np.intp]]) -> None:
+        """
+        Register new units: their observations' gate nodes, own stamps and tiles.
+
+        Parameters
+        ----------
+        obs
+            the new observations.
+        units
+            index arrays into ``obs``, one per new unit.
+
+        """
+        cfg = self.config
+        nodes, owner, weight = location_nodes(obs, spacing=cfg.node_spacing * cfg.phi,
+                                              location=cfg.location)
+        unit_of = np.empty(len(obs), dtype=np.intp)
+        for g, members in enumerate(units):
+            unit_of[members] = g
+        uo = unit_of[owner]
+        order = np.argsort(uo, kind='stable')
+        nodes, weight, uo = nodes[order], weight[order], uo[order]
+        counts = np.bincount(uo, minlength=len(units))
+        u0 = self.n_units
+        self._nodes = np.concatenate([self._nodes, nodes])
+        self._weight = np.concatenate([self._weight, weight])
+        self._unit = np.concatenate([self._unit, uo + u0])
+        self._start = np.concatenate([self._start, self._start[-1] + np.cumsum(counts)])
+        self._tree = None
+        new_self = np.empty(len(units))
+        for g in range(len(units)):
+            u = u0 + g
+            stamp = self.stamp(u)
+            p, w = self.unit_nodes(u)
+            new_self[g] = float(w @ stamp.read(p[:, 1] / self.h, p[:, 0] / self.h))
+            self._tiles_of.append(self._node_tiles(p))
+        self._self = np.concatenate([self._self, new_self])
+
+    def _node_tiles(self, p: NDArray[np.float64]) -> tuple[tuple[int, int], ...]:
+        """Tiles of the lattice points that the bilinear reads at ``p`` touch."""
+        lat = np.floor(p / self.h).astype(np.intp)
+        tiles: set[tuple[int, int]] = set()
+        for dc in (0, 1):
+            for dr in (0, 1):
+                t = (lat + np.array([dc, dr])) // _TILE
+                tiles.update((int(b), int(a)) for a, b in t.tolist())
+        return tuple(tiles)
+
+    def stamp(self, u: int) -> Window:
+        """Return unit ``u``'s own field ``sum_a w_a K_phi(., a)`` on its window (box cut-off)."""
+        if self._last_stamp is not None and self._last_stamp[0] == u:
+            return self._last_stamp[1]
+        p, w = self.unit_nodes(u)
+        stamp = self._field(p, w)
+        self._last_stamp = (u, stamp)
+        return stamp
+
+    def _window(self, p: NDArray[np.float64]) -> tuple[int, int, int, int]:
+        """Return the lattice rows ``r0:r1`` and columns ``c0:c1`` that nodes ``p`` reach."""
+        lat = p / self.h
+        reach = self._reach
+        return (int(np.floor(lat[:, 1].min())) - reach, int(np.ceil(lat[:, 1].max())) + reach + 1,
+                int(np.floor(lat[:, 0].min())) - reach, int(np.ceil(lat[:, 0].max())) + reach + 1)
+
+    def _field(self, p: NDArray[np.float64], w: NDArray[np.float64]) -> Window:
+        """Return ``sum_a w_a K_phi(., p_a)`` on the lattice, cut off per axis (separable)."""
+        h, phi = self.h, self.config.phi
+        r0, r1, c0, c1 = self._window(p)
+        dx = (np.arange(c0, c1) * h)[None, :] - p[:, 0:1]
+        dy = (np.arange(r0, r1) * h)[None, :] - p[:, 1:2]
+        lim = self.config.cutoff * phi + 1e-12
+        ex = np.where(np.abs(dx) <= lim, np.exp(-0.5 * (dx / phi) ** 2), 0.0)
+        ey = np.where(np.abs(dy) <= lim, np.exp(-0.5 * (dy / phi) ** 2), 0.0)
+        return Window(r0, c0, ey.T @ (w[:, None] * ex))
+
+    def field_of(self, units: NDArray[np.intp]) -> Window:
+        """Return the summed field of ``units`` (a non-empty index array)."""
+        lo, hi = self._start[units], self._start[units + 1]
+        sel = np.concatenate([np.arange(a, b) for a, b in zip(lo.tolist(), hi.tolist())])
+        p, w = self._nodes[sel], self._weight[sel]
+        r0, r1, c0, c1 = self._window(p)
+        out = np.zeros((r1 - r0, c1 - c0))
+        # Bound the dense product: nodes sorted by y are summed in row blocks.
+        order = np.argsort(p[:, 1], kind='stable')
+        p, w = p[order], w[order]
+        step = max(1, int(4e6 // max(1, 1 + 2 * self._reach) ** 2))
+        for s in range(0, p.shape[0], step):
+            part = self._field(p[s:s + step], w[s:s + step])
+            rs, cs = part.r0 - r0, part.c0 - c0
+            out[rs:rs + part.data.shape[0], cs:cs + part.data.shape[1]] += part.data
+        return Window(r0, c0, out)
+
+    # -- experts -----------------------------------------------------------------------------
+    #
+    # Every expert's field lives in one flat pool, as an (H + 2, W + 2) block with a zero
+    # border, so that a unit's shares in all its candidate experts are one vectorised gather.
+
+    def _slot(self, k: int) -> int:
+        return self._slot_of[k]
+
+    def _alloc(self, size: int) -> int:
+        """Return the offset of ``size`` new pool entries (zeroed)."""
+        if self._used + size > self._pool.shape[0]:
+            live = int(self._meta[list(self._slot_of.values()), 4].sum()) if self._slot_of else 0
+            if live + size <= self._pool.shape[0] // 2:
+                self._compact()
+            if self._used + size > self._pool.shape[0]:
+                grown = np.zeros(max(2 * self._pool.shape[0], self._used + size))
+                grown[:self._used] = self._pool[:self._used]
+                self._pool = grown
+        base = self._used
+        self._pool[base:base + size] = 0.0
+        self._used += size
+        return base
+
+    def _compact(self) -> None:
+        """Move the live blocks to the front of the pool."""
+        pos = 0
+        for s in sorted(self._slot_of.values(), key=lambda s: int(self._meta[s, 5])):
+            base, size = int(self._meta[s, 5]), int(self._meta[s, 4])
+            self._pool[pos:pos + size] = self._pool[base:base + size]
+            self._meta[s, 5] = pos
+            pos += size
+        self._used = pos
+
+    def _block(self, k: int) -> NDArray[np.float64]:
+        """Return expert ``k``'s padded ``(H + 2, W + 2)`` block (a view into the pool)."""
+        r0, c0, hh, ww, size, base = self._meta[self._slot(k)].tolist()
+        return self._pool[base:base + size].reshape(hh + 2, ww + 2)
+
+    def field(self, k: int) -> Window:
+        """Return a copy of the field of expert ``k``."""
+        r0, c0 = (int(v) for v in self._meta[self._slot(k), :2])
+        return Window(r0, c0, self._block(k)[1:-1, 1:-1].copy())
+
+    def _place(self, k: int, r0: int, c0: int, hh: int, ww: int) -> NDArray[np.float64]:
+        """Give expert ``k`` a zeroed block for rows ``r0 ..`` and columns ``c0 ..``."""
+        size = (hh + 2) * (ww + 2)
+        base = self._alloc(size)
+        slot = self._slot_of.get(k)
+        if slot is None:
+            slot = self._free.pop() if self._free else self._grow_meta()
+            self._slot_of[k] = slot
+        self._meta[slot] = (r0, c0, hh, ww, size, base)
+        return self._pool[base:base + size].reshape(hh + 2, ww + 2)
+
+    def _grow_meta(self) -> int:
+        slot = self._n_slots
+        if slot >= self._meta.shape[0]:
+            self._meta = np.concatenate([self._meta, np.zeros_like(self._meta)])
+        self._n_slots += 1
+        return slot
+
+    def set_expert(self, k: int, units: NDArray[np.intp] | list[int]) -> None:
+        """Build expert ``k``'s field from scratch from its units."""
+        self.drop_expert(k)
+        field = self.field_of(np.asarray(units, dtype=np.intp))
+        hh, ww = field.data.shape
+        block = self._place(k, field.r0, field.c0, hh, ww)
+        block[1:-1, 1:-1] = field.data
+        self._index(k)
+
+    def drop_expert(self, k: int) -> None:
+        """Forget expert ``k``."""
+        slot = self._slot_of.pop(k, None)
+        if slot is None:
+            return
+        for t in self._window_tiles(self._meta[slot]):
+            s = self._tile_experts.get(t)
+            if s is not None:
+                s.discard(k)
+        self._free.append(slot)
+
+    def move(self, u: int, old: int, new: int) -> None:
+        """Move unit ``u``'s stamp from expert ``old`` to ``new`` (-1: none)."""
+        stamp = self.stamp(u)
+        if old >= 0 and old in self._slot_of:
+            self._add_stamp(old, stamp, -1.0)
+        if new >= 0:
+            if new not in self._slot_of:
+                hh, ww = stamp.data.shape
+                self._place(new, stamp.r0, stamp.c0, hh, ww)[1:-1, 1:-1] = stamp.data
+                self._index(new)
+            else:
+                self._add_stamp(new, stamp, 1.0)
+
+    def _add_stamp(self, k: int, stamp: Window, sign: float) -> None:
+        r0, c0, hh, ww = (int(v) for v in self._meta[self._slot(k), :4])
+        o0, p0, o1, p1 = stamp.bounds
+        if o0 < r0 or p0 < c0 or o1 > r0 + hh or p1 > c0 + ww:
+            pad = self._reach
+            n0, m0 = min(r0, o0 - pad), min(c0, p0 - pad)
+            n1, m1 = max(r0 + hh, o1 + pad), max(c0 + ww, p1 + pad)
+            old = self._block(k)[1:-1, 1:-1].copy()
+            block = self._place(k, n0, m0, n1 - n0, m1 - m0)
+            block[1 + r0 - n0:1 + r0 - n0 + hh, 1 + c0 - m0:1 + c0 - m0 + ww] = old
+            self._index(k)
+            r0, c0 = n0, m0
+        block = self._block(k)
+        rs, cs = 1 + o0 - r0, 1 + p0 - c0
+        view = block[rs:rs + stamp.data.shape[0], cs:cs + stamp.data.shape[1]]
+        if sign > 0:
+            view += stamp.data
+        else:
+            view -= stamp.data
+
+    def _window_tiles(self, meta: NDArray[np.int64]) -> list[tuple[int, int]]:
+        r0, c0, hh, ww = (int(v) for v in meta[:4])
+        rows = range(r0 // _TILE, (r0 + hh - 1) // _TILE + 1)
+        cols = range(c0 // _TILE, (c0 + ww - 1) // _TILE + 1)
+        return [(r, c) for r in rows for c in cols]
+
+    def _index(self, k: int) -> None:
+        for t in self._window_tiles(self._meta[self._slot(k)]):
+            self._tile_experts.setdefault(t, set()).add(k)
+
+    def _gather(self, slots: NDArray[np.intp], fr: NDArray[np.float64],
+                fc: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Return ``(K, m)`` fields of expert slots at lattice coordinates (bilinear)."""
+        return _bilinear(self._pool, self._meta[slots], fr, fc)
+
+    # -- Eq. 15 ------------------------------------------------------------------------------
+
+    def shares(self, u: int, own: int) -> tuple[list[int], NDArray[np.float64]]:
+        """
+        Return the experts near unit ``u`` and their shares ``s_k(u)`` (Eq. 15).
+
+        Parameters
+        ----------
+        u
+            unit.
+        own
+            the unit's current expert (-1: none); its share excludes the unit itself.
+
+        Returns
+        -------
+        experts, share
+            candidate experts (every expert whose field reaches ``u``) and ``(K,)`` their
+            shares; their sum is Eq. 15's denominator over the assigned observations.
+
+        """
+        cands: set[int] = set()
+        for t in self._tiles_of[u]:
+            s = self._tile_experts.get(t)
+            if s:
+                cands |= s
+        p, w = self.unit_nodes(u)
+        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
+        experts = sorted(cands)
+        if not experts:
+            return experts, np.zeros(0)
+        slots = np.fromiter((self._slot_of[k] for k in experts), dtype=np.intp,
+                            count=len(experts))
+        share = self._gather(slots, fr, fc) @ w
+        if own in cands:
+            share[experts.index(own)] -= float(self._self[u])
+        # Interpolation noise of a subtracted stamp: no share below a millionth of the unit.
+        share[share < 1e-6 * float(self._self[u])] = 0.0
+        return experts, share
+
+    def _nodes_of(self, units: NDArray[np.intp]
+                  ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """Return the gate nodes of ``units``: each node's row in ``units``, index, and counts."""
+        lo = self._start[units]
+        count = self._start[units + 1] - lo
+        node_row = np.repeat(np.arange(units.shape[0]), count)
+        node = np.repeat(lo - (np.cumsum(count) - count), count) + np.arange(int(count.sum()))
+        return node_row, node, count
+
+    def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp]
+                    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """
+        Return the positive shares of many units at once, each as :meth:`shares` gives it.
+
+        Expert by expert, the units' gate nodes inside the expert's window (found through
+        their tiles, sorted once) read its field; a unit's share is its nodes' weighted sum.
+
+        Parameters
+        ----------
+        units
+            ``(U,)`` units.
+        own
+            ``(U,)`` their current experts (-1: none).
+
+        Returns
+        -------
+        rows, experts, share
+            one triplet per unit and expert with a positive share: the unit's position in
+            ``units``, the expert, and its share; by row, then expert.
+
+        """
+        units = np.asarray(units, dtype=np.intp)
+        own = np.asarray(own, dtype=np.intp)
+        empty = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), np.zeros(0))
+        if units.size == 0 or not self._slot_of:
+            return empty
+        node_row, node, count = self._nodes_of(units)
+        p = self._nodes[node]
+        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
+        wt = self._weight[node]
+        rows, experts, shares = [], [], []
+        # Reads from one lattice step before a window on touch its first row / column.
+        for k, idx, val in self._window_reads(fr, fc, border=1):
+            r, inv = np.unique(node_row[idx], return_inverse=True)
+            rows.append(r)
+            experts.append(np.full(r.shape[0], k, dtype=np.intp))
+            shares.append(np.bincount(inv, weights=val * wt[idx], minlength=r.shape[0]))
+        if not rows:
+            return empty
+        row, expert, share = (np.concatenate(rows), np.concatenate(experts),
+                              np.concatenate(shares))
+        unit = units[row]
+        mine = expert == own[row]
+        share[mine] -= self._self[unit[mine]]
+        keep = share >= 1e-6 * self._self[unit]
+        row, expert, share = row[keep], expert[keep], share[keep]
+        by_row = np.argsort(row, kind='stable')  # experts were visited in order
+        return row[by_row], expert[by_row], share[by_row]
+
+    def _window_reads(self, fr: NDArray[np.float64], fc: NDArray[np.float64], *, border: int
+                      ) -> Iterator[tuple[int, NDArray[np.intp], NDArray[np.float64]]]:
+        """
+        Yield every expert's positive field at the points in the tiles its window covers.
+
+        The points (lattice coordinates ``fr``, ``fc``) are sorted by tile once; an expert
+        reads those in the tiles of its window widened by ``border`` lattice steps.
+
+        Yields
+        ------
+        expert, points, field
+            the expert, the indices of the points where its field is positive, and the field.
+
+        """
+        code = (np.floor(fr / _TILE).astype(np.int64) * _CODE
+                + np.floor(fc / _TILE).astype(np.int64))
+        order = np.argsort(code, kind='stable')
+        scode = code[order]
+        for k in sorted(self._slot_of):
+            slot = self._slot_of[k]
+            r0, c0, hh, ww = (int(v) for v in self._meta[slot, :4])
+            t_c0, t_c1 = (c0 - border) // _TILE, (c0 + ww - 1 + border) // _TILE
+            sel = []
+            for t_r in range((r0 - border) // _TILE, (r0 + hh - 1 + border) // _TILE + 1):
+                i0 = int(np.searchsorted(scode, t_r * _CODE + t_c0, side='left'))
+                i1 = int(np.searchsorted(scode, t_r * _CODE + t_c1, side='right'))
+                if i1 > i0:
+                    sel.append(order[i0:i1])
+            if not sel:
+                continue
+            idx = np.concatenate(sel)
+            val = _bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
+            # A window is a box around the expert's nodes; most of it may read 0.
+            keep = val > 0
+            if np.any(keep):
+                yield k, idx[keep], val[keep]
+
+    # -- Eq. 15 by ancestral sampling (the parallel sampler's 'lattice' proposal) -------------
+
+    def total_field(self) -> Window:
+        """Return the sum of every expert's field, on the box that holds their windows."""
+        if not self._slot_of:
+            return Window(0, 0, np.zeros((0, 0)))
+        meta = self._meta[sorted(self._slot_of.values())]
+        r0, c0 = int(meta[:, 0].min()), int(meta[:, 1].min())
+        r1, c1 = int((meta[:, 0] + meta[:, 2]).max()), int((meta[:, 1] + meta[:, 3]).max())
+        out = np.zeros((r1 - r0, c1 - c0))
+        for m in meta.tolist():
+            hh, ww = m[2], m[3]
+            block = self._pool[m[5]:m[5] + m[4]].reshape(hh + 2, ww + 2)
+            out[m[0] - r0:m[0] - r0 + hh, m[1] - c0:m[1] - c0 + ww] += block[1:-1, 1:-1]
+        return Window(r0, c0, out)
+
+    def self_shares(self, units: NDArray[np.intp]) -> NDArray[np.float64]:
+        """Return ``S_u``, each unit's own stamp read at its own gate nodes."""
+        return self._self[np.asarray(units, dtype=np.intp)]
+
+    def draw_experts(self, units: NDArray[np.intp], rng: np.random.Generator
+                     ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """
+        Draw one expert per unit with probability ``A_k(u) / T(u)``, reading one lattice point.
+
+        ``A_k(u) = sum_a w_a F_k(a)`` is the field of expert ``k`` at the unit's gate nodes
+        (its own stamp included, so ``A_k(u) = s_k(u) + [c_u = k] S_u``) and ``T(u)`` their
+        sum over the experts, read from the summed field (:meth:`total_field`). The draw is
+        ancestral: a gate node ``a`` with probability ``w_a T(a) / T(u)``, one of the four
+        lattice points of its bilinear read with probability ``beta_c T(c) / T(a)``, then an
+        expert with probability ``F_k(c) / T(c)`` among those indexed in the point's tile.
+        Since bilinear reads are linear, the product is ``A_k(u) / T(u)`` exactly; the cost per
+        unit is its nodes plus the experts of one tile, not its nodes times the experts.
+
+        Parameters
+        ----------
+        units
+            ``(U,)`` units.
+        rng
+            source of the draws.
+
+        Returns
+        -------
+        expert, total
+            ``(U,)`` the drawn experts (-1 where no field reaches the unit) and ``T(u)``.
+
+        """
+        units = np.asarray(units, dtype=np.intp)
+        n_u = units.shape[0]
+        drawn = np.full(n_u, -1, dtype=np.intp)
+        if n_u == 0 or not self._slot_of:
+            return drawn, np.zeros(n_u)
+        node_row, node, count = self._nodes_of(units)
+        p = self._nodes[node]
+        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
+        total = self.total_field()
+        th, tw = total.data.shape
+        padded = np.pad(total.data, 1)
+
+        def at(r: NDArray[np.intp], c: NDArray[np.intp]) -> NDArray[np.float64]:
+            # Lattice values of the summed field, 0 outside its box (the zero border).
+            rr = np.clip(r - total.r0 + 1, 0, th + 1)
+            cc = np.clip(c - total.c0 + 1, 0, tw + 1)
+            return padded[rr, cc]
+
+        ri, ci = np.floor(fr).astype(np.intp), np.floor(fc).astype(np.intp)
+        tr, tc = fr - ri, fc - ci
+        # Corners (0, 0), (0, 1), (1, 0), (1, 1) of each node's bilinear read.
+        corner = np.stack([(1 - tr) * (1 - tc) * at(ri, ci), (1 - tr) * tc * at(ri, ci + 1),
+                           tr * (1 - tc) * at(ri + 1, ci), tr * tc * at(ri + 1, ci + 1)], 1)
+        node_t = corner.sum(axis=1)
+        weight = self._weight[node] * node_t
+        t_u = np.bincount(node_row, weights=weight, minlength=n_u)
+        has = t_u > 0
+        if not np.any(has):
+            return drawn, t_u
+        # A node per unit (rows are contiguous), then a corner of its read.
+        cum = np.cumsum(weight)
+        start = np.cumsum(count) - count
+        end = np.maximum(start + count - 1, start)
+        target = cum[start] - weight[start] + rng.random(n_u) * t_u
+        pick = np.clip(np.searchsorted(cum, target, side='right'), start, end)[has]
+        rows = np.flatnonzero(has)
+        c_cum = np.cumsum(corner[pick], axis=1)
+        which = (c_cum < rng.random(rows.shape[0])[:, None] * c_cum[:, 3:4]).sum(axis=1)
+        which = np.minimum(which, 3)
+        lr = ri[pick] + which // 2
+        lc = ci[pick] + which % 2
+        # An expert per lattice point, among those whose window covers the point's tile.
+        u01 = rng.random(rows.shape[0])
+        code = (lr // _TILE).astype(np.int64) * _CODE + (lc // _TILE).astype(np.int64)
+        order = np.argsort(code, kind='stable')
+        bounds = np.flatnonzero(np.diff(code[order])) + 1
+        for group in np.split(order, bounds):
+            tile = (int(lr[group[0]]) // _TILE, int(lc[group[0]]) // _TILE)
+            experts = sorted(self._tile_experts.get(tile, ()))
+            if not experts:
+                continue
+            meta = self._meta[[self._slot_of[k] for k in experts]]
+            hh, ww = meta[:, 2:3], meta[:, 3:4]
+            rr = np.clip(lr[group][None, :] - meta[:, 0:1] + 1, 0, hh + 1)
+            cc = np.clip(lc[group][None, :] - meta[:, 1:2] + 1, 0, ww + 1)
+            value = self._pool[meta[:, 5:6] + rr * (ww + 2) + cc]
+            v_cum = np.cumsum(value, axis=0)
+            top = v_cum[-1]
+            k = (v_cum < (u01[group] * top)[None, :]).sum(axis=0)
+            ok = top > 0
+            drawn[rows[group[ok]]] = np.asarray(experts, dtype=np.intp)[
+                np.minimum(k[ok], len(experts) - 1)]
+        return drawn, t_u
+
+    def nearest_unit(self, u: int) -> int:
+        """Return the unit with the gate node nearest to unit ``u``'s nodes (not ``u``)."""
+        tree = self._kd()
+        p, _ = self.unit_nodes(u)
+        kq = min(self._nodes.shape[0], p.shape[0] + 1 + 8)
+        d, j = tree.query(p, k=kq)
+        d, j = np.atleast_2d(d), np.atleast_2d(j)
+        other = self._unit[j] != u
+        if not np.any(other):
+            return -1
+        flat = int(np.argmin(np.where(other, d, np.inf)))
+        return int(self._unit[j.ravel()[flat]])
+
+    def _kd(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self._nodes)
+        return self._tree
+
+    # -- test points (Alg. 1, line 8) --------------------------------------------------------
+
+    def expert_weights(self, points: NDArray[np.float64]
+                       ) -> tuple[list[int], list[NDArray[np.intp]], list[NDArray[np.float64]],
+                                  NDArray[np.float64]]:
+        """
+        Return every expert's field at the test points it reaches.
+
+        Parameters
+        ----------
+        points
+            ``(m, 2)`` test locations [m].
+
+        Returns
+        -------
+        experts, rows, values, total
+            per expert: the points inside its window and its field there (``(r,)`` each);
+            and ``(m,)`` the sum over experts (0 beyond every window).
+
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        fr, fc = points[:, 1] / self.h, points[:, 0] / self.h
+        experts, rows, values = [], [], []
+        total = np.zeros(points.shape[0])
+        for k, idx, val in self._window_reads(fr, fc, border=0):
+            experts.append(k)
+            rows.append(idx)
+            values.append(val)
+            total[idx] += val
+        return experts, rows, values, total
+
+    def nearest_units(self, points: NDArray[np.float64]) -> NDArray[np.intp]:
+        """Return the unit of the gate node nearest to each of ``(m, 2)`` points."""
+        _, j = self._kd().query(np.asarray(points, dtype=float).reshape(-1, 2), k=1)
+        return self._unit[np.asarray(j, dtype=np.intp)]

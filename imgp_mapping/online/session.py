@@ -1,0 +1,822 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Online mapping: scans arrive one by one, the map improves a step at a time.
+
+:class:`MappingSession` is what the mapper node wraps, free of ROS: ``add_scan`` buffers the
+beams of a scan (cheap, thread-safe, called from message callbacks) and ``step`` (called from a
+worker thread) integrates everything buffered, runs one iteration of the backend and predicts
+the whole grid, returning a :class:`Snapshot`.
+
+Backends:
+
+- ``'imgp'``: OM_IMGP, :class:`imgp_mapping.models.imgp.mixture.IMGPMap`. ``step`` is one pass of
+  Alg. 1, lines 6-9 (Gibbs sweep, expert training, test indicators and prediction). Line 10,
+  the element-wise median over iterations, is taken over the maps made since the newest data
+  arrived, after ``burn_in`` iterations, at most the last ``median_window`` of them (new data
+  restarts it, as the offline algorithm would on the larger data set). Line 11: the session is
+  *converged* when nothing is buffered, at least ``min_samples`` maps are in the median and it
+  changed by less than ``tolerance`` (mean absolute change of the probability), or after
+  ``max_iterations`` iterations without new data. A converged session stops iterating until
+  new data arrives. The defaults follow :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
+- ``'ogm'``: the log-odds occupancy grid, :class:`imgp_mapping.models.ogm.OccupancyGridMap`;
+  deterministic, converged as soon as everything buffered is integrated. Its variance is the
+  Bernoulli variance ``p (1 - p)`` of observed cells and :data:`UNOBSERVED_VARIANCE` elsewhere.
+
+The grid either covers fixed ``bounds`` or grows with the observations (beam origins and
+endpoints plus ``grow_margin``), its origin always on multiples of the resolution. With
+``predict_margin`` the GP backend predicts only cells within that distance of a cell a beam
+passed through or ended in (as ``map-log --predict-margin``); the others read 0.5 with at least
+:data:`UNOBSERVED_VARIANCE`, so they are published as unknown.
+
+:class:`ScanPairer` pairs scans with poses of the same stamp, or interpolates between the two
+poses around the scan's stamp within a tolerance, never extrapolating.
+
+"""
+
+from __future__ import annotations
+
+import bisect
+import collections
+from dataclasses import dataclass, field, fields
+import math
+import threading
+import time
+from typing import Any, Callable, Generic, Hashable, Literal, TypeVar
+
+from imgp_mapping.geometry.grid import GridSpec
+from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
+                                                scan_to_beams, SEGMENT_FORMS)
+from imgp_mapping.gp.quadrature import QuadratureConfig
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ['BACKENDS', 'SessionConfig', 'SessionError', 'StepStats', 'Snapshot',
+           'MappingSession', 'PoseBuffer', 'ScanPairer', 'interpolate_pose',
+           'UNOBSERVED_VARIANCE']
+
+Backend = Literal['imgp', 'ogm']
+BACKENDS: tuple[str, ...] = ('imgp', 'ogm')
+PREDICTIONS: tuple[str, ...] = ('median', 'mixture')
+
+#: Variance reported by the ``'ogm'`` backend for cells no beam touched (the latent prior's
+#: unit signal variance; observed cells have ``p (1 - p) <= 0.25``).
+UNOBSERVED_VARIANCE = 1.0
+
+
+class SessionError(ValueError):
+    """An invalid session configuration or scan."""
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """
+    Configuration of a :class:`MappingSession` (validated on construction).
+
+    Attributes
+    ----------
+    backend
+        ``'imgp'`` (OM_IMGP) or ``'ogm'`` (log-odds occupancy grid).
+    resolution
+        cell edge [m].
+    bounds
+        ``(xmin, ymin, xmax, ymax)`` the grid covers [m], or None to grow with the data.
+    grow_margin
+        free border kept around the observations when growing [m].
+    stop_short
+        a returned beam's free segment stops this far before the hit [m].
+    segment_form
+        ``'integral'`` (label ``-length``, Eq. 7 with length factors) or ``'mean'``.
+    burn_in
+        iterations after new data before maps enter the median (Alg. 1, line 10).
+    median_window
+        most maps the element-wise median is taken over (the latest ones).
+    min_samples
+        fewest maps in the median before convergence is declared.
+    tolerance
+        convergence threshold on the mean absolute change of the median map (Alg. 1, line 11).
+    max_iterations
+        iterations without new data after which the session counts as converged.
+    alpha
+        Dirichlet-process concentration (Eq. 14); the paper's 5.
+    phi
+        gating length-scale of Eq. 15 [m]; the paper's 1 m.
+    prediction
+        ``'median'`` (sample test indicators, Alg. 1 line 8) or ``'mixture'`` (gate-weighted).
+    max_cells
+        largest grid allowed (guards memory against absurd coordinates).
+    integration_delay
+        buffered scans are integrated once the oldest of them has waited this long [s]
+        (0: at the next step). A burst of scans then joins the model as one batch, which is
+        what the batch algorithm sees; the mixture's incremental join of many small batches
+        starts from a different partition.
+    predict_margin
+        ``'imgp'`` predicts only cells within this distance of an observed cell [m] (None:
+        every cell); the same rule as ``map-log --predict-margin``.
+    quadrature_panel_length
+        Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7).
+    quadrature_panel_nodes
+        Clenshaw-Curtis nodes per panel (the mixture's default 5).
+    max_segment_length
+        split free segments into pieces no longer than this [m] (an extension of the paper's
+        one segment per beam, :func:`~imgp_mapping.geometry.observations.beams_to_observations`);
+        None: do not split.
+    sampler
+        ``'gibbs'`` (Eq. 17 over every candidate expert) or ``'metropolis'`` (the gate
+        proposes one expert, accepted by the likelihood ratio; about three times cheaper per
+        unit on a real log), or ``'parallel'`` (that step for all units at once, against the
+        mixture as the sweep found it; see :class:`~imgp_mapping.models.imgp.config.IMGPConfig`).
+    proposal
+        how ``'parallel'`` draws from the gate: ``'shares'`` (every nearby expert's share) or
+        ``'lattice'`` (one ancestral draw through the summed field).
+    sweep_fraction
+        share of the units an iteration updates, at random (new units always; 1: all).
+    learn
+        ``'all'`` experts train every iteration, or only those whose data ``'changed'``.
+    max_length_scale
+        upper bound of the experts' length-scale [m] (None: the mixture's 1 m; ``map-log``
+        uses 0.3 m on real logs at 0.1 m).
+
+    """
+
+    backend: Backend = 'imgp'
+    resolution: float = 0.2
+    bounds: tuple[float, float, float, float] | None = None
+    grow_margin: float = 1.0
+    stop_short: float = 0.1
+    segment_form: Literal['integral', 'mean'] = 'integral'
+    burn_in: int = 5
+    median_window: int = 30
+    min_samples: int = 5
+    tolerance: float = 2e-3
+    max_iterations: int = 30
+    alpha: float = 5.0
+    phi: float = 1.0
+    prediction: Literal['median', 'mixture'] = 'median'
+    max_cells: int = 4_000_000
+    integration_delay: float = 0.0
+    predict_margin: float | None = None
+    quadrature_panel_length: float = 2.0
+    quadrature_panel_nodes: int = 5
+    max_segment_length: float | None = None
+    sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
+    proposal: Literal['shares', 'lattice'] = 'shares'
+    sweep_fraction: float = 1.0
+    learn: Literal['all', 'changed'] = 'all'
+    max_length_scale: float | None = None
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.backend in BACKENDS, 'backend', f'one of {BACKENDS}'),
+            (_finite_positive(self.resolution), 'resolution', 'a finite number > 0'),
+            (math.isfinite(self.grow_margin) and self.grow_margin >= 0, 'grow_margin', '>= 0'),
+            (math.isfinite(self.stop_short) and self.stop_short >= 0, 'stop_short', '>= 0'),
+            (self.segment_form in SEGMENT_FORMS, 'segment_form', f'one of {SEGMENT_FORMS}'),
+            (self.burn_in >= 0, 'burn_in', '>= 0'),
+            (self.median_window >= 1, 'median_window', '>= 1'),
+            (self.min_samples >= 1, 'min_samples', '>= 1'),
+            (math.isfinite(self.tolerance) and self.tolerance >= 0, 'tolerance', '>= 0'),
+            (self.max_iterations >= 1, 'max_iterations', '>= 1'),
+            (_finite_positive(self.alpha), 'alpha', 'a finite number > 0'),
+            (_finite_positive(self.quadrature_panel_length), 'quadrature_panel_length',
+             'a finite number > 0'),
+            (2 <= self.quadrature_panel_nodes <= 1023, 'quadrature_panel_nodes',
+             'from 2 to 1023'),
+            (self.max_segment_length is None or _finite_positive(self.max_segment_length),
+             'max_segment_length', 'None or a finite number > 0'),
+            (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
+            (self.sampler in ('gibbs', 'metropolis', 'parallel'), 'sampler',
+             "'gibbs', 'metropolis' or 'parallel'"),
+            (self.proposal in ('shares', 'lattice'), 'proposal', "'shares' or 'lattice'"),
+            (math.isfinite(self.sweep_fraction) and 0 < self.sweep_fraction <= 1,
+             'sweep_fraction', 'in (0, 1]'),
+            (self.learn in ('all', 'changed'), 'learn', "'all' or 'changed'"),
+            (self.max_length_scale is None or _finite_positive(self.max_length_scale),
+             'max_length_scale', 'None or a finite number > 0'),
+            (self.prediction in PREDICTIONS, 'prediction', f'one of {PREDICTIONS}'),
+            (self.max_cells >= 1, 'max_cells', '>= 1'),
+            (math.isfinite(self.integration_delay) and self.integration_delay >= 0,
+             'integration_delay', '>= 0'),
+            (self.predict_margin is None or (math.isfinite(self.predict_margin)
+                                             and self.predict_margin >= 0),
+             'predict_margin', 'None or a finite number >= 0'),
+        ]
+        for ok, name, need in checks:
+            if not ok:
+                msg = f'{name} must be {need}, got {getattr(self, name)!r}'
+                raise SessionError(msg)
+        if self.bounds is not None:
+            b = tuple(float(v) for v in self.bounds)
+            if len(b) != 4 or not all(map(math.isfinite, b)) or b[2] <= b[0] or b[3] <= b[1]:
+                msg = f'bounds must be finite (xmin, ymin, xmax, ymax) with max > min, ' \
+                      f'got {self.bounds!r}'
+                raise SessionError(msg)
+            grid = GridSpec.covering(*b, self.resolution)
+            if grid.size > self.max_cells:
+                msg = f'bounds {self.bounds!r} need {grid.size} cells > max_cells ' \
+                      f'{self.max_cells!r}'
+                raise SessionError(msg)
+
+
+def _finite_positive(v: float) -> bool:
+    return math.isfinite(v) and v > 0
+
+
+@dataclass(frozen=True)
+class StepStats:
+    """
+    What one :meth:`MappingSession.step` did.
+
+    Attributes
+    ----------
+    iteration
+        steps run since the start or the last reset.
+    since_data
+        steps run since new data was last integrated (1 on the step that integrated it).
+    n_scans, n_beams, n_observations
+        scans, beams and training observations integrated so far.
+    n_experts
+        experts in the mixture (1 for ``'ogm'``).
+    pending_beams
+        beams buffered but not yet integrated when the step ended.
+    change
+        mean absolute change of the published probability since the previous step
+        (``inf`` when there was none or the grid grew).
+    converged
+        Alg. 1, line 11: the map has stopped changing and nothing is buffered.
+    timings
+        seconds spent per stage: ``'integrate'``, ``'clustering'``, ``'learning'``,
+        ``'prediction'``.
+
+    """
+
+    iteration: int
+    since_data: int
+    n_scans: int
+    n_beams: int
+    n_observations: int
+    n_experts: int
+    pending_beams: int
+    change: float
+    converged: bool
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """
+    The map after a step.
+
+    Attributes
+    ----------
+    grid
+        the grid the arrays live on.
+    prob
+        ``(H, W)`` occupancy probability (Eq. 8), median over the window.
+    var
+        ``(H, W)`` predictive variance of the latent occupancy, median over the window.
+    stamp_ns
+        stamp of the newest integrated scan [ns].
+    stats
+        what the step did.
+
+    """
+
+    grid: GridSpec
+    prob: NDArray[np.float64]
+    var: NDArray[np.float64]
+    stamp_ns: int
+    stats: StepStats
+
+
+class _ImgpBackend:
+    """OM_IMGP through :class:`imgp_mapping.models.imgp.mixture.IMGPMap`."""
+
+    deterministic = False
+
+    def __init__(self, config: SessionConfig, rng: np.random.Generator) -> None:
+        # Imported late: the 'ogm' backend does not need it.
+        from imgp_mapping.models.imgp import mixture
+
+        names = {f.name for f in fields(mixture.IMGPConfig)}
+        # The offline loop's settings too, so the mixture's own config mirrors the session's.
+        wanted: dict[str, Any] = {'alpha': config.alpha, 'phi': config.phi,
+                                  'prediction': config.prediction, 'burn_in': config.burn_in,
+                                  'tolerance': config.tolerance,
+                                  'min_samples': config.min_samples,
+                                  'max_iterations': config.max_iterations,
+                                  'sampler': config.sampler,
+                                  'proposal': config.proposal,
+                                  'sweep_fraction': config.sweep_fraction,
+                                  'learn': config.learn,
+                                  'quadrature': QuadratureConfig(
+                                      panel_length=config.quadrature_panel_length,
+                                      panel_nodes=config.quadrature_panel_nodes)}
+        mix = mixture.IMGPConfig(**{k: v for k, v in wanted.items() if k in names})
+        if config.max_length_scale is not None:
+            mix = mix.with_max_length_scale(config.max_length_scale)
+        self._model = mixture.IMGPMap(mix, rng=rng)
+
+    @property
+    def n_experts(self) -> int:
+        return int(self._model.n_experts)
+
+    def add(self, beams: Beams, obs: Any) -> None:
+        self._model.add(obs)
+
+    def iterate(self) -> dict[str, float]:
+        stats = self._model.iterate()
+        return {k: float(v) for k, v in getattr(stats, 'timings', {}).items()}
+
+    def predict(self, grid: GridSpec, mask: NDArray[np.bool_] | None = None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if mask is None:
+            prob, var = self._model.predict(grid.cell_centers())
+            return (np.asarray(prob, dtype=float).reshape(grid.shape),
+                    np.asarray(var, dtype=float).reshape(grid.shape))
+        flat = np.flatnonzero(mask.ravel())
+        out_p = np.full(grid.size, 0.5)
+        out_v = np.full(grid.size, UNOBSERVED_VARIANCE)
+        if flat.shape[0]:
+            prob, var = self._model.predict(grid.cell_centers()[flat])
+            out_p[flat] = np.asarray(prob, dtype=float)
+            out_v[flat] = np.asarray(var, dtype=float)
+            out_v[~mask.ravel()] = max(UNOBSERVED_VARIANCE, float(np.max(out_v[flat])))
+        return out_p.reshape(grid.shape), out_v.reshape(grid.shape)
+
+
+class _OgmBackend:
+    """The log-odds grid through :class:`imgp_mapping.models.ogm.OccupancyGridMap`."""
+
+    deterministic = True
+    n_experts = 1
+
+    def __init__(self, config: SessionConfig, rng: np.random.Generator) -> None:
+        from imgp_mapping.models import ogm
+
+        self._cls = ogm.OccupancyGridMap
+        self._beams: list[Beams] = []
+        self._applied = 0
+        self._grid: GridSpec | None = None
+        self._map: Any = None
+
+    def add(self, beams: Beams, obs: Any) -> None:
+        self._beams.append(beams)
+
+    def iterate(self) -> dict[str, float]:
+        return {}
+
+    def predict(self, grid: GridSpec, mask: NDArray[np.bool_] | None = None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if grid != self._grid:
+            self._map, self._grid, self._applied = self._cls(grid), grid, 0
+        if self._applied < len(self._beams):
+            self._map.update(concat_beams(self._beams[self._applied:]))
+            self._applied = len(self._beams)
+        prob = np.asarray(self._map.probability(), dtype=float).reshape(grid.shape)
+        observed = np.asarray(self._map.observed(), dtype=bool).reshape(grid.shape)
+        var = np.where(observed, prob * (1.0 - prob), UNOBSERVED_VARIANCE)
+        return prob, var
+
+
+def _make_backend(config: SessionConfig, rng: np.random.Generator) -> Any:
+    if config.backend == 'imgp':
+        return _ImgpBackend(config, rng)
+    return _OgmBackend(config, rng)
+
+
+class MappingSession:
+    """
+    An incremental mapping session (ROS-free core of the mapper node).
+
+    ``add_scan``, ``add_beams``, ``reset`` and the read-only properties may be called from any
+    thread; ``step`` from one thread at a time (the worker). Heavy work in ``step`` runs
+    outside the lock, so buffering never waits for an iteration.
+
+    Parameters
+    ----------
+    config
+        the session's configuration.
+    rng
+        random generator of the Gibbs sampler.
+
+    """
+
+    def __init__(self, config: SessionConfig = SessionConfig(), *,
+                 rng: np.random.Generator) -> None:
+        self.config = config
+        self._rng = rng
+        self._lock = threading.Lock()
+        self._pending: list[Beams] = []
+        self._pending_scans = 0
+        self._pending_stamp = 0
+        self._pending_since = 0.0
+        self._reset_requested = False
+        self._snapshot: Snapshot | None = None
+        self._clear()
+
+    def _clear(self) -> None:
+        self._backend: Any = None
+        self._grid: GridSpec | None = (None if self.config.bounds is None else
+                                       GridSpec.covering(*self.config.bounds,
+                                                         self.config.resolution))
+        self._window: collections.deque[tuple[NDArray[np.float64], NDArray[np.float64]]] = \
+            collections.deque(maxlen=self.config.median_window)
+        self._iteration = 0
+        self._since_data = 0
+        self._n_scans = 0
+        self._n_beams = 0
+        self._n_obs = 0
+        self._stamp_ns = 0
+        self._converged = False
+        self._last_prob: NDArray[np.float64] | None = None
+        self._seen: NDArray[np.bool_] | None = None  # cells a beam touched (predict_margin)
+        self._seen_grid: GridSpec | None = None
+        self._mask: NDArray[np.bool_] | None = None
+
+    # -- buffering (any thread) -----------------------------------------------------------
+
+    def add_scan(self, pose: tuple[float, float, float], angles: NDArray[np.float64],
+                 ranges: NDArray[np.float64], *, range_min: float, range_max: float,
+                 stamp_ns: int, beam_stride: int = 1,
+                 no_return_range: float | None = None) -> int:
+        """
+        Buffer the beams of one scan (REP 117 ranges, see :func:`scan_to_beams`).
+
+        ``no_return_range`` is the free length of a ``+inf`` reading [m]: None for
+        ``range_max``, 0 to drop such beams (as ``map-log --no-return-range 0``).
+
+        Returns
+        -------
+        int
+            number of beams buffered.
+
+        """
+        if no_return_range is not None and no_return_range <= 0:
+            ranges = np.where(np.isposinf(ranges), np.nan, ranges)
+            no_return_range = None
+        beams = scan_to_beams(pose, angles, ranges, range_min=range_min, range_max=range_max,
+                              no_return_range=no_return_range, beam_stride=beam_stride)
+        self.add_beams(beams, stamp_ns=stamp_ns)
+        return len(beams)
+
+    def add_beams(self, beams: Beams, *, stamp_ns: int) -> None:
+        """Buffer the beams of one scan taken at ``stamp_ns`` [ns]."""
+        if not (np.isfinite(beams.origins).all() and np.isfinite(beams.endpoints).all()):
+            msg = 'beams must have finite origins and endpoints'
+            raise SessionError(msg)
+        with self._lock:
+            if not self._pending:
+                self._pending_since = time.monotonic()
+            self._pending.append(beams)
+            self._pending_scans += 1
+            self._pending_stamp = max(self._pending_stamp, int(stamp_ns))
+
+    def reset(self) -> None:
+        """Forget every observation, buffered or integrated, at the next step."""
+        with self._lock:
+            self._pending.clear()
+            self._pending_scans = 0
+            self._pending_stamp = 0
+            self._reset_requested = True
+            self._snapshot = None
+
+    @property
+    def pending_beams(self) -> int:
+        """Return the number of beams buffered and not yet integrated."""
+        with self._lock:
+            return sum(len(b) for b in self._pending)
+
+    @property
+    def snapshot(self) -> Snapshot | None:
+        """Return the latest snapshot, None before the first step or after a reset."""
+        return self._snapshot
+
+    @property
+    def idle(self) -> bool:
+        """Return True when a step would do nothing (converged or empty, nothing buffered)."""
+        with self._lock:
+            if self._reset_requested or self._pending:
+                return False
+        return self._converged or self._n_obs == 0
+
+    # -- the worker -----------------------------------------------------------------------
+
+    def step(self, *, should_stop: Callable[[], bool] | None = None) -> Snapshot | None:
+        """
+        Integrate buffered scans, iterate once and predict the grid.
+
+        Parameters
+        ----------
+        should_stop
+            polled between the phases (integrate, iterate, predict); when it returns True the
+            step ends early without a map (a node shutting down need not wait for all three).
+
+        Returns
+        -------
+        Snapshot or None
+            the new map, or None when there was nothing to do (no data yet, or converged
+            with nothing buffered) or the step was stopped.
+
+        """
+        stop = should_stop if should_stop is not None else (lambda: False)
+        with self._lock:
+            due = time.monotonic() - self._pending_since >= self.config.integration_delay
+            batch: list[Beams] = []
+            n_scans = stamp = 0
+            if due:
+                batch, self._pending = self._pending, []
+                n_scans, self._pending_scans = self._pending_scans, 0
+                stamp, self._pending_stamp = self._pending_stamp, 0
+            reset, self._reset_requested = self._reset_requested, False
+        if reset:
+            self._clear()
+        timings: dict[str, float] = {}
+        tic = time.perf_counter()
+        if batch:
+            self._integrate(concat_beams(batch), n_scans, stamp)
+        timings['integrate'] = time.perf_counter() - tic
+        if self._n_obs == 0 or self._grid is None or (self._converged and not batch) or stop():
+            return None
+        self._iteration += 1
+        self._since_data += 1
+        timings.update(self._backend.iterate())
+        if stop():
+            return None
+        tic = time.perf_counter()
+        prob, var = self._backend.predict(self._grid, self._prediction_mask())
+        timings['prediction'] = time.perf_counter() - tic
+        prob, var = self._accumulate(prob, var)
+        change = (math.inf if self._last_prob is None or self._last_prob.shape != prob.shape
+                  else float(np.mean(np.abs(prob - self._last_prob))))
+        self._last_prob = prob
+        pending = self.pending_beams
+        if self._backend.deterministic:
+            self._converged = pending == 0
+        else:
+            settled = (len(self._window) >= min(self.config.min_samples,
+                                                self.config.median_window)
+                       and change <= self.config.tolerance)
+            self._converged = pending == 0 and (settled or
+                                                self._since_data >= self.config.max_iterations)
+        stats = StepStats(iteration=self._iteration, since_data=self._since_data,
+                          n_scans=self._n_scans, n_beams=self._n_beams,
+                          n_observations=self._n_obs, n_experts=int(self._backend.n_experts),
+                          pending_beams=pending, change=change, converged=self._converged,
+                          timings=timings)
+        snap = Snapshot(grid=self._grid, prob=prob, var=var, stamp_ns=self._stamp_ns,
+                        stats=stats)
+        with self._lock:
+            if not self._reset_requested:
+                self._snapshot = snap
+        return snap
+
+    def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
+        obs = beams_to_observations(beams, stop_short=self.config.stop_short,
+                                    segment_form=self.config.segment_form,
+                                    max_segment_length=self.config.max_segment_length)
+        if self._backend is None:
+            self._backend = _make_backend(self.config, self._rng)
+        if self.config.bounds is None:
+            self._grow(beams)
+        if self.config.predict_margin is not None and self.config.backend == 'imgp':
+            self._mark_seen(beams)
+        self._backend.add(beams, obs)
+        self._n_scans += n_scans
+        self._n_beams += len(beams)
+        self._n_obs += len(obs)
+        self._stamp_ns = max(self._stamp_ns, stamp)
+        self._since_data = 0
+        self._converged = False
+        self._window.clear()
+
+    def _grow(self, beams: Beams) -> None:
+        if len(beams) == 0:
+            return
+        xy = np.concatenate([beams.origins, beams.endpoints])
+        m = self.config.grow_margin
+        lo, hi = xy.min(axis=0) - m, xy.max(axis=0) + m
+        if self._grid is None:
+            grid = GridSpec.covering(lo[0], lo[1], hi[0], hi[1], self.config.resolution)
+        else:
+            grid = self._grid.grown_to(lo[0], lo[1], hi[0], hi[1])
+        if grid.size > self.config.max_cells:
+            msg = f'the grid would grow to {grid.width} x {grid.height} cells, more than ' \
+                  f'max_cells {self.config.max_cells!r}'
+            raise SessionError(msg)
+        self._grid = grid
+
+    def _mark_seen(self, beams: Beams) -> None:
+        """Add the cells the new beams touch to the observed mask (re-placed if the grid grew)."""
+        from imgp_mapping.experiments.maplog import observed_cells
+
+        grid = self._grid
+        if grid is None:
+            return
+        old, old_grid = self._seen, self._seen_grid
+        if old is not None and old_grid is not None and old_grid != grid:
+            seen = np.zeros(grid.shape, dtype=bool)
+            r0 = int(round((old_grid.origin_y - grid.origin_y) / grid.resolution))
+            c0 = int(round((old_grid.origin_x - grid.origin_x) / grid.resolution))
+            seen[r0:r0 + old.shape[0], c0:c0 + old.shape[1]] = old
+            self._seen = seen
+        elif old is None:
+            self._seen = np.zeros(grid.shape, dtype=bool)
+        self._seen_grid = grid
+        if len(beams) and self._seen is not None:
+            self._seen |= observed_cells(grid, beams)
+        self._mask = None
+
+    def _prediction_mask(self) -> NDArray[np.bool_] | None:
+        """``(H, W)`` cells within ``predict_margin`` of an observed one, or None for all."""
+        margin = self.config.predict_margin
+        if margin is None or self._seen is None:
+            return None
+        if self._mask is None:
+            from scipy.ndimage import distance_transform_edt
+
+            self._mask = (self._seen if margin == 0 else np.asarray(
+                distance_transform_edt(~self._seen) * self.config.resolution <= margin))
+        return self._mask
+
+    def _accumulate(self, prob: NDArray[np.float64], var: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Alg. 1, line 10: element-wise median over the window of maps after burn-in."""
+        if self._backend.deterministic or self._since_data <= self.config.burn_in:
+            return prob, var
+        self._window.append((prob, var))
+        if len(self._window) == 1:
+            return prob, var
+        probs = np.stack([p for p, _ in self._window])
+        variances = np.stack([v for _, v in self._window])
+        return np.median(probs, axis=0), np.median(variances, axis=0)
+
+
+# -- pose pairing ---------------------------------------------------------------------------
+
+def interpolate_pose(p0: tuple[float, float, float], p1: tuple[float, float, float],
+                     w: float) -> tuple[float, float, float]:
+    """Interpolate poses ``(x, y, yaw)`` at weight ``w`` in [0, 1], yaw along the shorter arc."""
+    dyaw = math.atan2(math.sin(p1[2] - p0[2]), math.cos(p1[2] - p0[2]))
+    yaw = p0[2] + w * dyaw
+    return (p0[0] + w * (p1[0] - p0[0]), p0[1] + w * (p1[1] - p0[1]),
+            math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+class PoseBuffer:
+    """
+    The recent poses of one robot, by stamp.
+
+    Parameters
+    ----------
+    capacity
+        poses kept; the oldest are dropped first.
+
+    """
+
+    def __init__(self, *, capacity: int = 2000) -> None:
+        if capacity < 2:
+            msg = f'capacity must be >= 2, got {capacity!r}'
+            raise SessionError(msg)
+        self._capacity = capacity
+        self._stamps: list[int] = []
+        self._poses: list[tuple[float, float, float]] = []
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    def add(self, stamp_ns: int, pose: tuple[float, float, float]) -> None:
+        """Insert a pose (a pose with an existing stamp replaces it)."""
+        i = bisect.bisect_left(self._stamps, stamp_ns)
+        if i < len(self._stamps) and self._stamps[i] == stamp_ns:
+            self._poses[i] = pose
+            return
+        self._stamps.insert(i, stamp_ns)
+        self._poses.insert(i, pose)
+        if len(self._stamps) > self._capacity:
+            del self._stamps[0], self._poses[0]
+
+    def lookup(self, stamp_ns: int, tolerance_ns: int
+               ) -> tuple[Literal['ok', 'wait', 'never'], tuple[float, float, float] | None]:
+        """
+        Return the pose at ``stamp_ns``: exact, or interpolated between its neighbours.
+
+        Both neighbours must lie within ``tolerance_ns`` of the stamp; nothing is
+        extrapolated.
+
+        Returns
+        -------
+        status, pose
+            ``('ok', pose)``; ``('wait', None)`` when a later pose may still make it
+            possible; ``('never', None)`` when no later pose can.
+
+        """
+        stamps = self._stamps
+        i = bisect.bisect_left(stamps, stamp_ns)
+        if i < len(stamps) and stamps[i] == stamp_ns:
+            return 'ok', self._poses[i]
+        if i == len(stamps):
+            return 'wait', None
+        if i == 0:
+            return 'never', None
+        t0, t1 = stamps[i - 1], stamps[i]
+        if stamp_ns - t0 > tolerance_ns or t1 - stamp_ns > tolerance_ns:
+            return 'never', None
+        w = (stamp_ns - t0) / (t1 - t0)
+        return 'ok', interpolate_pose(self._poses[i - 1], self._poses[i], w)
+
+
+K = TypeVar('K', bound=Hashable)
+P = TypeVar('P')
+
+
+class ScanPairer(Generic[K, P]):
+    """
+    Pair scans of several robots with their poses; scans may arrive before their poses.
+
+    Not thread-safe: call from one thread (the executor's).
+
+    Parameters
+    ----------
+    tolerance
+        largest gap between a scan and each pose it is interpolated from [s].
+    wait
+        how long a scan waits for its pose before it is dropped [s] (wall time).
+    max_waiting
+        scans held per robot; the oldest is dropped beyond it.
+
+    """
+
+    def __init__(self, *, tolerance: float, wait: float, max_waiting: int = 100) -> None:
+        self.tolerance = tolerance
+        self.wait = wait
+        self._max_waiting = max_waiting
+        self._poses: dict[K, PoseBuffer] = {}
+        self._waiting: dict[K, collections.deque[tuple[float, int, P]]] = {}
+
+    def add_pose(self, robot: K, stamp_ns: int, pose: tuple[float, float, float],
+                 now: float) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
+        """Store a pose; return the waiting scans it completes and how many were dropped."""
+        self._poses.setdefault(robot, PoseBuffer()).add(stamp_ns, pose)
+        return self._retry(robot, now)
+
+    def add_scan(self, robot: K, stamp_ns: int, payload: P, now: float
+                 ) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
+        """Queue a scan; return the scans now paired (payload, pose) and how many were dropped."""
+        queue = self._waiting.setdefault(robot, collections.deque())
+        queue.append((now, stamp_ns, payload))
+        dropped = 0
+        while len(queue) > self._max_waiting:
+            queue.popleft()
+            dropped += 1
+        ready, more = self._retry(robot, now)
+        return ready, dropped + more
+
+    def expire(self, now: float) -> int:
+        """Drop scans that waited longer than ``wait``; return how many."""
+        dropped = 0
+        for robot in list(self._waiting):
+            dropped += self._retry(robot, now)[1]
+        return dropped
+
+    @property
+    def waiting(self) -> int:
+        """Return the number of scans waiting for a pose."""
+        return sum(len(q) for q in self._waiting.values())
+
+    def clear(self) -> None:
+        """Forget waiting scans (poses are kept)."""
+        self._waiting.clear()
+
+    def _retry(self, robot: K, now: float
+               ) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
+        queue = self._waiting.get(robot)
+        if not queue:
+            return [], 0
+        buffer = self._poses.get(robot)
+        tol = int(round(self.tolerance * 1e9))
+        ready: list[tuple[P, tuple[float, float, float]]] = []
+        keep: collections.deque[tuple[float, int, P]] = collections.deque()
+        dropped = 0
+        for arrived, stamp, payload in queue:
+            status, pose = ('wait', None) if buffer is None else buffer.lookup(stamp, tol)
+            if status == 'ok' and pose is not None:
+                ready.append((payload, pose))
+            elif status == 'never' or now - arrived > self.wait:
+                dropped += 1
+            else:
+                keep.append((arrived, stamp, payload))
+        self._waiting[robot] = keep
+        return ready, dropped

@@ -1,0 +1,509 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The mapper node: laser scans and poses in, occupancy and variance grids out.
+
+Subscriptions (relative names, so namespaces and remapping work), per robot namespace in
+``robots``: ``<ns>/scan`` (``sensor_msgs/LaserScan``) and ``<ns>/pose``
+(``geometry_msgs/PoseStamped``, the laser's pose in the map frame), both with sensor-data QoS
+(best effort, volatile) but depth 50. A scan is paired with the pose of the same stamp, or
+interpolated between the poses around it within ``pose_tolerance`` (never extrapolated);
+unpaired scans wait ``pose_wait`` seconds, then are dropped and counted.
+
+Publications (reliable, transient local, depth 1): ``map`` (``nav_msgs/OccupancyGrid``,
+``round(100 p)``, -1 where the variance is at least ``unknown_variance``), ``map_variance``
+(``round(100 * min(var / variance_scale, 1))``), ``map_metadata`` and ``~/status``
+(``std_msgs/String``, JSON counters: scans received and integrated, drops by reason, backlog,
+iteration, convergence, timings).
+
+Services: ``~/save_map`` (``std_srvs/Trigger``, nav2 map + variance PGM + ``.npz`` under
+``map_save_path``), ``~/reset`` (``std_srvs/Trigger``), ``~/pause`` (``std_srvs/SetBool``;
+while paused scans are still buffered, nothing is integrated or iterated).
+
+Callbacks only convert and buffer; a worker thread (not an executor callback) runs
+:meth:`imgp_mapping.online.session.MappingSession.step` every ``iteration_period`` seconds and
+publishes the result.
+
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from dataclasses import dataclass
+import json
+import math
+import os
+import sys
+import threading
+import time
+from typing import Any, Sequence
+
+from geometry_msgs.msg import PoseStamped
+from imgp_mapping.files import maps
+from imgp_mapping.geometry.observations import ObservationError
+from imgp_mapping.online.session import (MappingSession, ScanPairer, SessionConfig, SessionError,
+                                         Snapshot)
+from imgp_mapping.ros import convert
+from imgp_mapping.ros.spin import spin_node
+from nav_msgs.msg import MapMetaData, OccupancyGrid
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import String
+from std_srvs.srv import SetBool, Trigger
+
+__all__ = ['MapperConfig', 'MapperNode', 'PARAMETERS', 'LATCHED_QOS', 'main']
+
+#: Reliable, transient local, depth 1: late subscribers get the latest map.
+LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Sensor-data QoS (best effort, volatile) with a deeper queue, so bursts of scans wait for
+#: the executor instead of being dropped; best effort also matches reliable publishers.
+SENSOR_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+WARN_PERIOD = 5.0  # [s] between repeated warnings of one kind
+STATUS_PERIOD = 0.5  # [s] between ~/status messages (also sent after every map)
+
+_F, _I = 'float', 'int'
+
+
+@dataclass(frozen=True)
+class _Param:
+    name: str
+    default: Any
+    description: str
+    lo: float | None = None
+    hi: float | None = None
+    read_only: bool = True
+
+
+#: Every parameter of the node with its default, description and range;
+#: ``config/mapper.yaml`` repeats the defaults.
+PARAMETERS: tuple[_Param, ...] = (
+    _Param('robots', ['robot1', 'robot2'], 'robot namespaces; each has <ns>/scan and <ns>/pose'),
+    _Param('scan_topic', 'scan', 'scan topic name relative to each robot namespace'),
+    _Param('pose_topic', 'pose', 'laser pose topic name relative to each robot namespace'),
+    _Param('map_frame', 'map', 'frame_id of the published grids', read_only=False),
+    _Param('backend', 'imgp', "'imgp' (OM_IMGP mixture of GP experts) or 'ogm' (log-odds grid)"),
+    _Param('resolution', 0.2, 'grid cell edge [m]', 0.005, 10.0),
+    _Param('bounds', [0.0, 0.0, 0.0, 0.0],
+           '[xmin, ymin, xmax, ymax] covered by the grid [m]; all zeros: grow with the data'),
+    _Param('grow_margin', 1.0, 'free border around the observations when growing [m]', 0.0,
+           100.0),
+    _Param('max_cells', 4_000_000, 'largest grid allowed [cells]', 1, 100_000_000),
+    _Param('stop_short', 0.1, 'free segment of a returned beam stops this far before the hit [m]',
+           0.0, 10.0),
+    _Param('segment_form', 'integral', "free segments: 'integral' (label -length) or 'mean'"),
+    _Param('alpha', 5.0, 'Dirichlet-process concentration (Eq. 14)', 1e-6, 1e6),
+    _Param('phi', 1.0, 'gating length-scale (Eq. 15) [m]', 1e-3, 1e3),
+    _Param('quadrature_panel_length', 2.0, 'Clenshaw-Curtis panel length of the integral '
+           'kernels, in length-scales (Eq. 7)', 0.05, 100.0),
+    _Param('quadrature_panel_nodes', 5, 'Clenshaw-Curtis nodes per panel', 2, 1023),
+    _Param('max_segment_length', 0.0, 'split free segments into pieces no longer than this '
+           "[m] (an extension); 0: one segment per beam, the paper's model", 0.0, 1e4),
+    _Param('sampler', 'metropolis', "indicator updates: 'gibbs' (Eq. 17 over every candidate "
+           "expert), 'metropolis' (one expert proposed by the gate; cheaper) or 'parallel' "
+           '(that step for all units at once, vectorised)'),
+    _Param('proposal', 'shares', "how 'parallel' draws from the gate: 'shares' (every nearby "
+           "expert's share) or 'lattice' (one draw through the summed field; cheaper where "
+           'experts overlap)'),
+    _Param('sweep_fraction', 1.0, 'share of the units an iteration updates, at random (new '
+           'units always); 1: all', 1e-6, 1.0),
+    _Param('learn', 'all', "expert training per iteration: 'all' or 'changed' (experts whose "
+           'data changed)'),
+    _Param('max_length_scale', 1.0, "upper bound of the experts' length-scale [m] (map-log "
+           'uses 0.3 on real logs at 0.1 m)', 1e-3, 1e3),
+    _Param('prediction', 'median',
+           "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)"),
+    _Param('burn_in', 5, 'iterations after new data before maps enter the median', 0, 1000),
+    _Param('median_window', 30, 'most maps in the element-wise median (Alg. 1 line 10)', 1,
+           1000),
+    _Param('min_samples', 5, 'fewest maps in the median before it may count as converged', 1,
+           1000),
+    _Param('tolerance', 0.002, 'convergence: mean absolute change of the median map', 0.0, 1.0),
+    _Param('max_iterations', 30, 'iterations without new data before the map counts as '
+           'converged (Alg. 1 line 11)', 1, 100_000),
+    _Param('integration_delay', 0.0, 'buffered scans join the map once the oldest has waited '
+           'this long [s]; a burst then joins as one batch', 0.0, 3600.0),
+    _Param('predict_margin', -1.0, 'predict only cells within this distance of a cell a beam '
+           'touched [m], the others unknown (as map-log --predict-margin); negative: all cells',
+           -1.0, 1e3),
+    _Param('seed', 0, 'seed of the Gibbs sampler', 0, 2**31 - 1),
+    _Param('iteration_period', 0.2, 'seconds between the starts of two iterations', 0.0, 3600.0,
+           read_only=False),
+    _Param('pose_tolerance', 0.05, 'largest gap between a scan and the poses it is interpolated '
+           'from [s]', 0.0, 60.0, read_only=False),
+    _Param('pose_wait', 2.0, 'how long a scan waits for its pose before it is dropped [s]', 0.0,
+           600.0, read_only=False),
+    _Param('beam_stride', 1, 'keep every beam_stride-th beam of a scan', 1, 10_000,
+           read_only=False),
+    _Param('no_return_range', -1.0, 'free length of a +inf (no return) reading [m]; 0: drop '
+           'such beams (as map-log --no-return-range 0); negative: the range_max of the scan',
+           -1.0, 1e4, read_only=False),
+    _Param('max_beams', 20_000, 'scans with more beams are dropped as malformed', 1, 10_000_000,
+           read_only=False),
+    _Param('unknown_variance', 0.9, 'cells whose variance is at least this are published as -1',
+           0.0, 1e6, read_only=False),
+    _Param('variance_scale', 1.0, 'variance shown as 100 in map_variance and white in the '
+           'variance PGM', 1e-9, 1e6, read_only=False),
+    _Param('map_save_path', 'map', 'path stem of ~/save_map (.yaml, .pgm, _variance.pgm, .npz)',
+           read_only=False),
+)
+
+
+@dataclass(frozen=True)
+class MapperConfig:
+    """The mapper's validated configuration (built from the ROS parameters)."""
+
+    session: SessionConfig
+    robots: tuple[str, ...]
+    scan_topic: str
+    pose_topic: str
+    map_frame: str
+    seed: int
+    iteration_period: float
+    pose_tolerance: float
+    pose_wait: float
+    beam_stride: int
+    no_return_range: float | None
+    max_beams: int
+    unknown_variance: float
+    variance_scale: float
+    map_save_path: str
+
+    @classmethod
+    def from_values(cls, values: dict[str, Any]) -> MapperConfig:
+        """Build and validate the configuration; raise ``ValueError`` with a reason."""
+        robots = tuple(str(r) for r in values['robots'])
+        if not robots or any(not r or r.startswith('/') for r in robots) \
+                or len(set(robots)) != len(robots):
+            msg = f'robots must be distinct non-empty relative namespaces, got {robots!r}'
+            raise ValueError(msg)
+        for name in ('scan_topic', 'pose_topic', 'map_frame', 'map_save_path'):
+            if not str(values[name]):
+                msg = f'{name} must not be empty'
+                raise ValueError(msg)
+        bounds = tuple(float(v) for v in values['bounds'])
+        if len(bounds) != 4:
+            msg = f'bounds must have 4 values [xmin, ymin, xmax, ymax], got {bounds!r}'
+            raise ValueError(msg)
+        session = SessionConfig(
+            backend=str(values['backend']),  # type: ignore[arg-type]
+            resolution=float(values['resolution']),
+            bounds=None if not any(bounds) else bounds,  # type: ignore[arg-type]
+            grow_margin=float(values['grow_margin']), stop_short=float(values['stop_short']),
+            segment_form=str(values['segment_form']),  # type: ignore[arg-type]
+            burn_in=int(values['burn_in']), median_window=int(values['median_window']),
+            min_samples=int(values['min_samples']),
+            tolerance=float(values['tolerance']), max_iterations=int(values['max_iterations']),
+            alpha=float(values['alpha']), phi=float(values['phi']),
+            quadrature_panel_length=float(values['quadrature_panel_length']),
+            quadrature_panel_nodes=int(values['quadrature_panel_nodes']),
+            max_segment_length=(float(values['max_segment_length']) or None),
+            prediction=str(values['prediction']),  # type: ignore[arg-type]
+            sampler=str(values['sampler']),  # type: ignore[arg-type]
+            proposal=str(values['proposal']),  # type: ignore[arg-type]
+            sweep_fraction=float(values['sweep_fraction']),
+            learn=str(values['learn']),  # type: ignore[arg-type]
+            max_length_scale=float(values['max_length_scale']),
+            max_cells=int(values['max_cells']),
+            integration_delay=float(values['integration_delay']),
+            predict_margin=(None if float(values['predict_margin']) < 0
+                            else float(values['predict_margin'])))
+        no_return = float(values['no_return_range'])
+        return cls(session=session, robots=robots, scan_topic=str(values['scan_topic']),
+                   pose_topic=str(values['pose_topic']), map_frame=str(values['map_frame']),
+                   seed=int(values['seed']), iteration_period=float(values['iteration_period']),
+                   pose_tolerance=float(values['pose_tolerance']),
+                   pose_wait=float(values['pose_wait']), beam_stride=int(values['beam_stride']),
+                   no_return_range=None if no_return < 0 else no_return,
+                   max_beams=int(values['max_beams']),
+                   unknown_variance=float(values['unknown_variance']),
+                   variance_scale=float(values['variance_scale']),
+                   map_save_path=os.path.expanduser(str(values['map_save_path'])))
+
+
+def _descriptor(p: _Param) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=p.description, read_only=p.read_only)
+    if p.lo is not None and p.hi is not None:
+        if isinstance(p.default, int) and not isinstance(p.default, bool):
+            d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=0)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(p.lo),
+                                                         to_value=float(p.hi), step=0.0)]
+    return d
+
+
+class MapperNode(Node):
+    """The mapper: buffers scans, a worker thread maps and publishes."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('mapper', **kwargs)
+        for p in PARAMETERS:
+            self.declare_parameter(p.name, p.default, _descriptor(p))
+        self.config = MapperConfig.from_values(self._values())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.session = MappingSession(self.config.session,
+                                      rng=np.random.default_rng(self.config.seed))
+        self._pairer: ScanPairer[str, convert.ScanArrays] = ScanPairer(
+            tolerance=self.config.pose_tolerance, wait=self.config.pose_wait)
+        self._lock = threading.Lock()  # counters and the last step's statistics
+        self._publish_lock = threading.Lock()  # map publication vs reset
+        self._counts: collections.Counter[str] = collections.Counter()
+        self._last_step: dict[str, Any] = {}
+        self._last_warn: dict[str, float] = {}
+        self._stop = threading.Event()
+        self._paused = threading.Event()
+
+        self._map_pub = self.create_publisher(OccupancyGrid, 'map', LATCHED_QOS)
+        self._var_pub = self.create_publisher(OccupancyGrid, 'map_variance', LATCHED_QOS)
+        self._meta_pub = self.create_publisher(MapMetaData, 'map_metadata', LATCHED_QOS)
+        self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
+        for robot in self.config.robots:
+            self.create_subscription(LaserScan, f'{robot}/{self.config.scan_topic}',
+                                     lambda m, r=robot: self._on_scan(r, m), SENSOR_QOS)
+            self.create_subscription(PoseStamped, f'{robot}/{self.config.pose_topic}',
+                                     lambda m, r=robot: self._on_pose(r, m), SENSOR_QOS)
+        self.create_service(Trigger, '~/save_map', self._on_save_map)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.create_service(SetBool, '~/pause', self._on_pause)
+        self.create_timer(0.1, self._on_expire_timer)
+        self.create_timer(STATUS_PERIOD, self._publish_status)
+        self._worker = threading.Thread(target=self._work, name='mapper-worker', daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f'mapping {list(self.config.robots)} with backend {self.config.session.backend!r} '
+            f'at {self.config.session.resolution} m, an iteration every '
+            f'{self.config.iteration_period} s')
+
+    # -- parameters -----------------------------------------------------------------------
+
+    def _values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
+        values = {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
+        values.update({c.name: c.value for c in changes})
+        return values
+
+    def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
+        try:
+            config = MapperConfig.from_values(self._values(changes))
+        except (ValueError, TypeError) as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        self.config = config
+        self._pairer.tolerance, self._pairer.wait = config.pose_tolerance, config.pose_wait
+        return SetParametersResult(successful=True)
+
+    # -- input callbacks (executor thread): convert and buffer ----------------------------
+
+    def _count(self, key: str, n: int = 1) -> None:
+        if n:
+            with self._lock:
+                self._counts[key] += n
+
+    def _drop(self, reason: str, text: str, n: int = 1) -> None:
+        if n <= 0:
+            return
+        self._count(f'dropped_{reason}', n)
+        now = time.monotonic()
+        if now - self._last_warn.get(reason, -math.inf) >= WARN_PERIOD:
+            self._last_warn[reason] = now
+            self.get_logger().warning(f'dropped {n} message(s) ({reason}): {text}')
+
+    def _on_scan(self, robot: str, msg: LaserScan) -> None:
+        self._count('scans_received')
+        try:
+            scan = convert.laserscan_to_arrays(msg, max_beams=self.config.max_beams)
+        except convert.ConversionError as e:
+            self._drop('malformed_scan', f'{robot}/scan: {e}')
+            return
+        ready, dropped = self._pairer.add_scan(robot, scan.stamp_ns, scan, time.monotonic())
+        self._drop('no_pose', f'{robot}/scan without a pose to pair with', dropped)
+        self._buffer(robot, ready)
+
+    def _on_pose(self, robot: str, msg: PoseStamped) -> None:
+        self._count('poses_received')
+        try:
+            stamp, pose = convert.pose_to_xyyaw(msg)
+        except convert.ConversionError as e:
+            self._drop('malformed_pose', f'{robot}/pose: {e}')
+            return
+        ready, dropped = self._pairer.add_pose(robot, stamp, pose, time.monotonic())
+        self._drop('no_pose', f'{robot}/scan without a pose to pair with', dropped)
+        self._buffer(robot, ready)
+
+    def _on_expire_timer(self) -> None:
+        self._drop('no_pose', f'scan waited more than {self.config.pose_wait} s for a pose',
+                   self._pairer.expire(time.monotonic()))
+
+    def _buffer(self, robot: str, ready: list[tuple[convert.ScanArrays,
+                                                    tuple[float, float, float]]]) -> None:
+        for scan, pose in ready:
+            try:
+                n = self.session.add_scan(pose, scan.angles, scan.ranges,
+                                          range_min=scan.range_min, range_max=scan.range_max,
+                                          stamp_ns=scan.stamp_ns,
+                                          beam_stride=self.config.beam_stride,
+                                          no_return_range=self.config.no_return_range)
+            except (ObservationError, SessionError) as e:
+                self._drop('malformed_scan', f'{robot}/scan: {e}')
+                continue
+            self._count('scans_buffered')
+            self._count('beams_buffered', n)
+
+    # -- services -------------------------------------------------------------------------
+
+    def _on_save_map(self, request: Trigger.Request, response: Trigger.Response
+                     ) -> Trigger.Response:
+        snap = self.session.snapshot
+        if snap is None:
+            response.success, response.message = False, 'no map yet'
+            return response
+        config = self.config
+        try:
+            saved = maps.save_map(config.map_save_path, snap.grid, snap.prob, snap.var,
+                                  unknown=snap.var >= config.unknown_variance,
+                                  var_max=config.variance_scale)
+        except (OSError, maps.MapIOError) as e:
+            response.success, response.message = False, f'saving failed: {e}'
+            return response
+        response.success = True
+        response.message = json.dumps({k: str(v) for k, v in
+                                       dataclasses.asdict(saved).items()})
+        self.get_logger().info(f'saved the map to {saved.yaml}')
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        with self._publish_lock:
+            old = self.session.snapshot
+            self.session.reset()
+            self._pairer.clear()
+            with self._lock:
+                self._last_step = {}
+                self._counts['resets'] += 1
+            if old is not None:
+                # Late subscribers must not get the forgotten map: latch an all-unknown one.
+                stamp = self.get_clock().now().nanoseconds
+                self._map_pub.publish(convert.grid_to_occupancy(
+                    old.grid, np.full(old.grid.shape, -1, dtype=np.int8), stamp_ns=stamp,
+                    frame_id=self.config.map_frame))
+                self._var_pub.publish(convert.grid_to_occupancy(
+                    old.grid, np.full(old.grid.shape, 100, dtype=np.int8), stamp_ns=stamp,
+                    frame_id=self.config.map_frame))
+        self._publish_status()
+        response.success, response.message = True, 'map reset'
+        return response
+
+    def _on_pause(self, request: SetBool.Request, response: SetBool.Response
+                  ) -> SetBool.Response:
+        if request.data:
+            self._paused.set()
+        else:
+            self._paused.clear()
+        response.success = True
+        response.message = 'paused' if request.data else 'running'
+        self._publish_status()
+        return response
+
+    # -- the worker thread ----------------------------------------------------------------
+
+    def _work(self) -> None:
+        next_start = time.monotonic()
+        while not self._stop.wait(max(0.0, next_start - time.monotonic())):
+            next_start = time.monotonic() + self.config.iteration_period
+            if self._paused.is_set() or self.session.idle:
+                continue
+            try:
+                snap = self.session.step(should_stop=self._stop.is_set)
+                if snap is not None:
+                    self._publish(snap)
+            # Keep mapping whatever one iteration raised: the map built so far survives.
+            except Exception as e:  # noqa: B902
+                if self._stop.is_set() or not rclpy.ok():
+                    return
+                self._count('iteration_errors')
+                self.get_logger().error(f'iteration failed: {type(e).__name__}: {e}')
+
+    def _publish(self, snap: Snapshot) -> None:
+        config = self.config
+        stamp = snap.stamp_ns or self.get_clock().now().nanoseconds
+        values = maps.occupancy_values(snap.prob, snap.var >= config.unknown_variance)
+        grid_msg = convert.grid_to_occupancy(snap.grid, values, stamp_ns=stamp,
+                                             frame_id=config.map_frame)
+        var_msg = convert.grid_to_occupancy(
+            snap.grid, convert.variance_values(snap.var, var_max=config.variance_scale),
+            stamp_ns=stamp, frame_id=config.map_frame)
+        stats = snap.stats
+        last_step = {
+            'iteration': stats.iteration, 'since_data': stats.since_data,
+            'scans_integrated': stats.n_scans, 'beams_integrated': stats.n_beams,
+            'observations': stats.n_observations, 'experts': stats.n_experts,
+            'change': stats.change if math.isfinite(stats.change) else None,
+            'converged': stats.converged, 'stamp_ns': stamp,
+            'timings': stats.timings,
+            'grid': {'width': snap.grid.width, 'height': snap.grid.height,
+                     'origin': [snap.grid.origin_x, snap.grid.origin_y],
+                     'resolution': snap.grid.resolution},
+        }
+        with self._publish_lock:
+            # A reset between the step and here made this map stale: never latch it.
+            if snap is not self.session.snapshot:
+                return
+            with self._lock:
+                self._last_step = last_step
+            self._map_pub.publish(grid_msg)
+            self._var_pub.publish(var_msg)
+            self._meta_pub.publish(grid_msg.info)
+        self._publish_status()
+
+    def status(self) -> dict[str, Any]:
+        """Return the counters published on ``~/status``."""
+        with self._lock:
+            out: dict[str, Any] = dict(self._counts)
+            out.update(self._last_step)
+        out.setdefault('scans_integrated', 0)
+        out.setdefault('converged', False)
+        out['paused'] = self._paused.is_set()
+        out['pending_beams'] = self.session.pending_beams
+        out['waiting_for_pose'] = self._pairer.waiting
+        out['backend'] = self.config.session.backend
+        return out
+
+    def _publish_status(self) -> None:
+        if rclpy.ok(context=self.context):
+            self._status_pub.publish(String(data=json.dumps(self.status(), sort_keys=True)))
+
+    def close(self) -> None:
+        """Stop and join the worker thread."""
+        self._stop.set()
+        if self._worker.is_alive():
+            self._worker.join()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the mapper node until Ctrl-C; ROS arguments (``--ros-args ...``) pass through."""
+    return spin_node(MapperNode, name='mapper', argv=argv,
+                     config_errors=(ValueError,), error_prefix='invalid configuration: ')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

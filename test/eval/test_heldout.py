@@ -1,0 +1,136 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Tests of the Hilbert-maps held-out protocol."""
+
+from __future__ import annotations
+
+import math
+
+from imgp_mapping.eval.heldout import (auc_score, choose_blocks, heldout_split, HeldoutConfig,
+                                       HeldoutError, lookup, score_map)
+from imgp_mapping.files.logs.carmen import CarmenScan
+from imgp_mapping.geometry.grid import GridSpec
+import numpy as np
+import pytest
+from scipy.interpolate import RegularGridInterpolator
+from sklearn.metrics import roc_auc_score
+
+
+def _scan(i: int, ranges: list[float], pose: tuple[float, float, float] = (1.0, 2.0, 0.3)
+          ) -> CarmenScan:
+    r = np.array(ranges, dtype=float)
+    return CarmenScan(index=i, pose=pose, angles=np.zeros_like(r), ranges=r,
+                      timestamp=float(i), ipc_timestamp=float(i))
+
+
+def test_block_count_and_layout() -> None:
+    cfg = HeldoutConfig()
+    assert [cfg.n_blocks(n) for n in (910, 440, 4791, 399, 400)] == [2, 1, 11, 0, 1]
+    rng = np.random.default_rng(0)
+    starts = []
+    for _ in range(300):
+        blocks = choose_blocks(910, 2, 40, rng)
+        assert len(blocks) == 2
+        (a0, b0), (a1, b1) = blocks
+        assert b0 - a0 == 39 and b1 - a1 == 39 and b0 < a1 and a0 >= 0 and b1 <= 909
+        starts.append(a0)
+    # every placement is possible: the first block starts anywhere in [0, 830]
+    assert min(starts) < 50 and max(starts) > 600
+    tight = choose_blocks(80, 2, 40, rng)
+    assert tight == ((0, 39), (40, 79))
+    with pytest.raises(HeldoutError):
+        choose_blocks(79, 2, 40, rng)
+
+
+def test_same_seed_same_split() -> None:
+    scans = [_scan(i, [3.0, 5.0, 7.0]) for i in range(800)]
+    a = heldout_split(scans, rng=np.random.default_rng(7))
+    b = heldout_split(scans, rng=np.random.default_rng(7))
+    c = heldout_split(scans, rng=np.random.default_rng(8))
+    assert a.blocks == b.blocks
+    np.testing.assert_array_equal(a.points, b.points)
+    assert a.blocks != c.blocks
+    assert len(a.blocks) == 2 and a.heldout.shape == (80,)
+    assert a.is_heldout(800).sum() == 80
+
+
+def test_test_points_follow_the_protocol() -> None:
+    # 4 beams: 5 m, 41 m (dropped), no return (dropped), 0.5 m
+    ranges = [5.0, 41.0, math.inf, 0.5]
+    pose = (1.0, 2.0, 0.3)
+    scans = [_scan(i, ranges, pose) for i in range(400)]
+    split = heldout_split(scans, rng=np.random.default_rng(1))
+    assert split.blocks and split.heldout.shape == (40,)
+    # per scan: 2 endpoints, floor(5/2) = 2 free points + max(1, 0) = 1 free point
+    assert split.n_points == 40 * 5
+    assert int(split.occupied.sum()) == 80
+    origin = np.array(pose[:2])
+    d = split.points - origin
+    dist = np.linalg.norm(d, axis=1)
+    bearing = np.arctan2(d[:, 1], d[:, 0]) - pose[2]
+    # beam i at theta - pi/2 + i pi / n (n = 4): beams 0 and 3
+    beam0, beam3 = -math.pi / 2, -math.pi / 2 + 3 * math.pi / 4
+    occ = split.occupied
+    on0 = np.isclose(bearing, beam0) | (dist < 1e-12)
+    on3 = np.isclose(bearing, beam3) | (dist < 1e-12)
+    assert np.all(on0 | on3)
+    np.testing.assert_allclose(np.sort(dist[occ])[::40], [0.5, 5.0])
+    free0 = ~occ & on0 & ~on3
+    free3 = ~occ & on3 & ~on0
+    assert np.all(dist[free0] < 4.9) and np.all(dist[free3] < 0.4)
+    assert np.count_nonzero(~occ) == 120
+    assert dist[~occ].max() > 3.0  # uniform on [0, 4.9), 80 draws
+
+
+def test_lookup_matches_scipy() -> None:
+    grid = GridSpec(-1.0, 2.0, 0.5, 7, 5)
+    rng = np.random.default_rng(3)
+    values = rng.uniform(size=grid.shape)
+    xs = grid.origin_x + (np.arange(grid.width) + 0.5) * grid.resolution
+    ys = grid.origin_y + (np.arange(grid.height) + 0.5) * grid.resolution
+    ref = RegularGridInterpolator((ys, xs), values)
+    pts = np.column_stack([rng.uniform(xs[0], xs[-1], 200), rng.uniform(ys[0], ys[-1], 200)])
+    np.testing.assert_allclose(lookup(grid, values, pts), ref(pts[:, ::-1]), atol=1e-12)
+    centres = grid.cell_centers()
+    np.testing.assert_allclose(lookup(grid, values, centres), values.ravel())
+    np.testing.assert_allclose(lookup(grid, values, centres + 0.2, method='nearest'),
+                               values.ravel())
+    outside = np.array([[-5.0, 0.0], [100.0, 3.0]])
+    np.testing.assert_array_equal(lookup(grid, values, outside), [0.5, 0.5])
+    # border band (between the edge and the outer cell centre) is clamped, not extrapolated
+    edge = np.array([[grid.origin_x + 0.01, ys[2]]])
+    assert lookup(grid, values, edge)[0] == pytest.approx(values[2, 0])
+    with pytest.raises(HeldoutError):
+        lookup(grid, values[:, :3], pts)
+
+
+def test_auc_matches_sklearn() -> None:
+    rng = np.random.default_rng(5)
+    labels = rng.uniform(size=500) < 0.3
+    scores = np.round(rng.uniform(size=500) + 0.5 * labels, 1)  # many ties
+    assert auc_score(scores, labels) == pytest.approx(roc_auc_score(labels, scores))
+    with pytest.raises(HeldoutError):
+        auc_score(scores, np.ones(500, dtype=bool))
+
+
+def test_score_map_perfect_and_unknown() -> None:
+    scans = [_scan(i, [3.0] * 8, (0.0, 0.0, 0.0)) for i in range(400)]
+    split = heldout_split(scans, rng=np.random.default_rng(0))
+    grid = GridSpec.covering(-4, -4, 4, 4, 0.05)
+    centres = grid.cell_centers()
+    ring = np.abs(np.linalg.norm(centres, axis=1) - 3.0) < 0.05
+    prob = np.where(ring, 0.9, 0.1).reshape(grid.shape)
+    assert score_map(split, grid, prob, method='nearest') == pytest.approx(1.0)
+    assert score_map(split, grid, np.full(grid.shape, 0.5)) == pytest.approx(0.5)

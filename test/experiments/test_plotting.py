@@ -1,0 +1,55 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Smoke tests of the figures, and that the core does not pull in matplotlib."""
+
+import subprocess
+import sys
+
+from imgp_mapping.eval.roc import auc, roc_curve
+from imgp_mapping.models.ogm import OccupancyGridMap
+from imgp_mapping.sim.world import two_robot_scenario
+import numpy as np
+import pytest
+
+pytest.importorskip('matplotlib')
+
+
+def test_figures_are_written(tmp_path):
+    from imgp_mapping.experiments.plotting import plot_map, plot_roc, plot_scenario, plot_variance
+
+    scenario = two_robot_scenario()
+    grid = scenario.grid(0.2)
+    m = OccupancyGridMap(grid)
+    m.update(scenario.beams())
+    prob = m.probability()
+    truth = scenario.world.ground_truth(grid)
+    fpr, tpr, _ = roc_curve(prob, truth)
+    plot_scenario(scenario, tmp_path / 'scenario.png')
+    plot_map(prob, grid, tmp_path / 'ogm.png', 'OGM')
+    plot_variance(np.abs(prob - 0.5), grid, tmp_path / 'var.png', title='variance')
+    plot_roc({'OGM': (fpr, tpr, auc(prob, truth))}, tmp_path / 'roc.png')
+    for name in ('scenario', 'ogm', 'var', 'roc'):
+        data = (tmp_path / f'{name}.png').read_bytes()
+        assert data[:8] == b'\x89PNG\r\n\x1a\n' and len(data) > 5000
+    with pytest.raises(ValueError, match='does not match grid'):
+        plot_map(prob[:-1], grid, tmp_path / 'bad.png')
+
+
+def test_core_modules_do_not_import_matplotlib():
+    code = ('import sys\n'
+            'import imgp_mapping.sim.world, imgp_mapping.models.ogm, imgp_mapping.eval.roc\n'
+            'print(any(m.split(".")[0] == "matplotlib" for m in sys.modules))\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == 'False'

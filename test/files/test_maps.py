@@ -1,0 +1,112 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Tests of the nav2 map files: format, orientation and round trip."""
+
+from imgp_mapping.files.maps import (FREE_PIXEL, load_arrays, load_map, MapIOError,
+                                     occupancy_values, OCCUPIED_PIXEL, read_pgm, save_map,
+                                     UNKNOWN_PIXEL, write_pgm)
+from imgp_mapping.geometry.grid import GridSpec
+import numpy as np
+import pytest
+import yaml
+
+
+@pytest.fixture
+def example():
+    grid = GridSpec(-1.2, 0.4, 0.2, width=5, height=3)
+    prob = np.array([[0.9, 0.1, 0.5, 0.3, 0.7],
+                     [0.05, 0.05, 0.05, 0.05, 0.05],
+                     [0.99, 0.99, 0.2, 0.2, 0.2]])
+    var = np.linspace(0.0, 1.4, 15).reshape(3, 5)
+    unknown = np.zeros((3, 5), dtype=bool)
+    unknown[1, 4] = True
+    return grid, prob, var, unknown
+
+
+def test_occupancy_values_rounds_and_marks_unknown():
+    prob = np.array([[0.0, 0.004, 0.006], [1.0, np.nan, 0.5]])
+    unknown = np.array([[False, False, False], [False, False, True]])
+    np.testing.assert_array_equal(occupancy_values(prob, unknown), [[0, 0, 1], [100, -1, -1]])
+
+
+def test_yaml_has_the_nav2_fields(tmp_path, example):
+    grid, prob, var, unknown = example
+    saved = save_map(tmp_path / 'sub' / 'map', grid, prob, var, unknown=unknown)
+    meta = yaml.safe_load(saved.yaml.read_text())
+    assert meta == {'image': 'map.pgm', 'mode': 'trinary', 'resolution': 0.2,
+                    'origin': [-1.2, 0.4, 0.0], 'negate': 0, 'occupied_thresh': 0.65,
+                    'free_thresh': 0.25}
+    for path in (saved.pgm, saved.variance_pgm, saved.npz):
+        assert path.exists()
+
+
+def test_pgm_rows_are_flipped_and_pixels_trinary(tmp_path, example):
+    grid, prob, var, unknown = example
+    saved = save_map(tmp_path / 'map', grid, prob, var, unknown=unknown)
+    raw = saved.pgm.read_bytes()
+    assert raw.startswith(b'P5\n5 3\n255\n')
+    image = read_pgm(saved.pgm)
+    # Top image row = last grid row.
+    np.testing.assert_array_equal(image[0], [OCCUPIED_PIXEL, OCCUPIED_PIXEL, FREE_PIXEL,
+                                             FREE_PIXEL, FREE_PIXEL])
+    np.testing.assert_array_equal(image[1], [FREE_PIXEL] * 4 + [UNKNOWN_PIXEL])
+    np.testing.assert_array_equal(image[2], [OCCUPIED_PIXEL, FREE_PIXEL, UNKNOWN_PIXEL,
+                                             UNKNOWN_PIXEL, OCCUPIED_PIXEL])
+
+
+def test_nav2_loader_reads_back_what_was_saved(tmp_path, example):
+    grid, prob, var, unknown = example
+    saved = save_map(tmp_path / 'map', grid, prob, var, unknown=unknown)
+    nav = load_map(saved.yaml)
+    assert nav.grid == grid
+    expected = np.where(prob >= 0.65, 100, np.where(prob <= 0.25, 0, -1))
+    expected[unknown] = -1
+    np.testing.assert_array_equal(nav.data, expected)
+
+
+def test_variance_image_is_a_linear_scale(tmp_path, example):
+    grid, prob, var, unknown = example
+    saved = save_map(tmp_path / 'map', grid, prob, var, var_max=1.0)
+    image = read_pgm(saved.variance_pgm)[::-1]
+    np.testing.assert_array_equal(image, np.rint(255 * np.clip(var, 0, 1)).astype(np.uint8))
+
+
+def test_npz_round_trip(tmp_path, example):
+    grid, prob, var, _ = example
+    saved = save_map(tmp_path / 'map', grid, prob, var)
+    grid2, prob2, var2 = load_arrays(saved.npz)
+    assert grid2 == grid
+    np.testing.assert_array_equal(prob2, prob)
+    np.testing.assert_array_equal(var2, var)
+
+
+def test_pgm_with_comment_round_trips(tmp_path):
+    image = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    path = tmp_path / 'x.pgm'
+    write_pgm(path, image)
+    raw = path.read_bytes()
+    path.write_bytes(raw.replace(b'P5\n', b'P5\n# a comment\n', 1))
+    np.testing.assert_array_equal(read_pgm(path), image)
+
+
+def test_bad_inputs_are_refused(tmp_path, example):
+    grid, prob, var, _ = example
+    with pytest.raises(MapIOError, match='match the grid'):
+        save_map(tmp_path / 'm', grid, prob[:2], var)
+    with pytest.raises(MapIOError, match='free_thresh'):
+        save_map(tmp_path / 'm', grid, prob, var, free_thresh=0.7)
+    (tmp_path / 'bad.yaml').write_text('image: x.pgm\n')
+    with pytest.raises(MapIOError, match='lacks'):
+        load_map(tmp_path / 'bad.yaml')

@@ -1,0 +1,96 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Tests of scans to training observations (Alg. 1, lines 1-2; REP 117)."""
+
+from imgp_mapping.geometry.observations import beams_to_observations, concat_beams
+from imgp_mapping.geometry.observations import ObservationError, Observations, scan_to_beams
+import numpy as np
+import pytest
+
+
+def _scan(ranges, **kwargs):
+    angles = np.linspace(-np.pi / 2, np.pi / 2, len(ranges))
+    args = {'range_min': 0.1, 'range_max': 8.0}
+    args.update(kwargs)
+    return scan_to_beams((1.0, 2.0, np.pi / 2), angles, np.asarray(ranges, float), **args)
+
+
+def test_rep117_readings():
+    beams = _scan([2.0, np.inf, np.nan, -np.inf, 0.05, 9.0, 8.0])
+    # 2.0 and 8.0 return; +inf has no return; NaN, -inf and out-of-range are skipped.
+    np.testing.assert_array_equal(beams.hit, [True, False, True])
+    assert beams.returns == 2 and beams.no_returns == 1
+    lengths = np.linalg.norm(beams.endpoints - beams.origins, axis=1)
+    np.testing.assert_allclose(lengths, [2.0, 8.0, 8.0])
+    # yaw pi/2 and beam angle -pi/2: the first beam points along +x.
+    np.testing.assert_allclose(beams.endpoints[0], [3.0, 2.0], atol=1e-12)
+
+
+def test_no_return_range_and_stride():
+    beams = _scan([np.inf, 1.0, np.inf, 1.0, np.inf], no_return_range=5.0, beam_stride=2)
+    assert len(beams) == 3 and not beams.hit.any()
+    np.testing.assert_allclose(np.linalg.norm(beams.endpoints - beams.origins, axis=1), 5.0)
+
+
+def test_integral_form_labels_hits_and_free_segments():
+    beams = _scan([2.0, np.inf])
+    obs = beams_to_observations(beams, stop_short=0.1, segment_form='integral')
+    assert len(obs) == 3 and obs.n_points == 1 and obs.n_segments == 2
+    np.testing.assert_array_equal(obs.is_segment, [False, True, True])
+    np.testing.assert_allclose(obs.y, [1.0, -1.9, -8.0])
+    np.testing.assert_allclose(obs.lengths, [0.0, 1.9, 8.0])
+    np.testing.assert_allclose(obs.start[0], obs.end[0])
+
+
+def test_mean_form_labels_segments_minus_one():
+    obs = beams_to_observations(_scan([2.0, np.inf]), segment_form='mean')
+    np.testing.assert_allclose(obs.y, [1.0, -1.0, -1.0])
+
+
+def test_segment_shorter_than_stop_short_is_dropped_but_hit_kept():
+    obs = beams_to_observations(_scan([0.15]), stop_short=0.2)
+    assert obs.n_points == 1 and obs.n_segments == 0
+
+
+def test_subset_concat_and_mismatch_errors():
+    obs = beams_to_observations(concat_beams([_scan([2.0, 3.0]), _scan([np.inf])]))
+    assert len(obs) == 5
+    both = Observations.concat([obs.subset(np.array([0, 1])), obs.subset(obs.is_segment)])
+    np.testing.assert_allclose(both.y, obs.y)
+    with pytest.raises(ObservationError, match='mix'):
+        Observations.concat([obs, beams_to_observations(_scan([1.0]), segment_form='mean')])
+    with pytest.raises(ObservationError, match='differ in length'):
+        scan_to_beams((0, 0, 0), np.zeros(3), np.zeros(2), range_min=0.0, range_max=1.0)
+    with pytest.raises(ObservationError, match='pose'):
+        scan_to_beams((0, np.nan, 0), np.zeros(1), np.ones(1), range_min=0.0, range_max=2.0)
+
+
+def test_splitting_free_segments_keeps_each_beams_integral():
+    beams = _scan([5.0, np.inf, 1.0])
+    whole = beams_to_observations(beams, stop_short=0.1)
+    split = beams_to_observations(beams, stop_short=0.1, max_segment_length=2.0)
+    assert split.n_points == whole.n_points == 2
+    # 4.9 m -> 3 pieces, 8 m -> 4 pieces, 0.9 m stays one.
+    assert split.n_segments == 3 + 4 + 1
+    assert np.all(split.lengths[split.is_segment] <= 2.0 + 1e-12)
+    np.testing.assert_allclose(split.y[split.is_segment].sum(), whole.y[whole.is_segment].sum())
+    np.testing.assert_allclose(split.y[split.is_segment], -split.lengths[split.is_segment])
+    # The pieces tile the beam: each starts where the previous one ended.
+    segs = split.subset(split.is_segment)
+    np.testing.assert_allclose(segs.start[1:3], segs.end[0:2], atol=1e-12)
+    mean = beams_to_observations(beams, segment_form='mean', max_segment_length=2.0)
+    np.testing.assert_allclose(mean.y[mean.is_segment], -1.0)
+    with pytest.raises(ObservationError, match='max_segment_length'):
+        beams_to_observations(beams, max_segment_length=0.0)

@@ -1,0 +1,285 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""GPExpert against scikit-learn, finite differences and a freshly built expert."""
+
+from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
+from imgp_mapping.gp.expert import GPError, GPExpert, Hyperparameters
+import numpy as np
+import pytest
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+
+def point_obs(rng, n=40):
+    x = rng.uniform(0.0, 5.0, (n, 2))
+    y = np.sin(x[:, 0]) + 0.3 * np.cos(2.0 * x[:, 1]) + 0.1 * rng.standard_normal(n)
+    return Observations(x, x.copy(), y, np.zeros(n, dtype=bool))
+
+
+def beam_obs(rng, form='integral', scans=3, per_scan=5):
+    origins = np.repeat(rng.uniform(0.0, 6.0, (scans, 2)), per_scan, axis=0)
+    angle = rng.uniform(0.0, 2.0 * np.pi, scans * per_scan)
+    rng_ = rng.uniform(0.5, 5.0, scans * per_scan)
+    hit = rng.random(scans * per_scan) < 0.6
+    rng_[~hit] = 5.0
+    ends = origins + rng_[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    return beams_to_observations(Beams(origins, ends, hit), segment_form=form)
+
+
+def sklearn_gp(hyper, x, y):
+    kernel = (ConstantKernel(hyper.signal_var, 'fixed')
+              * Matern(hyper.length_scale, 'fixed', nu=1.5)
+              + WhiteKernel(hyper.noise_var, 'fixed'))
+    return GaussianProcessRegressor(kernel, alpha=0.0, optimizer=None).fit(x, y)
+
+
+@pytest.mark.parametrize('hyper', [Hyperparameters(0.8, 1.7, 0.05),
+                                   Hyperparameters(2.5, 0.4, 0.3)])
+def test_matches_sklearn_on_points(hyper):
+    rng = np.random.default_rng(0)
+    obs = point_obs(rng)
+    expert = GPExpert(obs, hyper=hyper)
+    ref = sklearn_gp(hyper, obs.start, obs.y)
+    assert expert.nlml() == pytest.approx(-ref.log_marginal_likelihood_value_, abs=1e-6)
+    xs = rng.uniform(-1.0, 6.0, (50, 2))
+    mean, var = expert.predict(xs, block=7)
+    ref_mean, ref_std = ref.predict(xs, return_std=True)
+    np.testing.assert_allclose(mean, ref_mean, atol=1e-6)
+    # sklearn's WhiteKernel adds the noise to the predictive variance; ours is latent.
+    np.testing.assert_allclose(var, ref_std ** 2 - hyper.noise_var, atol=1e-6)
+
+
+@pytest.mark.parametrize('form', ['integral', 'mean'])
+def test_gradient_matches_finite_differences(form):
+    rng = np.random.default_rng(1)
+    obs = Observations.concat([beam_obs(rng, form)])
+    expert = GPExpert(obs, hyper=Hyperparameters(1.2, 0.9, 0.2))
+    v = expert.hyper.to_log()
+    value, grad = expert.nlml_and_gradient(v)
+    assert value == pytest.approx(expert.nlml(), rel=1e-10)
+    h = 1e-5
+    fd = [(expert.nlml_and_gradient(v + h * e)[0] - expert.nlml_and_gradient(v - h * e)[0])
+          / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6)
+
+
+def test_loo_matches_refitting():
+    rng = np.random.default_rng(2)
+    obs = beam_obs(rng)
+    hyper = Hyperparameters(1.0, 1.0, 0.1)
+    expert = GPExpert(obs, hyper=hyper)
+    mu, var = expert.loo()
+    for i in (0, 3, len(obs) - 1):
+        rest = GPExpert(obs.subset(np.delete(np.arange(len(obs)), i)), hyper=hyper)
+        m, v = rest.predict_obs(obs.subset(np.array([i])))
+        assert mu[i] == pytest.approx(m[0], rel=1e-8, abs=1e-9)
+        assert var[i] == pytest.approx(v[0] + hyper.noise_var, rel=1e-8)
+
+
+def test_append_and_remove_equal_a_fresh_expert():
+    rng = np.random.default_rng(3)
+    obs = beam_obs(rng, scans=4)
+    hyper = Hyperparameters(0.7, 1.3, 0.05)
+    full = GPExpert(obs, hyper=hyper)
+    grown = GPExpert(obs.subset(np.arange(10)), hyper=hyper)
+    grown.append(obs.subset(np.arange(10, len(obs))))
+    np.testing.assert_allclose(grown._chol, full._chol, atol=1e-10)
+    assert grown.nlml() == pytest.approx(full.nlml(), rel=1e-10)
+    drop = np.array([0, 4, 5, len(obs) - 1])
+    full.remove(drop)
+    fresh = GPExpert(obs.subset(np.setdiff1d(np.arange(len(obs)), drop)), hyper=hyper)
+    np.testing.assert_allclose(full._chol, fresh._chol, atol=1e-10)
+    np.testing.assert_allclose(full.loo(), fresh.loo(), atol=1e-9)
+    xs = rng.uniform(0.0, 6.0, (20, 2))
+    np.testing.assert_allclose(full.predict(xs), fresh.predict(xs), atol=1e-10)
+    with pytest.raises(GPError):
+        full.remove(np.array([len(obs)]))
+
+
+def test_edit_equals_a_fresh_expert_on_the_kept_and_added_observations():
+    rng = np.random.default_rng(5)
+    obs = beam_obs(rng, scans=4)
+    hyper = Hyperparameters(0.7, 1.3, 0.05)
+    n = len(obs)
+    expert = GPExpert(obs.subset(np.arange(n - 6)), hyper=hyper)
+    expert.nlml()  # factorised before the edit
+    drop = np.array([1, 3, 8])
+    expert.edit(drop, obs.subset(np.arange(n - 6, n)))
+    keep = np.concatenate([np.setdiff1d(np.arange(n - 6), drop), np.arange(n - 6, n)])
+    fresh = GPExpert(obs.subset(keep), hyper=hyper)
+    np.testing.assert_array_equal(expert.obs.y, fresh.obs.y)
+    np.testing.assert_allclose(expert._chol, fresh._chol, atol=1e-10)
+    assert expert.nlml() == pytest.approx(fresh.nlml(), rel=1e-10)
+    xs = rng.uniform(0.0, 6.0, (20, 2))
+    np.testing.assert_allclose(expert.predict(xs), fresh.predict(xs), atol=1e-10)
+    # Every observation out, others in; and nothing at all.
+    expert.edit(np.arange(expert.n), obs.subset(np.arange(4)))
+    np.testing.assert_array_equal(expert.obs.y, obs.y[:4])
+    expert.edit(np.zeros(0, dtype=np.intp), Observations.empty())
+    assert expert.n == 4
+    with pytest.raises(GPError):
+        expert.edit(np.array([4]), Observations.empty())
+
+
+def test_empty_expert_gives_the_prior():
+    hyper = Hyperparameters(1.0, 2.0, 0.1)
+    expert = GPExpert(Observations.empty(), hyper=hyper)
+    assert expert.n == 0 and expert.nlml() == 0.0
+    mean, var = expert.predict(np.zeros((3, 2)))
+    np.testing.assert_array_equal(mean, 0.0)
+    np.testing.assert_array_equal(var, 2.0)
+    assert expert.fit() == 0.0
+    rng = np.random.default_rng(4)
+    obs = point_obs(rng, 5)
+    expert.append(obs)
+    fresh = GPExpert(obs, hyper=hyper)
+    assert expert.nlml() == pytest.approx(fresh.nlml(), rel=1e-12)
+    expert.remove(np.arange(5))
+    assert expert.n == 0 and expert.loo()[0].shape == (0,)
+
+
+def test_fit_lowers_nlml_and_respects_bounds():
+    rng = np.random.default_rng(5)
+    obs = beam_obs(rng, scans=4)
+    expert = GPExpert(obs, hyper=Hyperparameters(3.0, 1.0, 1.0), learn_signal_var=False)
+    before = expert.nlml()
+    after = expert.fit(max_iter=30)
+    assert after < before
+    assert expert.hyper.signal_var == 1.0
+    lo, hi = expert.bounds.length_scale
+    assert lo <= expert.hyper.length_scale <= hi
+    assert after == pytest.approx(GPExpert(obs, hyper=expert.hyper).nlml(), rel=1e-3)
+
+
+def test_rejects_bad_hyperparameters():
+    with pytest.raises(GPError):
+        Hyperparameters(length_scale=-1.0)
+    np.testing.assert_allclose(Hyperparameters.from_log(Hyperparameters(2.0, 3.0, 0.5)
+                                                        .to_log()).to_log(),
+                               np.log([2.0, 3.0, 0.5]))
+
+
+def test_interpolated_fit_reaches_the_exact_optimum():
+    rng = np.random.default_rng(6)
+    obs = beam_obs(rng, scans=4)
+    start = Hyperparameters(1.0, 1.0, 0.1)
+    exact = GPExpert(obs, hyper=start, length_knot_ratio=None)
+    fast = GPExpert(obs, hyper=start)
+    assert fast.fit(max_iter=50) == pytest.approx(exact.fit(max_iter=50), rel=1e-6, abs=1e-6)
+    np.testing.assert_allclose(fast.hyper.to_log(), exact.hyper.to_log(), atol=1e-3)
+
+
+def test_updates_before_the_first_factorisation():
+    rng = np.random.default_rng(7)
+    obs = beam_obs(rng)
+    hyper = Hyperparameters(0.9, 1.0, 0.1)
+    lazy = GPExpert(obs.subset(np.arange(8)), hyper=hyper)
+    lazy.append(obs.subset(np.arange(8, len(obs))))
+    lazy.remove(np.array([1, 2]))
+    fresh = GPExpert(obs.subset(np.delete(np.arange(len(obs)), [1, 2])), hyper=hyper)
+    assert lazy.nlml() == pytest.approx(fresh.nlml(), rel=1e-12)
+    assert lazy.jitter == 0.0
+
+
+def test_public_factor_properties():
+    rng = np.random.default_rng(7)
+    x = rng.uniform(0.0, 5.0, (30, 2))
+    y = np.sin(x[:, 0]) + 0.1 * rng.standard_normal(30)
+    hyper = Hyperparameters(0.8, 1.7, 0.05)
+    expert = GPExpert(Observations(x, x.copy(), y, np.zeros(30, dtype=bool)), hyper=hyper)
+    ref = sklearn_gp(hyper, x, y)
+    cov = ref.kernel_(x)
+    np.testing.assert_allclose(expert.chol @ expert.chol.T, cov, atol=1e-10)
+    np.testing.assert_allclose(expert.alpha, np.linalg.solve(cov, y), rtol=1e-8, atol=1e-8)
+    assert np.allclose(np.triu(expert.chol, 1), 0.0)
+    assert expert.reference_length == 0.8
+
+
+def test_length_prior_pulls_the_fit_towards_its_median():
+    rng = np.random.default_rng(8)
+    obs = point_obs(rng, 60)
+    ml = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1))
+    ml.fit(max_iter=100)
+    median = 0.3 * ml.hyper.length_scale
+    strong = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1), length_prior=(median, 0.05))
+    strong.fit(max_iter=100)
+    weak = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1), length_prior=(median, 5.0))
+    weak.fit(max_iter=100)
+    assert median < strong.hyper.length_scale < 1.3 * median
+    assert weak.hyper.length_scale == pytest.approx(ml.hyper.length_scale, rel=0.05)
+    with pytest.raises(GPError):
+        GPExpert(obs, length_prior=(0.0, 1.0))
+
+
+def large_obs(rng):
+    # more than 256 observations: the eigendecomposition presolve and trmm prediction paths
+    return Observations.concat([point_obs(rng, n=200), beam_obs(rng, scans=10, per_scan=10)])
+
+
+def test_large_expert_matches_sklearn_on_points_with_many_test_points():
+    rng = np.random.default_rng(7)
+    obs = point_obs(rng, n=300)
+    hyper = Hyperparameters(0.7, 1.3, 0.05)
+    expert = GPExpert(obs, hyper=hyper)
+    ref = sklearn_gp(hyper, obs.start, obs.y)
+    xs = rng.uniform(-1.0, 6.0, (400, 2))
+    mean, var = expert.predict(xs, block=150)
+    ref_mean, ref_std = ref.predict(xs, return_std=True)
+    np.testing.assert_allclose(mean, ref_mean, atol=1e-6)
+    np.testing.assert_allclose(var, ref_std ** 2 - hyper.noise_var, atol=1e-6)
+
+
+def test_inverse_factor_prediction_equals_triangular_solves():
+    rng = np.random.default_rng(8)
+    expert = GPExpert(large_obs(rng), hyper=Hyperparameters(0.9, 1.1, 0.1))
+    assert expert.n >= 256
+    xs = rng.uniform(-1.0, 7.0, (expert.n, 2))
+    mean, var = expert.predict(xs, block=97)
+    # fewer points than n / 2 per call take the triangular-solve path
+    chunks = [expert.predict(xs[s:s + 50]) for s in range(0, xs.shape[0], 50)]
+    np.testing.assert_allclose(mean, np.concatenate([c[0] for c in chunks]), rtol=1e-10,
+                               atol=1e-12)
+    np.testing.assert_allclose(var, np.concatenate([c[1] for c in chunks]), rtol=1e-9,
+                               atol=1e-12)
+    # a new factor invalidates the cached inverse
+    expert.remove(np.arange(10))
+    fresh = GPExpert(expert.obs, hyper=expert.hyper)
+    np.testing.assert_allclose(expert.predict(xs)[1], fresh.predict(xs)[1], rtol=1e-8,
+                               atol=1e-10)
+
+
+def test_spectral_presolve_equals_the_cholesky_nlml(monkeypatch):
+    import imgp_mapping.gp.expert as gp
+    from imgp_mapping.gp.kernels import unit_covariance
+
+    rng = np.random.default_rng(9)
+    obs = large_obs(rng)
+    expert = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
+    k1, _ = unit_covariance(0.9, expert.nodes, eval_gradient=True)
+    spectral = expert._spectral_nlml(k1)
+    for v in ([np.log(0.9), 0.3, -2.0], [np.log(0.9), -1.0, 0.5]):
+        v = np.array(v)
+        value, grad = spectral(v)
+        ref_value, ref_grad = expert.nlml_and_gradient(v)
+        assert value == pytest.approx(ref_value, rel=1e-10)
+        np.testing.assert_allclose(grad[1:], ref_grad[1:], rtol=1e-8, atol=1e-8)
+    fitted = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
+    fitted.fit()
+    monkeypatch.setattr(gp, '_EIGEN_PRESOLVE_MIN', 10 ** 9)
+    plain = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
+    plain.fit()
+    np.testing.assert_allclose(fitted.hyper.to_log(), plain.hyper.to_log(), atol=1e-6)
+    assert fitted.nlml() == pytest.approx(plain.nlml(), abs=1e-8)

@@ -1,0 +1,92 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""PLSC (Eq. 8) and its leave-one-out fit (GPML Section 6.5)."""
+
+from imgp_mapping.geometry.observations import Beams, beams_to_observations
+from imgp_mapping.gp.expert import GPExpert, Hyperparameters
+from imgp_mapping.gp.plsc import (_neg_loo, ALPHA_BOUNDS, fit_plsc, loo_class_moments, PLSC,
+                                  plsc_from_expert)
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+from scipy.stats import norm
+
+
+def synthetic(rng, alpha, beta, n=4000):
+    mu = rng.normal(0.0, 1.0, n)
+    var = rng.uniform(0.0, 0.5, n)
+    p = norm.cdf((alpha * mu + beta) / np.sqrt(1 + alpha ** 2 * var))
+    return mu, var, np.where(rng.random(n) < p, 1.0, -1.0)
+
+
+def test_probability_is_eq8():
+    plsc = PLSC(2.0, -0.3)
+    mean, var = np.array([-1.0, 0.0, 0.4]), np.array([0.1, 1.0, 0.0])
+    np.testing.assert_allclose(plsc.probability(mean, var),
+                               norm.cdf((2.0 * mean - 0.3) / np.sqrt(1 + 4.0 * var)))
+
+
+def test_gradient_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    mu, var, cls = synthetic(rng, 1.5, 0.2, 200)
+    x = np.array([0.8, -0.4])
+    _, grad = _neg_loo(x, mu, var, cls)
+    h = 1e-6
+    fd = [(_neg_loo(x + h * e, mu, var, cls)[0] - _neg_loo(x - h * e, mu, var, cls)[0]) / (2 * h)
+          for e in np.eye(2)]
+    np.testing.assert_allclose(grad, fd, rtol=1e-6)
+
+
+def test_fit_recovers_the_generating_parameters():
+    rng = np.random.default_rng(1)
+    mu, var, cls = synthetic(rng, 2.0, 0.5)
+    plsc = fit_plsc(mu, var, cls)
+    assert plsc.alpha == pytest.approx(2.0, rel=0.15)
+    assert plsc.beta == pytest.approx(0.5, abs=0.1)
+    ref = minimize(lambda x: _neg_loo(x, mu, var, cls)[0], [1.0, 0.0], method='Nelder-Mead',
+                   options={'xatol': 1e-8, 'fatol': 1e-10})
+    assert _neg_loo(np.array([plsc.alpha, plsc.beta]), mu, var, cls)[0] <= ref.fun + 1e-6
+
+
+def test_alpha_stays_positive_for_anticorrelated_labels():
+    rng = np.random.default_rng(2)
+    mu, var, cls = synthetic(rng, 2.0, 0.0, 500)
+    plsc = fit_plsc(mu, var, -cls)
+    assert plsc.alpha == pytest.approx(ALPHA_BOUNDS[0])
+    with pytest.raises(ValueError):
+        fit_plsc(mu, var, np.zeros_like(mu))
+    assert fit_plsc(np.zeros(0), np.zeros(0), np.zeros(0)) == PLSC()
+
+
+def test_expert_moments_are_divided_by_segment_length():
+    # Three scans of a wall at x = 5 m.
+    origins = np.repeat(np.array([[0.0, 0.0], [1.0, 2.0], [0.5, 4.0]]), 7, axis=0)
+    ang = np.tile(np.linspace(-0.8, 0.8, 7), 3)
+    reach = (5.0 - origins[:, 0]) / np.cos(ang)
+    ends = origins + reach[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    obs = beams_to_observations(Beams(origins, ends, np.ones(21, dtype=bool)), stop_short=0.1)
+    expert = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1))
+    mu, var = expert.loo()
+    mu_c, var_c, cls = loo_class_moments(expert)
+    scale = np.where(obs.is_segment, obs.lengths, 1.0)
+    np.testing.assert_allclose(mu_c, mu / scale)
+    np.testing.assert_allclose(var_c, var / scale ** 2)
+    np.testing.assert_array_equal(cls, np.where(obs.is_segment, -1.0, 1.0))
+    plsc = plsc_from_expert(expert)
+    assert plsc == fit_plsc(mu_c, var_c, cls)
+    # A fitted squashing separates the training classes better than chance.
+    p = plsc.probability(mu_c, var_c)
+    assert p[cls > 0].mean() > p[cls < 0].mean()

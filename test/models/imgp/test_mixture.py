@@ -1,0 +1,511 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""OM_IMGP: Gibbs bookkeeping, Eq. 17 moments against fresh experts, prediction, median."""
+
+import math
+
+from imgp_mapping.geometry.grid import GridSpec
+from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
+from imgp_mapping.gp.expert import GPExpert, HyperBounds, Hyperparameters
+from imgp_mapping.gp.kernels import expand_observations, observation_covariance
+from imgp_mapping.gp.plsc import fit_plsc, loo_class_moments
+from imgp_mapping.models.imgp.mixture import (_factor, _kmeans, _log_mvn, beam_units, IMGPConfig,
+                                              IMGPError, IMGPMap, MedianMap, run_imgp)
+import numpy as np
+import pytest
+
+
+def room_beams(n_poses=3, n_beams=9, seed=0):
+    """Beams from a few poses in a 6 m x 4 m room; beams leaving through a gap get no return."""
+    rng = np.random.default_rng(seed)
+    origins, ends, hits = [], [], []
+    for p in range(n_poses):
+        o = np.array([1.0 + 1.5 * p, 1.0 + 0.5 * rng.random()])
+        ang = np.linspace(-0.4 * np.pi, 0.9 * np.pi, n_beams) + 0.05 * rng.random()
+        d = np.column_stack([np.cos(ang), np.sin(ang)])
+        # Distances to the walls x = 0, x = 6, y = 0, y = 4.
+        with np.errstate(divide='ignore'):
+            tx = np.where(d[:, 0] > 0, (6.0 - o[0]) / d[:, 0], -o[0] / d[:, 0])
+            ty = np.where(d[:, 1] > 0, (4.0 - o[1]) / d[:, 1], -o[1] / d[:, 1])
+        t = np.minimum(tx, ty)
+        gap = (t == ty) & (d[:, 1] > 0) & (np.abs(o[0] + t * d[:, 0] - 3.0) < 0.6)
+        t = np.where(gap, 3.5, t)
+        origins.append(np.broadcast_to(o, d.shape))
+        ends.append(o + t[:, None] * d)
+        hits.append(~gap)
+    return Beams(np.concatenate(origins), np.concatenate(ends), np.concatenate(hits))
+
+
+@pytest.fixture(scope='module')
+def obs():
+    return beams_to_observations(room_beams(), stop_short=0.1)
+
+
+SMALL = {'alpha': 5.0, 'phi': 1.0, 'max_iterations': 4, 'burn_in': 1, 'learn_iters': 2,
+         'initial_learn_iters': 5, 'min_expert_size': 8, 'initial_expert_size': 10,
+         'max_expert_size': 0}
+
+
+def check_invariants(model):
+    obs = model.observations
+    labels = model.labels
+    assert np.all(labels >= 0)
+    seen = np.zeros(len(obs), dtype=int)
+    for k, expert in model.experts.items():
+        members = model.members(k)
+        assert members.size > 0, 'emptied experts must be removed'
+        seen[members] += 1
+        assert np.all(labels[members] == k)
+        np.testing.assert_array_equal(expert.obs.y, obs.y[members])
+        np.testing.assert_array_equal(expert.obs.start, obs.start[members])
+    assert np.all(seen == 1)
+    if model.config.units == 'beam':
+        for unit in beam_units(obs):
+            assert np.unique(labels[unit]).size == 1
+
+
+def check_factors(model):
+    """Check that the updated (or rebuilt) factors are those of the experts' covariances."""
+    for expert in model.experts.values():
+        chol, alpha = _factor(expert)
+        k = observation_covariance(expert.hyper.kernel, expert.nodes)
+        k[np.diag_indices_from(k)] += expert.hyper.noise_var + expert.jitter
+        np.testing.assert_allclose(chol @ chol.T, k, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(k @ alpha, expert.obs.y, rtol=1e-6, atol=1e-6)
+
+
+def test_beam_units_pair_each_hit_with_its_segment():
+    beams = room_beams()
+    obs = beams_to_observations(beams, stop_short=0.1)
+    units = beam_units(obs)
+    flat = np.sort(np.concatenate(units))
+    np.testing.assert_array_equal(flat, np.arange(len(obs)))
+    pairs = [u for u in units if u.size == 2]
+    assert len(pairs) == beams.returns
+    for h, s in pairs:
+        assert not obs.is_segment[h] and obs.is_segment[s]
+        assert np.linalg.norm(obs.start[h] - obs.end[s]) == pytest.approx(0.1)
+    singles = [u for u in units if u.size == 1]
+    assert len(singles) == beams.no_returns
+    assert all(obs.is_segment[u[0]] for u in singles)
+
+
+@pytest.mark.parametrize('sampler, batches, proposal', [
+    ('metropolis', 1, 'shares'), ('gibbs', 1, 'shares'), ('parallel', 1, 'shares'),
+    ('parallel', 3, 'shares'), ('parallel', 1, 'lattice'), ('parallel', 3, 'lattice')])
+@pytest.mark.parametrize('units', ['beam', 'observation'])
+def test_sweeps_keep_experts_consistent_with_labels(obs, units, sampler, batches, proposal):
+    cfg = IMGPConfig(**SMALL, units=units, sampler=sampler, parallel_batches=batches,
+                     proposal=proposal)
+    model = IMGPMap(cfg, rng=np.random.default_rng(1))
+    model.add(obs)
+    check_invariants(model)
+    moves = 0
+    for _ in range(3):
+        stats = model.iterate()
+        moves += stats.moves
+        check_invariants(model)
+        assert stats.n_experts == model.n_experts
+        assert set(stats.timings) == {'clustering', 'learning'}
+    assert moves > 0
+    check_factors(model)
+
+
+def test_eq17_moments_match_fresh_experts(obs):
+    cfg = IMGPConfig(**SMALL)
+    cfg = IMGPConfig(**{**SMALL, 'sweep_quadrature': cfg.quadrature})
+    model = IMGPMap(cfg, rng=np.random.default_rng(3))
+    model.add(obs)
+    ks = sorted(model.experts)
+    k0, k1 = ks[0], ks[1]
+    members = model.members(k0)
+    unit = next(u for u in beam_units(obs) if np.isin(u, members).all() and u.size == 2)
+    # Own expert: the leave-unit-out predictive equals an expert without the unit.
+    mu, cov = model._moments_own(k0, unit)
+    rest = members[~np.isin(members, unit)]
+    hyper = model.experts[k0].hyper
+    without = GPExpert(obs.subset(rest), hyper=hyper, quadrature=cfg.quadrature)
+    m_ref, _ = without.predict_obs(obs.subset(unit))
+    np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
+    diag = np.diag(cov) - hyper.noise_var
+    _, v_ref = without.predict_obs(obs.subset(unit))
+    np.testing.assert_allclose(diag, v_ref, rtol=1e-4, atol=1e-6)
+    # Another expert: its predictive of the unit, noise added.
+    other = model.experts[k1]
+    mu, cov = model._moments_other(k1, unit)
+    m_ref, v_ref = other.predict_obs(obs.subset(unit))
+    np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.diag(cov), v_ref + other.hyper.noise_var, rtol=1e-4,
+                               atol=1e-6)
+
+
+def test_same_seed_same_map_and_new_experts_appear(obs):
+    grid = GridSpec.covering(0, 0, 6, 4, 0.25)
+    cfg = IMGPConfig(**{**SMALL, 'alpha': 200.0})
+    a = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    b = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(a.probability, b.probability)
+    np.testing.assert_array_equal(a.model.labels, b.model.labels)
+    c = run_imgp(obs, grid, cfg, rng=np.random.default_rng(8))
+    assert not np.array_equal(a.model.labels, c.model.labels)
+    model = IMGPMap(cfg, rng=np.random.default_rng(9))
+    model.add(obs)
+    created = sum(model.iterate().created for _ in range(3))
+    assert created > 0
+    check_invariants(model)
+
+
+def two_batches():
+    """Return the room's observations, and its beams' first and second halves."""
+    beams = room_beams(n_poses=4, seed=4)
+    obs = beams_to_observations(beams, stop_short=0.1)
+    half = len(beams) // 2
+    first = beams_to_observations(Beams(beams.origins[:half], beams.endpoints[:half],
+                                        beams.hit[:half]), stop_short=0.1)
+    second = beams_to_observations(Beams(beams.origins[half:], beams.endpoints[half:],
+                                         beams.hit[half:]), stop_short=0.1)
+    return beams, obs, first, second
+
+
+@pytest.mark.parametrize('sampler', ['metropolis', 'parallel'])
+def test_incremental_add_joins_existing_mixture(sampler):
+    beams, obs, first, second = two_batches()
+    model = IMGPMap(IMGPConfig(**SMALL, sampler=sampler), rng=np.random.default_rng(5))
+    model.add(first)
+    model.iterate()
+    before = set(model.experts)
+    model.add(second)
+    assert model.n_observations == len(obs)
+    check_invariants(model)
+    assert before & set(model.experts), 'existing experts are kept, not rebuilt'
+    # The sweep's node cache grew with the new observations instead of being rebuilt.
+    cfg = model.config
+    for i in (0, len(first), len(obs) - 1):
+        idx = np.array([i])
+        ref = expand_observations(model.observations.subset(idx), length_scale=1.0,
+                                  quadrature=cfg.sweep_quadrature)
+        got = model._nodes_of(idx, 1.0)
+        np.testing.assert_allclose(got.nodes, ref.nodes)
+        np.testing.assert_allclose(got.weights, ref.weights)
+    model.iterate()
+    check_invariants(model)
+    prob, var = model.predict(np.array([[3.0, 2.0], [5.5, 3.5]]))
+    assert prob.shape == (2,) and np.all((prob >= 0) & (prob <= 1)) and np.all(var >= 0)
+    with pytest.raises(IMGPError, match='segment form'):
+        model.add(beams_to_observations(beams, segment_form='mean'))
+
+
+def test_prediction_modes_and_split_cap(obs):
+    model = IMGPMap(IMGPConfig(**{**SMALL, 'max_expert_size': 12}), rng=np.random.default_rng(6))
+    model.add(obs)
+    stats = model.iterate()
+    assert np.all(model.expert_sizes() <= 12)
+    assert stats.splits >= 0
+    check_invariants(model)
+    pts = GridSpec.covering(0, 0, 6, 4, 0.3).cell_centers()
+    for mode in ('median', 'mixture'):
+        mean, var, prob = model.predict_latent(pts, mode=mode)
+        assert np.all(np.isfinite(mean)) and np.all(var >= 0)
+        assert np.all((prob >= 0) & (prob <= 1))
+    # With one expert both modes are that expert's prediction.
+    one = IMGPMap(IMGPConfig(**{**SMALL, 'initial_expert_size': 10 ** 6, 'alpha': 1e-9}),
+                  rng=np.random.default_rng(0))
+    one.add(obs)
+    assert one.n_experts == 1
+    (expert,) = one.experts.values()
+    m_ref, v_ref = expert.predict(pts)
+    for mode in ('median', 'mixture'):
+        mean, var, _ = one.predict_latent(pts, mode=mode)
+        np.testing.assert_allclose(mean, m_ref, atol=1e-9)
+        np.testing.assert_allclose(var, v_ref, atol=1e-9)
+
+
+def test_median_map_burn_in_median_and_convergence():
+    rng = np.random.default_rng(0)
+    acc = MedianMap((3, 4), burn_in=2, tolerance=1e-3, min_samples=3)
+    maps = [rng.random((3, 4)) for _ in range(7)]
+    for m in maps:
+        acc.update(m, 2 * m)
+    np.testing.assert_allclose(acc.probability, np.median(np.stack(maps[2:]), axis=0),
+                               atol=1e-6)
+    np.testing.assert_allclose(acc.variance, np.median(2 * np.stack(maps[2:]), axis=0),
+                               atol=1e-6)
+    assert acc.samples == 5 and not acc.converged
+    steady = MedianMap((2, 2), burn_in=1, tolerance=1e-3, min_samples=3)
+    for _ in range(5):
+        steady.update(np.full((2, 2), 0.3), np.ones((2, 2)))
+    assert steady.converged and steady.change == 0.0
+    with pytest.raises(IMGPError):
+        _ = MedianMap((1, 1)).probability
+
+
+def test_run_imgp_reports_phases(obs):
+    grid = GridSpec.covering(0, 0, 6, 4, 0.25)
+    r = run_imgp(obs, grid, IMGPConfig(**SMALL), rng=np.random.default_rng(0))
+    assert r.probability.shape == grid.shape == r.variance.shape
+    assert set(r.timings) == {'clustering', 'learning', 'prediction', 'total'}
+    assert r.timings['total'] == pytest.approx(r.timings['clustering'] + r.timings['learning']
+                                               + r.timings['prediction'])
+    assert 1 <= r.iterations <= SMALL['max_iterations'] and r.experts == r.model.n_experts
+
+
+def test_config_is_validated():
+    with pytest.raises(IMGPError, match='prediction'):
+        IMGPConfig(prediction='mean')
+    with pytest.raises(IMGPError, match='max_iterations'):
+        IMGPConfig(max_iterations=0)
+    with pytest.raises(ValueError, match='phi'):
+        IMGPConfig(phi=-1.0)
+    x = np.zeros((1, 2))
+    with pytest.raises(IMGPError):
+        IMGPMap(rng=np.random.default_rng(0)).predict(x)
+    empty = Observations.empty()
+    model = IMGPMap(rng=np.random.default_rng(0))
+    model.add(empty)
+    assert model.n_observations == 0
+    assert Hyperparameters() == IMGPConfig().hyper
+
+
+def test_room_map_separates_walls_from_free_space(obs):
+    from sklearn.metrics import roc_auc_score
+
+    grid = GridSpec.covering(0, 0, 6, 4, 0.2)
+    r = run_imgp(obs, grid, IMGPConfig(**{**SMALL, 'max_iterations': 6}),
+                 rng=np.random.default_rng(0))
+    c = grid.cell_centers()
+    wall = np.minimum.reduce([c[:, 0], 6 - c[:, 0], c[:, 1], 4 - c[:, 1]]) < 0.25
+    score = roc_auc_score(wall, r.probability.ravel())
+    assert score > 0.85, score
+
+
+def test_pooled_hyperparameters_are_shared_and_lower_the_summed_nlml(obs):
+    cfg = IMGPConfig(**{**SMALL, 'hyper_sharing': 'pooled', 'initial_learn_iters': 0,
+                        'learn_iters': 10, 'bounds': HyperBounds()})
+    model = IMGPMap(cfg, rng=np.random.default_rng(0))
+    model.add(obs)
+    big = [k for k, e in model.experts.items() if e.n >= cfg.min_expert_size]
+    assert big
+    before = sum(model.experts[k].nlml() for k in big)
+    model._train(cfg.learn_iters)
+    hypers = {e.hyper for e in model.experts.values()}
+    assert len(hypers) == 1 and hypers != {cfg.hyper}
+    after = sum(model.experts[k].nlml() for k in big)
+    assert after < before
+    # Each expert's factor is that of a fresh expert at the shared hyperparameters.
+    k = big[0]
+    fresh = GPExpert(model.experts[k].obs, hyper=model.experts[k].hyper,
+                     quadrature=cfg.quadrature)
+    assert model.experts[k].nlml() == pytest.approx(fresh.nlml(), rel=1e-6)
+    check_invariants(model)
+
+
+def _state(model, u):
+    """Return a unit's expert, or -1 if it is alone in it (Eq. 17's 'new expert')."""
+    k = int(model.labels[model._units[u][0]])
+    return -1 if model.members(k).shape[0] == model._units[u].shape[0] else k
+
+
+@pytest.mark.parametrize('backend, sampler, proposal, alpha', [
+    ('field', 'metropolis', 'shares', 5.0), ('graph', 'metropolis', 'shares', 5.0),
+    ('field', 'parallel', 'shares', 5.0), ('graph', 'parallel', 'shares', 5.0),
+    ('field', 'parallel', 'lattice', 5.0), ('field', 'parallel', 'lattice', 400.0)])
+def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal, alpha):
+    # The parallel sampler's batch of one unit is the sequential step, vectorised; the
+    # lattice proposal is another proposal for the same target. A large alpha gives the
+    # new expert a share of the target, which the moves to and from it must keep.
+    cfg = IMGPConfig(**{**SMALL, 'prior_floor': 0.0, 'alpha': alpha}, gate_backend=backend,
+                     sampler=sampler, proposal=proposal)
+    model = IMGPMap(cfg, rng=np.random.default_rng(4))
+    model.add(obs)
+    # The unit whose conditional is the most spread out (the least trivial to match).
+    best, best_u = None, -1
+    for u in range(model.n_units):
+        cands, logp = model._conditional(u)
+        p = np.exp(np.array(logp) - max(logp))
+        p /= p.sum()
+        if p.max() < 0.8 and (best is None or p.max() < best[1].max()):
+            best, best_u = (cands, p), u
+    assert best is not None
+    cands, p = best
+    if alpha > 100:
+        assert 0.1 < p[cands.index(-1)] < 0.9
+    k0 = int(model.labels[model._units[best_u][0]])
+    target = {(-1 if k == k0 and model.members(k0).shape[0] == 1 else k): q
+              for k, q in zip(cands, p)}
+    counts: dict[int, int] = {}
+    n = 4000
+    for _ in range(n):
+        if sampler == 'metropolis':
+            model._metropolis_step(best_u)
+        else:
+            model._parallel_batch(np.array([best_u]))
+        s = _state(model, best_u)
+        counts[s] = counts.get(s, 0) + 1
+    for k, q in target.items():
+        assert counts.get(k, 0) / n == pytest.approx(q, abs=0.05)
+    assert set(counts) <= set(target)
+
+
+def test_field_and_graph_gates_predict_alike(obs):
+    grid = GridSpec.covering(0.0, 0.0, 6.0, 4.0, 0.2)
+    cells = grid.cell_centers()
+    out = {}
+    for backend in ('field', 'graph'):
+        model = IMGPMap(IMGPConfig(**SMALL, gate_backend=backend), rng=np.random.default_rng(0))
+        model.add(obs)  # the same seed gives the same k-means start and experts
+        out[backend] = (model.labels, model.predict_latent(cells, mode='mixture')[2])
+    np.testing.assert_array_equal(out['field'][0], out['graph'][0])
+    diff = np.abs(out['field'][1] - out['graph'][1])
+    assert np.mean(diff) < 0.005 and np.max(diff) < 0.03
+
+
+def test_sweep_fraction_visits_a_random_share_and_every_new_unit(obs):
+    # Keep beam units whole: split the observations by their beam units.
+    units = beam_units(obs)
+    take = np.sort(np.concatenate(units[:len(units) // 2]))
+    rest = np.setdiff1d(np.arange(len(obs)), take)
+    first, second = obs.subset(take), obs.subset(rest)
+    model = IMGPMap(IMGPConfig(**SMALL, sweep_fraction=0.3), rng=np.random.default_rng(2))
+    model.add(first)
+    n = model.n_units
+    stats = model.iterate()
+    assert stats.updated == math.ceil(0.3 * n)
+    model.add(second)
+    new = model.n_units - n
+    stats = model.iterate()
+    low = max(math.ceil(0.3 * model.n_units), new)
+    assert low <= stats.updated <= math.ceil(0.3 * model.n_units) + new
+    check_invariants(model)
+
+
+def test_learning_changed_experts_only_keeps_the_others_and_the_pooled_squashing(obs):
+    cfg = IMGPConfig(**SMALL, learn='changed', sampler='metropolis', sweep_fraction=0.1)
+    model = IMGPMap(cfg, rng=np.random.default_rng(5))
+    model.add(obs)
+    model.iterate()
+    before = {k: (tuple(model.members(k)), e.hyper) for k, e in model.experts.items()}
+    previous = model._pooled
+    model.iterate()
+    kept = 0
+    for k, e in model.experts.items():
+        if k in before and tuple(model.members(k)) == before[k][0]:
+            assert e.hyper == before[k][1]
+            kept += 1
+    assert kept > 0
+    parts = [loo_class_moments(e) for e in model.experts.values() if e.n >= 2]
+    mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
+    fresh = fit_plsc(mu, var, cls, init=previous)
+    assert model._pooled.alpha == pytest.approx(fresh.alpha, rel=1e-9)
+    assert model._pooled.beta == pytest.approx(fresh.beta, rel=1e-9, abs=1e-12)
+
+
+def test_max_length_scale_bounds_the_experts_and_their_default():
+    cfg = IMGPConfig().with_max_length_scale(0.3)
+    assert cfg.bounds.length_scale == (0.05, 0.3)
+    assert cfg.hyper.length_scale == 0.3
+    assert IMGPConfig().with_max_length_scale(0.06).bounds.length_scale == (0.03, 0.06)
+    with pytest.raises(IMGPError):
+        IMGPConfig().with_max_length_scale(0.0)
+
+
+def test_parallel_likelihoods_equal_the_sequential_ones(obs):
+    model = IMGPMap(IMGPConfig(**SMALL), rng=np.random.default_rng(2))
+    model.add(obs)
+    units = np.arange(model.n_units)
+    pair = model._unit_pair[units]
+    k0 = model.labels[pair[:, 0]]
+    y = model.observations.y
+    for k in model.experts:
+        mine = units[(k0 == k)]
+        if model.members(k).shape[0] > model._units[int(mine[0])].shape[0]:
+            own = model._own_logp(k, pair[mine])
+            ref = [_log_mvn(y[model._units[u]], *model._moments_own(k, model._units[u]))
+                   for u in mine]
+            np.testing.assert_allclose(own, ref, rtol=1e-9, atol=1e-9)
+        others = units[k0 != k]
+        ref = [_log_mvn(y[model._units[u]], *model._moments_other(k, model._units[u]))
+               for u in others]
+        for blocks in ({}, {'block': 7}, {'max_entries': 1}):  # one, several, one per unit
+            other = model._other_logp(k, pair[others], **blocks)
+            np.testing.assert_allclose(other, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_parallel_sampler_same_seed_same_map(obs):
+    grid = GridSpec.covering(0, 0, 6, 4, 0.25)
+    cfg = IMGPConfig(**SMALL, sampler='parallel', parallel_batches=2)
+    a = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    b = run_imgp(obs, grid, cfg, rng=np.random.default_rng(7))
+    np.testing.assert_array_equal(a.probability, b.probability)
+    np.testing.assert_array_equal(a.model.labels, b.model.labels)
+    with pytest.raises(IMGPError, match='parallel_batches'):
+        IMGPConfig(sampler='parallel', parallel_batches=0)
+    with pytest.raises(IMGPError, match='sampler'):
+        IMGPConfig(sampler='hogwild')
+    with pytest.raises(IMGPError, match='proposal'):
+        IMGPConfig(proposal='oracle')
+    with pytest.raises(IMGPError, match='gate_backend'):
+        IMGPConfig(proposal='lattice', gate_backend='graph')
+
+
+def test_kmeans_seeding_in_linear_time_matches_kmeans2_quality():
+    rng = np.random.default_rng(0)
+    points = rng.random((3000, 2)) * 30.0
+    inertia = {}
+    for name, budget in (('kmeans2', 2e9), ('linear', 0.0)):
+        labels = _kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
+        assert labels.shape == (3000,) and labels.min() == 0
+        np.testing.assert_array_equal(np.unique(labels), np.arange(labels.max() + 1))
+        centres = np.array([points[labels == g].mean(axis=0) for g in range(labels.max() + 1)])
+        inertia[name] = float(((points - centres[labels]) ** 2).sum())
+        again = _kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
+        np.testing.assert_array_equal(labels, again)
+    # The O(k n) seeding and k-d tree steps land within 10% of scipy's inertia.
+    assert inertia['linear'] < 1.1 * inertia['kmeans2']
+
+
+@pytest.mark.parametrize('proposal', ['shares', 'lattice'])
+@pytest.mark.parametrize('chunk', [7, None])
+def test_parallel_batch_in_chunks_keeps_experts_consistent(obs, proposal, chunk):
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel', proposal=proposal),
+                    rng=np.random.default_rng(5))
+    model.add(obs)
+    moved = 0
+    for _ in range(3):
+        moved += int(model._parallel_batch(np.arange(model.n_units), chunk=chunk)[0])
+        check_invariants(model)
+    assert moved > 0
+    check_factors(model)
+
+
+def test_new_units_weights_equal_eq17_conditional():
+    _, _, first, second = two_batches()
+    model = IMGPMap(IMGPConfig(**{**SMALL, 'alpha': 50.0}, sampler='parallel'),
+                    rng=np.random.default_rng(6))
+    model.add(first)
+    model.iterate()
+    assign = model._parallel_gibbs
+    model._parallel_gibbs = lambda units: None  # keep the second batch unassigned
+    u0 = model.n_units
+    model.add(second)
+    new = np.arange(u0, model.n_units)
+    row, cand, logp = model._conditional_many(new)
+    for r, u in enumerate(new.tolist()):
+        cands, ref = model._conditional(u)
+        sel = row == r
+        assert cand[sel].tolist() == cands
+        np.testing.assert_allclose(logp[sel], ref, rtol=1e-9, atol=1e-9)
+    assign(new)
+    check_invariants(model)
+    assert model._n_assigned == model.n_observations
