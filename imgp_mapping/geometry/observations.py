@@ -18,8 +18,9 @@ Laser scans to training observations (Alg. 1, lines 1-2).
 A beam with a return at range ``r`` gives a hit point ``o + r d`` labelled +1 and a free
 segment from ``o`` to ``stop_short`` metres before the hit; a beam with no return gives a free
 segment of the maximum free range. In the paper's integral form a segment is labelled
-``-length`` and its covariances carry length factors (``PAPER_NOTES.md``); in the mean form
-it is labelled -1 and the kernel averages over the segment instead.
+``-length`` and its covariances carry length factors (``docs/design.md``, "Segment labels and
+the integral kernel"); in the mean form it is labelled -1 and the kernel averages over the
+segment instead.
 
 Non-finite ranges follow REP 117: ``+inf`` is a beam with no return, ``-inf`` and NaN are
 skipped; finite readings outside ``[range_min, range_max]`` are skipped.

@@ -18,7 +18,8 @@ Probabilistic least-squares classification (Eq. 8; GPML Section 6.5).
 
 The regression output is squashed into an occupancy probability
 ``p(y* = +1 | x*) = Phi((alpha mu* + beta) / sqrt(1 + alpha^2 var*))`` (the printed ``f_*`` in
-front of Eq. 8 is the class label ``+1``, ``PAPER_NOTES.md``). ``alpha`` and ``beta`` maximise
+front of Eq. 8 is the class label ``+1``, ``docs/design.md``, "Probabilistic least-squares
+classification"). ``alpha`` and ``beta`` maximise
 the leave-one-out log predictive probability ``sum_i log Phi(y_i (alpha mu_-i + beta) /
 sqrt(1 + alpha^2 var_-i))`` with the closed-form LOO moments of the expert (GPML Eqs. 6.42-6.43).
 
@@ -162,7 +163,7 @@ def loo_class_moments(
 
     In the integral form a segment's label is ``-L`` and its LOO moments are those of the
     integral, so the mean is divided by ``L`` and the variance by ``L^2`` before the comparison
-    with class -1 (``PAPER_NOTES.md``).
+    with class -1 (``docs/design.md``, "Probabilistic least-squares classification").
 
     Parameters
     ----------
