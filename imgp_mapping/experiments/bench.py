@@ -52,8 +52,8 @@ import time
 from typing import Any, Sequence
 
 from imgp_mapping.eval.heldout import auc_score
-from imgp_mapping.experiments.maplog import (MapLogConfig, observed_cells, peak_memory_mb,
-                                             run_method)
+from imgp_mapping.experiments.maplog import MapLogConfig, peak_memory_mb, run_method
+from imgp_mapping.geometry.coverage import observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations)

@@ -55,6 +55,7 @@ from typing import Any, Dict, Optional, Sequence, TextIO, Tuple
 
 from imgp_mapping.eval.heldout import heldout_split, HeldoutSplit, LOOKUPS, score_map
 from imgp_mapping.files.logs.carmen import CarmenLog, read_carmen
+from imgp_mapping.geometry.coverage import prediction_mask
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations, scan_to_beams)
@@ -62,8 +63,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'main', 'map_log',
-           'observed_cells', 'parse_ranges', 'peak_memory_mb', 'prediction_mask', 'run_method',
-           'write_outputs']
+           'parse_ranges', 'peak_memory_mb', 'run_method', 'write_outputs']
 
 METHODS: tuple[str, ...] = ('ogm', 'gp', 'imgp')
 
@@ -327,36 +327,6 @@ def _beams(log: CarmenLog, mask: NDArray[np.bool_], config: MapLogConfig) -> Bea
                                    no_return_range=no_return if no_return > 0 else None,
                                    beam_stride=config.beam_stride))
     return concat_beams(parts)
-
-
-def observed_cells(grid: GridSpec, beams: Beams) -> NDArray[np.bool_]:
-    """``(H, W)`` True for the cells a beam passes through or ends in (half-cell sampling)."""
-    seen = np.zeros(grid.shape, dtype=bool)
-    chunk = 20000
-    for s in range(0, len(beams), chunk):
-        o, e = beams.origins[s:s + chunk], beams.endpoints[s:s + chunk]
-        d = e - o
-        steps = np.maximum(1, np.ceil(np.linalg.norm(d, axis=1) / (0.5 * grid.resolution)))
-        steps = steps.astype(np.intp)
-        beam = np.repeat(np.arange(o.shape[0]), steps)
-        k = np.arange(beam.shape[0]) - np.repeat(np.cumsum(steps) - steps, steps)
-        pts = np.concatenate([o[beam] + (k / steps[beam])[:, None] * d[beam], e])
-        r, c = grid.world_to_index(pts)
-        ok = grid.contains(r, c)
-        seen[r[ok], c[ok]] = True
-    return seen
-
-
-def prediction_mask(grid: GridSpec, beams: Beams, margin: float | None) -> NDArray[np.bool_]:
-    """``(H, W)`` cells to predict: within ``margin`` m of an observed cell (None: all)."""
-    if margin is None or margin < 0:
-        return np.ones(grid.shape, dtype=bool)
-    from scipy.ndimage import distance_transform_edt
-
-    seen = observed_cells(grid, beams)
-    if margin == 0:
-        return seen
-    return np.asarray(distance_transform_edt(~seen) * grid.resolution <= margin)
 
 
 def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> GridSpec:

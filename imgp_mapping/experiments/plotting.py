@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:  # pragma: no cover
+    from imgp_mapping.experiments.toy import ToyResult  # toy draws with this module
     from imgp_mapping.sim.world import Scenario, World
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
@@ -182,7 +183,7 @@ def plot_roc(curves: Mapping[str, tuple[NDArray[np.float64], NDArray[np.float64]
     save_figure(fig, path)
 
 
-def plot_toy(result: object, out: PathLike) -> list[str]:
+def plot_toy(result: ToyResult, out: PathLike) -> list[str]:
     """
     Draw Figs. 2a-c of the toy example into a directory.
 
@@ -200,11 +201,6 @@ def plot_toy(result: object, out: PathLike) -> list[str]:
         the files written.
 
     """
-    from imgp_mapping.experiments.toy import ToyResult
-
-    if not isinstance(result, ToyResult):
-        msg = f'expected a ToyResult, got {type(result)!r}'
-        raise TypeError(msg)
     out = os.fspath(out)
     grid, truth = result.grid, result.truth
     paths = []

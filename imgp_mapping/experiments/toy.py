@@ -400,10 +400,7 @@ def run_toy(*, rng: np.random.Generator, out: pathlib.Path | None = None,
 
 
 def _plot(result: ToyResult, out: pathlib.Path) -> None:
-    from imgp_mapping.experiments import plotting
+    from imgp_mapping.experiments.plotting import plot_toy
 
-    draw = getattr(plotting, 'plot_toy', None)
-    if draw is None:  # pragma: no cover - plotting.py always has it on main
-        return
     out.mkdir(parents=True, exist_ok=True)
-    draw(result, out)
+    plot_toy(result, out)

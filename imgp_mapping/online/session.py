@@ -41,39 +41,31 @@ endpoints plus ``grow_margin``), its origin always on multiples of the resolutio
 passed through or ended in (as ``map-log --predict-margin``); the others read 0.5 with at least
 :data:`UNOBSERVED_VARIANCE`, so they are published as unknown.
 
-:class:`ScanPairer` pairs scans with poses of the same stamp, or interpolates between the two
-poses around the scan's stamp within a tolerance, never extrapolating.
-
 """
 
 from __future__ import annotations
 
-import bisect
 import collections
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 import math
 import threading
 import time
-from typing import Any, Callable, Generic, Hashable, Literal, TypeVar
+from typing import Any, Callable, Literal
 
+from imgp_mapping.geometry.coverage import near_observed, observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 scan_to_beams, SEGMENT_FORMS)
-from imgp_mapping.gp.quadrature import QuadratureConfig
+from imgp_mapping.online.backends import make_backend, UNOBSERVED_VARIANCE
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['BACKENDS', 'SessionConfig', 'SessionError', 'StepStats', 'Snapshot',
-           'MappingSession', 'PoseBuffer', 'ScanPairer', 'interpolate_pose',
-           'UNOBSERVED_VARIANCE']
+           'MappingSession', 'UNOBSERVED_VARIANCE']
 
 Backend = Literal['imgp', 'ogm']
 BACKENDS: tuple[str, ...] = ('imgp', 'ogm')
 PREDICTIONS: tuple[str, ...] = ('median', 'mixture')
-
-#: Variance reported by the ``'ogm'`` backend for cells no beam touched (the latent prior's
-#: unit signal variance; observed cells have ``p (1 - p) <= 0.25``).
-UNOBSERVED_VARIANCE = 1.0
 
 
 class SessionError(ValueError):
@@ -301,102 +293,6 @@ class Snapshot:
     stats: StepStats
 
 
-class _ImgpBackend:
-    """OM_IMGP through :class:`imgp_mapping.models.imgp.mixture.IMGPMap`."""
-
-    deterministic = False
-
-    def __init__(self, config: SessionConfig, rng: np.random.Generator) -> None:
-        # Imported late: the 'ogm' backend does not need it.
-        from imgp_mapping.models.imgp import mixture
-
-        names = {f.name for f in fields(mixture.IMGPConfig)}
-        # The offline loop's settings too, so the mixture's own config mirrors the session's.
-        wanted: dict[str, Any] = {'alpha': config.alpha, 'phi': config.phi,
-                                  'prediction': config.prediction, 'burn_in': config.burn_in,
-                                  'tolerance': config.tolerance,
-                                  'min_samples': config.min_samples,
-                                  'max_iterations': config.max_iterations,
-                                  'sampler': config.sampler,
-                                  'proposal': config.proposal,
-                                  'sweep_fraction': config.sweep_fraction,
-                                  'learn': config.learn,
-                                  'quadrature': QuadratureConfig(
-                                      panel_length=config.quadrature_panel_length,
-                                      panel_nodes=config.quadrature_panel_nodes)}
-        mix = mixture.IMGPConfig(**{k: v for k, v in wanted.items() if k in names})
-        if config.max_length_scale is not None:
-            mix = mix.with_max_length_scale(config.max_length_scale)
-        self._model = mixture.IMGPMap(mix, rng=rng)
-
-    @property
-    def n_experts(self) -> int:
-        return int(self._model.n_experts)
-
-    def add(self, beams: Beams, obs: Any) -> None:
-        self._model.add(obs)
-
-    def iterate(self) -> dict[str, float]:
-        stats = self._model.iterate()
-        return {k: float(v) for k, v in getattr(stats, 'timings', {}).items()}
-
-    def predict(self, grid: GridSpec, mask: NDArray[np.bool_] | None = None
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        if mask is None:
-            prob, var = self._model.predict(grid.cell_centers())
-            return (np.asarray(prob, dtype=float).reshape(grid.shape),
-                    np.asarray(var, dtype=float).reshape(grid.shape))
-        flat = np.flatnonzero(mask.ravel())
-        out_p = np.full(grid.size, 0.5)
-        out_v = np.full(grid.size, UNOBSERVED_VARIANCE)
-        if flat.shape[0]:
-            prob, var = self._model.predict(grid.cell_centers()[flat])
-            out_p[flat] = np.asarray(prob, dtype=float)
-            out_v[flat] = np.asarray(var, dtype=float)
-            out_v[~mask.ravel()] = max(UNOBSERVED_VARIANCE, float(np.max(out_v[flat])))
-        return out_p.reshape(grid.shape), out_v.reshape(grid.shape)
-
-
-class _OgmBackend:
-    """The log-odds grid through :class:`imgp_mapping.models.ogm.OccupancyGridMap`."""
-
-    deterministic = True
-    n_experts = 1
-
-    def __init__(self, config: SessionConfig, rng: np.random.Generator) -> None:
-        from imgp_mapping.models import ogm
-
-        self._cls = ogm.OccupancyGridMap
-        self._beams: list[Beams] = []
-        self._applied = 0
-        self._grid: GridSpec | None = None
-        self._map: Any = None
-
-    def add(self, beams: Beams, obs: Any) -> None:
-        self._beams.append(beams)
-
-    def iterate(self) -> dict[str, float]:
-        return {}
-
-    def predict(self, grid: GridSpec, mask: NDArray[np.bool_] | None = None
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        if grid != self._grid:
-            self._map, self._grid, self._applied = self._cls(grid), grid, 0
-        if self._applied < len(self._beams):
-            self._map.update(concat_beams(self._beams[self._applied:]))
-            self._applied = len(self._beams)
-        prob = np.asarray(self._map.probability(), dtype=float).reshape(grid.shape)
-        observed = np.asarray(self._map.observed(), dtype=bool).reshape(grid.shape)
-        var = np.where(observed, prob * (1.0 - prob), UNOBSERVED_VARIANCE)
-        return prob, var
-
-
-def _make_backend(config: SessionConfig, rng: np.random.Generator) -> Any:
-    if config.backend == 'imgp':
-        return _ImgpBackend(config, rng)
-    return _OgmBackend(config, rng)
-
-
 class MappingSession:
     """
     An incremental mapping session (ROS-free core of the mapper node).
@@ -588,7 +484,7 @@ class MappingSession:
                                     segment_form=self.config.segment_form,
                                     max_segment_length=self.config.max_segment_length)
         if self._backend is None:
-            self._backend = _make_backend(self.config, self._rng)
+            self._backend = make_backend(self.config, self._rng)
         if self.config.bounds is None:
             self._grow(beams)
         if self.config.predict_margin is not None and self.config.backend == 'imgp':
@@ -620,8 +516,6 @@ class MappingSession:
 
     def _mark_seen(self, beams: Beams) -> None:
         """Add the cells the new beams touch to the observed mask (re-placed if the grid grew)."""
-        from imgp_mapping.experiments.maplog import observed_cells
-
         grid = self._grid
         if grid is None:
             return
@@ -645,10 +539,7 @@ class MappingSession:
         if margin is None or self._seen is None:
             return None
         if self._mask is None:
-            from scipy.ndimage import distance_transform_edt
-
-            self._mask = (self._seen if margin == 0 else np.asarray(
-                distance_transform_edt(~self._seen) * self.config.resolution <= margin))
+            self._mask = near_observed(self._seen, self.config.resolution, margin)
         return self._mask
 
     def _accumulate(self, prob: NDArray[np.float64], var: NDArray[np.float64]
@@ -662,161 +553,3 @@ class MappingSession:
         probs = np.stack([p for p, _ in self._window])
         variances = np.stack([v for _, v in self._window])
         return np.median(probs, axis=0), np.median(variances, axis=0)
-
-
-# -- pose pairing ---------------------------------------------------------------------------
-
-def interpolate_pose(p0: tuple[float, float, float], p1: tuple[float, float, float],
-                     w: float) -> tuple[float, float, float]:
-    """Interpolate poses ``(x, y, yaw)`` at weight ``w`` in [0, 1], yaw along the shorter arc."""
-    dyaw = math.atan2(math.sin(p1[2] - p0[2]), math.cos(p1[2] - p0[2]))
-    yaw = p0[2] + w * dyaw
-    return (p0[0] + w * (p1[0] - p0[0]), p0[1] + w * (p1[1] - p0[1]),
-            math.atan2(math.sin(yaw), math.cos(yaw)))
-
-
-class PoseBuffer:
-    """
-    The recent poses of one robot, by stamp.
-
-    Parameters
-    ----------
-    capacity
-        poses kept; the oldest are dropped first.
-
-    """
-
-    def __init__(self, *, capacity: int = 2000) -> None:
-        if capacity < 2:
-            msg = f'capacity must be >= 2, got {capacity!r}'
-            raise SessionError(msg)
-        self._capacity = capacity
-        self._stamps: list[int] = []
-        self._poses: list[tuple[float, float, float]] = []
-
-    def __len__(self) -> int:
-        return len(self._stamps)
-
-    def add(self, stamp_ns: int, pose: tuple[float, float, float]) -> None:
-        """Insert a pose (a pose with an existing stamp replaces it)."""
-        i = bisect.bisect_left(self._stamps, stamp_ns)
-        if i < len(self._stamps) and self._stamps[i] == stamp_ns:
-            self._poses[i] = pose
-            return
-        self._stamps.insert(i, stamp_ns)
-        self._poses.insert(i, pose)
-        if len(self._stamps) > self._capacity:
-            del self._stamps[0], self._poses[0]
-
-    def lookup(self, stamp_ns: int, tolerance_ns: int
-               ) -> tuple[Literal['ok', 'wait', 'never'], tuple[float, float, float] | None]:
-        """
-        Return the pose at ``stamp_ns``: exact, or interpolated between its neighbours.
-
-        Both neighbours must lie within ``tolerance_ns`` of the stamp; nothing is
-        extrapolated.
-
-        Returns
-        -------
-        status, pose
-            ``('ok', pose)``; ``('wait', None)`` when a later pose may still make it
-            possible; ``('never', None)`` when no later pose can.
-
-        """
-        stamps = self._stamps
-        i = bisect.bisect_left(stamps, stamp_ns)
-        if i < len(stamps) and stamps[i] == stamp_ns:
-            return 'ok', self._poses[i]
-        if i == len(stamps):
-            return 'wait', None
-        if i == 0:
-            return 'never', None
-        t0, t1 = stamps[i - 1], stamps[i]
-        if stamp_ns - t0 > tolerance_ns or t1 - stamp_ns > tolerance_ns:
-            return 'never', None
-        w = (stamp_ns - t0) / (t1 - t0)
-        return 'ok', interpolate_pose(self._poses[i - 1], self._poses[i], w)
-
-
-K = TypeVar('K', bound=Hashable)
-P = TypeVar('P')
-
-
-class ScanPairer(Generic[K, P]):
-    """
-    Pair scans of several robots with their poses; scans may arrive before their poses.
-
-    Not thread-safe: call from one thread (the executor's).
-
-    Parameters
-    ----------
-    tolerance
-        largest gap between a scan and each pose it is interpolated from [s].
-    wait
-        how long a scan waits for its pose before it is dropped [s] (wall time).
-    max_waiting
-        scans held per robot; the oldest is dropped beyond it.
-
-    """
-
-    def __init__(self, *, tolerance: float, wait: float, max_waiting: int = 100) -> None:
-        self.tolerance = tolerance
-        self.wait = wait
-        self._max_waiting = max_waiting
-        self._poses: dict[K, PoseBuffer] = {}
-        self._waiting: dict[K, collections.deque[tuple[float, int, P]]] = {}
-
-    def add_pose(self, robot: K, stamp_ns: int, pose: tuple[float, float, float],
-                 now: float) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
-        """Store a pose; return the waiting scans it completes and how many were dropped."""
-        self._poses.setdefault(robot, PoseBuffer()).add(stamp_ns, pose)
-        return self._retry(robot, now)
-
-    def add_scan(self, robot: K, stamp_ns: int, payload: P, now: float
-                 ) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
-        """Queue a scan; return the scans now paired (payload, pose) and how many were dropped."""
-        queue = self._waiting.setdefault(robot, collections.deque())
-        queue.append((now, stamp_ns, payload))
-        dropped = 0
-        while len(queue) > self._max_waiting:
-            queue.popleft()
-            dropped += 1
-        ready, more = self._retry(robot, now)
-        return ready, dropped + more
-
-    def expire(self, now: float) -> int:
-        """Drop scans that waited longer than ``wait``; return how many."""
-        dropped = 0
-        for robot in list(self._waiting):
-            dropped += self._retry(robot, now)[1]
-        return dropped
-
-    @property
-    def waiting(self) -> int:
-        """Return the number of scans waiting for a pose."""
-        return sum(len(q) for q in self._waiting.values())
-
-    def clear(self) -> None:
-        """Forget waiting scans (poses are kept)."""
-        self._waiting.clear()
-
-    def _retry(self, robot: K, now: float
-               ) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
-        queue = self._waiting.get(robot)
-        if not queue:
-            return [], 0
-        buffer = self._poses.get(robot)
-        tol = int(round(self.tolerance * 1e9))
-        ready: list[tuple[P, tuple[float, float, float]]] = []
-        keep: collections.deque[tuple[float, int, P]] = collections.deque()
-        dropped = 0
-        for arrived, stamp, payload in queue:
-            status, pose = ('wait', None) if buffer is None else buffer.lookup(stamp, tol)
-            if status == 'ok' and pose is not None:
-                ready.append((payload, pose))
-            elif status == 'never' or now - arrived > self.wait:
-                dropped += 1
-            else:
-                keep.append((arrived, stamp, payload))
-        self._waiting[robot] = keep
-        return ready, dropped

@@ -54,8 +54,8 @@ from typing import Any, Sequence
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.files import maps
 from imgp_mapping.geometry.observations import ObservationError
-from imgp_mapping.online.session import (MappingSession, ScanPairer, SessionConfig, SessionError,
-                                         Snapshot)
+from imgp_mapping.online.pairing import ScanPairer
+from imgp_mapping.online.session import MappingSession, SessionConfig, SessionError, Snapshot
 from imgp_mapping.ros import convert
 from imgp_mapping.ros.spin import spin_node
 from nav_msgs.msg import MapMetaData, OccupancyGrid
