@@ -19,9 +19,10 @@ The protocol (Ramos & Ott, RSS 2015, and the GP / Hilbert-map literature that us
 code), so that figures stand beside published ones:
 
 1. Beam ``i`` of an ``n``-beam scan points at ``theta - pi/2 + i * pi / n``
-   (the ``'half_open'`` convention of :mod:`imgp_mapping.files.logs.carmen`), whatever convention
-   the
-   map itself was trained with.
+   (the ``'half_open'`` convention of :mod:`imgp_mapping.files.logs.carmen`,
+   :data:`PROTOCOL_ANGLES`), whatever convention the map itself was trained with. The split
+   takes each scan's own angles, so read a CARMEN log in that convention for it; a format that
+   logs its angles (a rosbag2 ``LaserScan``) is used as it is.
 2. Readings over ``max_range`` = 40 m are dropped (so are the no-return readings, ``+inf``).
 3. ``floor(0.1 * scans / 40)`` non-overlapping blocks of 40 consecutive scans are held out;
    the seed picks them uniformly among all non-overlapping placements. The map is trained on
@@ -29,7 +30,8 @@ code), so that figures stand beside published ones:
 4. Test points: every kept beam of a held-out scan gives its endpoint, labelled occupied,
    and ``max(1, floor(r / 2))`` free points at distances drawn uniformly from
    ``[0, r - 0.1)`` along the beam.
-5. The score is the AUC of the map's occupancy probability at the test points. A grid map is
+5. The score is the AUC (:func:`imgp_mapping.eval.roc.auc`, ties counted as one half) of the
+   map's occupancy probability at the test points. A grid map is
    read at a point by bilinear interpolation between cell centres (default) or by the value of
    the cell containing it (``'nearest'``); a point outside the map reads 0.5 (unknown).
 
@@ -41,17 +43,19 @@ from dataclasses import dataclass
 import math
 from typing import Literal, Sequence
 
-from imgp_mapping.files.logs.carmen import beam_angles, CarmenScan
+from imgp_mapping.eval.roc import auc
+from imgp_mapping.files.logs.base import LogScan
 from imgp_mapping.geometry.grid import GridSpec
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import rankdata
 
-__all__ = ['HeldoutConfig', 'HeldoutError', 'HeldoutSplit', 'Lookup', 'auc_score',
-           'choose_blocks', 'heldout_split', 'lookup', 'score_map']
+__all__ = ['HeldoutConfig', 'HeldoutError', 'HeldoutSplit', 'Lookup', 'choose_blocks',
+           'heldout_split', 'lookup', 'PROTOCOL_ANGLES', 'score_map']
 
 Lookup = Literal['bilinear', 'nearest']
 LOOKUPS: tuple[str, ...] = ('bilinear', 'nearest')
+#: the CARMEN beam-angle convention of step 1 (reader option ``convention``)
+PROTOCOL_ANGLES = 'half_open'
 
 
 class HeldoutError(ValueError):
@@ -154,7 +158,7 @@ def choose_blocks(n_scans: int, n_blocks: int, block: int,
                  for j, s in enumerate(slots))
 
 
-def heldout_split(scans: Sequence[CarmenScan], *, rng: np.random.Generator,
+def heldout_split(scans: Sequence[LogScan], *, rng: np.random.Generator,
                   config: HeldoutConfig = HeldoutConfig()) -> HeldoutSplit:
     """
     Hold out blocks of scans and draw their test points (steps 1-4 of the protocol).
@@ -163,7 +167,7 @@ def heldout_split(scans: Sequence[CarmenScan], *, rng: np.random.Generator,
     ----------
     scans
         every scan of the log, in order (``scans[i].index == i`` is not required; blocks are
-        positions in this sequence).
+        positions in this sequence), with the protocol's beam angles (step 1).
     rng
         picks the blocks, then the free points' distances.
     config
@@ -179,7 +183,7 @@ def heldout_split(scans: Sequence[CarmenScan], *, rng: np.random.Generator,
     for i in held:
         scan = scans[int(i)]
         r = np.asarray(scan.ranges, dtype=float)
-        angles = scan.pose[2] + beam_angles(r.shape[0], convention='half_open')
+        angles = scan.pose[2] + np.asarray(scan.angles, dtype=float)
         keep = np.isfinite(r) & (r <= config.max_range)
         r, angles = r[keep], angles[keep]
         direction = np.column_stack([np.cos(angles), np.sin(angles)])
@@ -232,20 +236,7 @@ def lookup(grid: GridSpec, values: NDArray[np.float64], points: NDArray[np.float
     return out
 
 
-def auc_score(scores: NDArray[np.float64], positive: NDArray[np.bool_]) -> float:
-    """Area under the ROC curve (Mann-Whitney U with mid-ranks for ties)."""
-    scores = np.asarray(scores, dtype=float).ravel()
-    positive = np.asarray(positive, dtype=bool).ravel()
-    n_pos = int(positive.sum())
-    n_neg = positive.shape[0] - n_pos
-    if n_pos == 0 or n_neg == 0:
-        msg = f'AUC needs both classes, got {n_pos!r} positive and {n_neg!r} negative'
-        raise HeldoutError(msg)
-    ranks = rankdata(scores)
-    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
-
-
 def score_map(split: HeldoutSplit, grid: GridSpec, probability: NDArray[np.float64], *,
               method: Lookup = 'bilinear') -> float:
     """Return the held-out AUC of a ``(H, W)`` probability map (step 5 of the protocol)."""
-    return auc_score(lookup(grid, probability, split.points, method=method), split.occupied)
+    return auc(lookup(grid, probability, split.points, method=method), split.occupied)

@@ -51,7 +51,7 @@ import sys
 import time
 from typing import Any, Sequence
 
-from imgp_mapping.eval.heldout import auc_score
+from imgp_mapping.eval.roc import auc
 from imgp_mapping.experiments.maplog import MapLogConfig, peak_memory_mb, run_method
 from imgp_mapping.geometry.coverage import observed_cells
 from imgp_mapping.geometry.grid import GridSpec
@@ -146,8 +146,8 @@ def sklearn_map(beams: Beams, grid: GridSpec, *, spacing: float, seed: int = 0
 
 def _score(prob: NDArray[np.float64], truth: NDArray[np.bool_], seen: NDArray[np.bool_]
            ) -> dict[str, float]:
-    return {'auc': auc_score(prob.ravel(), truth.ravel()),
-            'auc_observed': auc_score(prob[seen], truth[seen])}
+    return {'auc': auc(prob, truth),
+            'auc_observed': auc(prob, truth, seen)}
 
 
 def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float,
@@ -351,7 +351,7 @@ def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
         prob, _, _, extra = run_method(method, grid, sw.beams, obs, config=config)
         entry = {'total_s': time.perf_counter() - t, 'time_s': extra.get('time_s'),
                  'experts': extra.get('experts'), 'iterations': extra.get('iterations'),
-                 'auc_observed': auc_score(prob[seen], truth[seen])}
+                 'auc_observed': auc(prob, truth, seen)}
         if method == 'imgp':
             hist = extra.get('history', [])
             per = [h['clustering_s'] + h['learning_s'] for h in hist]

@@ -15,11 +15,12 @@
 """
 Map a CARMEN laser log offline: ``python3 -m imgp_mapping map-log LOG --out DIR``.
 
-Pipeline: read the log (:mod:`imgp_mapping.files.logs.carmen`), leave out the ``--exclude`` scans
-and,
-with ``--heldout-seed``, the held-out blocks of :mod:`imgp_mapping.eval.heldout`; thin the rest
-(every ``--scan-stride``-th scan, every ``--beam-stride``-th beam); turn the beams into
-observations (Alg. 1, lines 1-2) and map them with the chosen method:
+Pipeline: read the log (:mod:`imgp_mapping.files.logs.registry`; CARMEN,
+:mod:`imgp_mapping.files.logs.carmen`), leave out the ``--exclude`` scans and, with
+``--heldout-seed``, the held-out blocks of :mod:`imgp_mapping.eval.heldout`; thin the rest
+(every ``--scan-stride``-th scan, every ``--beam-stride``-th beam,
+:mod:`imgp_mapping.files.logs.base`); turn the beams into observations (Alg. 1, lines 1-2) and
+map them with the chosen method:
 
 ``ogm``
     the log-odds occupancy grid (the paper's baseline). It has no posterior variance; the
@@ -53,17 +54,20 @@ import sys
 import time
 from typing import Any, Dict, Optional, Sequence, TextIO, Tuple
 
-from imgp_mapping.eval.heldout import heldout_split, HeldoutSplit, LOOKUPS, score_map
-from imgp_mapping.files.logs.carmen import CarmenLog, read_carmen
+from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, LOOKUPS, PROTOCOL_ANGLES,
+                                       score_map)
+from imgp_mapping.files.logs import base
+from imgp_mapping.files.logs.base import log_beams, LogError, LogScan, ScanLog, select_scans
+from imgp_mapping.files.logs.registry import open_log
 from imgp_mapping.geometry.coverage import prediction_mask
 from imgp_mapping.geometry.grid import GridSpec
-from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
-                                                Observations, scan_to_beams)
+from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'main', 'map_log',
-           'parse_ranges', 'peak_memory_mb', 'run_method', 'write_outputs']
+__all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'heldout_scans', 'main',
+           'map_log', 'parse_ranges', 'peak_memory_mb', 'read_log', 'run_method',
+           'write_outputs']
 
 METHODS: tuple[str, ...] = ('ogm', 'gp', 'imgp')
 
@@ -78,25 +82,11 @@ class MapLogError(ValueError):
 
 
 def parse_ranges(text: str) -> tuple[tuple[int, int], ...]:
-    """Parse ``'394-433,864-903,7'`` into inclusive ``(first, last)`` pairs."""
-    out: list[tuple[int, int]] = []
-    for part in text.split(','):
-        part = part.strip()
-        if not part:
-            continue
-        try:
-            if '-' in part:
-                a, b = (int(v) for v in part.split('-', 1))
-            else:
-                a = b = int(part)
-        except ValueError:
-            msg = f'bad scan range {part!r} (want FIRST-LAST or INDEX)'
-            raise MapLogError(msg) from None
-        if a < 0 or b < a:
-            msg = f'bad scan range {part!r} (need 0 <= first <= last)'
-            raise MapLogError(msg)
-        out.append((a, b))
-    return tuple(out)
+    """Parse ``--exclude`` (:func:`imgp_mapping.files.logs.base.parse_ranges`)."""
+    try:
+        return base.parse_ranges(text)
+    except LogError as err:
+        raise MapLogError(str(err)) from None
 
 
 def peak_memory_mb() -> float:
@@ -299,34 +289,30 @@ class MapLogResult:
     split: HeldoutSplit | None = None
 
 
-def _training_mask(n: int, config: MapLogConfig, split: HeldoutSplit | None) -> NDArray[np.bool_]:
-    keep = np.ones(n, dtype=bool)
-    for a, b in config.exclude:
-        keep[a:b + 1] = False
-    if split is not None:
-        keep[split.heldout] = False
-    index = np.flatnonzero(keep)[::config.scan_stride]
-    mask = np.zeros(n, dtype=bool)
-    mask[index] = True
-    return mask
+def read_log(path: str | os.PathLike[str], config: MapLogConfig,
+             angles: str | None = None) -> ScanLog:
+    """Read a log with the training beam angles of ``config`` (or ``angles``) for CARMEN."""
+    return open_log(path, options={'carmen': {'convention': angles or config.angles}})
 
 
-def _beams(log: CarmenLog, mask: NDArray[np.bool_], config: MapLogConfig) -> Beams:
-    range_max = config.max_range
-    if range_max is None:
-        range_max = log.cap if log.cap is not None else max(log.max_return, 1.0)
-    no_return = config.no_return_range
-    parts = []
-    for i in np.flatnonzero(mask):
-        scan = log.scans[int(i)]
-        ranges = scan.ranges
-        if no_return == 0:
-            ranges = np.where(np.isposinf(ranges), np.nan, ranges)
-        parts.append(scan_to_beams(scan.pose, scan.angles, ranges, range_min=config.range_min,
-                                   range_max=float(range_max),
-                                   no_return_range=no_return if no_return > 0 else None,
-                                   beam_stride=config.beam_stride))
-    return concat_beams(parts)
+def heldout_scans(path: str | os.PathLike[str], log: ScanLog,
+                  config: MapLogConfig) -> Sequence[LogScan]:
+    """Return the scans of ``log`` with the held-out protocol's beam angles (step 1)."""
+    if config.angles == PROTOCOL_ANGLES:
+        return log.scans
+    return read_log(path, config, PROTOCOL_ANGLES).scans
+
+
+def _training_scans(n: int, config: MapLogConfig,
+                    split: HeldoutSplit | None) -> NDArray[np.intp]:
+    return select_scans(n, exclude=config.exclude, scan_stride=config.scan_stride,
+                        leave_out=() if split is None else split.heldout)
+
+
+def _beams(log: ScanLog, chosen: NDArray[np.intp], config: MapLogConfig) -> Beams:
+    return log_beams((log.scans[int(i)] for i in chosen), range_min=config.range_min,
+                     max_range=config.max_range, no_return_range=config.no_return_range,
+                     beam_stride=config.beam_stride)
 
 
 def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> GridSpec:
@@ -510,12 +496,12 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
 def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(), *,
             show_progress: bool = False) -> MapLogResult:
     """
-    Map a CARMEN log and score it on held-out scans (module docstring).
+    Map a scan log and score it on held-out scans (module docstring).
 
     Parameters
     ----------
     path
-        the log, plain or gzip.
+        the log (a format of :mod:`imgp_mapping.files.logs.registry`).
     config
         the options.
     show_progress
@@ -529,7 +515,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     """
     t_start = time.perf_counter()
     t0 = time.perf_counter()
-    log = read_carmen(path, convention=config.angles)  # type: ignore[arg-type]
+    log = read_log(path, config)
     t_read = time.perf_counter() - t0
     n = len(log)
     for a, b in config.exclude:
@@ -538,17 +524,18 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
             raise MapLogError(msg)
     split = None
     if config.heldout_seed is not None:
-        split = heldout_split(log.scans, rng=np.random.default_rng(config.heldout_seed))
+        split = heldout_split(heldout_scans(path, log, config),
+                              rng=np.random.default_rng(config.heldout_seed))
     t0 = time.perf_counter()
-    mask = _training_mask(n, config, split)
-    beams = _beams(log, mask, config)
+    chosen = _training_scans(n, config, split)
+    beams = _beams(log, chosen, config)
     obs = beams_to_observations(beams, stop_short=config.stop_short,
                                 segment_form=config.segment_form,  # type: ignore[arg-type]
                                 max_segment_length=config.max_segment_length)
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:
-        sys.stderr.write(f'{os.path.basename(os.fspath(path))}: {n} scans, {int(mask.sum())} '
+        sys.stderr.write(f'{os.path.basename(os.fspath(path))}: {n} scans, {len(chosen)} '
                          f'for training, {len(beams)} beams, grid {grid.width}x{grid.height} '
                          f'at {grid.resolution} m\n')
     prob, var, observed, extra = run_method(config.method, grid, beams, obs, config=config,
@@ -563,12 +550,10 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         'scans': {'total': n, 'excluded': int(sum(min(b, n - 1) - a + 1
                                                   for a, b in config.exclude)),
                   'heldout': 0 if split is None else int(split.heldout.shape[0]),
-                  'used': int(mask.sum())},
-        'cap_m': log.cap,
-        'skipped_lines': log.skipped,
-        'beams': {'available': log.n_beams,
-                  'available_training': int(sum(log.scans[int(i)].n_beams
-                                                for i in np.flatnonzero(mask))),
+                  'used': len(chosen)},
+        **log.notes,
+        'beams': {'available': sum(s.n_beams for s in log.scans),
+                  'available_training': int(sum(log.scans[int(i)].n_beams for i in chosen)),
                   'used': len(beams), 'returns': beams.returns,
                   'no_returns': beams.no_returns,
                   'thinning': {'scan_stride': config.scan_stride,

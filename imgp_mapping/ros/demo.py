@@ -344,16 +344,10 @@ def _summary(values: Any) -> dict[str, float | None]:
 def _offline_grid(log: Any, keep: NDArray[np.intp], split: Any, *, beam_stride: int,
                   range_min: float, resolution: float, margin: float) -> GridSpec:
     """Return the grid ``map-log`` maps on: its training beams and test points, a margin."""
-    from imgp_mapping.geometry.observations import concat_beams, scan_to_beams
+    from imgp_mapping.files.logs.base import log_beams
 
-    range_max = float(log.cap) if log.cap is not None else max(float(log.max_return), 1.0)
-    parts = []
-    for i in keep:
-        scan = log.scans[int(i)]
-        ranges = np.where(np.isposinf(scan.ranges), np.nan, scan.ranges)
-        parts.append(scan_to_beams(scan.pose, scan.angles, ranges, range_min=range_min,
-                                   range_max=range_max, beam_stride=beam_stride))
-    beams = concat_beams(parts)
+    beams = log_beams((log.scans[int(i)] for i in keep), range_min=range_min,
+                      beam_stride=beam_stride)
     xy = [beams.origins, beams.endpoints]
     if split is not None and split.n_points:
         xy.append(split.points)
@@ -372,8 +366,9 @@ def run_log(args: argparse.Namespace) -> int:
     """
     from geometry_msgs.msg import PoseStamped
     from imgp_mapping.eval.heldout import heldout_split, score_map as heldout_auc
-    from imgp_mapping.experiments.maplog import MapLogConfig, parse_ranges
-    from imgp_mapping.files.logs.carmen import read_carmen
+    from imgp_mapping.experiments.maplog import (heldout_scans, MapLogConfig, parse_ranges,
+                                                 read_log)
+    from imgp_mapping.files.logs.base import select_scans
     from imgp_mapping.ros.harness import NodeProcess, Watcher
     from sensor_msgs.msg import LaserScan
 
@@ -391,15 +386,13 @@ def run_log(args: argparse.Namespace) -> int:
                                heldout_seed=args.heldout_seed, iterations=args.iterations,
                                seed=args.seed, **sampling)  # type: ignore[arg-type]
     resolution = offline_cfg.resolution if args.resolution is None else args.resolution
-    log_data = read_carmen(str(args.log), convention=offline_cfg.angles)  # type: ignore
+    log_data = read_log(args.log, offline_cfg)
     n = len(log_data)
-    split = (heldout_split(log_data.scans, rng=np.random.default_rng(args.heldout_seed))
+    split = (heldout_split(heldout_scans(args.log, log_data, offline_cfg),
+                           rng=np.random.default_rng(args.heldout_seed))
              if args.heldout_seed is not None else None)
     excluded = list(offline_cfg.exclude) + (list(split.blocks) if split is not None else [])
-    keep_mask = np.ones(n, dtype=bool)
-    for a, b in excluded:
-        keep_mask[a:b + 1] = False
-    keep = np.flatnonzero(keep_mask)[::args.scan_stride]
+    keep = select_scans(n, exclude=excluded, scan_stride=args.scan_stride)
     if args.max_scans:
         keep = keep[:args.max_scans]
     grid = _offline_grid(log_data, keep, split, beam_stride=args.beam_stride,

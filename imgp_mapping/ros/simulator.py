@@ -53,7 +53,7 @@ import time
 from typing import Any, Sequence
 
 from geometry_msgs.msg import PoseStamped
-from imgp_mapping.experiments.maplog import parse_ranges as parse_exclude
+from imgp_mapping.files.logs.base import parse_ranges as parse_exclude
 from imgp_mapping.ros import convert
 from imgp_mapping.ros.spin import spin_node
 from nav_msgs.msg import OccupancyGrid
@@ -131,29 +131,28 @@ def load_scenario(*, noise_std: float = 0.0, seed: int = 0,
 def load_log(path: str, *, angles: str = 'half_open', range_min: float = 0.05,
              exclude: Sequence[tuple[int, int]] = (), scan_stride: int = 1) -> list[ReplayScan]:
     """
-    Return the scans of a CARMEN log as ``robot1``; capped readings are no returns.
+    Return the scans of a log as ``robot1``; readings at the range limit are no returns.
 
     Scans in the inclusive index ranges ``exclude`` are left out, then every
-    ``scan_stride``-th of the rest is kept: the selection of map-log's training set.
+    ``scan_stride``-th of the rest is kept: the selection of map-log's training set
+    (:func:`imgp_mapping.files.logs.base.select_scans`). ``angles`` is the CARMEN beam-angle
+    convention; ``range_min`` raises a scan's own shortest valid reading [m].
     """
-    from imgp_mapping.files.logs.carmen import read_carmen
+    from imgp_mapping.files.logs.base import select_scans
+    from imgp_mapping.files.logs.registry import open_log
 
-    if scan_stride < 1:
-        msg = f'scan_stride must be >= 1, got {scan_stride!r}'
-        raise ValueError(msg)
-    log = read_carmen(path, convention=angles)  # type: ignore[arg-type]
-    range_max = float(log.cap) if log.cap is not None else max(float(log.max_return), 1.0)
-    if not 0.0 <= range_min < range_max:
-        msg = f'range_min must be in [0, {range_max!r}), got {range_min!r}'
-        raise ValueError(msg)
-    keep = np.ones(len(log.scans), dtype=bool)
-    for a, b in exclude:
-        keep[a:b + 1] = False
-    chosen = np.flatnonzero(keep)[::scan_stride]
-    return [ReplayScan(robot='robot1', pose=_pose(s.pose), angles=s.angles, ranges=s.ranges,
-                       range_min=float(range_min), range_max=range_max, index=int(s.index),
-                       timestamp=float(s.timestamp))
-            for s in (log.scans[int(i)] for i in chosen)]
+    log = open_log(path, options={'carmen': {'convention': angles}})
+    chosen = select_scans(len(log), exclude=exclude, scan_stride=scan_stride)
+    out = []
+    for s in (log.scans[int(i)] for i in chosen):
+        low = max(float(range_min), s.range_min)
+        if not 0.0 <= low < s.range_max:
+            msg = f'range_min must be in [0, {s.range_max!r}), got {range_min!r}'
+            raise ValueError(msg)
+        out.append(ReplayScan(robot='robot1', pose=_pose(s.pose), angles=s.angles,
+                              ranges=s.ranges, range_min=low, range_max=float(s.range_max),
+                              index=int(s.index), timestamp=float(s.stamp)))
+    return out
 
 
 def schedule(scans: Sequence[ReplayScan], time_scale: float) -> NDArray[np.float64]:

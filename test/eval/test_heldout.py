@@ -18,21 +18,21 @@ from __future__ import annotations
 
 import math
 
-from imgp_mapping.eval.heldout import (auc_score, choose_blocks, heldout_split, HeldoutConfig,
+from imgp_mapping.eval.heldout import (choose_blocks, heldout_split, HeldoutConfig,
                                        HeldoutError, lookup, score_map)
-from imgp_mapping.files.logs.carmen import CarmenScan
+from imgp_mapping.files.logs.base import LogScan
+from imgp_mapping.files.logs.carmen import beam_angles
 from imgp_mapping.geometry.grid import GridSpec
 import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
-from sklearn.metrics import roc_auc_score
 
 
 def _scan(i: int, ranges: list[float], pose: tuple[float, float, float] = (1.0, 2.0, 0.3)
-          ) -> CarmenScan:
+          ) -> LogScan:
     r = np.array(ranges, dtype=float)
-    return CarmenScan(index=i, pose=pose, angles=np.zeros_like(r), ranges=r,
-                      timestamp=float(i), ipc_timestamp=float(i))
+    return LogScan(index=i, stamp=float(i), pose=pose,
+                   angles=beam_angles(r.shape[0], convention='half_open'), ranges=r)
 
 
 def test_block_count_and_layout() -> None:
@@ -116,15 +116,6 @@ def test_lookup_matches_scipy() -> None:
         lookup(grid, values[:, :3], pts)
 
 
-def test_auc_matches_sklearn() -> None:
-    rng = np.random.default_rng(5)
-    labels = rng.uniform(size=500) < 0.3
-    scores = np.round(rng.uniform(size=500) + 0.5 * labels, 1)  # many ties
-    assert auc_score(scores, labels) == pytest.approx(roc_auc_score(labels, scores))
-    with pytest.raises(HeldoutError):
-        auc_score(scores, np.ones(500, dtype=bool))
-
-
 def test_score_map_perfect_and_unknown() -> None:
     scans = [_scan(i, [3.0] * 8, (0.0, 0.0, 0.0)) for i in range(400)]
     split = heldout_split(scans, rng=np.random.default_rng(0))
@@ -134,3 +125,13 @@ def test_score_map_perfect_and_unknown() -> None:
     prob = np.where(ring, 0.9, 0.1).reshape(grid.shape)
     assert score_map(split, grid, prob, method='nearest') == pytest.approx(1.0)
     assert score_map(split, grid, np.full(grid.shape, 0.5)) == pytest.approx(0.5)
+
+
+def test_split_reads_each_scans_own_angles() -> None:
+    # a fan that is no CARMEN convention: one beam straight ahead, one to the left
+    scans = [LogScan(index=i, stamp=float(i), pose=(1.0, 2.0, 0.0),
+                     angles=np.array([0.0, np.pi / 2]), ranges=np.array([3.0, 1.0]))
+             for i in range(400)]
+    split = heldout_split(scans, rng=np.random.default_rng(0))
+    ends = np.unique(np.round(split.points[split.occupied], 9), axis=0)
+    np.testing.assert_allclose(ends, [[1.0, 3.0], [4.0, 2.0]])

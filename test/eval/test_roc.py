@@ -39,6 +39,18 @@ def test_roc_and_auc_match_sklearn_with_ties(seed, levels):
                                              abs=1e-12)
 
 
+def test_auc_of_scores_with_ties_matches_sklearn():
+    # held-out test points: one flat vector of scores, rounded so that many tie
+    rng = np.random.default_rng(5)
+    labels = rng.uniform(size=500) < 0.3
+    scores = np.round(rng.uniform(size=500) + 0.5 * labels, 1)
+    assert np.unique(scores).size < 30
+    assert auc(scores, labels) == pytest.approx(metrics.roc_auc_score(labels, scores),
+                                                abs=1e-12)
+    with pytest.raises(EvaluationError, match='both classes'):
+        auc(scores, np.ones(500, dtype=bool))
+
+
 def test_mask_selects_cells():
     rng = np.random.default_rng(1)
     truth = rng.random((20, 20)) < 0.4

@@ -43,26 +43,35 @@ No return
     shipped logs (ACES has genuine returns up to 49.91 m, so 49.9 would be too low).
     ``cap=None`` keeps every reading finite.
 Timestamps
-    ``timestamp`` is the logger timestamp (the last field, seconds since the log started or
+    ``stamp`` is the logger timestamp (the last field, seconds since the log started or
     Unix time, depending on the site); ``ipc_timestamp`` is kept too.
+Range limits
+    the line carries none. ``range_min`` is 0; ``range_max`` is the cap (readings at it are
+    already ``+inf``), or without one the longest reading of the log (at least 1 m), so that
+    every finite reading is a return.
+
+The reader implements :class:`~imgp_mapping.files.logs.base.ScanLog` and is registered as
+``'carmen'`` in :mod:`imgp_mapping.files.logs.registry`.
 
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import gzip
 import math
 import os
 from pathlib import Path
-from typing import Iterator, Literal, Sequence
+from typing import Any, Iterator, Literal, Mapping, Sequence
 
+from imgp_mapping.files.logs.base import LogError, LogScan
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['AUTO_CAP_MIN_COUNT', 'AngleConvention', 'CAP_TOLERANCE', 'CarmenError', 'CarmenLog',
-           'CarmenScan', 'DEFAULT_CAP', 'beam_angles', 'data_dir', 'iter_carmen', 'read_carmen']
+           'CarmenScan', 'DEFAULT_CAP', 'SUFFIXES', 'beam_angles', 'data_dir', 'iter_carmen',
+           'read_carmen', 'sniff']
 
 AngleConvention = Literal['closed', 'half_open']
 ANGLE_CONVENTIONS: tuple[str, ...] = ('closed', 'half_open')
@@ -76,29 +85,27 @@ AUTO_CAP_MIN_COUNT = 10
 
 #: message types that are not scans; counted under their own name
 KNOWN_SKIPPED: tuple[str, ...] = ('#', 'PARAM', 'ODOM', 'SYNC', 'NEFF')
+#: message types that mark a file as a CARMEN log when one opens it
+SNIFF_TYPES: tuple[str, ...] = KNOWN_SKIPPED[1:] + (
+    'FLASER', 'RLASER', 'TRUEPOS', 'ROBOTLASER1', 'RAWLASER1')
+#: file names of CARMEN logs (plain or gzip)
+SUFFIXES: tuple[str, ...] = ('.log', '.clf', '.log.gz', '.clf.gz')
 
 
-class CarmenError(ValueError):
+class CarmenError(LogError):
     """A CARMEN log that cannot be read, or invalid reader options."""
 
 
 @dataclass(frozen=True)
-class CarmenScan:
+class CarmenScan(LogScan):
     """
-    One ``FLASER`` scan.
+    One ``FLASER`` scan: a :class:`~imgp_mapping.files.logs.base.LogScan` and what else it logs.
+
+    ``index`` counts the log's valid ``FLASER`` lines, ``pose`` is the corrected laser pose,
+    ``stamp`` the logger timestamp [s] and ``ranges`` are ``+inf`` at or above the cap.
 
     Attributes
     ----------
-    index
-        0-based position among the log's valid ``FLASER`` lines.
-    pose
-        laser pose ``(x [m], y [m], theta [rad])`` in the world frame (corrected).
-    angles
-        ``(n,)`` beam angles relative to ``theta`` [rad].
-    ranges
-        ``(n,)`` readings [m]; ``+inf`` where the reading was at or above the cap.
-    timestamp
-        logger timestamp [s].
     ipc_timestamp
         IPC timestamp [s].
     odom
@@ -106,18 +113,13 @@ class CarmenScan:
 
     """
 
-    index: int
-    pose: tuple[float, float, float]
-    angles: NDArray[np.float64] = field(repr=False)
-    ranges: NDArray[np.float64] = field(repr=False)
-    timestamp: float
-    ipc_timestamp: float
+    ipc_timestamp: float = math.nan
     odom: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
     @property
-    def n_beams(self) -> int:
-        """Return the number of beams."""
-        return int(self.ranges.shape[0])
+    def timestamp(self) -> float:
+        """Return the logger timestamp [s] (the ``stamp``)."""
+        return self.stamp
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,11 @@ class CarmenLog:
 
     def __getitem__(self, i: int) -> CarmenScan:
         return self.scans[i]
+
+    @property
+    def notes(self) -> Mapping[str, Any]:
+        """Return the cap used [m] and the skipped-line counts, as report fields."""
+        return {'cap_m': self.cap, 'skipped_lines': self.skipped}
 
     @property
     def n_beams(self) -> int:
@@ -261,15 +268,16 @@ def _check_cap(cap: float | str | None) -> None:
 
 
 def _make_scan(index: int, raw: tuple[NDArray[np.float64], tuple[float, ...], float, float],
-               cap: float | None, fov: float, convention: AngleConvention) -> CarmenScan:
+               cap: float | None, fov: float, convention: AngleConvention,
+               range_max: float) -> CarmenScan:
     ranges, poses, ipc, logger = raw
     if cap is not None:
         ranges = np.where(ranges >= cap, np.inf, ranges)
     ranges.setflags(write=False)
     angles = beam_angles(ranges.shape[0], fov=fov, convention=convention)
     angles.setflags(write=False)
-    return CarmenScan(index=index, pose=(poses[0], poses[1], poses[2]), angles=angles,
-                      ranges=ranges, timestamp=logger, ipc_timestamp=ipc,
+    return CarmenScan(index=index, stamp=logger, pose=(poses[0], poses[1], poses[2]),
+                      angles=angles, ranges=ranges, range_max=range_max, ipc_timestamp=ipc,
                       odom=(poses[3], poses[4], poses[5]))
 
 
@@ -292,6 +300,9 @@ def iter_carmen(path: str | os.PathLike[str], *, cap: float | None = DEFAULT_CAP
     skipped
         if given, counts skipped lines per message type.
 
+    Streaming, the log's longest reading is not known: ``range_max`` is the cap, or ``inf``
+    without one.
+
     """
     _check_cap(cap)
     if isinstance(cap, str):
@@ -299,8 +310,9 @@ def iter_carmen(path: str | os.PathLike[str], *, cap: float | None = DEFAULT_CAP
         raise CarmenError(msg)
     beam_angles(1, fov=fov, convention=convention)
     counter: Counter[str] = Counter() if skipped is None else skipped
+    used = None if cap is None else float(cap)
     for index, raw in enumerate(_raw_scans(path, counter)):
-        yield _make_scan(index, raw, None if cap is None else float(cap), fov, convention)
+        yield _make_scan(index, raw, used, fov, convention, math.inf if used is None else used)
 
 
 def _auto_cap(ranges: Sequence[NDArray[np.float64]]) -> float | None:
@@ -347,8 +359,29 @@ def read_carmen(path: str | os.PathLike[str], *, cap: float | str | None = 'auto
         used = _auto_cap([r[0] for r in raws])
     else:
         used = None if cap is None else float(cap)
-    scans = tuple(_make_scan(i, raw, used, fov, convention) for i, raw in enumerate(raws))
-    finite = [float(s.ranges[np.isfinite(s.ranges)].max()) for s in scans
-              if np.isfinite(s.ranges).any()]
+    kept = [r[0] if used is None else r[0][r[0] < used] for r in raws]
+    max_return = max((float(r.max()) for r in kept if r.size), default=0.0)
+    # the range-limit rule: readings at the cap are no returns; without a cap all are returns
+    range_max = used if used is not None else max(max_return, 1.0)
+    scans = tuple(_make_scan(i, raw, used, fov, convention, range_max)
+                  for i, raw in enumerate(raws))
     return CarmenLog(path=os.fspath(path), scans=scans, cap=used, skipped=dict(skipped),
-                     max_return=max(finite, default=0.0))
+                     max_return=max_return)
+
+
+def sniff(path: str | os.PathLike[str], *, lines: int = 20) -> bool:
+    """Return True if one of the first non-blank ``lines`` of the file is a CARMEN message."""
+    try:
+        seen = 0
+        for line in _open_text(path):
+            tokens = line.split()
+            if not tokens:
+                continue
+            if tokens[0] in SNIFF_TYPES:
+                return True
+            seen += 1
+            if seen >= lines:
+                break
+    except (OSError, EOFError, UnicodeDecodeError):
+        return False
+    return False

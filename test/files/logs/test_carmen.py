@@ -21,8 +21,9 @@ import gzip
 import math
 from pathlib import Path
 
+from imgp_mapping.files.logs.base import LogError, LogScan
 from imgp_mapping.files.logs.carmen import (beam_angles, CarmenError, data_dir, DEFAULT_CAP,
-                                            iter_carmen, read_carmen)
+                                            iter_carmen, read_carmen, sniff)
 import numpy as np
 import pytest
 
@@ -138,3 +139,29 @@ def test_real_logs(name: str) -> None:
     fixed = read_carmen(path, cap=DEFAULT_CAP)
     for a, b in zip(log.scans[::50], fixed.scans[::50]):
         np.testing.assert_array_equal(a.ranges, b.ranges)
+
+
+def test_scans_carry_the_interface_fields_and_the_range_limit(tmp_path: Path) -> None:
+    path = tmp_path / 'log'
+    _write_log(path, gz=False)
+    log = read_carmen(path)
+    assert all(isinstance(s, LogScan) for s in log) and issubclass(CarmenError, LogError)
+    # readings at the cap are no returns: the cap is every scan's range limit
+    assert {s.range_max for s in log} == {log.cap} and {s.range_min for s in log} == {0.0}
+    assert log[1].stamp == log[1].timestamp == 11.5
+    assert log.notes == {'cap_m': log.cap, 'skipped_lines': log.skipped}
+    # without a cap every reading is a return: the limit is the longest one (at least 1 m)
+    uncapped = read_carmen(path, cap=None)
+    assert uncapped.max_return == 50.0
+    assert {s.range_max for s in uncapped} == {50.0}
+    assert {s.range_max for s in iter_carmen(path, cap=None)} == {math.inf}
+    assert {s.range_max for s in iter_carmen(path, cap=40.0)} == {40.0}
+
+
+def test_sniff_recognises_carmen_by_its_first_lines(tmp_path: Path) -> None:
+    plain, packed, other = tmp_path / 'a.txt', tmp_path / 'b.bin', tmp_path / 'c.txt'
+    _write_log(plain, gz=False)
+    _write_log(packed, gz=True)
+    other.write_text('x,y\n1,2\n')
+    assert sniff(plain) and sniff(packed) and not sniff(other)
+    assert not sniff(tmp_path / 'missing.log')
