@@ -146,11 +146,11 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
     t1 = time.perf_counter()
     prob, var = predict_blocks(model.predict, grid, mask, config.block, 'gp predict', show)
     t2 = time.perf_counter()
-    hyper = getattr(model.expert, 'hyper', None)
+    fitted = getattr(model.expert, 'hyper', None)
     return prob, var, None, {
         'experts': 1, 'iterations': 1,
         'time_s': {'learning': t1 - t0, 'prediction': t2 - t1},
-        'hyperparameters': asdict(hyper) if hyper is not None else None}
+        'hyperparameters': asdict(fitted) if fitted is not None else None}
 
 
 def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],

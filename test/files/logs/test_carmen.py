@@ -20,7 +20,9 @@ from collections import Counter
 import gzip
 import math
 from pathlib import Path
+import tempfile
 
+from hypothesis import given, settings, strategies as st
 from imgp_mapping.files.logs.base import LogError, LogScan
 from imgp_mapping.files.logs.carmen import (beam_angles, CarmenError, data_dir, DEFAULT_CAP,
                                             iter_carmen, read_carmen, sniff)
@@ -165,3 +167,29 @@ def test_sniff_recognises_carmen_by_its_first_lines(tmp_path: Path) -> None:
     other.write_text('x,y\n1,2\n')
     assert sniff(plain) and sniff(packed) and not sniff(other)
     assert not sniff(tmp_path / 'missing.log')
+
+
+_READING = st.floats(0.0, 80.0, allow_nan=False).map(lambda v: round(v, 3))
+_POSE = st.tuples(*[st.floats(-1e3, 1e3, allow_nan=False).map(lambda v: round(v, 4))] * 3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(scans=st.lists(st.tuples(st.lists(_READING, min_size=1, max_size=12), _POSE),
+                      max_size=6),
+       junk=st.lists(st.sampled_from(['ODOM 1 2 3 0 0 0 1 h 1', 'FLASER 2 1', '# c', '']),
+                     max_size=4))
+def test_round_trip_of_written_scans(scans, junk) -> None:
+    lines = [_flaser(r, pose, float(k)) for k, (r, pose) in enumerate(scans)]
+    # junk lines go between the scans and must not shift them
+    lines = [line for pair in zip(lines, junk + [''] * len(lines)) for line in
+             (pair[0], pair[1] + '\n')]
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / 'round.log'
+        path.write_text(''.join(lines))
+        log = read_carmen(path, cap=None)
+    assert len(log) == len(scans)
+    for scan, (ranges, pose) in zip(log, scans):
+        np.testing.assert_allclose(scan.ranges, ranges)
+        assert scan.pose == pytest.approx(pose) and scan.n_beams == len(ranges)
+        np.testing.assert_allclose(scan.angles, beam_angles(len(ranges)))
+        assert scan.range_max == max(log.max_return, 1.0)
