@@ -15,11 +15,12 @@
 """
 Map a CARMEN laser log offline: ``python3 -m imgp_mapping map-log LOG --out DIR``.
 
-Pipeline: read the log (:mod:`imgp_mapping.files.logs.carmen`), leave out the ``--exclude`` scans
-and,
-with ``--heldout-seed``, the held-out blocks of :mod:`imgp_mapping.eval.heldout`; thin the rest
-(every ``--scan-stride``-th scan, every ``--beam-stride``-th beam); turn the beams into
-observations (Alg. 1, lines 1-2) and map them with the chosen method:
+Pipeline: read the log (:mod:`imgp_mapping.files.logs.registry`; CARMEN,
+:mod:`imgp_mapping.files.logs.carmen`), leave out the ``--exclude`` scans and, with
+``--heldout-seed``, the held-out blocks of :mod:`imgp_mapping.eval.heldout`; thin the rest
+(every ``--scan-stride``-th scan, every ``--beam-stride``-th beam,
+:mod:`imgp_mapping.files.logs.base`); turn the beams into observations (Alg. 1, lines 1-2) and
+map them with the chosen method:
 
 ``ogm``
     the log-odds occupancy grid (the paper's baseline). It has no posterior variance; the
@@ -43,7 +44,7 @@ origin's y; ``origin`` ``(x, y)`` [m]; ``resolution`` [m]), nav2 ``map.yaml`` + 
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 import json
 import math
 import os
@@ -51,26 +52,26 @@ import pathlib
 import resource
 import sys
 import time
-from typing import Any, Dict, Optional, Sequence, TextIO, Tuple
+from typing import Any, Sequence
 
-from imgp_mapping.eval.heldout import heldout_split, HeldoutSplit, LOOKUPS, score_map
-from imgp_mapping.files.logs.carmen import CarmenLog, read_carmen
+from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, LOOKUPS, PROTOCOL_ANGLES,
+                                       score_map)
+from imgp_mapping.experiments.methods import (MethodOutput, Progress, run_gp, run_imgp,
+                                              run_ogm)
+from imgp_mapping.files.logs import base
+from imgp_mapping.files.logs.base import log_beams, LogError, LogScan, ScanLog, select_scans
+from imgp_mapping.files.logs.registry import open_log
+from imgp_mapping.geometry.coverage import prediction_mask
 from imgp_mapping.geometry.grid import GridSpec
-from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
-                                                Observations, scan_to_beams)
+from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'main', 'map_log',
-           'observed_cells', 'parse_ranges', 'peak_memory_mb', 'prediction_mask', 'run_method',
+__all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'heldout_scans', 'main',
+           'map_log', 'parse_ranges', 'peak_memory_mb', 'read_log', 'run_method',
            'write_outputs']
 
 METHODS: tuple[str, ...] = ('ogm', 'gp', 'imgp')
-
-#: ``(probability (H, W), variance (H, W), observed or predicted cells (H, W) or None,
-#: report fields)`` of a mapping method
-MethodOutput = Tuple[NDArray[np.float64], NDArray[np.float64], Optional[NDArray[np.bool_]],
-                     Dict[str, Any]]
 
 
 class MapLogError(ValueError):
@@ -78,71 +79,17 @@ class MapLogError(ValueError):
 
 
 def parse_ranges(text: str) -> tuple[tuple[int, int], ...]:
-    """Parse ``'394-433,864-903,7'`` into inclusive ``(first, last)`` pairs."""
-    out: list[tuple[int, int]] = []
-    for part in text.split(','):
-        part = part.strip()
-        if not part:
-            continue
-        try:
-            if '-' in part:
-                a, b = (int(v) for v in part.split('-', 1))
-            else:
-                a = b = int(part)
-        except ValueError:
-            msg = f'bad scan range {part!r} (want FIRST-LAST or INDEX)'
-            raise MapLogError(msg) from None
-        if a < 0 or b < a:
-            msg = f'bad scan range {part!r} (need 0 <= first <= last)'
-            raise MapLogError(msg)
-        out.append((a, b))
-    return tuple(out)
+    """Parse ``--exclude`` (:func:`imgp_mapping.files.logs.base.parse_ranges`)."""
+    try:
+        return base.parse_ranges(text)
+    except LogError as err:
+        raise MapLogError(str(err)) from None
 
 
 def peak_memory_mb() -> float:
     """Return the process's peak resident memory [MiB] (``ru_maxrss``, KiB on Linux)."""
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return rss / (1024.0 * 1024.0) if sys.platform == 'darwin' else rss / 1024.0
-
-
-class Progress:
-    """A one-line progress bar on a text stream (stderr by default)."""
-
-    def __init__(self, label: str, total: int, *, stream: TextIO | None = None,
-                 enabled: bool = True, width: int = 30) -> None:
-        self.label, self.total, self.width = label, max(int(total), 1), width
-        self.stream = sys.stderr if stream is None else stream
-        self.enabled = enabled
-        self.done = 0
-        self._t0 = time.perf_counter()
-        self._last = -1.0
-        self._draw(force=True)
-
-    def update(self, n: int = 1, *, note: str = '') -> None:
-        """Advance by ``n`` steps."""
-        self.done = min(self.done + n, self.total)
-        self._draw(note=note)
-
-    def close(self, note: str = '') -> None:
-        """Finish the bar and end the line."""
-        self.done = self.total
-        self._draw(force=True, note=note)
-        if self.enabled:
-            self.stream.write('\n')
-            self.stream.flush()
-
-    def _draw(self, *, force: bool = False, note: str = '') -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if not force and now - self._last < 0.2 and self.done < self.total:
-            return
-        self._last = now
-        frac = self.done / self.total
-        bar = '#' * int(round(frac * self.width))
-        self.stream.write(f'\r{self.label:<12} [{bar:<{self.width}}] {100 * frac:5.1f}% '
-                          f'{now - self._t0:7.1f}s {note}')
-        self.stream.flush()
 
 
 @dataclass(frozen=True)
@@ -299,64 +246,30 @@ class MapLogResult:
     split: HeldoutSplit | None = None
 
 
-def _training_mask(n: int, config: MapLogConfig, split: HeldoutSplit | None) -> NDArray[np.bool_]:
-    keep = np.ones(n, dtype=bool)
-    for a, b in config.exclude:
-        keep[a:b + 1] = False
-    if split is not None:
-        keep[split.heldout] = False
-    index = np.flatnonzero(keep)[::config.scan_stride]
-    mask = np.zeros(n, dtype=bool)
-    mask[index] = True
-    return mask
+def read_log(path: str | os.PathLike[str], config: MapLogConfig,
+             angles: str | None = None) -> ScanLog:
+    """Read a log with the training beam angles of ``config`` (or ``angles``) for CARMEN."""
+    return open_log(path, options={'carmen': {'convention': angles or config.angles}})
 
 
-def _beams(log: CarmenLog, mask: NDArray[np.bool_], config: MapLogConfig) -> Beams:
-    range_max = config.max_range
-    if range_max is None:
-        range_max = log.cap if log.cap is not None else max(log.max_return, 1.0)
-    no_return = config.no_return_range
-    parts = []
-    for i in np.flatnonzero(mask):
-        scan = log.scans[int(i)]
-        ranges = scan.ranges
-        if no_return == 0:
-            ranges = np.where(np.isposinf(ranges), np.nan, ranges)
-        parts.append(scan_to_beams(scan.pose, scan.angles, ranges, range_min=config.range_min,
-                                   range_max=float(range_max),
-                                   no_return_range=no_return if no_return > 0 else None,
-                                   beam_stride=config.beam_stride))
-    return concat_beams(parts)
+def heldout_scans(path: str | os.PathLike[str], log: ScanLog,
+                  config: MapLogConfig) -> Sequence[LogScan]:
+    """Return the scans of ``log`` with the held-out protocol's beam angles (step 1)."""
+    if config.angles == PROTOCOL_ANGLES:
+        return log.scans
+    return read_log(path, config, PROTOCOL_ANGLES).scans
 
 
-def observed_cells(grid: GridSpec, beams: Beams) -> NDArray[np.bool_]:
-    """``(H, W)`` True for the cells a beam passes through or ends in (half-cell sampling)."""
-    seen = np.zeros(grid.shape, dtype=bool)
-    chunk = 20000
-    for s in range(0, len(beams), chunk):
-        o, e = beams.origins[s:s + chunk], beams.endpoints[s:s + chunk]
-        d = e - o
-        steps = np.maximum(1, np.ceil(np.linalg.norm(d, axis=1) / (0.5 * grid.resolution)))
-        steps = steps.astype(np.intp)
-        beam = np.repeat(np.arange(o.shape[0]), steps)
-        k = np.arange(beam.shape[0]) - np.repeat(np.cumsum(steps) - steps, steps)
-        pts = np.concatenate([o[beam] + (k / steps[beam])[:, None] * d[beam], e])
-        r, c = grid.world_to_index(pts)
-        ok = grid.contains(r, c)
-        seen[r[ok], c[ok]] = True
-    return seen
+def _training_scans(n: int, config: MapLogConfig,
+                    split: HeldoutSplit | None) -> NDArray[np.intp]:
+    return select_scans(n, exclude=config.exclude, scan_stride=config.scan_stride,
+                        leave_out=() if split is None else split.heldout)
 
 
-def prediction_mask(grid: GridSpec, beams: Beams, margin: float | None) -> NDArray[np.bool_]:
-    """``(H, W)`` cells to predict: within ``margin`` m of an observed cell (None: all)."""
-    if margin is None or margin < 0:
-        return np.ones(grid.shape, dtype=bool)
-    from scipy.ndimage import distance_transform_edt
-
-    seen = observed_cells(grid, beams)
-    if margin == 0:
-        return seen
-    return np.asarray(distance_transform_edt(~seen) * grid.resolution <= margin)
+def _beams(log: ScanLog, chosen: NDArray[np.intp], config: MapLogConfig) -> Beams:
+    return log_beams((log.scans[int(i)] for i in chosen), range_min=config.range_min,
+                     max_range=config.max_range, no_return_range=config.no_return_range,
+                     beam_stride=config.beam_stride)
 
 
 def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> GridSpec:
@@ -370,142 +283,6 @@ def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> Gri
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     return GridSpec.covering(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]),
                              config.resolution, margin=config.margin)
-
-
-def _run_ogm(grid: GridSpec, beams: Beams, config: MapLogConfig, show: bool) -> MethodOutput:
-    from imgp_mapping.models.ogm import OccupancyGridMap
-
-    t0 = time.perf_counter()
-    ogm = OccupancyGridMap(grid)
-    chunk = 20000
-    bar = Progress('ogm', len(beams), enabled=show)
-    for s in range(0, len(beams), chunk):
-        ogm.update(Beams(beams.origins[s:s + chunk], beams.endpoints[s:s + chunk],
-                         beams.hit[s:s + chunk]))
-        bar.update(min(chunk, len(beams) - s))
-    prob = np.asarray(ogm.probability(), dtype=float)
-    bar.close()
-    observed = np.asarray(ogm.observed(), dtype=bool)
-    return prob, prob * (1.0 - prob), observed, {
-        'time_s': {'prediction': time.perf_counter() - t0},
-        'variance_kind': 'bernoulli p(1-p); the log-odds grid has no posterior variance'}
-
-
-def _predict_blocks(predict: Any, grid: GridSpec, mask: NDArray[np.bool_], block: int,
-                    label: str, show: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Predict the cells in ``mask`` in blocks; the others get 0.5 and the largest variance."""
-    flat = np.flatnonzero(mask.ravel())
-    centres = grid.cell_centers()[flat]
-    prob = np.full(grid.size, 0.5)
-    var = np.full(grid.size, np.nan)
-    bar = Progress(label, centres.shape[0], enabled=show)
-    for s in range(0, centres.shape[0], block):
-        p, v = predict(centres[s:s + block])
-        prob[flat[s:s + block]], var[flat[s:s + block]] = p, v
-        bar.update(min(block, centres.shape[0] - s))
-    bar.close()
-    if flat.shape[0] < grid.size:
-        var[np.isnan(var)] = np.nanmax(var) if flat.shape[0] else 1.0
-    return prob.reshape(grid.shape), var.reshape(grid.shape)
-
-
-def _run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: MapLogConfig,
-            show: bool) -> MethodOutput:
-    from imgp_mapping.gp.expert import cap_length_scale
-    from imgp_mapping.models.imgp import IMGPConfig
-    from imgp_mapping.models.omgp import OMGP, OMGPConfig
-
-    if show:
-        sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
-    # The experts' quadrature (5 nodes per panel instead of 7): on the two-robot scenario
-    # with l <= 0.3 m, AUC 0.9546 against 0.9544, learning + prediction 2.4 s against 4.2 s.
-    gp_config = OMGPConfig(quadrature=IMGPConfig().quadrature)
-    if config.max_length_scale is not None:
-        bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
-                                         float(config.max_length_scale))
-        gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
-    t0 = time.perf_counter()
-    model = OMGP(gp_config).fit(obs)
-    t1 = time.perf_counter()
-    prob, var = _predict_blocks(model.predict, grid, mask, config.block, 'gp predict', show)
-    t2 = time.perf_counter()
-    hyper = getattr(model.expert, 'hyper', None)
-    return prob, var, None, {
-        'experts': 1, 'iterations': 1,
-        'time_s': {'learning': t1 - t0, 'prediction': t2 - t1},
-        'hyperparameters': asdict(hyper) if hyper is not None else None}
-
-
-def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
-              config: MapLogConfig, show: bool) -> MethodOutput:
-    from imgp_mapping.models.imgp import mixture
-
-    rng = np.random.default_rng(config.seed)
-    imgp_config = mixture.IMGPConfig(
-                                     max_iterations=config.iterations,
-                                     prediction=config.prediction,  # type: ignore[arg-type]
-                                     sampler=config.sampler,  # type: ignore[arg-type]
-                                     parallel_batches=config.parallel_batches,
-                                     proposal=config.proposal,  # type: ignore[arg-type]
-                                     gate_backend=config.gate,  # type: ignore[arg-type]
-                                     sweep_fraction=config.sweep_fraction,
-                                     learn=config.learn)  # type: ignore[arg-type]
-    if config.max_length_scale is not None:
-        imgp_config = imgp_config.with_max_length_scale(config.max_length_scale)
-    times = {'setup': 0.0, 'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
-    if show:
-        sys.stderr.write(f'imgp: partition and initial training of {len(obs)} observations\n')
-    t0 = time.perf_counter()
-    model = mixture.IMGPMap(imgp_config, rng=rng)
-    model.add(obs)
-    times['setup'] = time.perf_counter() - t0
-    median = mixture.MedianMap(grid.shape, burn_in=imgp_config.burn_in,
-                               tolerance=imgp_config.tolerance,
-                               min_samples=imgp_config.min_samples)
-    history = []
-    bar = Progress('imgp', config.iterations, enabled=show)
-    for it in range(config.iterations):
-        stats = model.iterate()
-        t = time.perf_counter()
-        prob, var = _predict_blocks(model.predict, grid, mask, config.block, '', False)
-        change = median.update(prob, var)
-        predict_s = time.perf_counter() - t
-        clus = float(stats.timings.get('clustering', 0.0))
-        learn = float(stats.timings.get('learning', 0.0))
-        times['clustering'] += clus
-        times['learning'] += learn
-        times['prediction'] += predict_s
-        history.append({'iteration': it + 1, 'experts': int(stats.n_experts),
-                        'moves': int(stats.moves), 'splits': int(stats.splits),
-                        'change': float(change) if math.isfinite(change) else None,
-                        'clustering_s': clus, 'learning_s': learn, 'prediction_s': predict_s})
-        bar.update(note=f'experts {stats.n_experts} moves {stats.moves}')
-        if median.converged:
-            break
-    bar.close()
-    iterations = len(history)
-    per_iter = {k: times[k] / iterations for k in ('clustering', 'learning', 'prediction')}
-    per_iter['total'] = sum(per_iter.values())
-    return (np.asarray(median.probability, dtype=float),
-            np.asarray(median.variance, dtype=float), None,
-            {'experts': int(model.n_experts), 'iterations': iterations,
-             'converged': bool(median.converged), 'time_s': times,
-             'seconds_per_iteration': per_iter['total'], 'per_iteration_s': per_iter,
-             'expert_hyperparameters': _hyper_summary(model, imgp_config),
-             'history': history})
-
-
-def _hyper_summary(model: Any, config: Any) -> dict[str, Any]:
-    """Quantiles (0, 0.5, 1) of the experts' theta, and the share on the bounds of ``l``."""
-    hypers = [e.hyper for e in model.experts.values()]
-    length = np.array([h.length_scale for h in hypers])
-    noise = np.array([h.noise_var for h in hypers])
-    lo, hi = config.bounds.length_scale
-    return {'length_scale': np.quantile(length, [0, 0.5, 1]).tolist(),
-            'noise_var': np.quantile(noise, [0, 0.5, 1]).tolist(),
-            'length_scale_bounds': [lo, hi],
-            'share_at_length_bounds': float(np.mean((length <= lo * 1.001)
-                                                    | (length >= hi * 0.999)))}
 
 
 def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
@@ -523,12 +300,12 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
     """
     config = MapLogConfig(method=method) if config is None else config
     if method == 'ogm':
-        return _run_ogm(grid, beams, config, show)
+        return run_ogm(grid, beams, config, show)
     t0 = time.perf_counter()
     mask = prediction_mask(grid, beams, config.predict_margin)
     mask_s = time.perf_counter() - t0
     if method in ('gp', 'imgp'):
-        run = _run_gp if method == 'gp' else _run_imgp
+        run = run_gp if method == 'gp' else run_imgp
         prob, var, _, extra = run(grid, obs, mask, config, show)
         extra['time_s']['prediction_mask'] = mask_s
         extra['predicted_cells'] = int(mask.sum())
@@ -540,12 +317,12 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
 def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(), *,
             show_progress: bool = False) -> MapLogResult:
     """
-    Map a CARMEN log and score it on held-out scans (module docstring).
+    Map a scan log and score it on held-out scans (module docstring).
 
     Parameters
     ----------
     path
-        the log, plain or gzip.
+        the log (a format of :mod:`imgp_mapping.files.logs.registry`).
     config
         the options.
     show_progress
@@ -559,7 +336,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     """
     t_start = time.perf_counter()
     t0 = time.perf_counter()
-    log = read_carmen(path, convention=config.angles)  # type: ignore[arg-type]
+    log = read_log(path, config)
     t_read = time.perf_counter() - t0
     n = len(log)
     for a, b in config.exclude:
@@ -568,17 +345,18 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
             raise MapLogError(msg)
     split = None
     if config.heldout_seed is not None:
-        split = heldout_split(log.scans, rng=np.random.default_rng(config.heldout_seed))
+        split = heldout_split(heldout_scans(path, log, config),
+                              rng=np.random.default_rng(config.heldout_seed))
     t0 = time.perf_counter()
-    mask = _training_mask(n, config, split)
-    beams = _beams(log, mask, config)
+    chosen = _training_scans(n, config, split)
+    beams = _beams(log, chosen, config)
     obs = beams_to_observations(beams, stop_short=config.stop_short,
                                 segment_form=config.segment_form,  # type: ignore[arg-type]
                                 max_segment_length=config.max_segment_length)
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:
-        sys.stderr.write(f'{os.path.basename(os.fspath(path))}: {n} scans, {int(mask.sum())} '
+        sys.stderr.write(f'{os.path.basename(os.fspath(path))}: {n} scans, {len(chosen)} '
                          f'for training, {len(beams)} beams, grid {grid.width}x{grid.height} '
                          f'at {grid.resolution} m\n')
     prob, var, observed, extra = run_method(config.method, grid, beams, obs, config=config,
@@ -593,12 +371,10 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         'scans': {'total': n, 'excluded': int(sum(min(b, n - 1) - a + 1
                                                   for a, b in config.exclude)),
                   'heldout': 0 if split is None else int(split.heldout.shape[0]),
-                  'used': int(mask.sum())},
-        'cap_m': log.cap,
-        'skipped_lines': log.skipped,
-        'beams': {'available': log.n_beams,
-                  'available_training': int(sum(log.scans[int(i)].n_beams
-                                                for i in np.flatnonzero(mask))),
+                  'used': len(chosen)},
+        **log.notes,
+        'beams': {'available': sum(s.n_beams for s in log.scans),
+                  'available_training': int(sum(log.scans[int(i)].n_beams for i in chosen)),
                   'used': len(beams), 'returns': beams.returns,
                   'no_returns': beams.no_returns,
                   'thinning': {'scan_stride': config.scan_stride,
