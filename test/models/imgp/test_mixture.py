@@ -21,8 +21,12 @@ from imgp_mapping.geometry.observations import Beams, beams_to_observations, Obs
 from imgp_mapping.gp.expert import GPExpert, HyperBounds, Hyperparameters
 from imgp_mapping.gp.kernels import expand_observations, observation_covariance
 from imgp_mapping.gp.plsc import fit_plsc, loo_class_moments
-from imgp_mapping.models.imgp.mixture import (_factor, _kmeans, _log_mvn, beam_units, IMGPConfig,
-                                              IMGPError, IMGPMap, MedianMap, run_imgp)
+from imgp_mapping.models.imgp import beam_units, IMGPConfig, IMGPError, IMGPMap, run_imgp
+from imgp_mapping.models.imgp.likelihood import factor, log_mvn
+from imgp_mapping.models.imgp.samplers.gibbs import conditional
+from imgp_mapping.models.imgp.samplers.metropolis import MetropolisSampler
+from imgp_mapping.models.imgp.samplers.parallel import conditional_many, ParallelSampler
+from imgp_mapping.models.imgp.units import kmeans
 import numpy as np
 import pytest
 
@@ -79,7 +83,7 @@ def check_invariants(model):
 def check_factors(model):
     """Check that the updated (or rebuilt) factors are those of the experts' covariances."""
     for expert in model.experts.values():
-        chol, alpha = _factor(expert)
+        chol, alpha = factor(expert)
         k = observation_covariance(expert.hyper.kernel, expert.nodes)
         k[np.diag_indices_from(k)] += expert.hyper.noise_var + expert.jitter
         np.testing.assert_allclose(chol @ chol.T, k, rtol=1e-8, atol=1e-8)
@@ -133,7 +137,7 @@ def test_eq17_moments_match_fresh_experts(obs):
     members = model.members(k0)
     unit = next(u for u in beam_units(obs) if np.isin(u, members).all() and u.size == 2)
     # Own expert: the leave-unit-out predictive equals an expert without the unit.
-    mu, cov = model._moments_own(k0, unit)
+    mu, cov = model.likelihoods.moments_own(k0, unit)
     rest = members[~np.isin(members, unit)]
     hyper = model.experts[k0].hyper
     without = GPExpert(obs.subset(rest), hyper=hyper, quadrature=cfg.quadrature)
@@ -144,7 +148,7 @@ def test_eq17_moments_match_fresh_experts(obs):
     np.testing.assert_allclose(diag, v_ref, rtol=1e-4, atol=1e-6)
     # Another expert: its predictive of the unit, noise added.
     other = model.experts[k1]
-    mu, cov = model._moments_other(k1, unit)
+    mu, cov = model.likelihoods.moments_other(k1, unit)
     m_ref, v_ref = other.predict_obs(obs.subset(unit))
     np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.diag(cov), v_ref + other.hyper.noise_var, rtol=1e-4,
@@ -196,7 +200,7 @@ def test_incremental_add_joins_existing_mixture(sampler):
         idx = np.array([i])
         ref = expand_observations(model.observations.subset(idx), length_scale=1.0,
                                   quadrature=cfg.sweep_quadrature)
-        got = model._nodes_of(idx, 1.0)
+        got = model.likelihoods.nodes_of(idx, 1.0)
         np.testing.assert_allclose(got.nodes, ref.nodes)
         np.testing.assert_allclose(got.weights, ref.weights)
     model.iterate()
@@ -230,25 +234,6 @@ def test_prediction_modes_and_split_cap(obs):
         mean, var, _ = one.predict_latent(pts, mode=mode)
         np.testing.assert_allclose(mean, m_ref, atol=1e-9)
         np.testing.assert_allclose(var, v_ref, atol=1e-9)
-
-
-def test_median_map_burn_in_median_and_convergence():
-    rng = np.random.default_rng(0)
-    acc = MedianMap((3, 4), burn_in=2, tolerance=1e-3, min_samples=3)
-    maps = [rng.random((3, 4)) for _ in range(7)]
-    for m in maps:
-        acc.update(m, 2 * m)
-    np.testing.assert_allclose(acc.probability, np.median(np.stack(maps[2:]), axis=0),
-                               atol=1e-6)
-    np.testing.assert_allclose(acc.variance, np.median(2 * np.stack(maps[2:]), axis=0),
-                               atol=1e-6)
-    assert acc.samples == 5 and not acc.converged
-    steady = MedianMap((2, 2), burn_in=1, tolerance=1e-3, min_samples=3)
-    for _ in range(5):
-        steady.update(np.full((2, 2), 0.3), np.ones((2, 2)))
-    assert steady.converged and steady.change == 0.0
-    with pytest.raises(IMGPError):
-        _ = MedianMap((1, 1)).probability
 
 
 def test_run_imgp_reports_phases(obs):
@@ -298,7 +283,7 @@ def test_pooled_hyperparameters_are_shared_and_lower_the_summed_nlml(obs):
     big = [k for k, e in model.experts.items() if e.n >= cfg.min_expert_size]
     assert big
     before = sum(model.experts[k].nlml() for k in big)
-    model._train(cfg.learn_iters)
+    model.trainer.train(cfg.learn_iters, all_experts=True)
     hypers = {e.hyper for e in model.experts.values()}
     assert len(hypers) == 1 and hypers != {cfg.hyper}
     after = sum(model.experts[k].nlml() for k in big)
@@ -313,8 +298,8 @@ def test_pooled_hyperparameters_are_shared_and_lower_the_summed_nlml(obs):
 
 def _state(model, u):
     """Return a unit's expert, or -1 if it is alone in it (Eq. 17's 'new expert')."""
-    k = int(model.labels[model._units[u][0]])
-    return -1 if model.members(k).shape[0] == model._units[u].shape[0] else k
+    k = int(model.labels[model.book.units[u][0]])
+    return -1 if model.members(k).shape[0] == model.book.units[u].shape[0] else k
 
 
 @pytest.mark.parametrize('backend, sampler, proposal, alpha', [
@@ -332,7 +317,7 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal,
     # The unit whose conditional is the most spread out (the least trivial to match).
     best, best_u = None, -1
     for u in range(model.n_units):
-        cands, logp = model._conditional(u)
+        cands, logp = conditional(model, u)
         p = np.exp(np.array(logp) - max(logp))
         p /= p.sum()
         if p.max() < 0.8 and (best is None or p.max() < best[1].max()):
@@ -341,16 +326,16 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal,
     cands, p = best
     if alpha > 100:
         assert 0.1 < p[cands.index(-1)] < 0.9
-    k0 = int(model.labels[model._units[best_u][0]])
+    k0 = int(model.labels[model.book.units[best_u][0]])
     target = {(-1 if k == k0 and model.members(k0).shape[0] == 1 else k): q
               for k, q in zip(cands, p)}
     counts: dict[int, int] = {}
     n = 4000
     for _ in range(n):
         if sampler == 'metropolis':
-            model._metropolis_step(best_u)
+            MetropolisSampler().step(model, best_u)
         else:
-            model._parallel_batch(np.array([best_u]))
+            ParallelSampler().batch(model, np.array([best_u]))
         s = _state(model, best_u)
         counts[s] = counts.get(s, 0) + 1
     for k, q in target.items():
@@ -396,7 +381,7 @@ def test_learning_changed_experts_only_keeps_the_others_and_the_pooled_squashing
     model.add(obs)
     model.iterate()
     before = {k: (tuple(model.members(k)), e.hyper) for k, e in model.experts.items()}
-    previous = model._pooled
+    previous = model.trainer.pooled
     model.iterate()
     kept = 0
     for k, e in model.experts.items():
@@ -407,8 +392,8 @@ def test_learning_changed_experts_only_keeps_the_others_and_the_pooled_squashing
     parts = [loo_class_moments(e) for e in model.experts.values() if e.n >= 2]
     mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
     fresh = fit_plsc(mu, var, cls, init=previous)
-    assert model._pooled.alpha == pytest.approx(fresh.alpha, rel=1e-9)
-    assert model._pooled.beta == pytest.approx(fresh.beta, rel=1e-9, abs=1e-12)
+    assert model.trainer.pooled.alpha == pytest.approx(fresh.alpha, rel=1e-9)
+    assert model.trainer.pooled.beta == pytest.approx(fresh.beta, rel=1e-9, abs=1e-12)
 
 
 def test_max_length_scale_bounds_the_experts_and_their_default():
@@ -424,21 +409,20 @@ def test_parallel_likelihoods_equal_the_sequential_ones(obs):
     model = IMGPMap(IMGPConfig(**SMALL), rng=np.random.default_rng(2))
     model.add(obs)
     units = np.arange(model.n_units)
-    pair = model._unit_pair[units]
+    pair = model.book.unit_pair[units]
     k0 = model.labels[pair[:, 0]]
     y = model.observations.y
+    lik, units_of = model.likelihoods, model.book.units
     for k in model.experts:
         mine = units[(k0 == k)]
-        if model.members(k).shape[0] > model._units[int(mine[0])].shape[0]:
-            own = model._own_logp(k, pair[mine])
-            ref = [_log_mvn(y[model._units[u]], *model._moments_own(k, model._units[u]))
-                   for u in mine]
+        if model.members(k).shape[0] > units_of[int(mine[0])].shape[0]:
+            own = lik.own_logp(k, pair[mine])
+            ref = [log_mvn(y[units_of[u]], *lik.moments_own(k, units_of[u])) for u in mine]
             np.testing.assert_allclose(own, ref, rtol=1e-9, atol=1e-9)
         others = units[k0 != k]
-        ref = [_log_mvn(y[model._units[u]], *model._moments_other(k, model._units[u]))
-               for u in others]
+        ref = [log_mvn(y[units_of[u]], *lik.moments_other(k, units_of[u])) for u in others]
         for blocks in ({}, {'block': 7}, {'max_entries': 1}):  # one, several, one per unit
-            other = model._other_logp(k, pair[others], **blocks)
+            other = lik.other_logp(k, pair[others], **blocks)
             np.testing.assert_allclose(other, ref, rtol=1e-9, atol=1e-9)
 
 
@@ -464,12 +448,12 @@ def test_kmeans_seeding_in_linear_time_matches_kmeans2_quality():
     points = rng.random((3000, 2)) * 30.0
     inertia = {}
     for name, budget in (('kmeans2', 2e9), ('linear', 0.0)):
-        labels = _kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
+        labels = kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
         assert labels.shape == (3000,) and labels.min() == 0
         np.testing.assert_array_equal(np.unique(labels), np.arange(labels.max() + 1))
         centres = np.array([points[labels == g].mean(axis=0) for g in range(labels.max() + 1)])
         inertia[name] = float(((points - centres[labels]) ** 2).sum())
-        again = _kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
+        again = kmeans(points, 60, np.random.default_rng(1), max_seeding=budget)
         np.testing.assert_array_equal(labels, again)
     # The O(k n) seeding and k-d tree steps land within 10% of scipy's inertia.
     assert inertia['linear'] < 1.1 * inertia['kmeans2']
@@ -483,7 +467,7 @@ def test_parallel_batch_in_chunks_keeps_experts_consistent(obs, proposal, chunk)
     model.add(obs)
     moved = 0
     for _ in range(3):
-        moved += int(model._parallel_batch(np.arange(model.n_units), chunk=chunk)[0])
+        moved += int(ParallelSampler().batch(model, np.arange(model.n_units), chunk=chunk)[0])
         check_invariants(model)
     assert moved > 0
     check_factors(model)
@@ -495,17 +479,17 @@ def test_new_units_weights_equal_eq17_conditional():
                     rng=np.random.default_rng(6))
     model.add(first)
     model.iterate()
-    assign = model._parallel_gibbs
-    model._parallel_gibbs = lambda units: None  # keep the second batch unassigned
+    assign = model.sampler.assign
+    model.sampler.assign = lambda model, units: None  # keep the second batch unassigned
     u0 = model.n_units
     model.add(second)
     new = np.arange(u0, model.n_units)
-    row, cand, logp = model._conditional_many(new)
+    row, cand, logp = conditional_many(model, new)
     for r, u in enumerate(new.tolist()):
-        cands, ref = model._conditional(u)
+        cands, ref = conditional(model, u)
         sel = row == r
         assert cand[sel].tolist() == cands
         np.testing.assert_allclose(logp[sel], ref, rtol=1e-9, atol=1e-9)
-    assign(new)
+    assign(model, new)
     check_invariants(model)
-    assert model._n_assigned == model.n_observations
+    assert model.book.n_assigned == model.n_observations

@@ -12,4 +12,16 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Dirichlet-process gates (Eqs. 15-16): the field gate and the graph gate."""
+"""
+Dirichlet-process gates (Eqs. 15-16): the field gate and the graph gate.
+
+:mod:`.base` is the interface the mixture uses and the registry by name; :mod:`.graph` and
+:mod:`.field` hold the two structures, :mod:`.graph_backend` and :mod:`.field_backend` put them
+behind the interface. Importing this package registers both.
+
+"""
+
+from imgp_mapping.models.imgp.gates import field_backend, graph_backend
+from imgp_mapping.models.imgp.gates.base import Gate, GATES, make_gate
+
+__all__ = ['field_backend', 'Gate', 'GATES', 'graph_backend', 'make_gate']

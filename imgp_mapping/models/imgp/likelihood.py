@@ -1,0 +1,332 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The predictive densities of Eq. 17 and their caches.
+
+A unit's labels ``y_u`` are scored under its own expert by the closed-form leave-unit-out
+moments (GPML 5.12), under any other expert by its predictive moments, and under a new expert
+by the prior under the default hyperparameters. Each density exists for one unit (small
+``(m,)`` Gaussians, :meth:`Likelihoods.moments_own`, :meth:`Likelihoods.moments_other`,
+:meth:`Likelihoods.prior_moments`) and for many one- or two-observation units at once
+(:meth:`Likelihoods.own_logp`, :meth:`Likelihoods.other_logp`, :meth:`Likelihoods.prior_logp`).
+
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from imgp_mapping.geometry.observations import Observations
+from imgp_mapping.gp.expert import GPExpert, Hyperparameters
+from imgp_mapping.gp.kernels import expand_observations, node_cross_covariance, NodeSet
+from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.models.imgp.units import UnitBook
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import cho_solve
+from scipy.linalg.lapack import dpotri, dtrtrs
+from scipy.spatial.distance import cdist
+
+__all__ = ['factor', 'Likelihoods', 'log_mvn', 'log_mvn_pairs']
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def factor(expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Return an expert's cached Cholesky factor and ``K^-1 y``."""
+    return expert.chol, expert.alpha
+
+
+def small_cross(kern: Any, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
+    """
+    Return ``W_a^T K(nodes_a, nodes_b) W_b`` for a small ``a`` (one Gibbs unit).
+
+    The same sum as :func:`imgp_mapping.gp.kernels.node_cross_covariance`, without the block
+    machinery that pays off only for large ``a``.
+
+    """
+    k = kern.from_distance(cdist(a.nodes, b.nodes))
+    k = np.add.reduceat(k * b.weights[None, :], b.starts, axis=1) if len(b) else k[:, :0]
+    return np.add.reduceat(k * a.weights[:, None], a.starts, axis=0)
+
+
+def lower_solve(chol: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Solve ``L x = b`` with LAPACK, without copying a C-ordered ``L`` (as scipy does)."""
+    if chol.flags.c_contiguous:
+        x, _ = dtrtrs(chol.T, b, lower=0, trans=1)
+    else:
+        x, _ = dtrtrs(chol, b, lower=1)
+    return x
+
+
+class Likelihoods:
+    """
+    Eq. 17's predictive densities of the units of ``book``, with their node caches.
+
+    Parameters
+    ----------
+    config
+        mixture parameters (default hyperparameters, sweep quadrature).
+    book
+        the units and experts.
+
+    """
+
+    def __init__(self, config: IMGPConfig, book: UnitBook) -> None:
+        self.config = config
+        self._book = book
+        self._prior_cov: dict[int, NDArray[np.float64]] = {}
+        self._node_cache: dict[float, NodeSet] = {}
+        self._unit_nodes: dict[tuple[float, int, int], NodeSet] = {}
+        self._prior_self: dict[tuple[int, float, float], NDArray[np.float64]] = {}
+
+    def add(self, obs: Observations) -> None:
+        """Extend the node caches by new observations (old ones keep their nodes)."""
+        for level, ns in self._node_cache.items():
+            self._node_cache[level] = NodeSet.concat(ns, expand_observations(
+                obs, length_scale=level, quadrature=self.config.sweep_quadrature))
+
+    def new_sweep(self) -> None:
+        """Forget the prior blocks keyed by hyperparameters, which training changed."""
+        self._prior_self.clear()
+
+    def nodes_of(self, idx: NDArray[np.intp], reference: float) -> NodeSet:
+        """Quadrature nodes of observations ``idx`` at least as fine as for ``reference``."""
+        assert self._book.obs is not None
+        # Half-octave levels rounded down: never coarser than the expert's own nodes.
+        level = 2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0)
+        key = (level, int(idx[0]), int(idx.shape[0]))
+        sub = self._unit_nodes.get(key)
+        if sub is not None:
+            return sub
+        sub = self.sweep_nodes(reference).subset(idx)
+        self._unit_nodes[key] = sub
+        return sub
+
+    def sweep_nodes(self, reference: float) -> NodeSet:
+        """Return the sweep's quadrature nodes of every observation for ``reference``."""
+        assert self._book.obs is not None
+        level = 2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0)
+        ns = self._node_cache.get(level)
+        if ns is None:
+            ns = expand_observations(self._book.obs, length_scale=level,
+                                     quadrature=self.config.sweep_quadrature)
+            self._node_cache[level] = ns
+        return ns
+
+    def prior_moments(self, u: int) -> NDArray[np.float64]:
+        """Prior covariance of unit ``u``'s labels under the default hyperparameters."""
+        cov = self._prior_cov.get(u)
+        if cov is None:
+            hyper = self.config.hyper
+            ns = self.nodes_of(self._book.units[u], hyper.length_scale)
+            cov = small_cross(hyper.kernel, ns, ns)
+            cov.flat[::cov.shape[0] + 1] += hyper.noise_var
+            self._prior_cov[u] = cov
+        return cov
+
+    def moments_other(self, k: int, idx: NDArray[np.intp]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Predictive mean and covariance (noise included) of ``y_idx`` under expert ``k``."""
+        expert = self._book.experts[k]
+        chol, alpha = factor(expert)
+        kern = expert.hyper.kernel
+        ns = self.nodes_of(idx, expert.reference_length)
+        ks = small_cross(kern, ns, expert.nodes)
+        pkey = (id(ns), kern.length_scale, kern.signal_var)
+        prior = self._prior_self.get(pkey)
+        if prior is None:
+            prior = small_cross(kern, ns, ns)
+            self._prior_self[pkey] = prior
+        v = lower_solve(chol, ks.T)
+        cov = prior - v.T @ v
+        cov.flat[::cov.shape[0] + 1] += expert.hyper.noise_var
+        return ks @ alpha, cov
+
+    def moments_own(self, k: int, idx: NDArray[np.intp]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Closed-form leave-block-out moments of ``y_idx`` in their own expert (GPML 5.12)."""
+        assert self._book.obs is not None
+        chol, alpha = factor(self._book.experts[k])
+        pos = self._book.pos[idx]
+        p0 = int(pos.min())
+        unit = np.zeros((chol.shape[0] - p0, idx.shape[0]))
+        unit[pos - p0, np.arange(idx.shape[0])] = 1.0
+        z = lower_solve(chol[p0:, p0:], unit)
+        cov = np.linalg.inv(z.T @ z)
+        return self._book.obs.y[idx] - cov @ alpha[pos], cov
+
+    def own_logp(self, k: int, pair: NDArray[np.intp],
+                 inverses: dict[int, NDArray[np.float64]] | None = None
+                 ) -> NDArray[np.float64]:
+        """
+        Leave-unit-out log densities of units ``pair`` (``(B, 2)``) in their expert ``k``.
+
+        ``inverses`` caches each expert's ``(K + sn2 I)^-1`` (lower triangle) across calls.
+
+        """
+        assert self._book.obs is not None
+        chol, alpha = factor(self._book.experts[k])
+        inverses = {} if inverses is None else inverses
+        inv = inverses.get(k)
+        if inv is None:
+            inv, info = dpotri(chol, lower=1)
+            if info != 0:
+                inv = cho_solve((chol, True), np.eye(chol.shape[0]), check_finite=False)
+            inverses[k] = inv
+        two = pair[:, 1] >= 0
+        p0 = self._book.pos[pair[:, 0]]
+        p1 = np.where(two, self._book.pos[np.maximum(pair[:, 1], 0)], p0)
+        lo, hi = np.minimum(p0, p1), np.maximum(p0, p1)
+        # Block of (K + sn2 I)^-1 over the unit; its inverse is the leave-out covariance.
+        a = inv[p0, p0]
+        d = np.where(two, inv[p1, p1], 1.0)
+        b = np.where(two, inv[hi, lo], 0.0)
+        det = a * d - b * b
+        cov_a, cov_b, cov_d = d / det, -b / det, a / det
+        w0 = alpha[p0]
+        w1 = np.where(two, alpha[p1], 0.0)
+        # y - mu = cov @ alpha_block (GPML 5.12).
+        r0 = cov_a * w0 + cov_b * w1
+        r1 = cov_b * w0 + cov_d * w1
+        return log_mvn_pairs(r0, r1, cov_a, cov_b, np.where(two, cov_d, 1.0), two)
+
+    def other_logp(self, k: int, pair: NDArray[np.intp], **blocks: int
+                   ) -> NDArray[np.float64]:
+        """Predictive log densities of units ``pair`` (``(B, 2)``) under expert ``k``."""
+        expert = self._book.experts[k]
+        return self._predictive_logp(pair, expert.hyper, expert.reference_length, expert,
+                                     **blocks)
+
+    def prior_logp(self, pair: NDArray[np.intp]) -> NDArray[np.float64]:
+        """Log densities of units ``pair`` under a new expert (the default prior)."""
+        hyper = self.config.hyper
+        return self._predictive_logp(pair, hyper, hyper.length_scale, None)
+
+    def _predictive_logp(self, pair: NDArray[np.intp], hyper: Hyperparameters,
+                         reference: float, expert: GPExpert | None, *, block: int = 256,
+                         max_entries: int = 4_000_000) -> NDArray[np.float64]:
+        """
+        Predictive log densities of units ``pair`` under ``expert`` (None: the prior).
+
+        Units are taken ``block`` at a time, fewer where their node-by-node cross matrix with
+        the expert, or the node pairs within the units, would pass ``max_entries``.
+
+        """
+        assert self._book.obs is not None
+        kern = hyper.kernel
+        sn2 = hyper.noise_var
+        level_nodes = self.sweep_nodes(reference)
+        counts = level_nodes.counts
+        c0 = counts[pair[:, 0]]
+        c1 = np.where(pair[:, 1] >= 0, counts[np.maximum(pair[:, 1], 0)], 0)
+        # Entries per unit: its nodes' row of the cross matrix, and its node pairs.
+        width = max(1, expert.nodes.n_nodes if expert is not None else 0)
+        cost = np.maximum((c0 + c1) * width, c0 * c0 + c1 * c1 + c0 * c1)
+        cum = np.cumsum(cost)
+        out = np.empty(pair.shape[0])
+        s = 0
+        while s < pair.shape[0]:
+            base = cum[s - 1] if s else 0
+            e = int(np.searchsorted(cum, base + max_entries, side='right'))
+            e = min(max(e, s + 1), s + block)
+            pr = pair[s:e]
+            two = pr[:, 1] >= 0
+            idx = np.concatenate([pr[:, 0], pr[two, 1]])
+            ns = level_nodes.subset(idx)
+            nb = pr.shape[0]
+            second = nb + np.cumsum(two) - 1  # column of each unit's second observation
+            j2 = second[two]
+            diag, off = _within_unit_prior(kern, ns, nb, np.flatnonzero(two), j2)
+            if expert is None:
+                mu, sq, cross = np.zeros(len(ns)), np.zeros(len(ns)), np.zeros(j2.shape[0])
+            else:
+                chol, alpha = factor(expert)
+                ks = node_cross_covariance(kern, ns, expert.nodes)
+                mu = ks @ alpha
+                v = lower_solve(chol, ks.T)
+                sq = np.einsum('ij,ij->j', v, v)
+                cross = np.einsum('ij,ij->j', v[:, :nb][:, two], v[:, j2])
+            a = diag[:nb] - sq[:nb] + sn2
+            d = np.ones(nb)
+            b = np.zeros(nb)
+            r1 = np.zeros(nb)
+            d[two] = diag[j2] - sq[j2] + sn2
+            b[two] = off - cross
+            r0 = self._book.obs.y[pr[:, 0]] - mu[:nb]
+            r1[two] = self._book.obs.y[pr[two, 1]] - mu[j2]
+            out[s:e] = log_mvn_pairs(r0, r1, a, b, d, two)
+            s = e
+        return out
+
+
+def log_mvn(y: NDArray[np.float64], mu: NDArray[np.float64], cov: NDArray[np.float64]
+            ) -> float:
+    """Return ``log N(y; mu, cov)`` of a small ``(m,)`` Gaussian."""
+    r = y - mu
+    if r.shape[0] == 1:
+        var = max(float(cov[0, 0]), 1e-12)
+        return -0.5 * (_LOG_2PI + math.log(var) + float(r[0]) ** 2 / var)
+    if r.shape[0] == 2:
+        a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
+        det = max(a * c - b * b, 1e-24)
+        quad = (c * r[0] ** 2 - 2.0 * b * r[0] * r[1] + a * r[1] ** 2) / det
+        return float(-0.5 * (2.0 * _LOG_2PI + math.log(det) + quad))
+    sign, logdet = np.linalg.slogdet(cov)
+    return float(-0.5 * (r.shape[0] * _LOG_2PI + logdet + r @ np.linalg.solve(cov, r)))
+
+
+def log_mvn_pairs(r0: NDArray[np.float64], r1: NDArray[np.float64], a: NDArray[np.float64],
+                  b: NDArray[np.float64], d: NDArray[np.float64], two: NDArray[np.bool_]
+                  ) -> NDArray[np.float64]:
+    """
+    Return :func:`log_mvn` of many one- or two-observation units at once.
+
+    Unit ``i`` has residual ``(r0, r1)`` and covariance ``[[a, b], [b, d]]`` if ``two[i]``,
+    else residual ``r0`` and variance ``a`` (``r1``, ``b``, ``d`` unused).
+
+    """
+    var = np.maximum(a, 1e-12)
+    one = -0.5 * (_LOG_2PI + np.log(var) + r0 ** 2 / var)
+    det = np.maximum(a * d - b * b, 1e-24)
+    quad = (d * r0 ** 2 - 2.0 * b * r0 * r1 + a * r1 ** 2) / det
+    both = -0.5 * (2.0 * _LOG_2PI + np.log(det) + quad)
+    return np.where(two, both, one)
+
+
+def _within_unit_prior(kern: Any, ns: NodeSet, n_first: int, with_second: NDArray[np.intp],
+                       second: NDArray[np.intp]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """
+    Return the prior variances of ``ns``'s observations and the covariances within units.
+
+    Observation ``i < n_first`` is the first of unit ``i``; unit ``with_second[j]`` has its
+    second observation at ``second[j]``. The values are ``small_cross`` entries, summed
+    over node pairs without forming the cross matrix of all the observations.
+
+    """
+    a_obs = np.concatenate([np.arange(len(ns)), with_second])
+    b_obs = np.concatenate([np.arange(len(ns)), second])
+    ca, cb = ns.counts[a_obs], ns.counts[b_obs]
+    n_pairs = ca * cb
+    pair = np.repeat(np.arange(a_obs.shape[0]), n_pairs)
+    local = np.arange(pair.shape[0]) - (np.cumsum(n_pairs) - n_pairs)[pair]
+    i = ns.starts[a_obs][pair] + local // cb[pair]
+    j = ns.starts[b_obs][pair] + local % cb[pair]
+    dist = np.hypot(*(ns.nodes[i] - ns.nodes[j]).T)
+    value = kern.from_distance(dist) * ns.weights[i] * ns.weights[j]
+    total = np.bincount(pair, weights=value, minlength=a_obs.shape[0])
+    return total[:len(ns)], total[len(ns):]

@@ -1,0 +1,92 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Prediction of test points by the mixture (Alg. 1, lines 8-9; Eq. 8).
+
+``'median'`` (the paper's way): each point's expert is drawn from the gate (Eq. 16) and the
+point is predicted by it; ``'mixture'``: the experts' predictions are mixed with the gate's
+weights.
+
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from imgp_mapping.models.imgp.mixture import IMGPMap
+
+__all__ = ['predict_chosen', 'predict_mixed', 'predict_points']
+
+Prediction = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def predict_points(model: IMGPMap, points: NDArray[np.float64], mode: str) -> Prediction:
+    """
+    Return one sample of ``model``'s prediction at ``(m, 2)`` points by ``mode``.
+
+    Returns
+    -------
+    mean, var, prob
+        ``(m,)`` latent mean and variance of ``f`` (no noise) and the occupancy probability
+        of Eq. 8.
+
+    """
+    if mode == 'median':
+        return predict_chosen(model, points,
+                              model.gating.sample_experts(points, model.book, model.rng))
+    return predict_mixed(model, points, model.gating.mixing_weights(points, model.book))
+
+
+def predict_chosen(model: IMGPMap, points: NDArray[np.float64], chosen: NDArray[np.intp]
+                   ) -> Prediction:
+    """Predict every point by its sampled expert ``chosen`` (Alg. 1, line 9; Eq. 8)."""
+    experts = model.book.experts
+    m = points.shape[0]
+    mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
+    order = np.argsort(chosen, kind='stable')
+    bounds = np.flatnonzero(np.diff(chosen[order])) + 1
+    for rows in np.split(order, bounds):
+        k = int(chosen[rows[0]])
+        mu, v = experts[k].predict(points[rows])
+        mean[rows], var[rows] = mu, v
+        prob[rows] = model.trainer.plsc_of(k).probability(mu, v)
+    return mean, var, prob
+
+
+def predict_mixed(model: IMGPMap, points: NDArray[np.float64],
+                  parts: Iterable[tuple[int, NDArray[np.intp], NDArray[np.float64]]]
+                  ) -> Prediction:
+    """Mix the experts' predictions with gate probabilities ``(expert, rows, g)``."""
+    experts = model.book.experts
+    m = points.shape[0]
+    mean, prob, second, total = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    for k, rows, g in parts:
+        keep = g >= model.config.mixture_threshold
+        rows, g = rows[keep], g[keep]
+        if rows.size == 0:
+            continue
+        mu, v = experts[k].predict(points[rows])
+        total[rows] += g
+        mean[rows] += g * mu
+        second[rows] += g * (v + mu ** 2)
+        prob[rows] += g * model.trainer.plsc_of(k).probability(mu, v)
+    total = np.where(total > 0, total, 1.0)
+    mean /= total
+    prob /= total
+    return mean, np.maximum(second / total - mean ** 2, 0.0), prob

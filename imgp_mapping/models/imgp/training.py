@@ -1,0 +1,177 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Expert training (Alg. 1, lines 4 and 7).
+
+The hyperparameters, pooled or per expert, the PLSC squashing of Eq. 8, and the split of
+experts that grew too large.
+
+"""
+
+from __future__ import annotations
+
+from imgp_mapping.gp.expert import Hyperparameters
+from imgp_mapping.gp.kernels import node_distance_blocks
+from imgp_mapping.gp.plsc import fit_plsc, loo_class_moments, PLSC, plsc_from_expert
+from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.models.imgp.units import UnitBook
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import minimize
+
+__all__ = ['split_large', 'Trainer']
+
+
+class Trainer:
+    """
+    Trains the experts of ``book`` and keeps the squashing of their predictions (Eq. 8).
+
+    Parameters
+    ----------
+    config
+        mixture parameters (``learn``, ``hyper_sharing``, ``plsc``, bounds).
+    book
+        the experts.
+
+    """
+
+    def __init__(self, config: IMGPConfig, book: UnitBook) -> None:
+        self.config = config
+        self._book = book
+        self.plsc: dict[int, PLSC] = {}
+        self.pooled = PLSC()
+        # The leave-one-out moments of the experts unchanged since they were computed.
+        self._loo_cache: dict[int, tuple[NDArray[np.float64], ...]] = {}
+
+    def plsc_of(self, k: int) -> PLSC:
+        """Return the squashing of expert ``k``'s predictions (Eq. 8)."""
+        if self.config.plsc == 'pooled':
+            return self.pooled
+        if k not in self.plsc:
+            self.plsc[k] = PLSC()
+        return self.plsc[k]
+
+    def train(self, max_iter: int, *, all_experts: bool) -> None:
+        """
+        Learn the experts' hyperparameters and the squashing of Eq. 8 (Alg. 1, lines 4, 7).
+
+        ``all_experts``: train every expert, even with ``learn='changed'`` (the initial
+        training and the first iteration).
+
+        """
+        cfg = self.config
+        book = self._book
+        changed_only = cfg.learn == 'changed' and not all_experts
+        if cfg.hyper_sharing == 'pooled':
+            self._train_pooled(max_iter)
+            self._loo_cache.clear()
+        else:
+            for k, expert in book.experts.items():
+                if changed_only and k not in book.dirty:
+                    continue
+                if expert.n >= max(cfg.min_expert_size, 2) and max_iter > 0:
+                    expert.fit(max_iter=max_iter)
+                    self._loo_cache.pop(k, None)
+        self._fit_plsc()
+        book.dirty.clear()
+
+    def _train_pooled(self, max_iter: int) -> None:
+        """Learn one theta for all experts on the sum of their NLMLs (Eq. 9 given ``c``)."""
+        cfg = self.config
+        book = self._book
+        big = [e for e in book.experts.values() if e.n >= max(cfg.min_expert_size, 2)]
+        if not big or max_iter <= 0:
+            return
+        start = big[0].hyper.to_log()
+        bounds = cfg.bounds.log_bounds()
+        start = np.clip(start, bounds[:, 0], bounds[:, 1])
+        free = np.array([True, cfg.learn_signal_var, True])
+        dist = [node_distance_blocks(e.nodes) for e in big]
+
+        def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+            full = start.copy()
+            full[free] = v
+            total, grad = 0.0, np.zeros(3)
+            for e, d in zip(big, dist):
+                value, g = e.nlml_and_gradient(full, distances=d)
+                total += value
+                grad += g
+            return total, grad[free]
+
+        res = minimize(objective, start[free], jac=True, method='L-BFGS-B',
+                       bounds=bounds[free], options={'maxiter': int(max_iter)})
+        best = start.copy()
+        best[free] = res.x
+        hyper = Hyperparameters.from_log(best)
+        book.shared_hyper = hyper
+        for e in book.experts.values():
+            e.set_hyper(hyper)
+
+    def _fit_plsc(self) -> None:
+        cfg = self.config
+        book = self._book
+        self.plsc = {}
+        if cfg.plsc == 'expert':
+            for k, expert in book.experts.items():
+                big = expert.n >= max(cfg.min_expert_size, 2)
+                self.plsc[k] = plsc_from_expert(expert) if big else PLSC()
+            return
+        if cfg.learn == 'changed':
+            for k in book.dirty | (self._loo_cache.keys() - book.experts.keys()):
+                self._loo_cache.pop(k, None)
+            parts = []
+            for k, e in book.experts.items():
+                if e.n < 2:
+                    continue
+                if k not in self._loo_cache:
+                    self._loo_cache[k] = loo_class_moments(e)
+                parts.append(self._loo_cache[k])
+        else:
+            parts = [loo_class_moments(e) for e in book.experts.values() if e.n >= 2]
+        if parts:
+            mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
+            self.pooled = fit_plsc(mu, var, cls, init=self.pooled)
+
+
+def split_large(book: UnitBook) -> int:
+    """Split experts above ``max_expert_size`` at the median along the principal axis."""
+    cap = book.config.max_expert_size
+    if cap <= 0:
+        return 0
+    assert book.obs is not None
+    splits = 0
+    queue = [k for k, m in book.members.items() if m.shape[0] > cap]
+    while queue:
+        k = queue.pop()
+        members = book.members[k]
+        hyper = book.experts[k].hyper
+        units = np.unique(book.unit_of[members])
+        loc = np.array([book.obs.midpoints[book.units[u]].mean(axis=0) for u in units])
+        centred = loc - loc.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        order = np.argsort(centred @ vt[0], kind='stable')
+        half = units.shape[0] // 2
+        if half == 0:
+            continue
+        book.drop_expert(k)
+        for part in (units[order[:half]], units[order[half:]]):
+            obs_idx = np.sort(np.concatenate([book.units[u] for u in part]))
+            k_new = book.new_expert(obs_idx, hyper)
+            if obs_idx.shape[0] > cap:
+                queue.append(k_new)
+        splits += 1
+    return splits
+
+# -- learning (Alg. 1, lines 4 and 7) ----------------------------------------------------
