@@ -16,8 +16,9 @@
 Dirichlet-process gates (Eqs. 15-16): the field gate and the graph gate.
 
 :mod:`.base` is the interface the mixture uses and the registry by name; :mod:`.graph` and
-:mod:`.field` hold the two structures, :mod:`.graph_backend` and :mod:`.field_backend` put them
-behind the interface. Importing this package registers both.
+:mod:`.field` hold the two structures (:mod:`.lattice` the field's lattice reads), and
+:mod:`.graph_backend` and :mod:`.field_backend` put them behind the interface. Importing this
+package registers both.
 
 """
 

@@ -50,6 +50,7 @@ from typing import Iterator
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.models.imgp.gates.graph import GateConfig, location_nodes
+from imgp_mapping.models.imgp.gates.lattice import bilinear, Window
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -58,85 +59,6 @@ __all__ = ['FieldGate', 'Window']
 
 _TILE = 16  # lattice cells per side of a tile of the candidate index
 _CODE = 1 << 31  # a tile's flat code: row * _CODE + column
-
-
-class Window:
-    """
-    A field sampled on lattice rows ``r0 .. r0 + H - 1`` and columns ``c0 .. c0 + W - 1``.
-
-    Lattice point ``(r, c)`` sits at ``(c h, r h)`` [m].
-
-    """
-
-    __slots__ = ('r0', 'c0', 'data')
-
-    def __init__(self, r0: int, c0: int, data: NDArray[np.float64]) -> None:
-        self.r0 = r0
-        self.c0 = c0
-        self.data = data
-
-    @property
-    def bounds(self) -> tuple[int, int, int, int]:
-        """Return ``(r0, c0, r1, c1)``, the last row and column exclusive."""
-        return self.r0, self.c0, self.r0 + self.data.shape[0], self.c0 + self.data.shape[1]
-
-    def read(self, fr: NDArray[np.float64], fc: NDArray[np.float64]) -> NDArray[np.float64]:
-        """
-        Return the field at fractional lattice coordinates by bilinear interpolation.
-
-        Parameters
-        ----------
-        fr, fc
-            ``(m,)`` row and column coordinates (``y / h``, ``x / h``); outside the window
-            the field is 0.
-
-        Returns
-        -------
-        value
-            ``(m,)`` interpolated field.
-
-        """
-        h, w = self.data.shape
-        padded = np.pad(self.data, 1)
-        meta = np.array([[self.r0, self.c0, h, w, padded.size, 0]], dtype=np.int64)
-        return _bilinear(padded.ravel(), meta, fr, fc)[0]
-
-
-def _bilinear(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np.float64],
-              fc: NDArray[np.float64]) -> NDArray[np.float64]:
-    """
-    Return ``(K, m)`` bilinear reads of ``K`` zero-bordered blocks stored in ``flat``.
-
-    Row ``k`` of ``meta`` is ``(r0, c0, H, W, size, offset)``: block ``k`` is the
-    ``(H + 2, W + 2)`` array at ``flat[offset:offset + size]`` holding lattice rows
-    ``r0 .. r0 + H - 1`` and columns ``c0 .. c0 + W - 1`` inside a border of zeros, so that
-    coordinates clipped onto the border read 0 beyond the window.
-
-    """
-    return _bilinear_at(flat, meta[:, None, :], fr[None, :], fc[None, :])
-
-
-def _bilinear_at(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np.float64],
-                 fc: NDArray[np.float64]) -> NDArray[np.float64]:
-    """
-    Return bilinear reads at ``(fr, fc)`` of the blocks that ``meta[..., :]`` describe.
-
-    ``meta[..., j]`` broadcasts against ``fr`` and ``fc``: one block per read
-    (:meth:`FieldGate.shares_many`), or every block at every point (:func:`_bilinear`).
-
-    """
-    hh, ww = meta[..., 2], meta[..., 3]
-    q_r = np.clip(fr - meta[..., 0] + 1.0, 0.0, hh + 1.0)
-    q_c = np.clip(fc - meta[..., 1] + 1.0, 0.0, ww + 1.0)
-    ri = np.minimum(q_r.astype(np.intp), hh)
-    ci = np.minimum(q_c.astype(np.intp), ww)
-    tr = q_r - ri
-    tc = q_c - ci
-    stride = ww + 2
-    idx = meta[..., 5] + ri * stride + ci
-    top = flat[idx] * (1.0 - tc) + flat[idx + 1] * tc
-    bottom = flat[idx + stride] * (1.0 - tc) + flat[idx + stride + 1] * tc
-    return top * (1.0 - tr) + bottom * tr
 
 
 class FieldGate:
@@ -408,7 +330,7 @@ class FieldGate:
     def _gather(self, slots: NDArray[np.intp], fr: NDArray[np.float64],
                 fc: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return ``(K, m)`` fields of expert slots at lattice coordinates (bilinear)."""
-        return _bilinear(self._pool, self._meta[slots], fr, fc)
+        return bilinear(self._pool, self._meta[slots], fr, fc)
 
     # -- Eq. 15 ------------------------------------------------------------------------------
 
@@ -539,7 +461,7 @@ class FieldGate:
             if not sel:
                 continue
             idx = np.concatenate(sel)
-            val = _bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
+            val = bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
             # A window is a box around the expert's nodes; most of it may read 0.
             keep = val > 0
             if np.any(keep):

@@ -61,7 +61,17 @@ def conditional(model: IMGPMap, u: int) -> tuple[list[int], list[float]]:
 
 @SAMPLERS.register('gibbs')
 class GibbsSampler(Sampler):
-    """Resample each unit in turn from Eq. 17's conditional (Alg. 1, line 6)."""
+    """
+    Resample each unit in turn from Eq. 17's conditional (Alg. 1, line 6).
+
+    The step scores one unit with the small dense moments of
+    :class:`~imgp_mapping.models.imgp.likelihood.Likelihoods` and moves it with the
+    incremental factor updates of :meth:`UnitBook.apply`, not as a batch of one through the
+    parallel sampler's path: that path's fixed costs (each candidate expert's inverse, the
+    block cross-covariance, a refactorisation after every edit) pay off over thousands of
+    units and dominate a single one.
+
+    """
 
     def step(self, model: IMGPMap, u: int) -> tuple[bool, bool, bool]:
         """
