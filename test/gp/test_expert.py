@@ -15,12 +15,13 @@
 
 """GPExpert against scikit-learn, finite differences and a freshly built expert."""
 
+from gp_reference import SquaredExponential
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
 from imgp_mapping.gp.expert import GPError, GPExpert, Hyperparameters
 import numpy as np
 import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel, Matern, RBF, WhiteKernel
 
 
 def point_obs(rng, n=40):
@@ -39,9 +40,9 @@ def beam_obs(rng, form='integral', scans=3, per_scan=5):
     return beams_to_observations(Beams(origins, ends, hit), segment_form=form)
 
 
-def sklearn_gp(hyper, x, y):
-    kernel = (ConstantKernel(hyper.signal_var, 'fixed')
-              * Matern(hyper.length_scale, 'fixed', nu=1.5)
+def sklearn_gp(hyper, x, y, base=None):
+    base = Matern(hyper.length_scale, 'fixed', nu=1.5) if base is None else base
+    kernel = (ConstantKernel(hyper.signal_var, 'fixed') * base
               + WhiteKernel(hyper.noise_var, 'fixed'))
     return GaussianProcessRegressor(kernel, alpha=0.0, optimizer=None).fit(x, y)
 
@@ -262,14 +263,14 @@ def test_inverse_factor_prediction_equals_triangular_solves():
 
 
 def test_spectral_presolve_equals_the_cholesky_nlml(monkeypatch):
-    import imgp_mapping.gp.expert as gp
-    from imgp_mapping.gp.kernels import unit_covariance
+    import imgp_mapping.gp.fitting as fitting
+    from imgp_mapping.gp.kernels import Matern32, unit_covariance
 
     rng = np.random.default_rng(9)
     obs = large_obs(rng)
     expert = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
-    k1, _ = unit_covariance(0.9, expert.nodes, eval_gradient=True)
-    spectral = expert._spectral_nlml(k1)
+    k1, _ = unit_covariance(Matern32(0.9), expert.nodes, eval_gradient=True)
+    spectral = fitting.spectral_nlml(obs.y, k1)
     for v in ([np.log(0.9), 0.3, -2.0], [np.log(0.9), -1.0, 0.5]):
         v = np.array(v)
         value, grad = spectral(v)
@@ -278,8 +279,36 @@ def test_spectral_presolve_equals_the_cholesky_nlml(monkeypatch):
         np.testing.assert_allclose(grad[1:], ref_grad[1:], rtol=1e-8, atol=1e-8)
     fitted = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
     fitted.fit()
-    monkeypatch.setattr(gp, '_EIGEN_PRESOLVE_MIN', 10 ** 9)
+    monkeypatch.setattr(fitting, '_EIGEN_PRESOLVE_MIN', 10 ** 9)
     plain = GPExpert(obs, hyper=Hyperparameters(0.9, 1.1, 0.1))
     plain.fit()
     np.testing.assert_allclose(fitted.hyper.to_log(), plain.hyper.to_log(), atol=1e-6)
     assert fitted.nlml() == pytest.approx(plain.nlml(), abs=1e-8)
+
+
+def test_a_second_kernel_plugs_into_the_expert():
+    # The squared exponential of gp_reference against scikit-learn's RBF: the expert takes
+    # its kernel as an argument, for prediction, the NLML and its gradient, and the fit.
+    rng = np.random.default_rng(10)
+    obs = point_obs(rng)
+    hyper = Hyperparameters(0.9, 1.4, 0.05)
+    expert = GPExpert(obs, kernel=SquaredExponential, hyper=hyper)
+    assert expert.kernel == SquaredExponential(0.9, 1.4)
+    ref = sklearn_gp(hyper, obs.start, obs.y, RBF(hyper.length_scale, 'fixed'))
+    assert expert.nlml() == pytest.approx(-ref.log_marginal_likelihood_value_, abs=1e-6)
+    xs = rng.uniform(-1.0, 6.0, (30, 2))
+    mean, var = expert.predict(xs)
+    ref_mean, ref_std = ref.predict(xs, return_std=True)
+    np.testing.assert_allclose(mean, ref_mean, atol=1e-6)
+    np.testing.assert_allclose(var, ref_std ** 2 - hyper.noise_var, atol=1e-6)
+    beams = GPExpert(beam_obs(rng), kernel=SquaredExponential, hyper=hyper)
+    v = hyper.to_log()
+    _, grad = beams.nlml_and_gradient(v)
+    h = 1e-5
+    fd = [(beams.nlml_and_gradient(v + h * e)[0] - beams.nlml_and_gradient(v - h * e)[0])
+          / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(beams.nlml(), GPExpert(beams.obs, hyper=hyper).nlml())
+    exact = GPExpert(beams.obs, kernel=SquaredExponential, hyper=hyper, length_knot_ratio=None)
+    assert beams.fit(max_iter=50) == pytest.approx(exact.fit(max_iter=50), rel=1e-6, abs=1e-6)
+    assert beams.nlml() < GPExpert(beams.obs, kernel=SquaredExponential, hyper=hyper).nlml()
