@@ -134,7 +134,7 @@ class QuadratureConfig:
     ``clip(ceil(panel_nodes * L / (panel_length * l)), min_nodes, panel_nodes)`` nodes, so a
     short segment can get fewer. Points get one node with weight 1. The defaults (3 nodes per
     length-scale, at least 7 per segment) keep the relative error of the integral kernels
-    below 1e-3 against ``scipy.integrate`` (``test/test_quadrature.py``), also for segments
+    below 1e-3 against ``scipy.integrate`` (``test/gp/test_quadrature.py``), also for segments
     that share an end point and for a segment with itself; fewer nodes on short segments
     (``min_nodes=3``) cost up to 6e-3 on their self-covariance.
 

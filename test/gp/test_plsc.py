@@ -15,8 +15,10 @@
 
 """PLSC (Eq. 8) and its leave-one-out fit (GPML Section 6.5)."""
 
+from gp_reference import brute_covariance
 from imgp_mapping.geometry.observations import Beams, beams_to_observations
 from imgp_mapping.gp.expert import GPExpert, Hyperparameters
+from imgp_mapping.gp.kernels import Matern32
 from imgp_mapping.gp.plsc import (_neg_loo, ALPHA_BOUNDS, fit_plsc, loo_class_moments, PLSC,
                                   plsc_from_expert)
 import numpy as np
@@ -71,13 +73,47 @@ def test_alpha_stays_positive_for_anticorrelated_labels():
     assert fit_plsc(np.zeros(0), np.zeros(0), np.zeros(0)) == PLSC()
 
 
-def test_expert_moments_are_divided_by_segment_length():
-    # Three scans of a wall at x = 5 m.
+def wall_obs():
+    """Return hits and free segments of three scans of a wall at x = 5 m."""
     origins = np.repeat(np.array([[0.0, 0.0], [1.0, 2.0], [0.5, 4.0]]), 7, axis=0)
     ang = np.tile(np.linspace(-0.8, 0.8, 7), 3)
     reach = (5.0 - origins[:, 0]) / np.cos(ang)
     ends = origins + reach[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
-    obs = beams_to_observations(Beams(origins, ends, np.ones(21, dtype=bool)), stop_short=0.1)
+    return beams_to_observations(Beams(origins, ends, np.ones(21, dtype=bool)), stop_short=0.1)
+
+
+def test_loo_objective_equals_n_refits_leaving_one_out():
+    obs = wall_obs()
+    hyper = Hyperparameters(1.3, 0.8, 0.1)
+    expert = GPExpert(obs, hyper=hyper)
+    # The reference: the covariance by a naive loop over the nodes, and for each i a plain
+    # Cholesky of the other n - 1 observations (GPML Eqs. 2.23-2.24 with the noise).
+    k = brute_covariance(Matern32(hyper.length_scale, hyper.signal_var), expert.nodes)
+    k += hyper.noise_var * np.eye(len(obs))
+    n = len(obs)
+    mu, var = np.empty(n), np.empty(n)
+    for i in range(n):
+        rest = np.delete(np.arange(n), i)
+        chol = np.linalg.cholesky(k[np.ix_(rest, rest)])
+        a = np.linalg.solve(chol, k[rest, i])
+        b = np.linalg.solve(chol, obs.y[rest])
+        mu[i], var[i] = a @ b, k[i, i] - a @ a
+    scale = np.where(obs.is_segment, obs.lengths, 1.0)
+    mu, var = mu / scale, var / scale ** 2
+    classes = np.where(obs.y > 0, 1.0, -1.0)
+    mu_c, var_c, cls = loo_class_moments(expert)
+    np.testing.assert_allclose(mu_c, mu, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(var_c, var, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(cls, classes)
+    plsc = plsc_from_expert(expert)
+    for alpha, beta in [(0.7, -0.2), (3.0, 1.5), (plsc.alpha, plsc.beta)]:
+        ref = -norm.logcdf(classes * (alpha * mu + beta) / np.sqrt(1 + alpha ** 2 * var)).sum()
+        assert _neg_loo(np.array([alpha, beta]), mu_c, var_c, cls)[0] == pytest.approx(
+            ref, rel=1e-9)
+
+
+def test_expert_moments_are_divided_by_segment_length():
+    obs = wall_obs()
     expert = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1))
     mu, var = expert.loo()
     mu_c, var_c, cls = loo_class_moments(expert)

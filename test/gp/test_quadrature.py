@@ -23,7 +23,13 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-RTOL = 1e-3
+# (quadrature, relative tolerance between observations, on a segment's self-covariance):
+# the default of the final factorisation and prediction, and the 3-node-per-panel rule of
+# every Eq. 17 sweep (IMGPConfig.sweep_quadrature), whose error reaches 8 % between
+# observations and 17 % on a short segment's self-covariance against scipy (2 nodes).
+CONFIGS = {'default': (QuadratureConfig(), 1e-3, 1e-3),
+           'sweep': (QuadratureConfig(panel_nodes=3, min_nodes=2), 0.1, 0.2)}
+CONFIG = pytest.mark.parametrize('config', sorted(CONFIGS))
 
 
 @pytest.mark.parametrize('n', [1, 2, 3, 5, 8, 17])
@@ -74,8 +80,9 @@ def point(x):
                         np.array([False]), 'mean')
 
 
-def quadrature_cov(a, b, ell):
-    ns = expand_observations(Observations.concat([a, b]), length_scale=ell)
+def quadrature_cov(a, b, ell, quadrature=QuadratureConfig()):
+    ns = expand_observations(Observations.concat([a, b]), length_scale=ell,
+                             quadrature=quadrature)
     return observation_covariance(Matern32(ell, 1.0), ns)
 
 
@@ -98,27 +105,33 @@ def random_pairs(rng, kind, count):
         yield ell, s1, e1, s2, e2
 
 
+@CONFIG
 @pytest.mark.parametrize('kind', ['shared', 'random'])
-def test_segment_segment_matches_dblquad(kind):
+def test_segment_segment_matches_dblquad(kind, config):
+    quadrature, rtol, _ = CONFIGS[config]
     rng = np.random.default_rng({'shared': 10, 'random': 11}[kind])
     for ell, s1, e1, s2, e2 in random_pairs(rng, kind, 8):
         def f(v, u):
             return matern(np.linalg.norm(s1 + u * (e1 - s1) - s2 - v * (e2 - s2)), ell)
         ref = integrate.dblquad(f, 0.0, 1.0, 0.0, 1.0, epsabs=1e-12, epsrel=1e-10)[0]
-        got = quadrature_cov(segment(s1, e1), segment(s2, e2), ell)[0, 1]
-        assert got == pytest.approx(ref, rel=RTOL)
+        got = quadrature_cov(segment(s1, e1), segment(s2, e2), ell, quadrature)[0, 1]
+        assert got == pytest.approx(ref, rel=rtol)
 
 
-def test_segment_point_matches_quad():
+@CONFIG
+def test_segment_point_matches_quad(config):
+    quadrature, rtol, _ = CONFIGS[config]
     rng = np.random.default_rng(12)
     for ell, s1, e1, x, _ in random_pairs(rng, 'point', 20):
         ref = integrate.quad(lambda u: matern(np.linalg.norm(s1 + u * (e1 - s1) - x), ell),
                              0.0, 1.0, epsabs=1e-13, epsrel=1e-11, limit=200)[0]
-        got = quadrature_cov(segment(s1, e1), point(x), ell)[0, 1]
-        assert got == pytest.approx(ref, rel=RTOL)
+        got = quadrature_cov(segment(s1, e1), point(x), ell, quadrature)[0, 1]
+        assert got == pytest.approx(ref, rel=rtol)
 
 
-def test_segment_self_covariance_matches_closed_form():
+@CONFIG
+def test_segment_self_covariance_matches_closed_form(config):
+    quadrature, _, rtol = CONFIGS[config]
     # For a straight segment int int k(L |u - v|) du dv = 2 int_0^1 (1 - t) k(L t) dt.
     rng = np.random.default_rng(13)
     for _ in range(10):
@@ -126,5 +139,5 @@ def test_segment_self_covariance_matches_closed_form():
         ref = 2.0 * integrate.quad(lambda t: (1.0 - t) * matern(length * t, ell), 0.0, 1.0,
                                    epsabs=1e-13, epsrel=1e-12)[0]
         s = segment((0.0, 0.0), (length, 0.0))
-        got = quadrature_cov(s, s, ell)[0, 0]
-        assert got == pytest.approx(ref, rel=RTOL)
+        got = quadrature_cov(s, s, ell, quadrature)[0, 0]
+        assert got == pytest.approx(ref, rel=rtol)

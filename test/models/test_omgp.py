@@ -17,7 +17,8 @@
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, beams_to_observations
-from imgp_mapping.gp.expert import Hyperparameters
+from imgp_mapping.gp.expert import GPExpert, Hyperparameters
+from imgp_mapping.gp.quadrature import QuadratureConfig
 from imgp_mapping.models.omgp import OMGP, OMGPConfig, OMGPError
 import numpy as np
 import pytest
@@ -76,11 +77,24 @@ def test_room_map(form):
     assert roc_auc_score(gt[keep], prob[keep]) > 0.9
 
 
-def test_learning_on_the_fine_quadrature_agrees():
+def test_learning_on_a_coarse_quadrature_agrees_with_the_fine():
     obs = beams_to_observations(room_beams(), stop_short=0.1)
-    fine = OMGP(OMGPConfig(learning_quadrature=None, max_iter=20)).fit(obs)
-    coarse = OMGP(OMGPConfig(max_iter=20)).fit(obs)
+    # 5 nodes per panel, not 7; the 3-node rule of the Eq. 17 sweeps learns l = 1.7 m here,
+    # against 5.3 m on the fine nodes.
+    coarse_rule = QuadratureConfig(panel_nodes=5)
+    fine = OMGP(OMGPConfig(max_iter=20)).fit(obs)
+    coarse = OMGP(OMGPConfig(learning_quadrature=coarse_rule, max_iter=20)).fit(obs)
+    # The coarse branch: theta of an expert fitted on the coarse nodes, the final factor and
+    # the prediction on the fine ones, not fitted again.
+    learner = GPExpert(obs, quadrature=coarse_rule)
+    learner.fit(max_iter=20)
+    assert coarse.expert.hyper == learner.hyper != fine.expert.hyper
+    assert coarse.expert.quadrature == fine.expert.quadrature == QuadratureConfig()
+    final = GPExpert(obs, hyper=learner.hyper)
+    assert coarse.expert.nlml() == pytest.approx(final.nlml(), rel=1e-12)
     assert coarse.expert.hyper.length_scale == pytest.approx(fine.expert.hyper.length_scale,
-                                                             rel=0.35)
+                                                             rel=0.15)
+    # On the fine nodes the fine fit is the better optimum, the coarse one close to it.
+    assert fine.expert.nlml() <= coarse.expert.nlml() <= fine.expert.nlml() + 1.0
     pts = np.array([[3.0, 2.0], [0.0, 2.0], [6.0, 1.0]])
     np.testing.assert_allclose(coarse.predict(pts)[0], fine.predict(pts)[0], atol=0.15)
