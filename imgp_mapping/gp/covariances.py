@@ -19,7 +19,8 @@ weights: a point is one node of weight 1; a segment ``l(u) = s + u (e - s)`` of 
 gets the composite Clenshaw-Curtis nodes of :mod:`imgp_mapping.gp.quadrature` with weights
 ``L w_j`` in the arc-length ('integral') form, ``cov(F(l), f(x)) = L int_0^1 k(l(u), x) du``,
 ``cov(F(l), F(l')) = L L' int int k(l(u), l'(v)) du dv`` (``docs/design.md``, "Segment labels
-and the integral kernel"), or ``w_j`` in the segment-mean ('mean') form. The covariance of observations is then ``W^T K(nodes, nodes) W``
+and the integral kernel"), or ``w_j`` in the segment-mean ('mean') form. The covariance of
+observations is then ``W^T K(nodes, nodes) W``
 with the sparse weight matrix ``W``, positive semi-definite by construction because the same
 nodes serve every entry. Node blocks are contiguous, so ``W^T A`` is a weighted
 ``numpy.add.reduceat`` over blocks.
