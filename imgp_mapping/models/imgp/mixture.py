@@ -64,18 +64,15 @@ module holds the state and runs Alg. 1.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
-import functools
 import math
 import time
-from typing import Any, Iterator
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.expert import GPExpert
-from imgp_mapping.models.imgp.config import (IMGPConfig, IMGPError, PREDICTION_MODES,
-                                             PredictionMode)
+from imgp_mapping.gp.linalg import single_blas
+from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError, PREDICTION_MODES, PredictionMode
 from imgp_mapping.models.imgp.gates import Gate, make_gate
 from imgp_mapping.models.imgp.gates.field import FieldGate
 from imgp_mapping.models.imgp.gates.graph import DirichletGate
@@ -88,38 +85,8 @@ from imgp_mapping.models.median import MedianMap
 import numpy as np
 from numpy.typing import NDArray
 
-try:
-    from threadpoolctl import ThreadpoolController
-except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
-    ThreadpoolController = None
-
 __all__ = ['beam_units', 'IMGPConfig', 'IMGPError', 'IMGPMap', 'IMGPResult', 'IterationStats',
            'MedianMap', 'run_imgp']
-
-
-@functools.lru_cache(maxsize=1)
-def _controller() -> Any:
-    return None if ThreadpoolController is None else ThreadpoolController()
-
-
-@contextlib.contextmanager
-def _one_blas_thread() -> Iterator[None]:
-    """Limit BLAS to one thread: the experts' matrices are small (:mod:`~.gp.expert`)."""
-    ctl = _controller()
-    if ctl is None:
-        yield
-        return
-    with ctl.limit(limits=1, user_api='blas'):
-        yield
-
-
-def _single_blas(func: Any) -> Any:
-    """Run a method under :func:`_one_blas_thread`."""
-    @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        with _one_blas_thread():
-            return func(*args, **kwargs)
-    return wrapper
 
 
 @dataclass(frozen=True)
@@ -234,7 +201,7 @@ class IMGPMap:
 
     # -- Alg. 1 ------------------------------------------------------------------------------
 
-    @_single_blas
+    @single_blas
     def add(self, obs: Observations) -> None:
         """
         Add training observations (Alg. 1, lines 3-4 on the first call).
@@ -277,7 +244,7 @@ class IMGPMap:
         self.sampler.assign(self, np.arange(u_old, self.n_units))
         self._fresh_units.extend(range(u_old, self.n_units))
 
-    @_single_blas
+    @single_blas
     def iterate(self) -> IterationStats:
         """
         Run one sweep over the training indicators and train the experts (lines 6-7).
@@ -316,7 +283,7 @@ class IMGPMap:
         chosen = np.union1d(self.rng.choice(n, size=size, replace=False), fresh)
         return self.rng.permutation(chosen)
 
-    @_single_blas
+    @single_blas
     def predict_latent(self, points: NDArray[np.float64], *, mode: PredictionMode | None = None
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                   NDArray[np.float64]]:
