@@ -37,6 +37,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                 'map a CARMEN laser log offline (plain or gzip)'),
     'bench': ('imgp_mapping.experiments.bench',
               'benchmarks: methods side by side and a scaling series'),
+    'params': ('imgp_mapping.experiments.params',
+               'print the declared options: docs/parameters.md, the default params files'),
     'demo': ('imgp_mapping.ros.demo',
              'start simulator and mapper nodes, wait for the map, save and score it'),
     'mapper': ('imgp_mapping.ros.mapper', 'the mapper ROS 2 node (ROS arguments pass through)'),

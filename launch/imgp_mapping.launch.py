@@ -16,9 +16,9 @@
 Launch the simulator and the mapper with ``config/*.yaml`` (full ROS 2 installs only).
 
 ``ros2 launch imgp_mapping imgp_mapping.launch.py [backend:=ogm] [simulate:=false]
-[log_path:=/path/to/intel.gfs.log.gz] [time_scale:=10.0] [params_file:=/path/to/mapper.yaml]``;
-``params_file`` defaults to ``config/mapper.yaml`` (the paper's scenario), and
-``config/mapper_real.yaml`` holds the settings measured on real logs. View ``map`` and
+[log_path:=/path/to/intel.gfs.log.gz] [time_scale:=10.0] [params_file:=/path/to/params.yaml]``;
+``params_file`` defaults to the ``config/paper.yaml`` profile (the paper's scenario), and
+``config/real_laser.yaml`` holds the settings measured on real logs. View ``map`` and
 ``map_variance`` in RViz with a Map display, durability Transient Local.
 """
 
@@ -49,8 +49,8 @@ def generate_launch_description():
                               description='pace the log this many times faster than real time '
                                           '(0: the rate of config/simulator.yaml)'),
         DeclareLaunchArgument('params_file',
-                              default_value=os.path.join(share, 'config', 'mapper.yaml'),
-                              description='mapper parameters (config/mapper_real.yaml: '
+                              default_value=os.path.join(share, 'config', 'paper.yaml'),
+                              description='mapper profile (config/real_laser.yaml: '
                                           'settings for a real laser)'),
         Node(package='imgp_mapping', executable='simulator', name='simulator', output='screen',
              condition=IfCondition(LaunchConfiguration('simulate')),

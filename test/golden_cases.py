@@ -97,7 +97,10 @@ def case_session() -> dict[str, np.ndarray]:
     """Map the scenario with the online session: scans in three bursts, two steps each."""
     from imgp_mapping.online.session import MappingSession, SessionConfig
     sc = _scenario()
-    session = MappingSession(SessionConfig(sampler='parallel'), rng=np.random.default_rng(0))
+    # Recorded when the session's convergence defaults were its own (2e-3, 5); they are the
+    # mixture's now (options declared once), so the case states the old ones.
+    config = SessionConfig(sampler='parallel', tolerance=2e-3, min_samples=5)
+    session = MappingSession(config, rng=np.random.default_rng(0))
     out: dict[str, np.ndarray] = {}
     thirds = np.array_split(np.arange(len(sc.scans)), 3)
     for part, index in enumerate(thirds):
@@ -111,6 +114,13 @@ def case_session() -> dict[str, np.ndarray]:
         out[f'prob{part}'] = snap.prob
         out[f'var{part}'] = snap.var
     return out
+
+
+#: map-log's own defaults when the cases were recorded. They are the real_laser profile's now
+#: (except its lattice proposal and beam stride 3), loaded by the command, not MapLogConfig's
+#: defaults, which are the paper's; the cases state them so the recorded numbers still hold.
+MAP_LOG_RECORDED = {'resolution': 0.1, 'stop_short': 0.05, 'no_return_range': 0.0,
+                    'predict_margin': 1.0, 'sampler': 'parallel', 'max_length_scale': 0.3}
 
 
 def case_map_log_simulated() -> dict[str, np.ndarray]:
@@ -129,9 +139,9 @@ def case_map_log_simulated() -> dict[str, np.ndarray]:
             lines.append(f'FLASER {ranges.size} {values} {x:.6f} {y:.6f} {yaw:.6f} '
                          f'{x:.6f} {y:.6f} {yaw:.6f} {float(i):.3f} sim {float(i):.3f}')
         path.write_text('\n'.join(lines) + '\n')
-        result = map_log(path, MapLogConfig(method='imgp', resolution=0.2, angles='closed',
-                                            iterations=ITERATIONS, heldout_seed=1),
-                         show_progress=False)
+        config = MapLogConfig(**{**MAP_LOG_RECORDED, 'resolution': 0.2}, method='imgp',
+                              angles='closed', iterations=ITERATIONS, heldout_seed=1)
+        result = map_log(path, config, show_progress=False)
     return {'prob': result.probability, 'var': result.variance,
             'auc': np.array([result.report['heldout']['auc']], dtype=float)}
 
@@ -140,8 +150,8 @@ def case_map_log_intel() -> dict[str, np.ndarray]:
     """``map-log`` on a slice of Intel (every 20th scan, every 6th beam)."""
     from imgp_mapping.experiments.maplog import map_log, MapLogConfig
     path = _data_dir() / 'intel-corrected.log.gz'
-    result = map_log(path, MapLogConfig(method='imgp', scan_stride=20, beam_stride=6,
-                                        iterations=ITERATIONS, heldout_seed=0),
+    result = map_log(path, MapLogConfig(**MAP_LOG_RECORDED, method='imgp', scan_stride=20,
+                                        beam_stride=6, iterations=ITERATIONS, heldout_seed=0),
                      show_progress=False)
     return {'prob': result.probability, 'var': result.variance,
             'auc': np.array([result.report['heldout']['auc']], dtype=float)}

@@ -57,6 +57,9 @@ from imgp_mapping.experiments.maplog import (MapLogConfig, observed_cells, peak_
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations)
+from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.online.session import SessionConfig
+from imgp_mapping.options import add_arguments
 import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import norm
@@ -186,8 +189,9 @@ def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float
         'methods': {}}
     # every cell is predicted, as in the paper's figures
     config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
-                          resolution=resolution, predict_margin=None, sampler=sampler,
-                          max_length_scale=max_length_scale)
+                          resolution=resolution, predict_margin=math.inf, sampler=sampler,
+                          max_length_scale=(math.inf if max_length_scale is None
+                                            else max_length_scale))
     runs: list[tuple[str, str, Observations, float | None]] = []
     for method in methods:
         runs.append((method, method, obs, None))
@@ -344,8 +348,10 @@ def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
                            'baseline_memory_mb': peak_memory_mb()}
     truth = _truth_raster(sw.world, grid)
     seen = observed_cells(grid, sw.beams)
+    # map-log's real-laser prediction margin and length-scale bound, as recorded in the README.
     config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
-                          resolution=resolution, sampler=sampler)
+                          resolution=resolution, sampler=sampler, predict_margin=1.0,
+                          max_length_scale=0.3)
     for method in methods:
         t = time.perf_counter()
         prob, _, _, extra = run_method(method, grid, sw.beams, obs, config=config)
@@ -460,7 +466,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--parts', default='a,b', help='which parts to run: a, b or a,b')
     p.add_argument('--methods', default='ogm,gp,imgp,sklearn',
                    help='part (a) methods among ogm, gp, imgp, sklearn')
-    p.add_argument('--resolution', type=float, default=0.2, help='cell edge [m]')
+    add_arguments(p, SessionConfig, only=('resolution',), defaults=True)
     p.add_argument('--sk-spacing', type=float, default=None,
                    help='scikit-learn free-point spacing along beams [m] (default 1, quick 2)')
     p.add_argument('--iterations', type=int, default=None,
@@ -474,10 +480,11 @@ def _parser() -> argparse.ArgumentParser:
                         'of at most this length [m], as rows gp_splitL and imgp_splitL '
                         "(default: only the paper's one segment per beam)")
     p.add_argument('--max-length-scale', type=float, default=0.3,
-                   help="part (a): upper bound of the GP's and the experts' length-scale [m], "
-                        "as map-log's; 0: reproduce's settings (OM_GP 20 m, experts 1 m)")
-    p.add_argument('--sampler', choices=('gibbs', 'metropolis', 'parallel'), default='metropolis',
-                   help='IMGP indicator updates (map-log --sampler)')
+                   help="part (a): upper bound of the GP's and the experts' length-scale [m] "
+                        "(default: 0.3, the real_laser profile's, with which the README's "
+                        "figures were measured); inf: reproduce's settings (OM_GP 20 m, "
+                        'experts 1 m)')
+    add_arguments(p, IMGPConfig, only=('sampler',), defaults=True)
     p.add_argument('--seed', type=int, default=0)
     p.add_argument('--quiet', action='store_true')
     return p
@@ -506,7 +513,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             methods=methods, resolution=args.resolution, sk_spacing=spacing,
             iterations=args.iterations or (2 if args.quick else 30), seed=args.seed, show=show,
             max_segment_length=args.max_segment_length, sampler=args.sampler,
-            max_length_scale=args.max_length_scale if args.max_length_scale > 0 else None)
+            max_length_scale=(args.max_length_scale if math.isfinite(args.max_length_scale)
+                              else None))
     if 'b' in parts:
         report['scaling'] = scaling_series(
             sizes=sizes, resolution=args.resolution,

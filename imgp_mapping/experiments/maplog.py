@@ -51,19 +51,23 @@ import pathlib
 import resource
 import sys
 import time
-from typing import Any, Dict, Optional, Sequence, TextIO, Tuple
+from typing import Any, Dict, Literal, Optional, Sequence, TextIO, Tuple
 
 from imgp_mapping.eval.heldout import heldout_split, HeldoutSplit, LOOKUPS, score_map
 from imgp_mapping.files.logs.carmen import CarmenLog, read_carmen
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations, scan_to_beams)
+from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.online.session import SessionConfig
+from imgp_mapping.options import (add_arguments, build, carry, declarations, from_arguments,
+                                  load_profile, option, PROFILES, shared, validate)
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'main', 'map_log',
-           'observed_cells', 'parse_ranges', 'peak_memory_mb', 'prediction_mask', 'run_method',
-           'write_outputs']
+           'observed_cells', 'parse_ranges', 'peak_memory_mb', 'prediction_mask',
+           'profile_config', 'run_method', 'write_outputs']
 
 METHODS: tuple[str, ...] = ('ogm', 'gp', 'imgp')
 
@@ -150,140 +154,67 @@ class MapLogConfig:
     """
     Options of :func:`map_log` (the command line's, one to one).
 
-    Attributes
-    ----------
-    method
-        ``'ogm'``, ``'gp'`` or ``'imgp'``.
-    resolution
-        cell edge [m].
-    scan_stride
-        keep every ``scan_stride``-th training scan.
-    beam_stride
-        keep every ``beam_stride``-th beam of a scan.
-    exclude
-        inclusive scan-index ranges left out of training.
-    heldout_seed
-        seed of the held-out split (None: no held-out evaluation).
-    angles
-        beam-angle convention of the training scans (:mod:`imgp_mapping.files.logs.carmen`). The
-        default
-        ``'half_open'`` (beam ``i`` at ``-pi/2 + i pi/n``) gives sharper maps than
-        ``'closed'`` on Intel and ACES: held-out AUC of the log-odds grid higher under either
-        convention for the test points (Intel 0.969 vs 0.966, ACES 0.957 vs 0.939).
-    range_min
-        shortest valid reading [m].
-    max_range
-        longest reading used as a return [m] (None: every reading below the cap).
-    no_return_range
-        free-segment length of a no-return beam [m]; 0 drops no-return beams.
-    stop_short
-        a returned beam's free segment ends this far before the hit [m].
-    segment_form
-        ``'integral'`` or ``'mean'`` (:mod:`imgp_mapping.geometry.observations`).
-    max_segment_length
-        split free segments into pieces no longer than this [m] (an extension; ``None``: one
-        segment per beam, the paper's model).
-    margin
-        margin of the grid around the data [m].
-    lookup
-        how the held-out test points read the map: ``'bilinear'`` or ``'nearest'``.
-    iterations
-        maximum IMGP iterations.
-    seed
-        seed of the method's own randomness (IMGP's Gibbs sampler).
-    prediction
-        IMGP map prediction: ``'median'`` (sampled test indicators, Alg. 1 lines 8-10) or
-        ``'mixture'`` (gate-weighted experts).
-    predict_margin
-        GP methods predict only cells within this distance of a cell a beam observed [m]
-        (None or negative: every cell); the others read 0.5 (unknown) with the largest
-        predicted variance, and are written as unknown in the nav2 map.
-    block
-        cells predicted per block (bounds memory).
-    sampler
-        IMGP indicator updates: ``'gibbs'`` (Eq. 17 over every candidate expert),
-        ``'metropolis'`` (one expert proposed by the gate, accepted by the likelihood ratio),
-        or ``'parallel'`` (default: the Metropolis-Hastings step for every unit against the
-        same mixture, vectorised per expert; see
-        :class:`~imgp_mapping.models.imgp.config.IMGPConfig`).
-        On Intel at scan and beam stride 5, seeds 0-2: held-out AUC 0.957 / 0.962 / 0.960
-        against the sequential sampler's 0.951 / 0.963 / 0.960, at 1.6 times the speed.
-    parallel_batches
-        batches per sweep of the ``'parallel'`` sampler.
-    proposal
-        how the ``'parallel'`` sampler draws from the gate: ``'shares'`` (every nearby
-        expert's Eq. 15 share) or ``'lattice'`` (one ancestral draw through the summed field,
-        whose cost does not grow with the experts near a unit); see
-        :class:`~imgp_mapping.models.imgp.config.IMGPConfig`.
-    gate
-        IMGP gate backend: ``'field'`` (per-expert fields on a lattice) or ``'graph'`` (the
-        observation neighbour graph, whose memory grows with the density of the data).
-    sweep_fraction
-        share of the IMGP units each iteration updates (random scan; 1: all).
-    learn
-        IMGP expert training each iteration: ``'all'`` or ``'changed'`` (experts whose
-        observations changed).
-    max_length_scale
-        upper bound of the length-scale of the GP (``gp``) and of the IMGP experts [m] (None:
-        OM_GP's 20 m and the mixture's 1 m, the settings ``reproduce`` uses); the default
-        length-scale is capped to it.
-        Every expert ends on this bound, so it sets the map's sharpness. 0.3 m: Intel at
-        scan and beam stride 5, held-out seed 0, AUC 0.951 against 0.936 with 1 m (stride
-        10: 0.904 at 1 m, 0.916 at 0.5, 0.932 at 0.3 and 0.2); ACES at stride 4 x 5, 0.965
-        against 0.960.
+    Each option is declared with its meaning, default and range (:mod:`imgp_mapping.options`);
+    the grid's and the mixture's are :func:`~imgp_mapping.options.shared` with
+    :class:`~imgp_mapping.online.session.SessionConfig` and
+    :class:`~imgp_mapping.models.imgp.config.IMGPConfig`, so the defaults are the paper's
+    and ``map-log`` loads the ``real_laser`` profile (``config/real_laser.yaml``) on top.
+    ``exclude``, ``heldout_seed`` (None: no held-out evaluation) and ``max_range`` (None: every
+    reading below the log's cap) say which data to map, and are flags of their own.
+
+    Notes from the measurements behind the profile: ``angles`` ``'half_open'`` gives sharper
+    maps than ``'closed'`` on Intel and ACES (held-out AUC of the log-odds grid 0.969 against
+    0.966 on Intel, 0.957 against 0.939 on ACES). The ``'parallel'`` sampler on Intel at scan
+    and beam stride 5, seeds 0-2: held-out AUC 0.957 / 0.962 / 0.960 against the sequential
+    sampler's 0.951 / 0.963 / 0.960, at 1.6 times the speed. Every expert ends on
+    ``max_length_scale``, so it sets the map's sharpness. 0.3 m: Intel at scan and beam stride
+    5, held-out seed 0, AUC 0.951 against 0.936 with 1 m (stride 10: 0.904 at 1 m, 0.916 at
+    0.5, 0.932 at 0.3 and 0.2); ACES at stride 4 x 5, 0.965 against 0.960.
 
     """
 
-    method: str = 'imgp'
-    resolution: float = 0.1
-    scan_stride: int = 1
-    beam_stride: int = 1
+    method: Literal['ogm', 'gp', 'imgp'] = option(
+        'imgp', "'ogm' (log-odds grid), 'gp' (one GP, OM_GP) or 'imgp' (OM_IMGP, Alg. 1)")
+    resolution: float = shared(SessionConfig, 'resolution')
+    scan_stride: int = option(1, 'keep every scan_stride-th training scan', low=1,
+                              high=100_000)
+    beam_stride: int = option(1, 'keep every beam_stride-th beam of a scan', low=1,
+                              high=10_000)
     exclude: tuple[tuple[int, int], ...] = ()
     heldout_seed: int | None = None
-    angles: str = 'half_open'
-    range_min: float = 0.05
+    angles: Literal['half_open', 'closed'] = option(
+        'half_open', "training beam angles: 'half_open' (-pi/2 + i pi/n) or 'closed' "
+        '(-pi/2 + i pi/(n-1))')
+    range_min: float = option(0.05, 'shortest valid reading [m]', low=0.0, high=1e3)
     max_range: float | None = None
-    no_return_range: float = 0.0
-    stop_short: float = 0.05
-    segment_form: str = 'integral'
-    max_segment_length: float | None = None
-    margin: float = 1.0
-    lookup: str = 'bilinear'
-    iterations: int = 30
-    seed: int = 0
-    prediction: str = 'median'
-    predict_margin: float | None = 1.0
-    block: int = 16384
-    sampler: str = 'parallel'
-    parallel_batches: int = 1
-    proposal: str = 'shares'
-    gate: str = 'field'
-    sweep_fraction: float = 1.0
-    learn: str = 'all'
-    max_length_scale: float | None = 0.3
+    no_return_range: float = option(math.inf, 'free length of a no-return (+inf) reading [m]; '
+                                    "0: drop such beams; inf: to the scan's range_max (a "
+                                    "log's cap)", low=0.0, high=math.inf)
+    stop_short: float = shared(SessionConfig, 'stop_short')
+    segment_form: Literal['integral', 'mean'] = shared(SessionConfig, 'segment_form')
+    max_segment_length: float = shared(SessionConfig, 'max_segment_length')
+    margin: float = option(1.0, 'margin of the grid around the data [m]', low=0.0, high=1e3)
+    lookup: Literal['bilinear', 'nearest'] = option(
+        'bilinear', "how held-out test points read the map: 'bilinear' or 'nearest'")
+    iterations: int = shared(IMGPConfig, 'max_iterations')
+    seed: int = option(0, "seed of the method's own randomness (OM_IMGP's sampler)", low=0,
+                       high=2**31 - 1)
+    prediction: Literal['median', 'mixture'] = shared(IMGPConfig, 'prediction')
+    predict_margin: float = shared(SessionConfig, 'predict_margin')
+    block: int = option(16384, 'cells predicted per block (bounds memory)', low=1,
+                        high=100_000_000)
+    sampler: Literal['gibbs', 'metropolis', 'parallel'] = shared(IMGPConfig, 'sampler')
+    parallel_batches: int = shared(IMGPConfig, 'parallel_batches')
+    proposal: Literal['shares', 'lattice'] = shared(IMGPConfig, 'proposal')
+    gate: Literal['field', 'graph'] = shared(IMGPConfig, 'gate_backend')
+    sweep_fraction: float = shared(IMGPConfig, 'sweep_fraction')
+    learn: Literal['all', 'changed'] = shared(IMGPConfig, 'learn')
+    max_length_scale: float = shared(SessionConfig, 'max_length_scale')
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            msg = f'method must be one of {METHODS}, got {self.method!r}'
-            raise MapLogError(msg)
-        if not (math.isfinite(self.resolution) and self.resolution > 0):
-            msg = f'resolution must be > 0, got {self.resolution!r}'
-            raise MapLogError(msg)
-        if self.scan_stride < 1 or self.beam_stride < 1:
-            msg = f'strides must be >= 1, got {(self.scan_stride, self.beam_stride)!r}'
-            raise MapLogError(msg)
-        if self.no_return_range < 0:
-            msg = f'no_return_range must be >= 0, got {self.no_return_range!r}'
-            raise MapLogError(msg)
+        validate(self, MapLogError)
         if self.lookup not in LOOKUPS:
             msg = f'lookup must be one of {LOOKUPS}, got {self.lookup!r}'
-            raise MapLogError(msg)
-        if self.iterations < 1:
-            msg = f'iterations must be >= 1, got {self.iterations!r}'
-            raise MapLogError(msg)
-        if self.max_length_scale is not None and not (math.isfinite(self.max_length_scale)
-                                                      and self.max_length_scale > 0):
-            msg = f'max_length_scale must be a finite number > 0, got {self.max_length_scale!r}'
             raise MapLogError(msg)
 
 
@@ -420,7 +351,7 @@ def _run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: 
     # The experts' quadrature (5 nodes per panel instead of 7): on the two-robot scenario
     # with l <= 0.3 m, AUC 0.9546 against 0.9544, learning + prediction 2.4 s against 4.2 s.
     gp_config = OMGPConfig(quadrature=IMGPConfig().quadrature)
-    if config.max_length_scale is not None:
+    if math.isfinite(config.max_length_scale):
         bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
                                          float(config.max_length_scale))
         gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
@@ -441,16 +372,8 @@ def _run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
     from imgp_mapping.models.imgp import mixture
 
     rng = np.random.default_rng(config.seed)
-    imgp_config = mixture.IMGPConfig(
-                                     max_iterations=config.iterations,
-                                     prediction=config.prediction,  # type: ignore[arg-type]
-                                     sampler=config.sampler,  # type: ignore[arg-type]
-                                     parallel_batches=config.parallel_batches,
-                                     proposal=config.proposal,  # type: ignore[arg-type]
-                                     gate_backend=config.gate,  # type: ignore[arg-type]
-                                     sweep_fraction=config.sweep_fraction,
-                                     learn=config.learn)  # type: ignore[arg-type]
-    if config.max_length_scale is not None:
+    imgp_config = carry(config, mixture.IMGPConfig)
+    if math.isfinite(config.max_length_scale):
         imgp_config = imgp_config.with_max_length_scale(config.max_length_scale)
     times = {'setup': 0.0, 'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
     if show:
@@ -525,7 +448,8 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
     if method == 'ogm':
         return _run_ogm(grid, beams, config, show)
     t0 = time.perf_counter()
-    mask = prediction_mask(grid, beams, config.predict_margin)
+    margin = config.predict_margin
+    mask = prediction_mask(grid, beams, margin if math.isfinite(margin) else None)
     mask_s = time.perf_counter() - t0
     if method in ('gp', 'imgp'):
         run = _run_gp if method == 'gp' else _run_imgp
@@ -571,10 +495,19 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         split = heldout_split(log.scans, rng=np.random.default_rng(config.heldout_seed))
     t0 = time.perf_counter()
     mask = _training_mask(n, config, split)
-    beams = _beams(log, mask, config)
+    beam_config = config
+    if math.isinf(config.no_return_range):
+        # Free to the range limit: what a beam without a free length gets from scan_to_beams.
+        limit = config.max_range
+        if limit is None:
+            limit = log.cap if log.cap is not None else max(log.max_return, 1.0)
+        beam_config = replace(config, no_return_range=float(limit))
+    beams = _beams(log, mask, beam_config)
     obs = beams_to_observations(beams, stop_short=config.stop_short,
                                 segment_form=config.segment_form,  # type: ignore[arg-type]
-                                max_segment_length=config.max_segment_length)
+                                max_segment_length=(config.max_segment_length
+                                                    if math.isfinite(config.max_segment_length)
+                                                    else None))
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:
@@ -682,66 +615,54 @@ def _write_figures(result: MapLogResult, out: pathlib.Path) -> None:
         plt.close(fig)
 
 
+def profile_config(name: str | os.PathLike[str]) -> tuple[MapLogConfig, list[str]]:
+    """
+    Return the config of profile ``name`` (:data:`~imgp_mapping.options.PROFILES` or a file).
+
+    Also returns the mapper-node parameters the file sets that map-log has no use for
+    (``robots``, ``iteration_period``, ...), so that the caller can say so; a name that is
+    neither map-log's nor the node's raises :class:`~imgp_mapping.options.OptionError`.
+
+    """
+    from imgp_mapping.ros.config import MAPPER_PARAMETERS
+
+    values = load_profile(name)
+    own = {o.name for o in declarations(MapLogConfig)}
+    # The same option under another name (the node's max_iterations is map-log's iterations).
+    by_source = {o.source: o.name for o in declarations(MapLogConfig) if o.source}
+    renamed = {o.name: by_source[o.source] for o in MAPPER_PARAMETERS
+               if o.source in by_source and o.name not in own}
+    values = {renamed.get(k, k): v for k, v in values.items()}
+    node_only = sorted(set(values) - own & {o.name for o in MAPPER_PARAMETERS})
+    config = build(MapLogConfig, {k: v for k, v in values.items() if k not in node_only})
+    return config, node_only
+
+
 def _parser() -> argparse.ArgumentParser:
-    d = MapLogConfig()
-    p = argparse.ArgumentParser(prog='python3 -m imgp_mapping map-log',
-                                description=__doc__.split('\n\n')[1] if __doc__ else None)
+    p = argparse.ArgumentParser(
+        prog='python3 -m imgp_mapping map-log',
+        description=__doc__.split('\n\n')[1] if __doc__ else None,
+        epilog="Settings: the declared defaults (the paper's, docs/parameters.md) with the "
+               'real_laser profile (config/real_laser.yaml: 0.1 m cells, length-scale at '
+               'most 0.3 m, parallel sampler with the lattice proposal, every third beam, '
+               'free segments 5 cm short, no-return beams dropped, prediction within 1 m) '
+               'loaded on top; --profile paper maps with the defaults alone. Flags override '
+               'the profile.')
     p.add_argument('log', help='CARMEN log file (plain or gzip)')
     p.add_argument('--out', required=True, type=pathlib.Path, help='output folder')
-    p.add_argument('--method', choices=METHODS, default=d.method, help='mapping method')
+    source = p.add_mutually_exclusive_group()
+    source.add_argument('--profile', choices=sorted(PROFILES), default='real_laser',
+                        help='settings profile in config/ (default: real_laser)')
+    source.add_argument('--params-file', type=pathlib.Path, default=None,
+                        help='a ROS params file (mapper: ros__parameters:) to load instead')
     p.add_argument('--exclude', type=parse_ranges, default=(),
                    help='scan indices left out of training, e.g. 394-433,864-903 '
                         '(0-based, inclusive, in FLASER order)')
     p.add_argument('--heldout-seed', type=int, default=None,
                    help='hold out blocks of scans chosen by this seed and report their AUC')
-    p.add_argument('--resolution', type=float, default=d.resolution, help='cell edge [m]')
-    p.add_argument('--scan-stride', type=int, default=d.scan_stride,
-                   help='use every k-th training scan')
-    p.add_argument('--beam-stride', type=int, default=d.beam_stride,
-                   help='use every k-th beam of a scan')
-    p.add_argument('--angles', choices=('closed', 'half_open'), default=d.angles,
-                   help='training beam angles: closed = -pi/2 + i pi/(n-1), '
-                        'half_open = -pi/2 + i pi/n')
-    p.add_argument('--range-min', type=float, default=d.range_min, help='shortest reading [m]')
-    p.add_argument('--max-range', type=float, default=d.max_range,
+    p.add_argument('--max-range', type=float, default=None,
                    help='longest reading used as a return [m] (default: all below the cap)')
-    p.add_argument('--no-return-range', type=float, default=d.no_return_range,
-                   help='free length of a no-return beam [m]; 0 drops them')
-    p.add_argument('--stop-short', type=float, default=d.stop_short,
-                   help='free segment ends this far before the hit [m]')
-    p.add_argument('--segment-form', choices=('integral', 'mean'), default=d.segment_form)
-    p.add_argument('--max-segment-length', type=float, default=d.max_segment_length,
-                   help='split free segments into pieces no longer than this [m] (an '
-                   "extension; default: one segment per beam, the paper's model)")
-    p.add_argument('--margin', type=float, default=d.margin, help='grid margin [m]')
-    p.add_argument('--lookup', choices=LOOKUPS, default=d.lookup,
-                   help='how held-out points read the map')
-    p.add_argument('--iterations', type=int, default=d.iterations,
-                   help='maximum IMGP iterations')
-    p.add_argument('--seed', type=int, default=d.seed, help="seed of the method's sampler")
-    p.add_argument('--prediction', choices=('median', 'mixture'), default=d.prediction,
-                   help='IMGP map: median of sampled-indicator maps, or gate-weighted mixture')
-    p.add_argument('--predict-margin', type=float, default=d.predict_margin,
-                   help='gp/imgp predict cells within this distance of observed cells [m] '
-                        '(negative: all cells)')
-    p.add_argument('--sampler', choices=('gibbs', 'metropolis', 'parallel'), default=d.sampler,
-                   help='IMGP indicator updates: Gibbs over all candidates (Eq. 17), '
-                        'Metropolis-Hastings with the gate as proposal, or the same '
-                        'Metropolis-Hastings step for a whole batch of units at once')
-    p.add_argument('--parallel-batches', type=int, default=d.parallel_batches,
-                   help='batches per sweep of --sampler parallel')
-    p.add_argument('--proposal', choices=('shares', 'lattice'), default=d.proposal,
-                   help="how --sampler parallel draws from the gate: every nearby expert's "
-                        'share, or one draw through the summed field (cheaper where experts '
-                        'overlap)')
-    p.add_argument('--gate', choices=('field', 'graph'), default=d.gate,
-                   help='IMGP gate: per-expert fields on a lattice, or the neighbour graph')
-    p.add_argument('--sweep-fraction', type=float, default=d.sweep_fraction,
-                   help='share of the IMGP units each iteration updates, at random (1: all)')
-    p.add_argument('--learn', choices=('all', 'changed'), default=d.learn,
-                   help='IMGP training each iteration: every expert, or those that changed')
-    p.add_argument('--max-length-scale', type=float, default=d.max_length_scale,
-                   help="upper bound of the GP's and the IMGP experts' length-scale [m]")
+    add_arguments(p, MapLogConfig)
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 
@@ -754,18 +675,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if refuse_output_folder('map-log', args.out):
         return 2
     try:
-        config = MapLogConfig(
-            method=args.method, resolution=args.resolution, scan_stride=args.scan_stride,
-            beam_stride=args.beam_stride, exclude=args.exclude, heldout_seed=args.heldout_seed,
-            angles=args.angles, range_min=args.range_min, max_range=args.max_range,
-            no_return_range=args.no_return_range, stop_short=args.stop_short,
-            segment_form=args.segment_form, max_segment_length=args.max_segment_length,
-            margin=args.margin, lookup=args.lookup,
-            iterations=args.iterations, seed=args.seed, prediction=args.prediction,
-            predict_margin=args.predict_margin, sampler=args.sampler,
-            parallel_batches=args.parallel_batches, proposal=args.proposal, gate=args.gate,
-            sweep_fraction=args.sweep_fraction, learn=args.learn,
-            max_length_scale=args.max_length_scale)
+        base, node_only = profile_config(args.params_file or args.profile)
+        if node_only:
+            sys.stderr.write(f'map-log: not used here (mapper node only): {node_only}\n')
+        config = replace(from_arguments(MapLogConfig, args, base), exclude=args.exclude,
+                         heldout_seed=args.heldout_seed, max_range=args.max_range)
         result = map_log(args.log, config, show_progress=not args.quiet)
     except (MapLogError, ValueError, OSError) as err:
         sys.stderr.write(f'map-log: {err}\n')

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 import json
+import math
 import pathlib
 import platform
 import sys
@@ -33,7 +34,10 @@ import time
 from typing import Any, Callable, Sequence
 
 from imgp_mapping.geometry.grid import GridSpec
-from imgp_mapping.geometry.observations import beams_to_observations, Observations, SEGMENT_FORMS
+from imgp_mapping.geometry.observations import beams_to_observations, Observations
+from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.online.session import SessionConfig
+from imgp_mapping.options import add_arguments
 import numpy as np
 from numpy.typing import NDArray
 
@@ -303,20 +307,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--out', type=pathlib.Path, required=True, help='output folder')
     parser.add_argument('--methods', default=','.join(METHODS),
                         help=f'comma-separated subset of {",".join(METHODS)} (default: all)')
-    parser.add_argument('--resolution', type=float, default=0.2, help='map cell [m]')
     parser.add_argument('--seed', type=int, default=0, help='random seed')
-    parser.add_argument('--segment-form', choices=SEGMENT_FORMS, default='integral',
-                        help='free-segment labels: integral (-length) or mean (-1)')
-    parser.add_argument('--max-segment-length', type=float, default=None,
-                        help='split free segments into pieces no longer than this [m] '
-                        "(an extension; default: one segment per beam, the paper's model)")
-    parser.add_argument('--iterations', type=int, default=30,
-                        help='maximum IMGP iterations (the paper: 30)')
-    parser.add_argument('--sampler', choices=('metropolis', 'gibbs', 'parallel'),
-                        default='metropolis',
-                        help="OM_IMGP's indicator updates: Metropolis-Hastings with the gate as "
-                             "proposal, Gibbs over every candidate (the paper's), or the "
-                             'Metropolis-Hastings step for all units at once')
+    add_arguments(parser, SessionConfig, only=('resolution', 'segment_form',
+                                               'max_segment_length'), defaults=True)
+    parser.add_argument('--iterations', type=int, default=IMGPConfig().max_iterations,
+                        help="IMGPConfig's max_iterations (the paper: 30)")
+    add_arguments(parser, IMGPConfig, only=('sampler',), defaults=True)
     parser.add_argument('--no-toy', action='store_true', help='skip the toy example (Fig. 2)')
     parser.add_argument('--toy-seeds', type=int, default=5,
                         help='seeds the toy RMSEs are averaged over (default 5)')
@@ -337,7 +333,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = run(out=args.out, methods=methods, resolution=args.resolution, seed=args.seed,
                  segment_form=args.segment_form, iterations=args.iterations,
                  toy='imgp' in methods and not args.no_toy, figures=not args.no_figures,
-                 toy_seeds=args.toy_seeds, max_segment_length=args.max_segment_length,
+                 toy_seeds=args.toy_seeds,
+                 max_segment_length=(args.max_segment_length
+                                     if math.isfinite(args.max_segment_length) else None),
                  sampler=args.sampler)
     print(_markdown(report))
     return 0

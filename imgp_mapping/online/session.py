@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import bisect
 import collections
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 import math
 import threading
 import time
@@ -58,18 +58,22 @@ from typing import Any, Callable, Generic, Hashable, Literal, TypeVar
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
-                                                scan_to_beams, SEGMENT_FORMS)
+                                                scan_to_beams)
 from imgp_mapping.gp.quadrature import QuadratureConfig
+from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.options import carry, option, shared, validate
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['BACKENDS', 'SessionConfig', 'SessionError', 'StepStats', 'Snapshot',
            'MappingSession', 'PoseBuffer', 'ScanPairer', 'interpolate_pose',
-           'UNOBSERVED_VARIANCE']
+           'UNBOUNDED', 'UNOBSERVED_VARIANCE']
 
 Backend = Literal['imgp', 'ogm']
 BACKENDS: tuple[str, ...] = ('imgp', 'ogm')
-PREDICTIONS: tuple[str, ...] = ('median', 'mixture')
+
+#: ``bounds`` of a grid that grows with the data.
+UNBOUNDED = (-math.inf, -math.inf, math.inf, math.inf)
 
 #: Variance reported by the ``'ogm'`` backend for cells no beam touched (the latent prior's
 #: unit signal variance; observed cells have ``p (1 - p) <= 0.25``).
@@ -85,143 +89,66 @@ class SessionConfig:
     """
     Configuration of a :class:`MappingSession` (validated on construction).
 
-    Attributes
-    ----------
-    backend
-        ``'imgp'`` (OM_IMGP) or ``'ogm'`` (log-odds occupancy grid).
-    resolution
-        cell edge [m].
-    bounds
-        ``(xmin, ymin, xmax, ymax)`` the grid covers [m], or None to grow with the data.
-    grow_margin
-        free border kept around the observations when growing [m].
-    stop_short
-        a returned beam's free segment stops this far before the hit [m].
-    segment_form
-        ``'integral'`` (label ``-length``, Eq. 7 with length factors) or ``'mean'``.
-    burn_in
-        iterations after new data before maps enter the median (Alg. 1, line 10).
-    median_window
-        most maps the element-wise median is taken over (the latest ones).
-    min_samples
-        fewest maps in the median before convergence is declared.
-    tolerance
-        convergence threshold on the mean absolute change of the median map (Alg. 1, line 11).
-    max_iterations
-        iterations without new data after which the session counts as converged.
-    alpha
-        Dirichlet-process concentration (Eq. 14); the paper's 5.
-    phi
-        gating length-scale of Eq. 15 [m]; the paper's 1 m.
-    prediction
-        ``'median'`` (sample test indicators, Alg. 1 line 8) or ``'mixture'`` (gate-weighted).
-    max_cells
-        largest grid allowed (guards memory against absurd coordinates).
-    integration_delay
-        buffered scans are integrated once the oldest of them has waited this long [s]
-        (0: at the next step). A burst of scans then joins the model as one batch, which is
-        what the batch algorithm sees; the mixture's incremental join of many small batches
-        starts from a different partition.
-    predict_margin
-        ``'imgp'`` predicts only cells within this distance of an observed cell [m] (None:
-        every cell); the same rule as ``map-log --predict-margin``.
-    quadrature_panel_length
-        Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7).
-    quadrature_panel_nodes
-        Clenshaw-Curtis nodes per panel (the mixture's default 5).
-    max_segment_length
-        split free segments into pieces no longer than this [m] (an extension of the paper's
-        one segment per beam, :func:`~imgp_mapping.geometry.observations.beams_to_observations`);
-        None: do not split.
-    sampler
-        ``'gibbs'`` (Eq. 17 over every candidate expert) or ``'metropolis'`` (the gate
-        proposes one expert, accepted by the likelihood ratio; about three times cheaper per
-        unit on a real log), or ``'parallel'`` (that step for all units at once, against the
-        mixture as the sweep found it; see :class:`~imgp_mapping.models.imgp.config.IMGPConfig`).
-    proposal
-        how ``'parallel'`` draws from the gate: ``'shares'`` (every nearby expert's share) or
-        ``'lattice'`` (one ancestral draw through the summed field).
-    sweep_fraction
-        share of the units an iteration updates, at random (new units always; 1: all).
-    learn
-        ``'all'`` experts train every iteration, or only those whose data ``'changed'``.
-    max_length_scale
-        upper bound of the experts' length-scale [m] (None: the mixture's 1 m; ``map-log``
-        uses 0.3 m on real logs at 0.1 m).
+    Each field is declared with its meaning, default and range (:mod:`imgp_mapping.options`);
+    the mixture's options are :func:`~imgp_mapping.options.shared` with
+    :class:`~imgp_mapping.models.imgp.config.IMGPConfig`, so they have its defaults and reach
+    it through :func:`~imgp_mapping.options.carry`. ``integration_delay``: a burst of scans
+    joins the model as one batch, which is what the batch algorithm sees; the mixture's
+    incremental join of many small batches starts from a different partition.
 
     """
 
-    backend: Backend = 'imgp'
-    resolution: float = 0.2
-    bounds: tuple[float, float, float, float] | None = None
-    grow_margin: float = 1.0
-    stop_short: float = 0.1
-    segment_form: Literal['integral', 'mean'] = 'integral'
-    burn_in: int = 5
-    median_window: int = 30
-    min_samples: int = 5
-    tolerance: float = 2e-3
-    max_iterations: int = 30
-    alpha: float = 5.0
-    phi: float = 1.0
-    prediction: Literal['median', 'mixture'] = 'median'
-    max_cells: int = 4_000_000
-    integration_delay: float = 0.0
-    predict_margin: float | None = None
-    quadrature_panel_length: float = 2.0
-    quadrature_panel_nodes: int = 5
-    max_segment_length: float | None = None
-    sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
-    proposal: Literal['shares', 'lattice'] = 'shares'
-    sweep_fraction: float = 1.0
-    learn: Literal['all', 'changed'] = 'all'
-    max_length_scale: float | None = None
+    backend: Backend = option('imgp', "'imgp' (OM_IMGP mixture of GP experts) or 'ogm' "
+                              '(log-odds grid)')
+    resolution: float = option(0.2, 'grid cell edge [m]', low=0.005, high=10.0)
+    bounds: tuple[float, float, float, float] = option(
+        UNBOUNDED, '[xmin, ymin, xmax, ymax] covered by the grid [m]; infinite: grow with the '
+        'data')
+    grow_margin: float = option(1.0, 'free border around the observations when growing [m]',
+                                low=0.0, high=100.0)
+    stop_short: float = option(0.1, 'free segment of a returned beam stops this far before the '
+                               'hit [m]', low=0.0, high=10.0)
+    segment_form: Literal['integral', 'mean'] = option(
+        'integral', "free segments: 'integral' (label -length, Eq. 7) or 'mean'")
+    burn_in: int = shared(IMGPConfig, 'burn_in')
+    median_window: int = option(30, 'most maps in the element-wise median, the latest '
+                                '(Alg. 1 line 10)', low=1, high=1000)
+    min_samples: int = shared(IMGPConfig, 'min_samples')
+    tolerance: float = shared(IMGPConfig, 'tolerance')
+    max_iterations: int = shared(IMGPConfig, 'max_iterations')
+    alpha: float = shared(IMGPConfig, 'alpha')
+    phi: float = shared(IMGPConfig, 'phi')
+    prediction: Literal['median', 'mixture'] = shared(IMGPConfig, 'prediction')
+    max_cells: int = option(4_000_000, 'largest grid allowed [cells]', low=1, high=100_000_000)
+    integration_delay: float = option(0.0, 'buffered scans join the map once the oldest has '
+                                      'waited this long [s] (0: at the next step)', low=0.0,
+                                      high=3600.0)
+    predict_margin: float = option(math.inf, "'imgp' predicts only cells within this distance "
+                                   'of a cell a beam touched [m], the others unknown (as '
+                                   'map-log); inf: every cell', low=0.0, high=math.inf)
+    quadrature_panel_length: float = option(2.0, 'Clenshaw-Curtis panel length of the integral '
+                                            'kernels, in length-scales (Eq. 7)', low=0.05,
+                                            high=100.0)
+    quadrature_panel_nodes: int = option(5, 'Clenshaw-Curtis nodes per panel', low=2,
+                                         high=1023)
+    max_segment_length: float = option(math.inf, 'split free segments into pieces no longer '
+                                       'than this [m] (an extension); inf: one segment per '
+                                       "beam, the paper's model", low=1e-3, high=math.inf)
+    sampler: Literal['gibbs', 'metropolis', 'parallel'] = shared(IMGPConfig, 'sampler')
+    proposal: Literal['shares', 'lattice'] = shared(IMGPConfig, 'proposal')
+    sweep_fraction: float = shared(IMGPConfig, 'sweep_fraction')
+    learn: Literal['all', 'changed'] = shared(IMGPConfig, 'learn')
+    max_length_scale: float = option(math.inf, "upper bound of the GP experts' length-scale "
+                                     "[m]; inf: the model's own (the mixture's 1 m, OM_GP's "
+                                     '20 m)', low=1e-3, high=math.inf)
 
     def __post_init__(self) -> None:
-        checks = [
-            (self.backend in BACKENDS, 'backend', f'one of {BACKENDS}'),
-            (_finite_positive(self.resolution), 'resolution', 'a finite number > 0'),
-            (math.isfinite(self.grow_margin) and self.grow_margin >= 0, 'grow_margin', '>= 0'),
-            (math.isfinite(self.stop_short) and self.stop_short >= 0, 'stop_short', '>= 0'),
-            (self.segment_form in SEGMENT_FORMS, 'segment_form', f'one of {SEGMENT_FORMS}'),
-            (self.burn_in >= 0, 'burn_in', '>= 0'),
-            (self.median_window >= 1, 'median_window', '>= 1'),
-            (self.min_samples >= 1, 'min_samples', '>= 1'),
-            (math.isfinite(self.tolerance) and self.tolerance >= 0, 'tolerance', '>= 0'),
-            (self.max_iterations >= 1, 'max_iterations', '>= 1'),
-            (_finite_positive(self.alpha), 'alpha', 'a finite number > 0'),
-            (_finite_positive(self.quadrature_panel_length), 'quadrature_panel_length',
-             'a finite number > 0'),
-            (2 <= self.quadrature_panel_nodes <= 1023, 'quadrature_panel_nodes',
-             'from 2 to 1023'),
-            (self.max_segment_length is None or _finite_positive(self.max_segment_length),
-             'max_segment_length', 'None or a finite number > 0'),
-            (_finite_positive(self.phi), 'phi', 'a finite number > 0'),
-            (self.sampler in ('gibbs', 'metropolis', 'parallel'), 'sampler',
-             "'gibbs', 'metropolis' or 'parallel'"),
-            (self.proposal in ('shares', 'lattice'), 'proposal', "'shares' or 'lattice'"),
-            (math.isfinite(self.sweep_fraction) and 0 < self.sweep_fraction <= 1,
-             'sweep_fraction', 'in (0, 1]'),
-            (self.learn in ('all', 'changed'), 'learn', "'all' or 'changed'"),
-            (self.max_length_scale is None or _finite_positive(self.max_length_scale),
-             'max_length_scale', 'None or a finite number > 0'),
-            (self.prediction in PREDICTIONS, 'prediction', f'one of {PREDICTIONS}'),
-            (self.max_cells >= 1, 'max_cells', '>= 1'),
-            (math.isfinite(self.integration_delay) and self.integration_delay >= 0,
-             'integration_delay', '>= 0'),
-            (self.predict_margin is None or (math.isfinite(self.predict_margin)
-                                             and self.predict_margin >= 0),
-             'predict_margin', 'None or a finite number >= 0'),
-        ]
-        for ok, name, need in checks:
-            if not ok:
-                msg = f'{name} must be {need}, got {getattr(self, name)!r}'
-                raise SessionError(msg)
-        if self.bounds is not None:
-            b = tuple(float(v) for v in self.bounds)
+        validate(self, SessionError)
+        b = tuple(float(v) for v in self.bounds)
+        if b != UNBOUNDED:
             if len(b) != 4 or not all(map(math.isfinite, b)) or b[2] <= b[0] or b[3] <= b[1]:
-                msg = f'bounds must be finite (xmin, ymin, xmax, ymax) with max > min, ' \
-                      f'got {self.bounds!r}'
+                msg = f'bounds must be finite (xmin, ymin, xmax, ymax) with max > min, or ' \
+                      f'infinite, got {self.bounds!r}'
                 raise SessionError(msg)
             grid = GridSpec.covering(*b, self.resolution)
             if grid.size > self.max_cells:
@@ -229,9 +156,11 @@ class SessionConfig:
                       f'{self.max_cells!r}'
                 raise SessionError(msg)
 
-
-def _finite_positive(v: float) -> bool:
-    return math.isfinite(v) and v > 0
+    @property
+    def fixed_bounds(self) -> tuple[float, float, float, float] | None:
+        """``bounds`` if the grid is fixed, None if it grows with the data."""
+        b = tuple(float(v) for v in self.bounds)
+        return None if b == UNBOUNDED else b  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -301,6 +230,11 @@ class Snapshot:
     stats: StepStats
 
 
+def _limit(value: float) -> float | None:
+    """``value``, or None where it is ``inf`` (no limit) for the functions that spell it so."""
+    return value if math.isfinite(value) else None
+
+
 class _ImgpBackend:
     """OM_IMGP through :class:`imgp_mapping.models.imgp.mixture.IMGPMap`."""
 
@@ -310,22 +244,11 @@ class _ImgpBackend:
         # Imported late: the 'ogm' backend does not need it.
         from imgp_mapping.models.imgp import mixture
 
-        names = {f.name for f in fields(mixture.IMGPConfig)}
-        # The offline loop's settings too, so the mixture's own config mirrors the session's.
-        wanted: dict[str, Any] = {'alpha': config.alpha, 'phi': config.phi,
-                                  'prediction': config.prediction, 'burn_in': config.burn_in,
-                                  'tolerance': config.tolerance,
-                                  'min_samples': config.min_samples,
-                                  'max_iterations': config.max_iterations,
-                                  'sampler': config.sampler,
-                                  'proposal': config.proposal,
-                                  'sweep_fraction': config.sweep_fraction,
-                                  'learn': config.learn,
-                                  'quadrature': QuadratureConfig(
-                                      panel_length=config.quadrature_panel_length,
-                                      panel_nodes=config.quadrature_panel_nodes)}
-        mix = mixture.IMGPConfig(**{k: v for k, v in wanted.items() if k in names})
-        if config.max_length_scale is not None:
+        # Every option the session shares with the mixture, the offline loop's too.
+        mix = carry(config, IMGPConfig, quadrature=QuadratureConfig(
+            panel_length=config.quadrature_panel_length,
+            panel_nodes=config.quadrature_panel_nodes))
+        if math.isfinite(config.max_length_scale):
             mix = mix.with_max_length_scale(config.max_length_scale)
         self._model = mixture.IMGPMap(mix, rng=rng)
 
@@ -429,9 +352,9 @@ class MappingSession:
 
     def _clear(self) -> None:
         self._backend: Any = None
-        self._grid: GridSpec | None = (None if self.config.bounds is None else
-                                       GridSpec.covering(*self.config.bounds,
-                                                         self.config.resolution))
+        bounds = self.config.fixed_bounds
+        self._grid: GridSpec | None = (None if bounds is None else
+                                       GridSpec.covering(*bounds, self.config.resolution))
         self._window: collections.deque[tuple[NDArray[np.float64], NDArray[np.float64]]] = \
             collections.deque(maxlen=self.config.median_window)
         self._iteration = 0
@@ -586,12 +509,12 @@ class MappingSession:
     def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
         obs = beams_to_observations(beams, stop_short=self.config.stop_short,
                                     segment_form=self.config.segment_form,
-                                    max_segment_length=self.config.max_segment_length)
+                                    max_segment_length=_limit(self.config.max_segment_length))
         if self._backend is None:
             self._backend = _make_backend(self.config, self._rng)
-        if self.config.bounds is None:
+        if self.config.fixed_bounds is None:
             self._grow(beams)
-        if self.config.predict_margin is not None and self.config.backend == 'imgp':
+        if math.isfinite(self.config.predict_margin) and self.config.backend == 'imgp':
             self._mark_seen(beams)
         self._backend.add(beams, obs)
         self._n_scans += n_scans
@@ -642,7 +565,7 @@ class MappingSession:
     def _prediction_mask(self) -> NDArray[np.bool_] | None:
         """``(H, W)`` cells within ``predict_margin`` of an observed one, or None for all."""
         margin = self.config.predict_margin
-        if margin is None or self._seen is None:
+        if not math.isfinite(margin) or self._seen is None:
             return None
         if self._mask is None:
             from scipy.ndimage import distance_transform_edt

@@ -24,8 +24,9 @@ shows progress, waits until every scan is integrated and the map has converged, 
 With ``--log PATH`` it streams a CARMEN log instead (see :func:`run_log`): the simulator
 publishes map-log's training set (``--exclude``, the held-out blocks of ``--heldout-seed``,
 ``--scan-stride``) paced by the log's timestamps at ``--time-scale`` times real time, the
-mapper thins beams by ``--beam-stride`` and maps with map-log's settings (resolution, range
-limits, no-return handling, stop-short, predict margin, grid, convergence rule). Every ~0.5 s
+mapper thins beams by ``--beam-stride`` and maps with map-log's settings: the ``real_laser``
+profile (``config/real_laser.yaml``) both load, and the grid; a ``--param`` that is a map-log
+option too applies to both. Every ~0.5 s
 the demo samples both nodes' ``~/status``; it records the backlog, the lag of every scan, the
 iteration times and the final map's held-out AUC, and with ``--offline`` runs ``map-log`` with
 the same settings afterwards for comparison.
@@ -50,6 +51,7 @@ ROS is imported only when the demo runs, so this module stays importable without
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import pathlib
@@ -141,7 +143,7 @@ def _parser() -> argparse.ArgumentParser:
                    help='mapper backend (default: imgp)')
     p.add_argument('--rate', type=float, default=10.0, help='scans per second (default: 10)')
     p.add_argument('--resolution', type=float, default=None,
-                   help="cell edge [m] (default: 0.2; with --log map-log's 0.1)")
+                   help="cell edge [m] (default: 0.2; with --log the real_laser profile's 0.1)")
     p.add_argument('--timeout', type=float, default=110.0,
                    help='give up waiting for convergence after this many seconds')
     p.add_argument('--domain-id', type=int, default=None,
@@ -174,14 +176,27 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _extra_params(items: Sequence[str]) -> dict[str, str]:
+def _extra_params(items: Sequence[str]) -> dict[str, Any]:
+    """Parse ``NAME:=VALUE`` items as ROS does (YAML), checked against the declarations."""
+    import yaml
+
+    from imgp_mapping.options import OptionError
+    from imgp_mapping.ros.config import MAPPER_PARAMETERS
+
+    declared = {o.name: o for o in MAPPER_PARAMETERS}
     out = {}
     for item in items:
         name, sep, value = item.partition(':=')
         if not sep or not name:
             msg = f'--param needs NAME:=VALUE, got {item!r}'
             raise SystemExit(msg)
-        out[name] = value
+        if name not in declared:
+            msg = f'--param {name!r}: the mapper has no such parameter'
+            raise SystemExit(msg)
+        try:
+            out[name] = declared[name].check(yaml.safe_load(value))
+        except (OptionError, yaml.YAMLError) as e:
+            raise SystemExit(f'--param {item!r}: {e}') from None
     return out
 
 
@@ -372,24 +387,25 @@ def run_log(args: argparse.Namespace) -> int:
     """
     from geometry_msgs.msg import PoseStamped
     from imgp_mapping.eval.heldout import heldout_split, score_map as heldout_auc
-    from imgp_mapping.experiments.maplog import MapLogConfig, parse_ranges
+    from imgp_mapping.experiments.maplog import MapLogConfig, parse_ranges, profile_config
     from imgp_mapping.files.logs.carmen import read_carmen
+    from imgp_mapping.options import build, declarations
+    from imgp_mapping.ros.config import MAPPER_PARAMETERS
     from imgp_mapping.ros.harness import NodeProcess, Watcher
     from sensor_msgs.msg import LaserScan
 
     out: pathlib.Path = args.out.resolve()
     domain = args.domain_id if args.domain_id is not None else random.randint(1, 200)
     extra = _extra_params(args.param)
-    # The offline comparison maps the way the node is told to (--param sampler:=...); what
-    # is not given keeps map-log's default.
-    sampling: dict[str, Any] = {k: extra[k] for k in ('sampler', 'proposal', 'learn')
-                                if k in extra}
-    sampling.update({k: float(extra[k]) for k in ('sweep_fraction', 'max_length_scale')
-                     if k in extra})
-    offline_cfg = MapLogConfig(method='imgp', scan_stride=args.scan_stride,
-                               beam_stride=args.beam_stride, exclude=parse_ranges(args.exclude),
-                               heldout_seed=args.heldout_seed, iterations=args.iterations,
-                               seed=args.seed, **sampling)  # type: ignore[arg-type]
+    # Node and offline map share the real_laser profile, and the offline comparison maps the
+    # way the node is told to: every --param that is a map-log option too.
+    offline_names = {o.name for o in declarations(MapLogConfig)}
+    profile, _ = profile_config('real_laser')
+    offline_cfg = dataclasses.replace(
+        build(MapLogConfig, {k: v for k, v in extra.items() if k in offline_names}, profile),
+        method='imgp', scan_stride=args.scan_stride, beam_stride=args.beam_stride,
+        exclude=parse_ranges(args.exclude), heldout_seed=args.heldout_seed,
+        iterations=args.iterations, seed=args.seed)
     resolution = offline_cfg.resolution if args.resolution is None else args.resolution
     log_data = read_carmen(str(args.log), convention=offline_cfg.angles)  # type: ignore
     n = len(log_data)
@@ -411,19 +427,17 @@ def run_log(args: argparse.Namespace) -> int:
         'backend': args.backend, 'robots': ['robot1'], 'resolution': resolution,
         'bounds': [x0 + inset, y0 + inset, x1 - inset, y1 - inset],
         'iteration_period': 0.0, 'seed': args.seed, 'map_save_path': str(out / 'map'),
-        'integration_delay': 0.0, 'stop_short': offline_cfg.stop_short,
-        'no_return_range': offline_cfg.no_return_range, 'beam_stride': args.beam_stride,
-        'predict_margin': offline_cfg.predict_margin, 'max_cells': max(grid.size, 4_000_000),
-        'max_iterations': args.iterations, 'pose_wait': 10.0,
-        'max_length_scale': offline_cfg.max_length_scale or 1.0,
-        'sampler': offline_cfg.sampler, 'proposal': offline_cfg.proposal,
+        'integration_delay': 0.0, 'beam_stride': args.beam_stride,
+        'max_cells': max(grid.size, 4_000_000), 'max_iterations': args.iterations,
+        'pose_wait': 10.0, 'median_window': max(30, args.iterations),
     }
-    from imgp_mapping.models.imgp import mixture
-
-    mix = mixture.IMGPConfig()
-    mapper_params.update({'burn_in': mix.burn_in, 'tolerance': mix.tolerance,
-                          'min_samples': mix.min_samples,
-                          'median_window': max(30, args.iterations)})
+    # The offline settings the node shares by name (the profile's among them), where they are
+    # not the node's defaults already.
+    for opt in MAPPER_PARAMETERS:
+        if opt.name in offline_names and opt.name not in mapper_params:
+            value = getattr(offline_cfg, opt.name)
+            if value != opt.default:
+                mapper_params[opt.name] = value
     mapper_params.update(extra)
     sim_params: dict[str, Any] = {
         'log_path': str(args.log.resolve()), 'time_scale': args.time_scale,
@@ -565,7 +579,8 @@ def run_log(args: argparse.Namespace) -> int:
                                 + ([f'--exclude {args.exclude}'] if args.exclude else [])
                                 + ([f'--heldout-seed {args.heldout_seed}']
                                    if args.heldout_seed is not None else [])
-                                + [f"--{k.replace('_', '-')} {v}" for k, v in sampling.items()]),
+                                + [f"--{k.replace('_', '-')} {v}" for k, v in extra.items()
+                                   if k in offline_names]),
             'heldout_auc': off.get('heldout', {}).get('auc'), 'experts': off.get('experts'),
             'iterations': off.get('iterations'), 'beams_used': off['beams']['used'],
             'time_s': off.get('time_s')}

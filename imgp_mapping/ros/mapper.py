@@ -42,10 +42,8 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-from dataclasses import dataclass
 import json
 import math
-import os
 import sys
 import threading
 import time
@@ -54,14 +52,13 @@ from typing import Any, Sequence
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.files import maps
 from imgp_mapping.geometry.observations import ObservationError
-from imgp_mapping.online.session import (MappingSession, ScanPairer, SessionConfig, SessionError,
-                                         Snapshot)
-from imgp_mapping.ros import convert
+from imgp_mapping.online.session import MappingSession, ScanPairer, SessionError, Snapshot
+from imgp_mapping.ros import convert, parameters
+from imgp_mapping.ros.config import MAPPER_PARAMETERS as PARAMETERS, MapperConfig
 from imgp_mapping.ros.spin import spin_node
 from nav_msgs.msg import MapMetaData, OccupancyGrid
 import numpy as np
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -84,184 +81,14 @@ SENSOR_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
 WARN_PERIOD = 5.0  # [s] between repeated warnings of one kind
 STATUS_PERIOD = 0.5  # [s] between ~/status messages (also sent after every map)
 
-_F, _I = 'float', 'int'
-
-
-@dataclass(frozen=True)
-class _Param:
-    name: str
-    default: Any
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    read_only: bool = True
-
-
-#: Every parameter of the node with its default, description and range;
-#: ``config/mapper.yaml`` repeats the defaults.
-PARAMETERS: tuple[_Param, ...] = (
-    _Param('robots', ['robot1', 'robot2'], 'robot namespaces; each has <ns>/scan and <ns>/pose'),
-    _Param('scan_topic', 'scan', 'scan topic name relative to each robot namespace'),
-    _Param('pose_topic', 'pose', 'laser pose topic name relative to each robot namespace'),
-    _Param('map_frame', 'map', 'frame_id of the published grids', read_only=False),
-    _Param('backend', 'imgp', "'imgp' (OM_IMGP mixture of GP experts) or 'ogm' (log-odds grid)"),
-    _Param('resolution', 0.2, 'grid cell edge [m]', 0.005, 10.0),
-    _Param('bounds', [0.0, 0.0, 0.0, 0.0],
-           '[xmin, ymin, xmax, ymax] covered by the grid [m]; all zeros: grow with the data'),
-    _Param('grow_margin', 1.0, 'free border around the observations when growing [m]', 0.0,
-           100.0),
-    _Param('max_cells', 4_000_000, 'largest grid allowed [cells]', 1, 100_000_000),
-    _Param('stop_short', 0.1, 'free segment of a returned beam stops this far before the hit [m]',
-           0.0, 10.0),
-    _Param('segment_form', 'integral', "free segments: 'integral' (label -length) or 'mean'"),
-    _Param('alpha', 5.0, 'Dirichlet-process concentration (Eq. 14)', 1e-6, 1e6),
-    _Param('phi', 1.0, 'gating length-scale (Eq. 15) [m]', 1e-3, 1e3),
-    _Param('quadrature_panel_length', 2.0, 'Clenshaw-Curtis panel length of the integral '
-           'kernels, in length-scales (Eq. 7)', 0.05, 100.0),
-    _Param('quadrature_panel_nodes', 5, 'Clenshaw-Curtis nodes per panel', 2, 1023),
-    _Param('max_segment_length', 0.0, 'split free segments into pieces no longer than this '
-           "[m] (an extension); 0: one segment per beam, the paper's model", 0.0, 1e4),
-    _Param('sampler', 'metropolis', "indicator updates: 'gibbs' (Eq. 17 over every candidate "
-           "expert), 'metropolis' (one expert proposed by the gate; cheaper) or 'parallel' "
-           '(that step for all units at once, vectorised)'),
-    _Param('proposal', 'shares', "how 'parallel' draws from the gate: 'shares' (every nearby "
-           "expert's share) or 'lattice' (one draw through the summed field; cheaper where "
-           'experts overlap)'),
-    _Param('sweep_fraction', 1.0, 'share of the units an iteration updates, at random (new '
-           'units always); 1: all', 1e-6, 1.0),
-    _Param('learn', 'all', "expert training per iteration: 'all' or 'changed' (experts whose "
-           'data changed)'),
-    _Param('max_length_scale', 1.0, "upper bound of the experts' length-scale [m] (map-log "
-           'uses 0.3 on real logs at 0.1 m)', 1e-3, 1e3),
-    _Param('prediction', 'median',
-           "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)"),
-    _Param('burn_in', 5, 'iterations after new data before maps enter the median', 0, 1000),
-    _Param('median_window', 30, 'most maps in the element-wise median (Alg. 1 line 10)', 1,
-           1000),
-    _Param('min_samples', 5, 'fewest maps in the median before it may count as converged', 1,
-           1000),
-    _Param('tolerance', 0.002, 'convergence: mean absolute change of the median map', 0.0, 1.0),
-    _Param('max_iterations', 30, 'iterations without new data before the map counts as '
-           'converged (Alg. 1 line 11)', 1, 100_000),
-    _Param('integration_delay', 0.0, 'buffered scans join the map once the oldest has waited '
-           'this long [s]; a burst then joins as one batch', 0.0, 3600.0),
-    _Param('predict_margin', -1.0, 'predict only cells within this distance of a cell a beam '
-           'touched [m], the others unknown (as map-log --predict-margin); negative: all cells',
-           -1.0, 1e3),
-    _Param('seed', 0, 'seed of the Gibbs sampler', 0, 2**31 - 1),
-    _Param('iteration_period', 0.2, 'seconds between the starts of two iterations', 0.0, 3600.0,
-           read_only=False),
-    _Param('pose_tolerance', 0.05, 'largest gap between a scan and the poses it is interpolated '
-           'from [s]', 0.0, 60.0, read_only=False),
-    _Param('pose_wait', 2.0, 'how long a scan waits for its pose before it is dropped [s]', 0.0,
-           600.0, read_only=False),
-    _Param('beam_stride', 1, 'keep every beam_stride-th beam of a scan', 1, 10_000,
-           read_only=False),
-    _Param('no_return_range', -1.0, 'free length of a +inf (no return) reading [m]; 0: drop '
-           'such beams (as map-log --no-return-range 0); negative: the range_max of the scan',
-           -1.0, 1e4, read_only=False),
-    _Param('max_beams', 20_000, 'scans with more beams are dropped as malformed', 1, 10_000_000,
-           read_only=False),
-    _Param('unknown_variance', 0.9, 'cells whose variance is at least this are published as -1',
-           0.0, 1e6, read_only=False),
-    _Param('variance_scale', 1.0, 'variance shown as 100 in map_variance and white in the '
-           'variance PGM', 1e-9, 1e6, read_only=False),
-    _Param('map_save_path', 'map', 'path stem of ~/save_map (.yaml, .pgm, _variance.pgm, .npz)',
-           read_only=False),
-)
-
-
-@dataclass(frozen=True)
-class MapperConfig:
-    """The mapper's validated configuration (built from the ROS parameters)."""
-
-    session: SessionConfig
-    robots: tuple[str, ...]
-    scan_topic: str
-    pose_topic: str
-    map_frame: str
-    seed: int
-    iteration_period: float
-    pose_tolerance: float
-    pose_wait: float
-    beam_stride: int
-    no_return_range: float | None
-    max_beams: int
-    unknown_variance: float
-    variance_scale: float
-    map_save_path: str
-
-    @classmethod
-    def from_values(cls, values: dict[str, Any]) -> MapperConfig:
-        """Build and validate the configuration; raise ``ValueError`` with a reason."""
-        robots = tuple(str(r) for r in values['robots'])
-        if not robots or any(not r or r.startswith('/') for r in robots) \
-                or len(set(robots)) != len(robots):
-            msg = f'robots must be distinct non-empty relative namespaces, got {robots!r}'
-            raise ValueError(msg)
-        for name in ('scan_topic', 'pose_topic', 'map_frame', 'map_save_path'):
-            if not str(values[name]):
-                msg = f'{name} must not be empty'
-                raise ValueError(msg)
-        bounds = tuple(float(v) for v in values['bounds'])
-        if len(bounds) != 4:
-            msg = f'bounds must have 4 values [xmin, ymin, xmax, ymax], got {bounds!r}'
-            raise ValueError(msg)
-        session = SessionConfig(
-            backend=str(values['backend']),  # type: ignore[arg-type]
-            resolution=float(values['resolution']),
-            bounds=None if not any(bounds) else bounds,  # type: ignore[arg-type]
-            grow_margin=float(values['grow_margin']), stop_short=float(values['stop_short']),
-            segment_form=str(values['segment_form']),  # type: ignore[arg-type]
-            burn_in=int(values['burn_in']), median_window=int(values['median_window']),
-            min_samples=int(values['min_samples']),
-            tolerance=float(values['tolerance']), max_iterations=int(values['max_iterations']),
-            alpha=float(values['alpha']), phi=float(values['phi']),
-            quadrature_panel_length=float(values['quadrature_panel_length']),
-            quadrature_panel_nodes=int(values['quadrature_panel_nodes']),
-            max_segment_length=(float(values['max_segment_length']) or None),
-            prediction=str(values['prediction']),  # type: ignore[arg-type]
-            sampler=str(values['sampler']),  # type: ignore[arg-type]
-            proposal=str(values['proposal']),  # type: ignore[arg-type]
-            sweep_fraction=float(values['sweep_fraction']),
-            learn=str(values['learn']),  # type: ignore[arg-type]
-            max_length_scale=float(values['max_length_scale']),
-            max_cells=int(values['max_cells']),
-            integration_delay=float(values['integration_delay']),
-            predict_margin=(None if float(values['predict_margin']) < 0
-                            else float(values['predict_margin'])))
-        no_return = float(values['no_return_range'])
-        return cls(session=session, robots=robots, scan_topic=str(values['scan_topic']),
-                   pose_topic=str(values['pose_topic']), map_frame=str(values['map_frame']),
-                   seed=int(values['seed']), iteration_period=float(values['iteration_period']),
-                   pose_tolerance=float(values['pose_tolerance']),
-                   pose_wait=float(values['pose_wait']), beam_stride=int(values['beam_stride']),
-                   no_return_range=None if no_return < 0 else no_return,
-                   max_beams=int(values['max_beams']),
-                   unknown_variance=float(values['unknown_variance']),
-                   variance_scale=float(values['variance_scale']),
-                   map_save_path=os.path.expanduser(str(values['map_save_path'])))
-
-
-def _descriptor(p: _Param) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=p.description, read_only=p.read_only)
-    if p.lo is not None and p.hi is not None:
-        if isinstance(p.default, int) and not isinstance(p.default, bool):
-            d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=0)]
-        else:
-            d.floating_point_range = [FloatingPointRange(from_value=float(p.lo),
-                                                         to_value=float(p.hi), step=0.0)]
-    return d
-
 
 class MapperNode(Node):
     """The mapper: buffers scans, a worker thread maps and publishes."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('mapper', **kwargs)
-        for p in PARAMETERS:
-            self.declare_parameter(p.name, p.default, _descriptor(p))
-        self.config = MapperConfig.from_values(self._values())
+        parameters.declare(self, PARAMETERS)
+        self.config = MapperConfig.from_values(parameters.values(self, PARAMETERS))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.session = MappingSession(self.config.session,
                                       rng=np.random.default_rng(self.config.seed))
@@ -298,14 +125,9 @@ class MapperNode(Node):
 
     # -- parameters -----------------------------------------------------------------------
 
-    def _values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
-        values = {p.name: self.get_parameter(p.name).value for p in PARAMETERS}
-        values.update({c.name: c.value for c in changes})
-        return values
-
     def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         try:
-            config = MapperConfig.from_values(self._values(changes))
+            config = MapperConfig.from_values(parameters.values(self, PARAMETERS, changes))
         except (ValueError, TypeError) as e:
             return SetParametersResult(successful=False, reason=str(e))
         self.config = config
@@ -356,13 +178,15 @@ class MapperNode(Node):
 
     def _buffer(self, robot: str, ready: list[tuple[convert.ScanArrays,
                                                     tuple[float, float, float]]]) -> None:
+        no_return = self.config.no_return_range
+        no_return = no_return if math.isfinite(no_return) else None  # the scan's range_max
         for scan, pose in ready:
             try:
                 n = self.session.add_scan(pose, scan.angles, scan.ranges,
                                           range_min=scan.range_min, range_max=scan.range_max,
                                           stamp_ns=scan.stamp_ns,
                                           beam_stride=self.config.beam_stride,
-                                          no_return_range=self.config.no_return_range)
+                                          no_return_range=no_return)
             except (ObservationError, SessionError) as e:
                 self._drop('malformed_scan', f'{robot}/scan: {e}')
                 continue

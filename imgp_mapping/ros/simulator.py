@@ -54,12 +54,13 @@ from typing import Any, Sequence
 
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.experiments.maplog import parse_ranges as parse_exclude
-from imgp_mapping.ros import convert
+from imgp_mapping.options import build
+from imgp_mapping.ros import convert, parameters
+from imgp_mapping.ros.config import SIMULATOR_PARAMETERS, SimulatorConfig
 from imgp_mapping.ros.spin import spin_node
 from nav_msgs.msg import OccupancyGrid
 import numpy as np
 from numpy.typing import NDArray
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
@@ -179,53 +180,21 @@ class SimulatorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('simulator', **kwargs)
-        d = self._declare
-        rate = d('rate', 10.0, 'scans published per second (time_scale 0)', (1e-3, 1e4))
-        self._time_scale = float(d('time_scale', 0.0, 'pace a log by its timestamps this many '
-                                   'times faster than real time (0: use rate)', (0.0, 1e6)))
-        self._loop = bool(d('loop', False, 'start again after the last scan'))
-        log_path = str(d('log_path', '', 'CARMEN log to stream as robot1 (empty: the two-robot '
-                                         'scenario)'))
-        noise_std = float(d('noise_std', 0.0, 'range noise of the scenario [m]', (0.0, 10.0)))
-        seed = int(d('seed', 0, 'seed of the range noise'))
-        resolution = float(d('ground_truth_resolution', 0.2, 'ground_truth_map cell [m]',
-                             (0.005, 10.0)))
-        self._frame = str(d('map_frame', 'map', 'frame of poses and the ground truth'))
-        self._wait = bool(d('wait_for_subscribers', True,
-                            'start once every scan and pose topic has a subscriber'))
-        self._start_delay = float(d('start_delay', 1.0, 'seconds between the subscribers '
-                                    'matching and the first scan', (0.0, 3600.0)))
-        self._min_subscribers = int(d('min_subscribers', 1, 'with wait_for_subscribers, the '
-                                      'subscribers each scan and pose topic needs first'))
-        if self._min_subscribers < 1:
-            msg = f'min_subscribers must be >= 1, got {self._min_subscribers!r}'
-            raise ValueError(msg)
-        max_scans = int(d('max_scans', 0, 'publish at most the first max_scans scans (0: all)'))
-        if max_scans < 0:
-            msg = f'max_scans must be >= 0, got {max_scans!r}'
-            raise ValueError(msg)
-        exclude = parse_exclude(str(d('exclude', '', 'log scan index ranges left out, e.g. '
-                                      "'394-433,864-903' (0-based, inclusive)")))
-        scan_stride = int(d('scan_stride', 1, 'publish every k-th log scan left after exclude'))
-        angles = str(d('angles', 'half_open', "beam angles of a log: 'half_open' "
-                       "(-pi/2 + i pi/n, as map-log) or 'closed' (-pi/2 + i pi/(n-1))"))
-        if angles not in ('half_open', 'closed'):
-            msg = f"angles must be 'half_open' or 'closed', got {angles!r}"
-            raise ValueError(msg)
-        log_range_min = float(d('range_min', 0.05, 'range_min of log scans [m] (as map-log)',
-                                (0.0, 1e3)))
-        if self._time_scale > 0 and not log_path:
-            msg = f'time_scale {self._time_scale!r} needs a log_path (the scenario has no ' \
-                  'timestamps)'
-            raise ValueError(msg)
+        parameters.declare(self, SIMULATOR_PARAMETERS)
+        cfg = build(SimulatorConfig, parameters.values(self, SIMULATOR_PARAMETERS))
+        rate, log_path = cfg.rate, cfg.log_path
+        self._time_scale, self._loop, self._frame = cfg.time_scale, cfg.loop, cfg.map_frame
+        self._wait, self._start_delay = cfg.wait_for_subscribers, cfg.start_delay
+        self._min_subscribers, max_scans = cfg.min_subscribers, cfg.max_scans
+        exclude = parse_exclude(cfg.exclude)
         self._matched_at: float | None = None
-        self._scans = (load_log(log_path, angles=angles, range_min=log_range_min,
-                                exclude=exclude, scan_stride=scan_stride)
+        self._scans = (load_log(log_path, angles=cfg.angles, range_min=cfg.range_min,
+                                exclude=exclude, scan_stride=cfg.scan_stride)
                        if log_path else [])
         truth_msg = None
         if not log_path:
-            self._scans, grid, truth = load_scenario(noise_std=noise_std, seed=seed,
-                                                     resolution=resolution)
+            self._scans, grid, truth = load_scenario(noise_std=cfg.noise_std, seed=cfg.seed,
+                                                     resolution=cfg.ground_truth_resolution)
             truth_msg = convert.grid_to_occupancy(grid, truth,
                                                   stamp_ns=self.get_clock().now().nanoseconds,
                                                   frame_id=self._frame)
@@ -256,14 +225,6 @@ class SimulatorNode(Node):
             f'replaying {len(self._scans)} scans of {robots} at {pace}'
             + (' in a loop' if self._loop else '')
             + (' once every topic has a subscriber' if self._wait else ''))
-
-    def _declare(self, name: str, default: Any, description: str,
-                 bounds: tuple[float, float] | None = None) -> Any:
-        desc = ParameterDescriptor(description=description, read_only=True)
-        if bounds is not None:
-            desc.floating_point_range = [FloatingPointRange(from_value=bounds[0],
-                                                            to_value=bounds[1], step=0.0)]
-        return self.declare_parameter(name, default, desc).value
 
     def _tick(self) -> None:
         if self._done or not self._scans:

@@ -93,7 +93,8 @@ def test_simulated_log_end_to_end(tmp_path: Path) -> None:
     assert report['heldout']['blocks'] == [] and report['heldout']['auc'] is None
     assert report['scans'] == {'total': 120, 'excluded': 10, 'heldout': 0, 'used': 55}
     assert report['beams']['available'] == 120 * 90
-    assert report['beams']['thinning'] == {'scan_stride': 2, 'beam_stride': 1}
+    # beam stride 3: map-log loads the real_laser profile unless told otherwise
+    assert report['beams']['thinning'] == {'scan_stride': 2, 'beam_stride': 3}
     assert report['beams']['no_returns'] > 0
     assert report['peak_memory_mb'] > 0 and report['time_s']['total'] > 0
     arrays = np.load(out / 'map.npz')
@@ -134,8 +135,9 @@ def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
 def test_simulated_log_heldout_auc(tmp_path: Path) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=400, n_beams=60)
+    # no-return beams dropped, free segments 5 cm short: the real_laser profile's settings
     result = map_log(log, MapLogConfig(method='ogm', heldout_seed=3, resolution=0.1,
-                                       angles='closed'))
+                                       angles='closed', no_return_range=0.0, stop_short=0.05))
     held = result.report['heldout']
     assert len(held['blocks']) == 1 and held['test_points'] > 1000
     # a log-odds grid of noiseless scans separates walls from free space on unseen scans

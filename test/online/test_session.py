@@ -139,7 +139,7 @@ def test_quadrature_settings_reach_the_mixture():
 
 def test_max_segment_length_splits_what_the_session_integrates(ogm):
     counts = {}
-    for max_len in (None, 2.0):
+    for max_len in (math.inf, 2.0):
         session = MappingSession(SessionConfig(backend='ogm', max_segment_length=max_len),
                                  rng=np.random.default_rng(0))
         # One 6 m return: a hit plus a 5.9 m free segment, or the hit plus three pieces.
@@ -148,7 +148,7 @@ def test_max_segment_length_splits_what_the_session_integrates(ogm):
         snap = session.step()
         assert snap is not None
         counts[max_len] = snap.stats.n_observations
-    assert counts == {None: 2, 2.0: 4}
+    assert counts == {math.inf: 2, 2.0: 4}
 
 
 def test_session_without_data_does_nothing():

@@ -33,6 +33,7 @@ from imgp_mapping.ros import convert
 from imgp_mapping.ros.demo import score_map
 from imgp_mapping.ros.harness import NodeProcess, Watcher
 from imgp_mapping.ros.mapper import PARAMETERS
+from imgp_mapping.ros.parameters import ros_value
 from imgp_mapping.sim import world
 import numpy as np
 import pytest
@@ -333,9 +334,9 @@ def test_grid_spec_of_the_world():
 
 
 def test_config_yaml_repeats_the_declared_defaults():
-    path = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'mapper.yaml'
+    path = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'paper.yaml'
     values = yaml.safe_load(path.read_text())['mapper']['ros__parameters']
-    assert values == {p.name: p.default for p in PARAMETERS}
+    assert values == {p.name: ros_value(p, p.default) for p in PARAMETERS}
 
 
 def test_score_map_reads_the_map_at_the_truth_cells():
@@ -494,11 +495,11 @@ def test_streaming_a_log_keeps_the_backlog_bounded(sampler, proposal):
 
 @pytest.mark.data
 def test_real_laser_config_file_maps_a_streamed_log():
-    """Start the mapper from config/mapper_real.yaml and map the first scans of Intel."""
+    """Start the mapper from config/real_laser.yaml and map the first scans of Intel."""
     from rcl_interfaces.srv import GetParameters
 
     log = intel_log()
-    path = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'mapper_real.yaml'
+    path = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'real_laser.yaml'
     values = yaml.safe_load(path.read_text())['mapper']['ros__parameters']
     declared = {p.name for p in PARAMETERS}
     assert set(values) <= declared, set(values) - declared

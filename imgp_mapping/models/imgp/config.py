@@ -24,6 +24,7 @@ from typing import Literal
 from imgp_mapping.gp.expert import cap_length_scale, HyperBounds, Hyperparameters
 from imgp_mapping.gp.quadrature import QuadratureConfig
 from imgp_mapping.models.imgp.gates.graph import GateConfig, LocationMode
+from imgp_mapping.options import option, validate
 
 __all__ = ['IMGPConfig', 'IMGPError', 'PREDICTION_MODES', 'PredictionMode', 'PROPOSALS',
            'SAMPLERS']
@@ -174,44 +175,80 @@ class IMGPConfig:
 
     """
 
-    alpha: float = 5.0
-    phi: float = 1.0
-    gate_cutoff: float = 3.0
-    gate_location: LocationMode = 'nodes'
-    max_iterations: int = 30
-    burn_in: int = 5
-    tolerance: float = 5e-3
-    min_samples: int = 10
-    learn_iters: int = 2
-    initial_learn_iters: int = 30
-    min_expert_size: int = 20
-    max_expert_size: int = 300
-    initial_expert_size: int = 100
-    initial_partition: Literal['endpoints', 'midpoints'] = 'endpoints'
-    units: Literal['beam', 'observation'] = 'beam'
-    plsc: Literal['pooled', 'expert'] = 'pooled'
-    prediction: PredictionMode = 'median'
-    mixture_threshold: float = 1e-3
-    prior_floor: float = 5e-2
+    alpha: float = option(5.0, 'Dirichlet-process concentration (Eq. 16; 5 in the paper)',
+                          low=1e-12, high=1e12)
+    phi: float = option(1.0, 'gating length-scale of Eq. 15 [m] (1 in the paper)',
+                        low=1e-3, high=1e3)
+    gate_cutoff: float = option(3.0, 'the gate kernel K_phi is cut off beyond gate_cutoff * phi',
+                                low=1e-3, high=1e3)
+    gate_location: LocationMode = option('nodes', "segment location for the gate: 'nodes' "
+                                         "(average over quadrature nodes) or 'midpoint'")
+    max_iterations: int = option(30, 'most iterations (Alg. 1, line 11; 30 in the paper)',
+                                 low=1, high=100_000)
+    burn_in: int = option(5, 'iterations after new data before maps enter the median '
+                          '(Alg. 1, line 10)', low=0, high=1000)
+    tolerance: float = option(5e-3, "converged when the median map's mean absolute change "
+                              'falls below this (Alg. 1, line 11)', low=0.0, high=1.0)
+    min_samples: int = option(10, 'fewest maps in the median before convergence is tested',
+                              low=1, high=1000)
+    learn_iters: int = option(2, 'optimiser iterations per expert and iteration (Alg. 1, '
+                              'line 7), warm-started', low=0, high=1000)
+    initial_learn_iters: int = option(30, 'optimiser iterations of the initial training '
+                                      '(Alg. 1, line 4)', low=0, high=10_000)
+    min_expert_size: int = option(20, 'experts with fewer observations keep the default '
+                                  'hyperparameters', low=0, high=100_000_000)
+    max_expert_size: int = option(300, 'an expert larger than this after a sweep is split '
+                                  'along its principal axis (0: never)', low=0, high=1_000_000)
+    initial_expert_size: int = option(100, 'the first batch is k-means partitioned into '
+                                      'ceil(n / initial_expert_size) experts (Alg. 1, line 3)',
+                                      low=1, high=1_000_000)
+    initial_partition: Literal['endpoints', 'midpoints'] = option(
+        'endpoints', "k-means of the first partition on segment 'endpoints' or 'midpoints'")
+    units: Literal['beam', 'observation'] = option(
+        'beam', "indicator units: a 'beam' (hit and free segment together) or each "
+        "'observation' (Eq. 17 as written)")
+    plsc: Literal['pooled', 'expert'] = option(
+        'pooled', "PLSC squashing (Eq. 8): one 'pooled' over all experts or one per 'expert'")
+    prediction: PredictionMode = option(
+        'median', "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' "
+        '(gate-weighted)')
+    mixture_threshold: float = option(1e-3, 'gate weights below this are dropped in the '
+                                      "'mixture' prediction", low=0.0, high=1.0)
+    prior_floor: float = option(5e-2, 'the sweep skips experts whose gate prior is below this '
+                                'fraction of the largest', low=0.0, high=1.0)
     hyper: Hyperparameters = field(default_factory=Hyperparameters)
     quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=5))
     bounds: HyperBounds = field(
         default_factory=lambda: HyperBounds(length_scale=(0.05, 1.0), noise_var=(0.1, 10.0)))
-    learn_signal_var: bool = False
-    hyper_sharing: Literal['expert', 'pooled'] = 'expert'
+    learn_signal_var: bool = option(False, 'learn the signal variance too (the paper learns '
+                                    'sn2 and l, sf2 = 1)')
+    hyper_sharing: Literal['expert', 'pooled'] = option(
+        'expert', "hyperparameters: each 'expert' learns its own, or one 'pooled' theta for "
+        'all')
     length_prior: tuple[float, float] | None = None
     sweep_quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
-    gate_backend: Literal['field', 'graph'] = 'field'
+    gate_backend: Literal['field', 'graph'] = option(
+        'field', "gate: per-expert 'field' on a lattice, or the neighbour 'graph' (memory "
+        'grows with the density of the data)')
     gate_spacing: float | None = None
-    sampler: Literal['gibbs', 'metropolis', 'parallel'] = 'metropolis'
-    parallel_batches: int = 1
-    proposal: Literal['shares', 'lattice'] = 'shares'
-    sweep_fraction: float = 1.0
-    learn: Literal['all', 'changed'] = 'all'
+    sampler: Literal['gibbs', 'metropolis', 'parallel'] = option(
+        'metropolis', "indicator updates: 'gibbs' (Eq. 17 over every candidate expert), "
+        "'metropolis' (one expert proposed by the gate; cheaper) or 'parallel' (that step for "
+        'all units of a batch at once, vectorised)')
+    parallel_batches: int = option(1, "batches per sweep of the 'parallel' sampler", low=1,
+                                   high=10_000)
+    proposal: Literal['shares', 'lattice'] = option(
+        'shares', "how 'parallel' draws from the gate: 'shares' (every nearby expert's share) "
+        "or 'lattice' (one draw through the summed field; cheaper where experts overlap)")
+    sweep_fraction: float = option(1.0, 'share of the units an iteration updates, at random '
+                                   '(new units always); 1: all', low=1e-6, high=1.0)
+    learn: Literal['all', 'changed'] = option(
+        'all', "expert training per iteration: 'all' or 'changed' (experts whose data changed)")
 
     def __post_init__(self) -> None:
+        validate(self, IMGPError)
         if self.prediction not in PREDICTION_MODES:
             msg = f'prediction must be one of {PREDICTION_MODES}, got {self.prediction!r}'
             raise IMGPError(msg)

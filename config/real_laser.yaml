@@ -1,11 +1,11 @@
-# Mapper settings for a real 2-D laser, on top of the defaults of mapper.yaml.
-# These are the settings `map-log` uses on the CARMEN logs (Intel, ACES, Freiburg 079) and
-# that `python3 -m imgp_mapping demo --log ...` hands the node; the README's "Streaming a
-# real log" figures were measured with them (Intel at 10x real time, lattice proposal:
+# The real_laser profile: settings for a real 2-D laser at 0.1 m, on top of the declared
+# defaults (config/paper.yaml lists them, docs/parameters.md explains them).
+# `map-log` loads it unless told `--profile paper` (its --help says so), and
+# `python3 -m imgp_mapping demo --log ...` hands it to the node; the README's "Streaming a
+# real log" figures were measured with it (Intel at 10x real time, lattice proposal:
 # held-out AUC 0.9608, lag median 17 s). Start the mapper with
-#   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/mapper_real.yaml
-# or launch with params_file:=<share>/config/mapper_real.yaml.
-# Parameters not set here keep the defaults that mapper.yaml lists.
+#   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/real_laser.yaml
+# or launch with params_file:=<share>/config/real_laser.yaml.
 mapper:
   ros__parameters:
     # 0.1 m cells: the held-out protocol of the real-log figures

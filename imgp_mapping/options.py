@@ -1,0 +1,487 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Options declared once: type, default, range and meaning on the config dataclass field.
+
+A config dataclass declares each user-facing option with :func:`option` (or, where it repeats
+another config's option, :func:`shared`, which copies that declaration). :func:`declarations`
+walks a config, nested ones included, and yields an :class:`Option` per declared field: the ROS
+parameters of the nodes (:mod:`imgp_mapping.ros.parameters`), the command-line flags
+(:func:`add_arguments`) and ``docs/parameters.md`` (:func:`markdown`) are generated from them.
+
+Named profiles are YAML files in ``config/`` in the ROS params-file shape
+(``<node>: ros__parameters: {name: value}``); :func:`load_profile` reads one and
+:func:`build` turns values into a validated config. Unknown names are an error that lists
+them, never dropped.
+
+"No limit" is spelled ``inf`` (YAML ``.inf``) in every layer: a distance, a length or a bound
+that is infinite is not applied. ROS parameters cannot be None, and ``inf`` is the value the
+option means, not a sentinel.
+
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, Field, field, fields, is_dataclass, MISSING
+import math
+import numbers
+import os
+import pathlib
+import textwrap
+import types
+import typing
+from typing import Any, Iterator, Mapping, Sequence, TypeVar, Union
+
+__all__ = ['add_arguments', 'build', 'carry', 'declarations', 'from_arguments', 'group',
+           'load_profile', 'markdown', 'Option', 'option', 'OptionError', 'PROFILES',
+           'params_file', 'profile_dir', 'profile_path', 'shared', 'validate']
+
+_KEY = 'imgp_mapping.option'
+_T = TypeVar('_T')
+
+#: Profiles shipped in ``config/``: what each holds.
+PROFILES: dict[str, str] = {
+    'paper': "the paper's two-robot scenario at 0.2 m (every declared default)",
+    'real_laser': 'real 2-D lasers (the CARMEN logs) at 0.1 m: the settings measured on Intel',
+}
+
+
+class OptionError(ValueError):
+    """An unknown option, a value of the wrong type or out of its declared range."""
+
+
+@dataclass(frozen=True)
+class _Meta:
+    meaning: str
+    low: float | None
+    high: float | None
+    dynamic: bool
+    source: tuple[type, str] | None = None
+
+
+@dataclass(frozen=True)
+class Option:
+    """
+    One declared option.
+
+    Attributes
+    ----------
+    name
+        dotted name (``group.option`` for nested configs).
+    kind
+        ``bool``, ``int``, ``float``, ``str`` or ``tuple`` (a sequence of ``item``).
+    default
+        the declared default.
+    meaning
+        one line, with the unit.
+    choices
+        the allowed strings of a ``Literal`` option, else None.
+    low, high
+        inclusive range of a number (or of each item of a sequence), else None.
+    dynamic
+        may change while a node runs (a read-only ROS parameter otherwise).
+    item
+        item type of a ``tuple`` option.
+    source
+        ``'Class.field'`` whose declaration this one shares, else None.
+
+    """
+
+    name: str
+    kind: type
+    default: Any
+    meaning: str
+    choices: tuple[str, ...] | None = None
+    low: float | None = None
+    high: float | None = None
+    dynamic: bool = False
+    item: type | None = None
+    source: str | None = None
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` coerced to the option's type; raise :class:`OptionError`."""
+        if self.kind is tuple:
+            # ROS hands arrays back as array.array, not as a Sequence.
+            if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
+                msg = f'{self.name} must be a list, got {value!r}'
+                raise OptionError(msg)
+            item = dataclasses.replace(self, kind=self.item or str, item=None)
+            return tuple(item.check(v) for v in value)
+        if self.kind is bool:
+            if not isinstance(value, bool):
+                msg = f'{self.name} must be true or false, got {value!r}'
+                raise OptionError(msg)
+            return value
+        if self.kind in (int, float):
+            ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+            if self.kind is int and ok and not float(value).is_integer():
+                ok = False
+            if not ok:
+                msg = f'{self.name} must be {"an integer" if self.kind is int else "a number"}, ' \
+                      f'got {value!r}'
+                raise OptionError(msg)
+            value = self.kind(value)
+            if math.isnan(value) or (self.low is not None and value < self.low) \
+                    or (self.high is not None and value > self.high):
+                msg = f'{self.name} must be in {self.range_text()}, got {value!r}'
+                raise OptionError(msg)
+            return value
+        if not isinstance(value, str):
+            msg = f'{self.name} must be a string, got {value!r}'
+            raise OptionError(msg)
+        if self.choices is not None and value not in self.choices:
+            msg = f'{self.name} must be one of {self.choices}, got {value!r}'
+            raise OptionError(msg)
+        return value
+
+    def range_text(self) -> str:
+        """Return the range as ``[low, high]`` (``inf`` where unbounded), or ``''``."""
+        if self.low is None and self.high is None:
+            return ''
+        return f'[{self._number(self.low, -math.inf)}, {self._number(self.high, math.inf)}]'
+
+    def _number(self, v: float | None, missing: float) -> str:
+        v = missing if v is None else v
+        return str(int(v)) if self.kind is int and math.isfinite(v) else f'{v:g}'
+
+
+def option(default: Any, meaning: str, *, low: float | None = None, high: float | None = None,
+           dynamic: bool = False) -> Any:
+    """
+    Declare a config field as an option.
+
+    Parameters
+    ----------
+    default
+        the default value (a tuple for a sequence option).
+    meaning
+        one line with the unit; says what ``inf`` means where it is allowed.
+    low, high
+        inclusive range of a number (``high=math.inf`` to allow "no limit").
+    dynamic
+        may change while a node runs.
+
+    """
+    return field(default=default, metadata={_KEY: _Meta(meaning, low, high, dynamic)})
+
+
+def shared(cls: type, name: str, *, default: Any = MISSING, dynamic: bool | None = None
+           ) -> Any:
+    """
+    Declare a field as the same option as ``cls.name`` (its meaning, range and default).
+
+    The field may have another name (``MapLogConfig.iterations`` is
+    ``IMGPConfig.max_iterations``); :func:`carry` builds ``cls``'s fields from such links.
+    ``default`` overrides the default only where the field's owner documents why; ``dynamic``
+    says whether a node may change it while running (a node's choice, not the option's).
+
+    """
+    source = {f.name: f for f in fields(cls)}.get(name)
+    if source is None or _KEY not in source.metadata:
+        msg = f'{cls.__name__} declares no option {name!r}'
+        raise OptionError(msg)
+    meta: _Meta = source.metadata[_KEY]
+    meta = dataclasses.replace(meta, source=(cls, name),
+                               dynamic=meta.dynamic if dynamic is None else dynamic)
+    return field(default=source.default if default is MISSING else default,
+                 metadata={_KEY: meta})
+
+
+def carry(config: Any, target: type[_T], **changes: Any) -> _T:
+    """
+    Build ``target`` from the fields of ``config`` declared with :func:`shared` on it.
+
+    Every link names a field of ``target`` (checked where it is declared), so no option is
+    dropped because its name differs.
+
+    """
+    values = {meta.source[1]: getattr(config, f.name)
+              for f in fields(config) if (meta := f.metadata.get(_KEY)) is not None
+              and meta.source is not None and meta.source[0] is target}
+    values.update(changes)
+    return target(**values)
+
+
+def _resolve(tp: Any) -> tuple[type, tuple[str, ...] | None, type | None]:
+    """Return ``(type, choices, item type)`` of an annotation."""
+    origin = typing.get_origin(tp)
+    if origin is typing.Literal:
+        return str, tuple(str(a) for a in typing.get_args(tp)), None
+    if origin in (Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return _resolve(args[0])
+    if origin is tuple:
+        return tuple, None, _resolve(typing.get_args(tp)[0])[0]
+    if tp in (bool, int, float, str):
+        return tp, None, None
+    msg = f'an option must be bool, int, float, str, a Literal or a tuple, got {tp!r}'
+    raise OptionError(msg)
+
+
+def _default(f: Field[Any]) -> Any:
+    if f.default is not MISSING:
+        return f.default
+    if f.default_factory is not MISSING:
+        return f.default_factory()
+    return MISSING
+
+
+def declarations(cls: type, prefix: str = '') -> Iterator[Option]:
+    """
+    Yield the options of a config dataclass in field order, nested configs as ``group.name``.
+
+    A field that holds a config dataclass without being declared itself is a group; fields
+    neither declared nor a group are internal and skipped.
+
+    """
+    hints = typing.get_type_hints(cls)
+    for f in fields(cls):
+        meta = f.metadata.get(_KEY)
+        tp = hints[f.name]
+        if meta is None:
+            if isinstance(tp, type) and is_dataclass(tp) and f.metadata.get('group', False):
+                yield from declarations(tp, f'{prefix}{f.name}.')
+            continue
+        kind, choices, item = _resolve(tp)
+        default = _default(f)
+        if kind is float and isinstance(default, int):
+            default = float(default)
+        source = None if meta.source is None else f'{meta.source[0].__name__}.{meta.source[1]}'
+        yield Option(f'{prefix}{f.name}', kind, default, meta.meaning, choices, meta.low,
+                     meta.high, meta.dynamic, item, source)
+
+
+def group(factory: type) -> Any:
+    """Declare a field holding a nested config whose options are ``<field>.<option>``."""
+    return field(default_factory=factory, metadata={'group': True})
+
+
+def validate(config: Any, error: type[ValueError] = OptionError) -> None:
+    """
+    Check every declared option of ``config`` against its type, choices and range.
+
+    Raises ``error`` (a config's own exception family) with the option's name and value.
+
+    """
+    for opt in declarations(type(config)):
+        value: Any = config
+        for part in opt.name.split('.'):
+            value = getattr(value, part)
+        try:
+            opt.check(value)
+        except OptionError as e:
+            raise error(str(e)) from None
+
+
+def build(cls: type[_T], values: Mapping[str, Any], base: _T | None = None) -> _T:
+    """
+    Return ``cls`` (or ``base`` with changes) with the options in ``values`` set.
+
+    ``values`` maps declared names (dotted for nested configs) to values, as a profile or
+    ROS parameters hold them; unknown names raise an :class:`OptionError` that lists them.
+
+    """
+    declared = {o.name: o for o in declarations(cls)}
+    unknown = sorted(set(values) - set(declared))
+    if unknown:
+        msg = f'unknown option(s) {unknown} for {cls.__name__}'
+        raise OptionError(msg)
+    nested: dict[str, Any] = {}
+    for name, value in values.items():
+        node = nested
+        *groups, leaf = name.split('.')
+        for g in groups:
+            node = node.setdefault(g, {})
+        node[leaf] = declared[name].check(value)
+    return _apply(cls, nested, base)
+
+
+def _apply(cls: type[_T], changes: Mapping[str, Any], base: _T | None) -> _T:
+    out: dict[str, Any] = {}
+    for name, value in changes.items():
+        if isinstance(value, dict):
+            inner = getattr(base, name) if base is not None else None
+            value = _apply(typing.get_type_hints(cls)[name], value, inner)
+        out[name] = value
+    return dataclasses.replace(base, **out) if base is not None else cls(**out)
+
+
+def profile_dir() -> pathlib.Path:
+    """Return the folder of the shipped profiles (the package's share, or ``config/``)."""
+    here = pathlib.Path(__file__).resolve().parents[1] / 'config'
+    if here.is_dir():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+    except ImportError:  # pragma: no cover - only without ROS and outside the source tree
+        return here
+    return pathlib.Path(get_package_share_directory('imgp_mapping')) / 'config'
+
+
+def profile_path(name: str | os.PathLike[str]) -> pathlib.Path:
+    """Return the path of profile ``name`` (a name in :data:`PROFILES` or a file path)."""
+    if str(name) in PROFILES:
+        return profile_dir() / f'{name}.yaml'
+    path = pathlib.Path(name)
+    if not path.is_file():
+        msg = f'no profile {str(name)!r}: want one of {sorted(PROFILES)} or a YAML file'
+        raise OptionError(msg)
+    return path
+
+
+def load_profile(name: str | os.PathLike[str], node: str = 'mapper') -> dict[str, Any]:
+    """
+    Return the values of profile ``name`` for ``node`` (``<node>: ros__parameters:``).
+
+    ``name`` is one of :data:`PROFILES` or the path of a params file.
+
+    """
+    import yaml
+
+    path = profile_path(name)
+    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        values = data[node]['ros__parameters']
+    except (KeyError, TypeError):
+        msg = f'{path} has no {node}: ros__parameters: section'
+        raise OptionError(msg) from None
+    return dict(values or {})
+
+
+def _flag(name: str) -> str:
+    return '--' + name.replace('.', '-').replace('_', '-')
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ('true', '1', 'yes'):
+        return True
+    if text.lower() in ('false', '0', 'no'):
+        return False
+    msg = f'want true or false, got {text!r}'
+    raise argparse.ArgumentTypeError(msg)
+
+
+def add_arguments(parser: argparse.ArgumentParser | Any, cls: type, *,
+                  only: Sequence[str] | None = None, defaults: bool = False,
+                  skip: Sequence[str] = ()) -> None:
+    """
+    Add a ``--flag`` per option of ``cls`` (``max_length_scale`` -> ``--max-length-scale``).
+
+    ``only`` picks options by name. The flags default to None, so :func:`from_arguments`
+    applies only what was given, on top of a profile; with ``defaults`` they default to the
+    declared default instead (commands without profiles). Help texts carry the meaning, the
+    range, the choices and the default.
+
+    """
+    for opt in declarations(cls):
+        if opt.name in skip or (only is not None and opt.name not in only):
+            continue
+        kind: Any = {bool: _parse_bool, tuple: opt.item or str}.get(opt.kind, opt.kind)
+        extra: dict[str, Any] = {'nargs': '+'} if opt.kind is tuple else {}
+        text = opt.meaning.replace('%', '%%')
+        if opt.range_text():
+            text += f' {opt.range_text()}'
+        if defaults:
+            text += f' (default: {opt.default})'
+        parser.add_argument(_flag(opt.name), dest=opt.name, type=kind, choices=opt.choices,
+                            default=opt.default if defaults else None, help=text, **extra)
+
+
+def from_arguments(cls: type[_T], args: argparse.Namespace, base: _T | None = None,
+                   *, skip: Sequence[str] = ()) -> _T:
+    """Return ``base`` (or ``cls()``) with the flags of :func:`add_arguments` that were given."""
+    given = {o.name: getattr(args, o.name) for o in declarations(cls)
+             if o.name not in skip and getattr(args, o.name, None) is not None}
+    return build(cls, given, base if base is not None else cls())
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, str):
+        return f"`'{v}'`"
+    if isinstance(v, bool):
+        return f'`{str(v).lower()}`'
+    if isinstance(v, tuple):
+        return '`[' + ', '.join(_cell(x).strip('`') for x in v) + ']`'
+    if isinstance(v, float) and math.isinf(v):
+        return '`.inf`' if v > 0 else '`-.inf`'
+    return f'`{v!r}`'
+
+
+def markdown(tables: Sequence[tuple[str, str, type]]) -> str:
+    """
+    Return the parameter tables of ``docs/parameters.md``.
+
+    ``tables`` holds ``(title, text, config class)``; each becomes a section with a row per
+    option: name, type, default, range or choices, dynamic, meaning.
+
+    """
+    out = ['<!-- Generated by `python3 -m imgp_mapping params --markdown`; do not edit. -->',
+           '', '# Parameters', '',
+           'Every option is declared once, on its config dataclass '
+           '(`imgp_mapping.options`); the node parameters, the command-line flags '
+           '(`max_length_scale` is `--max-length-scale`) and this page are generated from '
+           'those declarations. "No limit" is spelled `inf` (YAML `.inf`) everywhere.', '',
+           'Profiles in `config/` (ROS params files, `<node>: ros__parameters:`): '
+           + '; '.join(f'`{k}.yaml`: {v}' for k, v in PROFILES.items()) + '.', '']
+    for title, text, cls in tables:
+        out += [f'## {title}', '', text, '',
+                '| name | type | default | range | dynamic | meaning |',
+                '| --- | --- | --- | --- | --- | --- |']
+        for o in declarations(cls):
+            kind = o.kind.__name__ if o.item is None else f'list of {o.item.__name__}'
+            rng = ' / '.join(f"`'{c}'`" for c in o.choices) if o.choices else o.range_text()
+            out.append(f'| `{o.name}` | {kind} | {_cell(o.default)} | {rng} | '
+                       f'{"yes" if o.dynamic else ""} | {o.meaning.replace("|", "/")} |')
+        out.append('')
+    return '\n'.join(out)
+
+
+def _yaml_scalar(v: Any) -> str:
+    import yaml
+
+    if isinstance(v, tuple):
+        return '[' + ', '.join(_yaml_scalar(x) for x in v) + ']'
+    text = yaml.safe_dump(v, default_flow_style=True)
+    return text.split('\n...', 1)[0].strip()
+
+
+def params_file(node: str, options: Sequence[Option], values: Mapping[str, Any] | None = None,
+                header: str = '') -> str:
+    """
+    Return a ROS params file (``<node>: ros__parameters:``) of ``options``.
+
+    With ``values``, only those options are written (a profile); without, every option with
+    its default. Each is preceded by its meaning, range and whether it is dynamic.
+
+    """
+    by_name = {o.name: o for o in options}
+    unknown = sorted(set(values or ()) - set(by_name))
+    if unknown:
+        msg = f'unknown option(s) {unknown} for node {node!r}'
+        raise OptionError(msg)
+    lines = [f'# {line}'.rstrip() for line in header.splitlines()]
+    lines += [f'{node}:', '  ros__parameters:']
+    for opt in options:
+        if values is not None and opt.name not in values:
+            continue
+        note = ' '.join(t for t in (opt.range_text(), '(dynamic)' if opt.dynamic else '') if t)
+        lines += textwrap.wrap(opt.meaning + (f' {note}' if note else ''), 99,
+                               initial_indent='    # ', subsequent_indent='    # ')
+        value = opt.default if values is None else opt.check(values[opt.name])
+        lines.append(f'    {opt.name}: {_yaml_scalar(value)}')
+    return '\n'.join(lines) + '\n'

@@ -1,0 +1,141 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The nodes' configurations, free of ROS: their parameters are these declared options.
+
+:mod:`imgp_mapping.ros.parameters` turns the declarations into ROS parameters; here they can
+be listed (``python3 -m imgp_mapping params``) and checked against ``config/*.yaml`` without
+``rclpy``.
+
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+import os
+from typing import Any, Literal, Mapping
+
+from imgp_mapping.experiments.maplog import MapLogConfig
+from imgp_mapping.online.session import SessionConfig
+from imgp_mapping.options import build, declarations, Option, option, shared, validate
+
+__all__ = ['MAPPER_PARAMETERS', 'MapperConfig', 'SIMULATOR_PARAMETERS', 'SimulatorConfig']
+
+
+@dataclass(frozen=True)
+class MapperConfig:
+    """
+    The mapper's validated configuration (built from the ROS parameters).
+
+    The node's parameters are the options of :class:`SessionConfig` and the node's own
+    declared here, under the same flat names (:data:`PARAMETERS`).
+
+    """
+
+    session: SessionConfig = dataclasses.field(default_factory=SessionConfig)
+    robots: tuple[str, ...] = option(('robot1', 'robot2'), 'robot namespaces; each has '
+                                     '<ns>/scan and <ns>/pose')
+    scan_topic: str = option('scan', 'scan topic name relative to each robot namespace')
+    pose_topic: str = option('pose', 'laser pose topic name relative to each robot namespace')
+    map_frame: str = option('map', 'frame_id of the published grids', dynamic=True)
+    seed: int = option(0, 'seed of the Gibbs sampler', low=0, high=2**31 - 1)
+    iteration_period: float = option(0.2, 'seconds between the starts of two iterations',
+                                     low=0.0, high=3600.0, dynamic=True)
+    pose_tolerance: float = option(0.05, 'largest gap between a scan and the poses it is '
+                                   'interpolated from [s]', low=0.0, high=60.0, dynamic=True)
+    pose_wait: float = option(2.0, 'how long a scan waits for its pose before it is dropped '
+                              '[s]', low=0.0, high=600.0, dynamic=True)
+    beam_stride: int = shared(MapLogConfig, 'beam_stride', dynamic=True)
+    no_return_range: float = shared(MapLogConfig, 'no_return_range', dynamic=True)
+    max_beams: int = option(20_000, 'scans with more beams are dropped as malformed', low=1,
+                            high=10_000_000, dynamic=True)
+    unknown_variance: float = option(0.9, 'cells whose variance is at least this are published '
+                                     'as -1', low=0.0, high=1e6, dynamic=True)
+    variance_scale: float = option(1.0, 'variance shown as 100 in map_variance and white in '
+                                   'the variance PGM', low=1e-9, high=1e6, dynamic=True)
+    map_save_path: str = option('map', 'path stem of ~/save_map (.yaml, .pgm, _variance.pgm, '
+                                '.npz)', dynamic=True)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        robots = self.robots
+        if not robots or any(not r or r.startswith('/') for r in robots) \
+                or len(set(robots)) != len(robots):
+            msg = f'robots must be distinct non-empty relative namespaces, got {robots!r}'
+            raise ValueError(msg)
+        for name in ('scan_topic', 'pose_topic', 'map_frame', 'map_save_path'):
+            if not getattr(self, name):
+                msg = f'{name} must not be empty'
+                raise ValueError(msg)
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> MapperConfig:
+        """Build and validate the configuration; raise ``ValueError`` with a reason."""
+        session_names = {o.name for o in declarations(SessionConfig)}
+        session = build(SessionConfig, {k: v for k, v in values.items() if k in session_names})
+        config = build(cls, {k: v for k, v in values.items() if k not in session_names},
+                       cls(session=session))
+        return dataclasses.replace(config,
+                                   map_save_path=os.path.expanduser(config.map_save_path))
+
+
+#: Every parameter of the mapper node, declared once on :class:`SessionConfig` and
+#: :class:`MapperConfig`; ``config/paper.yaml`` repeats the defaults (a test checks it).
+MAPPER_PARAMETERS: tuple[Option, ...] = (*declarations(SessionConfig),
+                                         *declarations(MapperConfig))
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """The scan simulator's configuration (its ROS parameters)."""
+
+    rate: float = option(10.0, 'scans published per second (time_scale 0)', low=1e-3,
+                         high=1e4)
+    time_scale: float = option(0.0, 'pace a log by its timestamps this many times faster than '
+                               'real time (0: use rate)', low=0.0, high=1e6)
+    loop: bool = option(False, 'start again after the last scan')
+    log_path: str = option('', "CARMEN log to stream as robot1 (empty: the paper's two-robot "
+                           'scenario)')
+    noise_std: float = option(0.0, 'range noise of the scenario [m]', low=0.0, high=10.0)
+    seed: int = option(0, 'seed of the range noise', low=0, high=2**31 - 1)
+    ground_truth_resolution: float = option(0.2, 'cell edge of ground_truth_map [m]',
+                                            low=0.005, high=10.0)
+    map_frame: str = option('map', 'frame of the poses and the ground truth')
+    exclude: str = option('', "log scan index ranges left out, e.g. '394-433,864-903' "
+                          "(0-based, inclusive: map-log's --exclude plus held-out blocks)")
+    # The log is read as map-log reads it, so the stream can equal its training set.
+    scan_stride: int = shared(MapLogConfig, 'scan_stride')
+    angles: Literal['half_open', 'closed'] = shared(MapLogConfig, 'angles')
+    range_min: float = shared(MapLogConfig, 'range_min')
+    max_scans: int = option(0, 'publish at most the first max_scans scans (0: all)', low=0,
+                            high=100_000_000)
+    wait_for_subscribers: bool = option(True, 'start once every scan and pose topic has '
+                                        'min_subscribers subscribers')
+    start_delay: float = option(1.0, 'seconds between the subscribers matching and the first '
+                                'scan', low=0.0, high=3600.0)
+    min_subscribers: int = option(1, 'with wait_for_subscribers, the subscribers each scan and '
+                                  'pose topic needs first', low=1, high=1000)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.time_scale > 0 and not self.log_path:
+            msg = f'time_scale {self.time_scale!r} needs a log_path (the scenario has no ' \
+                  'timestamps)'
+            raise ValueError(msg)
+
+
+#: Every parameter of the simulator node; ``config/simulator.yaml`` repeats the defaults.
+SIMULATOR_PARAMETERS: tuple[Option, ...] = tuple(declarations(SimulatorConfig))
