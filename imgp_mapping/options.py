@@ -318,7 +318,9 @@ def _apply(cls: type[_T], changes: Mapping[str, Any], base: _T | None) -> _T:
             inner = getattr(base, name) if base is not None else None
             value = _apply(typing.get_type_hints(cls)[name], value, inner)
         out[name] = value
-    return dataclasses.replace(base, **out) if base is not None else cls(**out)
+    if base is None:
+        return cls(**out)
+    return dataclasses.replace(base, **out)  # type: ignore[type-var]
 
 
 def profile_dir() -> pathlib.Path:
@@ -391,7 +393,8 @@ def add_arguments(parser: argparse.ArgumentParser | Any, cls: type, *,
     for opt in declarations(cls):
         if opt.name in skip or (only is not None and opt.name not in only):
             continue
-        kind: Any = {bool: _parse_bool, tuple: opt.item or str}.get(opt.kind, opt.kind)
+        parsers: dict[type, Any] = {bool: _parse_bool, tuple: opt.item or str}
+        kind: Any = parsers.get(opt.kind, opt.kind)
         extra: dict[str, Any] = {'nargs': '+'} if opt.kind is tuple else {}
         text = opt.meaning.replace('%', '%%')
         if opt.range_text():
@@ -456,7 +459,7 @@ def _yaml_scalar(v: Any) -> str:
 
     if isinstance(v, tuple):
         return '[' + ', '.join(_yaml_scalar(x) for x in v) + ']'
-    text = yaml.safe_dump(v, default_flow_style=True)
+    text = str(yaml.safe_dump(v, default_flow_style=True))
     return text.split('\n...', 1)[0].strip()
 
 

@@ -444,7 +444,7 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
         fields (``time_s`` per phase [s], ``experts``, ``iterations``, ...).
 
     """
-    config = MapLogConfig(method=method) if config is None else config
+    config = MapLogConfig(method=method) if config is None else config  # type: ignore[arg-type]
     if method == 'ogm':
         return _run_ogm(grid, beams, config, show)
     t0 = time.perf_counter()
@@ -483,7 +483,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     """
     t_start = time.perf_counter()
     t0 = time.perf_counter()
-    log = read_carmen(path, convention=config.angles)  # type: ignore[arg-type]
+    log = read_carmen(path, convention=config.angles)
     t_read = time.perf_counter() - t0
     n = len(log)
     for a, b in config.exclude:
@@ -504,7 +504,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         beam_config = replace(config, no_return_range=float(limit))
     beams = _beams(log, mask, beam_config)
     obs = beams_to_observations(beams, stop_short=config.stop_short,
-                                segment_form=config.segment_form,  # type: ignore[arg-type]
+                                segment_form=config.segment_form,
                                 max_segment_length=(config.max_segment_length
                                                     if math.isfinite(config.max_segment_length)
                                                     else None))
