@@ -32,15 +32,17 @@ PACKAGE = pathlib.Path(imgp_mapping.__file__).parent
 ROOT = 'imgp_mapping'
 
 #: what each layer may import besides itself; ``root`` is the package's own ``__init__``
-CORE = frozenset({'geometry', 'gp', 'models', 'online', 'files', 'eval', 'sim'})
+CORE = frozenset({'options', 'geometry', 'gp', 'models', 'online', 'files', 'eval', 'sim'})
 ALLOWED: dict[str, frozenset[str]] = {
-    'geometry': frozenset(),
-    'gp': frozenset({'geometry'}),
-    'models': frozenset({'geometry', 'gp'}),
-    'online': frozenset({'geometry', 'gp', 'models'}),
-    'files': frozenset({'geometry'}),
-    'eval': frozenset({'geometry', 'files'}),
-    'sim': frozenset({'geometry'}),
+    # the option declarations, under every layer that declares options
+    'options': frozenset(),
+    'geometry': frozenset({'options'}),
+    'gp': frozenset({'options', 'geometry'}),
+    'models': frozenset({'options', 'geometry', 'gp'}),
+    'online': frozenset({'options', 'geometry', 'gp', 'models'}),
+    'files': frozenset({'options', 'geometry'}),
+    'eval': frozenset({'options', 'geometry', 'files'}),
+    'sim': frozenset({'options', 'geometry'}),
     'experiments': CORE,
     'ros': CORE | {'experiments'},
     # the dispatcher finds its commands by name through importlib, never by an import

@@ -32,6 +32,7 @@ from typing import Any, Dict, Optional, TextIO, Tuple, TYPE_CHECKING
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, Observations
+from imgp_mapping.options import carry
 import numpy as np
 from numpy.typing import NDArray
 
@@ -137,7 +138,7 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
     # The experts' quadrature (5 nodes per panel instead of 7): on the two-robot scenario
     # with l <= 0.3 m, AUC 0.9546 against 0.9544, learning + prediction 2.4 s against 4.2 s.
     gp_config = OMGPConfig(quadrature=IMGPConfig().quadrature)
-    if config.max_length_scale is not None:
+    if math.isfinite(config.max_length_scale):
         bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
                                          float(config.max_length_scale))
         gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
@@ -159,16 +160,8 @@ def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
     from imgp_mapping.models.imgp import mixture
 
     rng = np.random.default_rng(config.seed)
-    imgp_config = mixture.IMGPConfig(
-                                     max_iterations=config.iterations,
-                                     prediction=config.prediction,  # type: ignore[arg-type]
-                                     sampler=config.sampler,  # type: ignore[arg-type]
-                                     parallel_batches=config.parallel_batches,
-                                     proposal=config.proposal,  # type: ignore[arg-type]
-                                     gate_backend=config.gate,  # type: ignore[arg-type]
-                                     sweep_fraction=config.sweep_fraction,
-                                     learn=config.learn)  # type: ignore[arg-type]
-    if config.max_length_scale is not None:
+    imgp_config = carry(config, mixture.IMGPConfig)
+    if math.isfinite(config.max_length_scale):
         imgp_config = imgp_config.with_max_length_scale(config.max_length_scale)
     times = {'setup': 0.0, 'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
     if show:

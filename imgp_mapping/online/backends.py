@@ -24,12 +24,13 @@ imported when its backend is made, so a session of one kind never loads the othe
 
 from __future__ import annotations
 
-from dataclasses import fields
+import math
 from typing import Any, TYPE_CHECKING
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, concat_beams
 from imgp_mapping.gp.quadrature import QuadratureConfig
+from imgp_mapping.options import carry
 import numpy as np
 from numpy.typing import NDArray
 
@@ -52,22 +53,11 @@ class _ImgpBackend:
         # Imported late: the 'ogm' backend does not need it.
         from imgp_mapping.models.imgp import mixture
 
-        names = {f.name for f in fields(mixture.IMGPConfig)}
-        # The offline loop's settings too, so the mixture's own config mirrors the session's.
-        wanted: dict[str, Any] = {'alpha': config.alpha, 'phi': config.phi,
-                                  'prediction': config.prediction, 'burn_in': config.burn_in,
-                                  'tolerance': config.tolerance,
-                                  'min_samples': config.min_samples,
-                                  'max_iterations': config.max_iterations,
-                                  'sampler': config.sampler,
-                                  'proposal': config.proposal,
-                                  'sweep_fraction': config.sweep_fraction,
-                                  'learn': config.learn,
-                                  'quadrature': QuadratureConfig(
-                                      panel_length=config.quadrature_panel_length,
-                                      panel_nodes=config.quadrature_panel_nodes)}
-        mix = mixture.IMGPConfig(**{k: v for k, v in wanted.items() if k in names})
-        if config.max_length_scale is not None:
+        # Every option the session shares with the mixture, the offline loop's too.
+        mix = carry(config, mixture.IMGPConfig, quadrature=QuadratureConfig(
+            panel_length=config.quadrature_panel_length,
+            panel_nodes=config.quadrature_panel_nodes))
+        if math.isfinite(config.max_length_scale):
             mix = mix.with_max_length_scale(config.max_length_scale)
         self._model = mixture.IMGPMap(mix, rng=rng)
 

@@ -162,7 +162,8 @@ def log_beams(scans: Iterable[LogScan], *, range_min: float, max_range: float | 
     max_range
         longest reading used as a return [m]; None: each scan's ``range_max``.
     no_return_range
-        free length of a no-return beam [m]; 0 drops such beams.
+        free length of a no-return beam [m]; 0 drops such beams, ``inf`` frees them to the
+        range limit (``max_range``, else the scan's ``range_max``).
     beam_stride
         keep every ``beam_stride``-th beam of a scan.
 
@@ -175,6 +176,7 @@ def log_beams(scans: Iterable[LogScan], *, range_min: float, max_range: float | 
         parts.append(scan_to_beams(
             scan.pose, scan.angles, ranges, range_min=max(range_min, scan.range_min),
             range_max=float(scan.range_max if max_range is None else max_range),
-            no_return_range=no_return_range if no_return_range > 0 else None,
+            no_return_range=(no_return_range if 0 < no_return_range < math.inf
+                             else None),
             beam_stride=beam_stride))
     return concat_beams(parts)
