@@ -190,7 +190,8 @@ class Observations:
     @property
     def lengths(self) -> NDArray[np.float64]:
         """``(n,)`` segment lengths [m]; 0 for points."""
-        return np.linalg.norm(self.end - self.start, axis=1)
+        lengths: NDArray[np.float64] = np.linalg.norm(self.end - self.start, axis=1)
+        return lengths
 
     @property
     def midpoints(self) -> NDArray[np.float64]:

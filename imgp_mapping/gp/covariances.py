@@ -38,7 +38,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import functools
-from typing import Iterator, TYPE_CHECKING
+from typing import cast, Iterator, Literal, overload, TYPE_CHECKING
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.quadrature import QuadratureConfig, segment_rule
@@ -294,6 +294,19 @@ def node_distance_blocks(ns: NodeSet) -> list[NDArray[np.float64]]:
     return [cdist(ns.nodes[a0:], ns.nodes[a0:a1]) for _, _, a0, a1 in ns.row_blocks()]
 
 
+@overload
+def observation_covariance(kernel: Kernel, ns: NodeSet, *,
+                           distances: list[NDArray[np.float64]] | None = None,
+                           eval_gradient: Literal[False] = False) -> NDArray[np.float64]: ...
+
+
+@overload
+def observation_covariance(kernel: Kernel, ns: NodeSet, *,
+                           distances: list[NDArray[np.float64]] | None = None,
+                           eval_gradient: Literal[True]
+                           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]: ...
+
+
 def observation_covariance(kernel: Kernel, ns: NodeSet, *,
                            distances: list[NDArray[np.float64]] | None = None,
                            eval_gradient: bool = False
@@ -486,4 +499,5 @@ def self_covariance(kernel: Kernel, ns: NodeSet) -> NDArray[np.float64]:
     b = ns.starts[block] + local % ns.counts[block]
     r = np.linalg.norm(ns.nodes[a] - ns.nodes[b], axis=1)
     vals = ns.weights[a] * ns.weights[b] * kernel.from_distance(r)
-    return np.bincount(block, weights=vals, minlength=n)
+    # numpy's stub types every bincount as intp; with float weights it is float64.
+    return cast('NDArray[np.float64]', np.bincount(block, weights=vals, minlength=n))

@@ -435,6 +435,7 @@ class GPExpert:
         cached = self._inverse
         if cached is not None and cached[0] is chol:
             return cached[1]
+        inverse: NDArray[np.float64]
         inverse, info = lapack.dtrtri(chol, lower=1)
         if info != 0:
             msg = f'singular Cholesky factor (trtri info {info!r})'

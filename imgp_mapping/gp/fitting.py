@@ -41,7 +41,7 @@ is served from memory (:func:`objective_with_prior`).
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, cast
 
 from imgp_mapping.gp.hyper import GPError
 import numpy as np
@@ -322,8 +322,9 @@ def presolve_scales(y: NDArray[np.float64], knots: LengthKnots, start: NDArray[n
     terms = knots.terms(float(start[0]))
     if y.shape[0] >= _EIGEN_PRESOLVE_MIN:
         # On a knot K1 is that knot's matrix itself (no weighted sum to form).
+        # terms is never empty, so the sum is an array, not sum()'s start value 0.
         k1 = (terms[0][2] if terms[0][0] == 1.0 and all(a == 0.0 for a, _, _ in terms[1:])
-              else sum(a * m for a, _, m in terms))
+              else cast('NDArray[np.float64]', sum(a * m for a, _, m in terms)))
         spectral = spectral_nlml(y, k1)
 
         def objective(v: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:

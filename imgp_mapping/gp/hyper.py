@@ -86,7 +86,8 @@ class HyperBounds:
 
     def log_bounds(self) -> NDArray[np.float64]:
         """Return ``(3, 2)`` bounds of ``(log l, log sf2, log sn2)``."""
-        b = np.log(np.array([self.length_scale, self.signal_var, self.noise_var], dtype=float))
+        b: NDArray[np.float64] = np.log(np.array(
+            [self.length_scale, self.signal_var, self.noise_var], dtype=float))
         if not np.all(np.isfinite(b)) or np.any(b[:, 0] > b[:, 1]):
             msg = f'bounds must be positive and ordered, got {self!r}'
             raise GPError(msg)

@@ -87,7 +87,9 @@ class PLSC:
         """
         mean = np.asarray(mean, dtype=float)
         var = np.maximum(np.asarray(var, dtype=float), 0.0)
-        return ndtr((self.alpha * mean + self.beta) / np.sqrt(1.0 + self.alpha ** 2 * var))
+        p: NDArray[np.float64] = ndtr((self.alpha * mean + self.beta)
+                                      / np.sqrt(1.0 + self.alpha ** 2 * var))
+        return p
 
 
 def _neg_loo(params: NDArray[np.float64], mu: NDArray[np.float64], var: NDArray[np.float64],

@@ -123,7 +123,8 @@ def laserscan_to_arrays(msg: LaserScan, *, max_beams: int = 100_000) -> ScanArra
     if len(msg.intensities) not in (0, n):
         msg_ = f'intensities has {len(msg.intensities)} values, ranges {n}'
         raise ConversionError(msg_)
-    angles = a0 + np.arange(n) * inc
+    # A float arange (same values) so that numpy's stub types the angles as float64.
+    angles = a0 + np.arange(n, dtype=np.float64) * inc
     return ScanArrays(angles=angles, ranges=ranges, range_min=r0, range_max=r1,
                       stamp_ns=stamp_to_ns(msg.header.stamp), frame_id=msg.header.frame_id)
 

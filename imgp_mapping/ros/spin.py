@@ -67,7 +67,7 @@ def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | N
         # message it was already taking: that is the shutdown, not an error.
         if rclpy.ok():
             raise
-    except (*config_errors, ParameterException) as e:
+    except config_errors + (ParameterException,) as e:
         print(f'{name}: {error_prefix}{e}', file=sys.stderr)
         code = 2
     finally:

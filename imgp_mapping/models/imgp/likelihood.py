@@ -27,7 +27,7 @@ by the prior under the default hyperparameters. Each density exists for one unit
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.expert import GPExpert, Hyperparameters
@@ -60,11 +60,13 @@ def small_cross(kern: Any, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
     """
     k = kern.from_distance(cdist(a.nodes, b.nodes))
     k = np.add.reduceat(k * b.weights[None, :], b.starts, axis=1) if len(b) else k[:, :0]
-    return np.add.reduceat(k * a.weights[:, None], a.starts, axis=0)
+    cross: NDArray[np.float64] = np.add.reduceat(k * a.weights[:, None], a.starts, axis=0)
+    return cross
 
 
 def lower_solve(chol: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Solve ``L x = b`` with LAPACK, without copying a C-ordered ``L`` (as scipy does)."""
+    x: NDArray[np.float64]
     if chol.flags.c_contiguous:
         x, _ = dtrtrs(chol.T, b, lower=0, trans=1)
     else:
@@ -166,7 +168,8 @@ class Likelihoods:
         unit = np.zeros((chol.shape[0] - p0, idx.shape[0]))
         unit[pos - p0, np.arange(idx.shape[0])] = 1.0
         z = lower_solve(chol[p0:, p0:], unit)
-        cov = np.linalg.inv(z.T @ z)
+        # numpy's stub widens inv's result to floating; a float64 input gives float64.
+        cov = cast('NDArray[np.float64]', np.linalg.inv(z.T @ z))
         return self._book.obs.y[idx] - cov @ alpha[pos], cov
 
     def own_logp(self, k: int, pair: NDArray[np.intp],
@@ -328,5 +331,7 @@ def _within_unit_prior(kern: Any, ns: NodeSet, n_first: int, with_second: NDArra
     j = ns.starts[b_obs][pair] + local % cb[pair]
     dist = np.hypot(*(ns.nodes[i] - ns.nodes[j]).T)
     value = kern.from_distance(dist) * ns.weights[i] * ns.weights[j]
-    total = np.bincount(pair, weights=value, minlength=a_obs.shape[0])
+    # numpy's stub types every bincount as intp; with float weights it is float64.
+    total = cast('NDArray[np.float64]',
+                 np.bincount(pair, weights=value, minlength=a_obs.shape[0]))
     return total[:len(ns)], total[len(ns):]

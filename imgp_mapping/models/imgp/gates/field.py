@@ -46,7 +46,7 @@ of Eq. 15 as the kernel vanishes).
 from __future__ import annotations
 
 import math
-from typing import Iterator
+from typing import cast, Iterator
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.models.imgp.gates.graph import GateConfig, location_nodes
@@ -417,7 +417,9 @@ class FieldGate:
             r, inv = np.unique(node_row[idx], return_inverse=True)
             rows.append(r)
             experts.append(np.full(r.shape[0], k, dtype=np.intp))
-            shares.append(np.bincount(inv, weights=val * wt[idx], minlength=r.shape[0]))
+            # numpy's stub types every bincount as intp; with float weights it is float64.
+            shares.append(cast('NDArray[np.float64]', np.bincount(
+                inv, weights=val * wt[idx], minlength=r.shape[0])))
         if not rows:
             return empty
         row, expert, share = (np.concatenate(rows), np.concatenate(experts),
@@ -539,7 +541,8 @@ class FieldGate:
                            tr * (1 - tc) * at(ri + 1, ci), tr * tc * at(ri + 1, ci + 1)], 1)
         node_t = corner.sum(axis=1)
         weight = self._weight[node] * node_t
-        t_u = np.bincount(node_row, weights=weight, minlength=n_u)
+        # numpy's stub types every bincount as intp; with float weights it is float64.
+        t_u = cast('NDArray[np.float64]', np.bincount(node_row, weights=weight, minlength=n_u))
         has = t_u > 0
         if not np.any(has):
             return drawn, t_u

@@ -47,7 +47,7 @@ the fallback rows that a new observation can enter are recomputed, so an add cos
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import cast, Literal
 
 from imgp_mapping.geometry.observations import Observations
 import numpy as np
@@ -167,7 +167,8 @@ def sample_rows(weights: sparse.csr_matrix, rng: np.random.Generator) -> NDArray
     target = row_start + rng.random(m) * (row_end - row_start)
     pos = np.searchsorted(cum, target, side='right')
     pos = np.clip(pos, w.indptr[:-1], w.indptr[1:] - 1)
-    return w.indices[pos].astype(np.intp)
+    columns: NDArray[np.intp] = w.indices[pos].astype(np.intp)
+    return columns
 
 
 def _resized(matrix: sparse.csr_matrix, n: int) -> sparse.csr_matrix:
@@ -369,7 +370,9 @@ class DirichletGate:
         col = np.concatenate(cols)
         val = np.concatenate(vals)
         uniq, inv = np.unique(col, return_inverse=True)
-        return uniq.astype(np.intp), np.bincount(inv, weights=val), dmin
+        # numpy's stub types every bincount as intp; with float weights it is float64.
+        return uniq.astype(np.intp), cast('NDArray[np.float64]',
+                                          np.bincount(inv, weights=val)), dmin
 
     def neighbours(self, i: int) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
         """Return the neighbours ``i' != i`` of observation ``i`` and their weights ``(k,)``."""
@@ -466,14 +469,15 @@ class DirichletGate:
         empty = np.flatnonzero(np.diff(within.indptr) == 0)
         if empty.size == 0:
             return within
-        rows, cols, vals = [], [], []
-        for r in empty:
-            c, v, _ = self._fallback_row(points[r:r + 1], np.ones(1))
-            rows.append(np.full(c.shape[0], r))
-            cols.append(c)
-            vals.append(v)
-        extra = sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
-                                                          np.concatenate(cols))),
+        # Names of their own: rows, r, c and v above hold the within-cut-off pairs' types.
+        near_rows, near_cols, near_vals = [], [], []
+        for e in empty:
+            near_c, near_v, _ = self._fallback_row(points[e:e + 1], np.ones(1))
+            near_rows.append(np.full(near_c.shape[0], e))
+            near_cols.append(near_c)
+            near_vals.append(near_v)
+        extra = sparse.csr_matrix((np.concatenate(near_vals), (np.concatenate(near_rows),
+                                                               np.concatenate(near_cols))),
                                   shape=within.shape)
         return sparse.csr_matrix(within + extra)
 

@@ -16,7 +16,7 @@
 
 from __future__ import annotations
 
-from typing import Iterator, TYPE_CHECKING
+from typing import cast, Iterator, TYPE_CHECKING
 
 from imgp_mapping.models.imgp.gates.base import Gate, GATES
 from imgp_mapping.models.imgp.gates.graph import DirichletGate
@@ -79,7 +79,9 @@ class GraphBackend(Gate):
         if not np.any(assigned):
             return [], np.zeros(0)
         experts_a, inv = np.unique(lab[assigned], return_inverse=True)
-        return experts_a.tolist(), np.bincount(inv, weights=w[assigned])
+        # numpy's stub types every bincount as intp; with float weights it is float64.
+        return experts_a.tolist(), cast('NDArray[np.float64]',
+                                        np.bincount(inv, weights=w[assigned]))
 
     def _point_weights(self, points: NDArray[np.float64]) -> object:
         key = points.tobytes()

@@ -61,7 +61,8 @@ class Window:
         h, w = self.data.shape
         padded = np.pad(self.data, 1)
         meta = np.array([[self.r0, self.c0, h, w, padded.size, 0]], dtype=np.int64)
-        return bilinear(padded.ravel(), meta, fr, fc)[0]
+        read: NDArray[np.float64] = bilinear(padded.ravel(), meta, fr, fc)[0]
+        return read
 
 
 def bilinear(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[np.float64],
@@ -98,4 +99,5 @@ def bilinear_at(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[
     idx = meta[..., 5] + ri * stride + ci
     top = flat[idx] * (1.0 - tc) + flat[idx + 1] * tc
     bottom = flat[idx + stride] * (1.0 - tc) + flat[idx + stride + 1] * tc
-    return top * (1.0 - tr) + bottom * tr
+    read: NDArray[np.float64] = top * (1.0 - tr) + bottom * tr
+    return read
