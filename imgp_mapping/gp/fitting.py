@@ -141,9 +141,10 @@ class LengthKnots:
     def __call__(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return ``K1(t)`` and ``dK1/dt``, both ``(n, n)``."""
         terms = self.terms(t)
-        k = sum(a * m for a, _, m in terms)
-        d = sum(b * m for _, b, m in terms)
-        return k, d  # type: ignore[return-value]
+        # terms is never empty, so each sum is an array, not sum()'s start value 0.
+        k = cast('NDArray[np.float64]', sum(a * m for a, _, m in terms))
+        d = cast('NDArray[np.float64]', sum(b * m for _, b, m in terms))
+        return k, d
 
 
 def nlml_from_factor(y: NDArray[np.float64], chol: NDArray[np.float64],

@@ -32,7 +32,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal, overload
+from typing import cast, Literal, overload, TYPE_CHECKING
 
 from imgp_mapping.gp.covariances import (cross_covariance, expand_observations,
                                          node_cross_covariance, node_distance_blocks, NodeSet,
@@ -41,6 +41,9 @@ from imgp_mapping.gp.covariances import (cross_covariance, expand_observations,
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.distance import cdist
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = ['Kernel', 'Matern32', 'NodeSet', 'SQRT3', 'cross_covariance', 'expand_observations',
            'node_cross_covariance', 'node_distance_blocks', 'observation_covariance',
@@ -98,8 +101,10 @@ class Kernel(ABC):
     def clone_with_theta(self, theta: NDArray[np.float64]) -> Kernel:
         """Return this kernel with the ``(2,)`` log hyperparameters ``(log l, log sf2)``."""
         e = np.exp(np.asarray(theta, dtype=float))
-        return dataclasses.replace(self, length_scale=float(e[0]),  # type: ignore[type-var]
-                                   signal_var=float(e[1]))
+        # Implementations are dataclasses (see the class docstring); mypy sees only Kernel.
+        this = cast('DataclassInstance', self)
+        return cast(Kernel, dataclasses.replace(this, length_scale=float(e[0]),
+                                                signal_var=float(e[1])))
 
     @overload
     def from_distance(self, r: NDArray[np.float64],

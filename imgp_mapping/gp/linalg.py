@@ -28,7 +28,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import threading
-from typing import Any, Callable, Iterator, TypeVar
+from typing import Any, Callable, Iterator, ParamSpec, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,7 +41,8 @@ try:
 except ImportError:  # pragma: no cover - threadpoolctl ships with scikit-learn
     ThreadpoolController = None
 
-_F = TypeVar('_F', bound=Callable[..., Any])
+_P = ParamSpec('_P')
+_R = TypeVar('_R')
 
 
 @functools.lru_cache(maxsize=1)
@@ -77,13 +78,13 @@ def one_blas_thread() -> Iterator[None]:
                 lc.set_num_threads(n)
 
 
-def single_blas(func: _F) -> _F:
+def single_blas(func: Callable[_P, _R]) -> Callable[_P, _R]:
     """Run ``func`` under :func:`one_blas_thread`."""
     @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
+    def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
         with one_blas_thread():
             return func(*args, **kwargs)
-    return wrapper  # type: ignore[return-value]
+    return wrapper
 
 
 def cholesky_jitter(a: NDArray[np.float64], *, max_tries: int = 6

@@ -34,7 +34,7 @@ at 0 and 1.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypedDict, Unpack
 
 import numpy as np
 from numpy.typing import NDArray
@@ -187,7 +187,16 @@ def loo_class_moments(
     return mu, var, np.where(obs.y > 0, 1.0, -1.0)
 
 
-def plsc_from_expert(expert: GPExpert, **kwargs: object) -> PLSC:
+class _FitKeywords(TypedDict, total=False):
+    """The keyword arguments of :func:`fit_plsc`, for callers that pass them on."""
+
+    init: PLSC
+    alpha_bounds: tuple[float, float]
+    beta_bounds: tuple[float, float]
+    max_iter: int
+
+
+def plsc_from_expert(expert: GPExpert, **kwargs: Unpack[_FitKeywords]) -> PLSC:
     """Fit the squashing of Eq. 8 to an expert's LOO moments (keywords go to fit_plsc)."""
     mu, var, classes = loo_class_moments(expert)
-    return fit_plsc(mu, var, classes, **kwargs)  # type: ignore[arg-type]
+    return fit_plsc(mu, var, classes, **kwargs)

@@ -27,11 +27,11 @@ by the prior under the default hyperparameters. Each density exists for one unit
 from __future__ import annotations
 
 import math
-from typing import Any, cast
+from typing import cast
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.expert import GPExpert, Hyperparameters
-from imgp_mapping.gp.kernels import expand_observations, node_cross_covariance, NodeSet
+from imgp_mapping.gp.kernels import expand_observations, Kernel, node_cross_covariance, NodeSet
 from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.models.imgp.units import UnitBook
 import numpy as np
@@ -50,7 +50,7 @@ def factor(expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     return expert.chol, expert.alpha
 
 
-def small_cross(kern: Any, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
+def small_cross(kern: Kernel, a: NodeSet, b: NodeSet) -> NDArray[np.float64]:
     """
     Return ``W_a^T K(nodes_a, nodes_b) W_b`` for a small ``a`` (one Gibbs unit).
 
@@ -310,7 +310,7 @@ def log_mvn_pairs(r0: NDArray[np.float64], r1: NDArray[np.float64], a: NDArray[n
     return np.where(two, both, one)
 
 
-def _within_unit_prior(kern: Any, ns: NodeSet, n_first: int, with_second: NDArray[np.intp],
+def _within_unit_prior(kern: Kernel, ns: NodeSet, n_first: int, with_second: NDArray[np.intp],
                        second: NDArray[np.intp]
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """
