@@ -16,6 +16,7 @@
 
 import math
 
+from eq17_reference import conditional as eq17_conditional
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
 from imgp_mapping.gp.expert import GPExpert, HyperBounds, Hyperparameters
@@ -314,16 +315,20 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal,
                      sampler=sampler, proposal=proposal)
     model = IMGPMap(cfg, rng=np.random.default_rng(4))
     model.add(obs)
-    # The unit whose conditional is the most spread out (the least trivial to match).
+    # The unit whose conditional is the most spread out (the least trivial to match); the
+    # model's own conditional only picks the unit, the target is Eq. 17 written from scratch
+    # (for the field gate with its box cut-off; its lattice moves weights by < 1%).
     best, best_u = None, -1
     for u in range(model.n_units):
         cands, logp = conditional(model, u)
         p = np.exp(np.array(logp) - max(logp))
-        p /= p.sum()
-        if p.max() < 0.8 and (best is None or p.max() < best[1].max()):
-            best, best_u = (cands, p), u
+        if p.max() / p.sum() < 0.8 and (best is None or p.max() / p.sum() < best):
+            best, best_u = p.max() / p.sum(), u
     assert best is not None
-    cands, p = best
+    ref = eq17_conditional(model, best_u)
+    cands = list(ref)
+    p = np.exp(np.array(list(ref.values())) - max(ref.values()))
+    p /= p.sum()
     if alpha > 100:
         assert 0.1 < p[cands.index(-1)] < 0.9
     k0 = int(model.labels[model.book.units[best_u][0]])
@@ -493,3 +498,41 @@ def test_new_units_weights_equal_eq17_conditional():
     assign(model, new)
     check_invariants(model)
     assert model.book.n_assigned == model.n_observations
+
+
+@pytest.mark.parametrize('units', ['observation', 'beam'])
+@pytest.mark.parametrize('backend, cutoff, floor', [
+    ('graph', 1.5, 0.0), ('graph', 3.0, None), ('field', 3.0, 0.0)])
+def test_gibbs_conditional_is_eq17_from_scratch(obs, units, backend, cutoff, floor):
+    # Every unit's candidates and log weights against eq17_reference: the gate prior of Eqs.
+    # 15-16 summed pair by pair and each expert's predictive from a plain Cholesky. The graph
+    # gate is exact (a short cut-off so that it drops pairs; the config's prior floor in one
+    # case), the field gate reads K_phi from a lattice (weights within about 1%).
+    extra = {} if floor is None else {'prior_floor': floor}
+    cfg = IMGPConfig(**{**SMALL, **extra}, units=units, gate_backend=backend,
+                     gate_cutoff=cutoff, sampler='gibbs')
+    model = IMGPMap(cfg, rng=np.random.default_rng(4))
+    model.add(obs)
+    model.iterate()  # trained experts with their own hyperparameters, moved units
+    assert len({e.hyper for e in model.experts.values()}) > 1
+    checked = 0
+    for u in range(model.n_units):
+        ref = eq17_conditional(model, u)
+        if ref is None:
+            continue  # nobody inside the cut-off: the gate's nearest-neighbour limit
+        cands, logp = conditional(model, u)
+        got = dict(zip(cands, logp))
+        if backend == 'graph':
+            assert set(got) == set(ref), u
+            np.testing.assert_allclose([got[k] for k in ref], list(ref.values()),
+                                       rtol=0, atol=1e-8)
+        else:
+            norm = {}
+            for name, lp in (('got', got), ('ref', ref)):
+                p = np.exp(np.array(list(lp.values())) - max(lp.values()))
+                norm[name] = dict(zip(lp, p / p.sum()))
+            for k in set(got) | set(ref):
+                assert norm['got'].get(k, 0.0) == pytest.approx(norm['ref'].get(k, 0.0),
+                                                                abs=0.01), (u, k)
+        checked += 1
+    assert checked >= 0.8 * model.n_units
