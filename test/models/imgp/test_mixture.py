@@ -16,6 +16,7 @@
 
 import math
 
+import eq17_reference
 from eq17_reference import conditional as eq17_conditional
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
@@ -129,15 +130,17 @@ def test_sweeps_keep_experts_consistent_with_labels(obs, units, sampler, batches
 
 
 def test_eq17_moments_match_fresh_experts(obs):
+    # The mixture's own sweep quadrature (3 nodes per panel), not the fine one of the maps.
     cfg = IMGPConfig(**SMALL)
-    cfg = IMGPConfig(**{**SMALL, 'sweep_quadrature': cfg.quadrature})
+    assert cfg.sweep_quadrature != cfg.quadrature
     model = IMGPMap(cfg, rng=np.random.default_rng(3))
     model.add(obs)
     ks = sorted(model.experts)
-    k0, k1 = ks[0], ks[1]
+    k0 = ks[0]
     members = model.members(k0)
     unit = next(u for u in beam_units(obs) if np.isin(u, members).all() and u.size == 2)
-    # Own expert: the leave-unit-out predictive equals an expert without the unit.
+    # Own expert: the leave-unit-out predictive (on the expert's own nodes) equals an
+    # expert without the unit.
     mu, cov = model.likelihoods.moments_own(k0, unit)
     rest = members[~np.isin(members, unit)]
     hyper = model.experts[k0].hyper
@@ -147,13 +150,40 @@ def test_eq17_moments_match_fresh_experts(obs):
     diag = np.diag(cov) - hyper.noise_var
     _, v_ref = without.predict_obs(obs.subset(unit))
     np.testing.assert_allclose(diag, v_ref, rtol=1e-4, atol=1e-6)
-    # Another expert: its predictive of the unit, noise added.
-    other = model.experts[k1]
-    mu, cov = model.likelihoods.moments_other(k1, unit)
-    m_ref, v_ref = other.predict_obs(obs.subset(unit))
-    np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(np.diag(cov), v_ref + other.hyper.noise_var, rtol=1e-4,
-                               atol=1e-6)
+    # Other experts: the predictive of every unit outside them, noise added. On the sweep's
+    # nodes it is exactly the GP predictive built from scratch on those nodes; against the
+    # fine quadrature (the expert's own, within 1e-3 of scipy) the 3-node rule moves the
+    # mean by up to 0.18 sd, the variance by up to 26% and each label's log density by up to
+    # 0.19 (measured here); an expert scored without its noise, or with another expert's
+    # data, is off by far more.
+    checked = 0
+    for k1 in ks[1:]:
+        other = model.experts[k1]
+        sn2 = other.hyper.noise_var
+        idx = model.members(k1)
+        train = eq17_reference.node_blocks(obs.subset(idx), other.reference_length,
+                                           cfg.quadrature)
+        for u in beam_units(obs):
+            if np.isin(u, idx).any():
+                continue
+            mu, cov = model.likelihoods.moments_other(k1, u)
+            nodes = eq17_reference.node_blocks(
+                obs.subset(u), eq17_reference.half_octave(other.reference_length),
+                cfg.sweep_quadrature)
+            m_sw, c_sw = eq17_reference.predictive(train, obs.y[idx], nodes, other.hyper,
+                                                   sn2 + other.jitter, sn2)
+            np.testing.assert_allclose(mu, m_sw, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(cov, c_sw, rtol=0, atol=1e-9)
+            m_ref, v_ref = other.predict_obs(obs.subset(u))
+            var = v_ref + sn2
+            assert np.all(np.abs(mu - m_ref) <= 0.25 * np.sqrt(var)), (k1, u)
+            np.testing.assert_allclose(np.diag(cov), var, rtol=0.35)
+            for j, y in enumerate(obs.y[u].tolist()):
+                lp = log_mvn(np.array([y]), mu[j:j + 1], cov[j:j + 1, j:j + 1])
+                lp_ref = log_mvn(np.array([y]), m_ref[j:j + 1], var[j:j + 1, None])
+                assert lp == pytest.approx(lp_ref, abs=0.25), (k1, u, j)
+            checked += 1
+    assert checked >= 20
 
 
 def test_same_seed_same_map_and_new_experts_appear(obs):
@@ -213,11 +243,17 @@ def test_incremental_add_joins_existing_mixture(sampler):
 
 
 def test_prediction_modes_and_split_cap(obs):
-    model = IMGPMap(IMGPConfig(**{**SMALL, 'max_expert_size': 12}), rng=np.random.default_rng(6))
+    # The first batch's experts (about 26 observations) are all above the cap of 12.
+    model = IMGPMap(IMGPConfig(**{**SMALL, 'max_expert_size': 12, 'initial_expert_size': 30}),
+                    rng=np.random.default_rng(6))
     model.add(obs)
+    before = model.n_experts
+    assert np.all(model.expert_sizes() > 12)
     stats = model.iterate()
     assert np.all(model.expert_sizes() <= 12)
-    assert stats.splits >= 0
+    # Each split turns one expert into two: the count is what the sweep and the splits did.
+    assert stats.splits >= before
+    assert model.n_experts == before + stats.created - stats.removed + stats.splits
     check_invariants(model)
     pts = GridSpec.covering(0, 0, 6, 4, 0.3).cell_centers()
     for mode in ('median', 'mixture'):
