@@ -17,8 +17,7 @@
 from imgp_mapping.eval.roc import auc, auc_points, EvaluationError, roc_curve
 import numpy as np
 import pytest
-
-metrics = pytest.importorskip('sklearn.metrics')
+from sklearn import metrics
 
 
 @pytest.mark.parametrize('seed', range(5))

@@ -106,7 +106,11 @@ def test_quick_scaling_series(tmp_path: Path) -> None:
     for p in b['points']:
         assert p['imgp']['iterations'] == 1 and p['imgp']['seconds_per_iteration'] > 0
         assert p['imgp']['peak_memory_mb'] > 0 and 'gp' in p
-    assert b['exponents']['imgp_seconds_per_iteration'] is not None
+    # The exponent is the log-log slope of the series itself (timings vary, the fit must not).
+    sizes = [p['n_beams'] for p in b['points']]
+    cost = [p['imgp']['seconds_per_iteration'] for p in b['points']]
+    slope = np.log(cost[1] / cost[0]) / np.log(sizes[1] / sizes[0])
+    assert b['exponents']['imgp_seconds_per_iteration'] == pytest.approx(slope, rel=1e-9)
 
 
 def test_split_rows_run_gp_and_imgp_on_split_segments(

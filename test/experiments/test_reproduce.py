@@ -51,6 +51,16 @@ def test_every_method_is_scored_and_timed(report):
     assert methods['gp']['auc'] > methods['ogm']['auc'] + 0.05
 
 
+def test_imgp_reaches_the_scenarios_known_level(report):
+    # Six iterations of the two-robot scenario score 0.915 over all cells and 0.985 over the
+    # observed ones (30 iterations: 0.928-0.934, docs/results.md); a mixture that sorts the
+    # data by class instead of by place scored 0.69-0.80, and OM_GP scores 0.934 here.
+    _, rep = report
+    imgp, gp = rep['methods']['imgp'], rep['methods']['gp']
+    assert imgp['auc'] > 0.90 and imgp['auc_observed'] > 0.97, imgp
+    assert imgp['auc'] > gp['auc'] - 0.03, (imgp['auc'], gp['auc'])
+
+
 def test_toy_and_files(report):
     out, rep = report
     assert {'rmse_gp', 'rmse_imgp', 'experts'} <= set(rep['toy'])

@@ -18,6 +18,8 @@ from imgp_mapping.experiments.toy import (fit_toy, REGIONS, run_toy, toy_config,
                                           toy_function)
 import numpy as np
 import pytest
+from sklearn import gaussian_process
+from sklearn.gaussian_process import kernels
 
 
 def test_toy_function_matches_the_paper():
@@ -93,25 +95,21 @@ def test_the_papers_theta_misfits_the_third_region_for_every_gp():
 def test_the_single_gp_fits_the_regions_as_scikit_learn_does(theta):
     # The toy's verdict on the single GP (it fits the third region once sf2 is learned, and
     # misfits it with sf2 = 1) rests on our GP's learning; an independent GP must agree.
-    gaussian_process = pytest.importorskip('sklearn.gaussian_process')
-    kernels = pytest.importorskip('sklearn.gaussian_process.kernels')
     cfg = toy_config(theta=theta)
     b = cfg.bounds
     for seed in (0, 1):
         result = fit_toy(np.random.default_rng(seed), config=toy_config(
             theta=theta, max_iterations=1, burn_in=0))
-        x, y, grid, truth = result.x, result.y, result.grid, result.truth
+        x, y, grid = result.x, result.y, result.grid
         signal = (kernels.ConstantKernel(cfg.hyper.signal_var, b.signal_var)
                   if theta == 'learned' else kernels.ConstantKernel(1.0, 'fixed'))
         kernel = (signal * kernels.Matern(cfg.hyper.length_scale, b.length_scale, nu=1.5)
                   + kernels.WhiteKernel(cfg.hyper.noise_var, b.noise_var))
         ref = gaussian_process.GaussianProcessRegressor(
             kernel, n_restarts_optimizer=3, random_state=0).fit(x[:, None], y)
-        ref_mean = ref.predict(grid[:, None])
-        for lo, hi in REGIONS:
-            inside = (grid >= lo) & (grid < hi)
-            ours = np.sqrt(np.mean((result.gp_mean - truth)[inside] ** 2))
-            theirs = np.sqrt(np.mean((ref_mean - truth)[inside] ** 2))
-            assert abs(ours - theirs) < 0.05 * theirs + 0.01, (seed, lo, ours, theirs)
+        # Pointwise, not per-region RMSE: the two optimisers' optima differ by < 4e-4 on a
+        # function that spans 19 (measured), and a misfit region would move it by far more.
+        np.testing.assert_allclose(result.gp_mean, ref.predict(grid[:, None]), rtol=0,
+                                   atol=2e-3)
         assert result.gp_hyper.length_scale == pytest.approx(
             ref.kernel_.k1.k2.length_scale, rel=0.05)

@@ -31,6 +31,7 @@ from imgp_mapping.models.imgp.samplers.parallel import conditional_many, Paralle
 from imgp_mapping.models.imgp.units import kmeans
 import numpy as np
 import pytest
+from sklearn.metrics import roc_auc_score
 
 
 def room_beams(n_poses=3, n_beams=9, seed=0):
@@ -301,8 +302,6 @@ def test_config_is_validated():
 
 
 def test_room_map_separates_walls_from_free_space(obs):
-    from sklearn.metrics import roc_auc_score
-
     grid = GridSpec.covering(0, 0, 6, 4, 0.2)
     r = run_imgp(obs, grid, IMGPConfig(**{**SMALL, 'max_iterations': 6}),
                  rng=np.random.default_rng(0))
