@@ -16,6 +16,8 @@
 
 import math
 
+import eq17_reference
+from eq17_reference import conditional as eq17_conditional
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
 from imgp_mapping.gp.expert import GPExpert, HyperBounds, Hyperparameters
@@ -29,6 +31,7 @@ from imgp_mapping.models.imgp.samplers.parallel import conditional_many, Paralle
 from imgp_mapping.models.imgp.units import kmeans
 import numpy as np
 import pytest
+from sklearn.metrics import roc_auc_score
 
 
 def room_beams(n_poses=3, n_beams=9, seed=0):
@@ -128,15 +131,17 @@ def test_sweeps_keep_experts_consistent_with_labels(obs, units, sampler, batches
 
 
 def test_eq17_moments_match_fresh_experts(obs):
+    # The mixture's own sweep quadrature (3 nodes per panel), not the fine one of the maps.
     cfg = IMGPConfig(**SMALL)
-    cfg = IMGPConfig(**{**SMALL, 'sweep_quadrature': cfg.quadrature})
+    assert cfg.sweep_quadrature != cfg.quadrature
     model = IMGPMap(cfg, rng=np.random.default_rng(3))
     model.add(obs)
     ks = sorted(model.experts)
-    k0, k1 = ks[0], ks[1]
+    k0 = ks[0]
     members = model.members(k0)
     unit = next(u for u in beam_units(obs) if np.isin(u, members).all() and u.size == 2)
-    # Own expert: the leave-unit-out predictive equals an expert without the unit.
+    # Own expert: the leave-unit-out predictive (on the expert's own nodes) equals an
+    # expert without the unit.
     mu, cov = model.likelihoods.moments_own(k0, unit)
     rest = members[~np.isin(members, unit)]
     hyper = model.experts[k0].hyper
@@ -146,13 +151,40 @@ def test_eq17_moments_match_fresh_experts(obs):
     diag = np.diag(cov) - hyper.noise_var
     _, v_ref = without.predict_obs(obs.subset(unit))
     np.testing.assert_allclose(diag, v_ref, rtol=1e-4, atol=1e-6)
-    # Another expert: its predictive of the unit, noise added.
-    other = model.experts[k1]
-    mu, cov = model.likelihoods.moments_other(k1, unit)
-    m_ref, v_ref = other.predict_obs(obs.subset(unit))
-    np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(np.diag(cov), v_ref + other.hyper.noise_var, rtol=1e-4,
-                               atol=1e-6)
+    # Other experts: the predictive of every unit outside them, noise added. On the sweep's
+    # nodes it is exactly the GP predictive built from scratch on those nodes; against the
+    # fine quadrature (the expert's own, within 1e-3 of scipy) the 3-node rule moves the
+    # mean by up to 0.18 sd, the variance by up to 26% and each label's log density by up to
+    # 0.19 (measured here); an expert scored without its noise, or with another expert's
+    # data, is off by far more.
+    checked = 0
+    for k1 in ks[1:]:
+        other = model.experts[k1]
+        sn2 = other.hyper.noise_var
+        idx = model.members(k1)
+        train = eq17_reference.node_blocks(obs.subset(idx), other.reference_length,
+                                           cfg.quadrature)
+        for u in beam_units(obs):
+            if np.isin(u, idx).any():
+                continue
+            mu, cov = model.likelihoods.moments_other(k1, u)
+            nodes = eq17_reference.node_blocks(
+                obs.subset(u), eq17_reference.half_octave(other.reference_length),
+                cfg.sweep_quadrature)
+            m_sw, c_sw = eq17_reference.predictive(train, obs.y[idx], nodes, other.hyper,
+                                                   sn2 + other.jitter, sn2)
+            np.testing.assert_allclose(mu, m_sw, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(cov, c_sw, rtol=0, atol=1e-9)
+            m_ref, v_ref = other.predict_obs(obs.subset(u))
+            var = v_ref + sn2
+            assert np.all(np.abs(mu - m_ref) <= 0.25 * np.sqrt(var)), (k1, u)
+            np.testing.assert_allclose(np.diag(cov), var, rtol=0.35)
+            for j, y in enumerate(obs.y[u].tolist()):
+                lp = log_mvn(np.array([y]), mu[j:j + 1], cov[j:j + 1, j:j + 1])
+                lp_ref = log_mvn(np.array([y]), m_ref[j:j + 1], var[j:j + 1, None])
+                assert lp == pytest.approx(lp_ref, abs=0.25), (k1, u, j)
+            checked += 1
+    assert checked >= 20
 
 
 def test_same_seed_same_map_and_new_experts_appear(obs):
@@ -212,11 +244,17 @@ def test_incremental_add_joins_existing_mixture(sampler):
 
 
 def test_prediction_modes_and_split_cap(obs):
-    model = IMGPMap(IMGPConfig(**{**SMALL, 'max_expert_size': 12}), rng=np.random.default_rng(6))
+    # The first batch's experts (about 26 observations) are all above the cap of 12.
+    model = IMGPMap(IMGPConfig(**{**SMALL, 'max_expert_size': 12, 'initial_expert_size': 30}),
+                    rng=np.random.default_rng(6))
     model.add(obs)
+    before = model.n_experts
+    assert np.all(model.expert_sizes() > 12)
     stats = model.iterate()
     assert np.all(model.expert_sizes() <= 12)
-    assert stats.splits >= 0
+    # Each split turns one expert into two: the count is what the sweep and the splits did.
+    assert stats.splits >= before
+    assert model.n_experts == before + stats.created - stats.removed + stats.splits
     check_invariants(model)
     pts = GridSpec.covering(0, 0, 6, 4, 0.3).cell_centers()
     for mode in ('median', 'mixture'):
@@ -264,8 +302,6 @@ def test_config_is_validated():
 
 
 def test_room_map_separates_walls_from_free_space(obs):
-    from sklearn.metrics import roc_auc_score
-
     grid = GridSpec.covering(0, 0, 6, 4, 0.2)
     r = run_imgp(obs, grid, IMGPConfig(**{**SMALL, 'max_iterations': 6}),
                  rng=np.random.default_rng(0))
@@ -314,16 +350,20 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal,
                      sampler=sampler, proposal=proposal)
     model = IMGPMap(cfg, rng=np.random.default_rng(4))
     model.add(obs)
-    # The unit whose conditional is the most spread out (the least trivial to match).
+    # The unit whose conditional is the most spread out (the least trivial to match); the
+    # model's own conditional only picks the unit, the target is Eq. 17 written from scratch
+    # (for the field gate with its box cut-off; its lattice moves weights by < 1%).
     best, best_u = None, -1
     for u in range(model.n_units):
         cands, logp = conditional(model, u)
         p = np.exp(np.array(logp) - max(logp))
-        p /= p.sum()
-        if p.max() < 0.8 and (best is None or p.max() < best[1].max()):
-            best, best_u = (cands, p), u
+        if p.max() / p.sum() < 0.8 and (best is None or p.max() / p.sum() < best):
+            best, best_u = p.max() / p.sum(), u
     assert best is not None
-    cands, p = best
+    ref = eq17_conditional(model, best_u)
+    cands = list(ref)
+    p = np.exp(np.array(list(ref.values())) - max(ref.values()))
+    p /= p.sum()
     if alpha > 100:
         assert 0.1 < p[cands.index(-1)] < 0.9
     k0 = int(model.labels[model.book.units[best_u][0]])
@@ -493,3 +533,41 @@ def test_new_units_weights_equal_eq17_conditional():
     assign(model, new)
     check_invariants(model)
     assert model.book.n_assigned == model.n_observations
+
+
+@pytest.mark.parametrize('units', ['observation', 'beam'])
+@pytest.mark.parametrize('backend, cutoff, floor', [
+    ('graph', 1.5, 0.0), ('graph', 3.0, None), ('field', 3.0, 0.0)])
+def test_gibbs_conditional_is_eq17_from_scratch(obs, units, backend, cutoff, floor):
+    # Every unit's candidates and log weights against eq17_reference: the gate prior of Eqs.
+    # 15-16 summed pair by pair and each expert's predictive from a plain Cholesky. The graph
+    # gate is exact (a short cut-off so that it drops pairs; the config's prior floor in one
+    # case), the field gate reads K_phi from a lattice (weights within about 1%).
+    extra = {} if floor is None else {'prior_floor': floor}
+    cfg = IMGPConfig(**{**SMALL, **extra}, units=units, gate_backend=backend,
+                     gate_cutoff=cutoff, sampler='gibbs')
+    model = IMGPMap(cfg, rng=np.random.default_rng(4))
+    model.add(obs)
+    model.iterate()  # trained experts with their own hyperparameters, moved units
+    assert len({e.hyper for e in model.experts.values()}) > 1
+    checked = 0
+    for u in range(model.n_units):
+        ref = eq17_conditional(model, u)
+        if ref is None:
+            continue  # nobody inside the cut-off: the gate's nearest-neighbour limit
+        cands, logp = conditional(model, u)
+        got = dict(zip(cands, logp))
+        if backend == 'graph':
+            assert set(got) == set(ref), u
+            np.testing.assert_allclose([got[k] for k in ref], list(ref.values()),
+                                       rtol=0, atol=1e-8)
+        else:
+            norm = {}
+            for name, lp in (('got', got), ('ref', ref)):
+                p = np.exp(np.array(list(lp.values())) - max(lp.values()))
+                norm[name] = dict(zip(lp, p / p.sum()))
+            for k in set(got) | set(ref):
+                assert norm['got'].get(k, 0.0) == pytest.approx(norm['ref'].get(k, 0.0),
+                                                                abs=0.01), (u, k)
+        checked += 1
+    assert checked >= 0.8 * model.n_units
