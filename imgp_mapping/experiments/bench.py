@@ -57,6 +57,7 @@ from imgp_mapping.geometry.coverage import observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations)
+from imgp_mapping.models.imgp.config import SamplerName
 from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.online.session import SessionConfig
 from imgp_mapping.options import add_arguments
@@ -156,7 +157,7 @@ def _score(prob: NDArray[np.float64], truth: NDArray[np.bool_], seen: NDArray[np
 def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float,
                  iterations: int, seed: int, show: bool,
                  max_segment_length: float | None = None,
-                 sampler: str = 'metropolis',
+                 sampler: SamplerName = 'metropolis',
                  max_length_scale: float | None = 0.3) -> dict[str, Any]:
     """
     Run part (a): every method on the two-robot scenario; return the report section.
@@ -331,7 +332,7 @@ def _truth_raster(world: Any, grid: GridSpec) -> NDArray[np.bool_]:
 
 
 def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
-                   iterations: int, seed: int, sampler: str = 'metropolis') -> dict[str, Any]:
+                   iterations: int, seed: int, sampler: SamplerName = 'metropolis') -> dict[str, Any]:
     """Run one size of the series (in a child process); return its figures."""
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
@@ -371,12 +372,13 @@ def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
     return out
 
 
-def _in_child(args: tuple[int, tuple[str, ...], float, int, int, str]) -> dict[str, Any]:
+def _in_child(args: tuple[int, tuple[str, ...], float, int, int, SamplerName]
+              ) -> dict[str, Any]:
     return _scaling_point(*args)
 
 
 def scaling_series(*, sizes: Sequence[int], resolution: float, iterations: int, seed: int,
-                   gp_limit: float, show: bool, sampler: str = 'metropolis') -> dict[str, Any]:
+                   gp_limit: float, show: bool, sampler: SamplerName = 'metropolis') -> dict[str, Any]:
     """Run part (b); return the report section."""
     ctx = multiprocessing.get_context('spawn')
     points = []

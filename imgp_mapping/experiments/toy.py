@@ -324,7 +324,7 @@ def fit_toy(rng: np.random.Generator, *, config: IMGPConfig | None = None,
     cfg = toy_config() if config is None else config
     x, y = toy_data(rng)
     obs = _points(x, y)
-    grid = (np.arange(grid_points) + 0.5) * (3.0 / grid_points)
+    grid = (np.arange(grid_points, dtype=np.float64) + 0.5) * (3.0 / grid_points)
     pts = np.column_stack([grid, np.zeros_like(grid)])
     truth = toy_function(grid)
 

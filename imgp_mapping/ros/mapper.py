@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -109,9 +110,9 @@ class MapperNode(Node):
         self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
         for robot in self.config.robots:
             self.create_subscription(LaserScan, f'{robot}/{self.config.scan_topic}',
-                                     lambda m, r=robot: self._on_scan(r, m), SENSOR_QOS)
+                                     functools.partial(self._on_scan, robot), SENSOR_QOS)
             self.create_subscription(PoseStamped, f'{robot}/{self.config.pose_topic}',
-                                     lambda m, r=robot: self._on_pose(r, m), SENSOR_QOS)
+                                     functools.partial(self._on_pose, robot), SENSOR_QOS)
         self.create_service(Trigger, '~/save_map', self._on_save_map)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/pause', self._on_pause)
@@ -179,8 +180,9 @@ class MapperNode(Node):
 
     def _buffer(self, robot: str, ready: list[tuple[convert.ScanArrays,
                                                     tuple[float, float, float]]]) -> None:
-        no_return = self.config.no_return_range
-        no_return = no_return if math.isfinite(no_return) else None  # the scan's range_max
+        # inf: free to the scan's range_max, which add_scan spells None
+        no_return = (self.config.no_return_range if math.isfinite(self.config.no_return_range)
+                     else None)
         for scan, pose in ready:
             try:
                 n = self.session.add_scan(pose, scan.angles, scan.ranges,

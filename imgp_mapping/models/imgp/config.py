@@ -27,9 +27,10 @@ from imgp_mapping.models.imgp.gates.graph import GateConfig, LocationMode
 from imgp_mapping.options import option, validate
 
 __all__ = ['IMGPConfig', 'IMGPError', 'PREDICTION_MODES', 'PredictionMode', 'PROPOSALS',
-           'SAMPLERS']
+           'SamplerName', 'SAMPLERS']
 
 PredictionMode = Literal['median', 'mixture']
+SamplerName = Literal['gibbs', 'metropolis', 'parallel']
 PREDICTION_MODES: tuple[str, ...] = ('median', 'mixture')
 
 SAMPLERS = ('gibbs', 'metropolis', 'parallel')
@@ -233,7 +234,7 @@ class IMGPConfig:
         'field', "gate: per-expert 'field' on a lattice, or the neighbour 'graph' (memory "
         'grows with the density of the data)')
     gate_spacing: float | None = None
-    sampler: Literal['gibbs', 'metropolis', 'parallel'] = option(
+    sampler: SamplerName = option(
         'metropolis', "indicator updates: 'gibbs' (Eq. 17 over every candidate expert), "
         "'metropolis' (one expert proposed by the gate; cheaper) or 'parallel' (that step for "
         'all units of a batch at once, vectorised)')
