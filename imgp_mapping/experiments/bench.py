@@ -57,8 +57,7 @@ from imgp_mapping.geometry.coverage import observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations)
-from imgp_mapping.models.imgp.config import SamplerName
-from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.models.imgp.config import IMGPConfig, SamplerName
 from imgp_mapping.online.session import SessionConfig
 from imgp_mapping.options import add_arguments
 import numpy as np
@@ -332,7 +331,8 @@ def _truth_raster(world: Any, grid: GridSpec) -> NDArray[np.bool_]:
 
 
 def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
-                   iterations: int, seed: int, sampler: SamplerName = 'metropolis') -> dict[str, Any]:
+                   iterations: int, seed: int, sampler: SamplerName = 'metropolis'
+                   ) -> dict[str, Any]:
     """Run one size of the series (in a child process); return its figures."""
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
@@ -378,7 +378,8 @@ def _in_child(args: tuple[int, tuple[str, ...], float, int, int, SamplerName]
 
 
 def scaling_series(*, sizes: Sequence[int], resolution: float, iterations: int, seed: int,
-                   gp_limit: float, show: bool, sampler: SamplerName = 'metropolis') -> dict[str, Any]:
+                   gp_limit: float, show: bool, sampler: SamplerName = 'metropolis'
+                   ) -> dict[str, Any]:
     """Run part (b); return the report section."""
     ctx = multiprocessing.get_context('spawn')
     points = []
