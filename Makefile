@@ -8,7 +8,13 @@ STAMP := $(VENV)/.requirements-stamp
 ACTIVATE := . $(VENV)/bin/activate
 # colcon's console output plus pytest's own summary line reach the console.
 COLCON_TEST_ARGS ?= --event-handlers console_direct+ --return-code-on-test-failure
-PYTEST_ARGS ?= -ra
+# In random order (pytest-randomly, from requirements.txt, prints the seed; add
+# --randomly-seed=N to PYTEST_ARGS to repeat a run), with line and branch coverage of the
+# package, the node processes included, printed per module (setup.cfg [coverage:*]).
+# colcon runs pytest from build/, hence the absolute paths.
+COVERAGE_ARGS ?= --cov=imgp_mapping --cov-config=$(CURDIR)/setup.cfg --cov-report=term-missing \
+  --cov-report=xml:$(CURDIR)/build/coverage.xml
+PYTEST_ARGS ?= -ra $(COVERAGE_ARGS)
 
 .PHONY: all venv build test demo reproduce bench clean
 

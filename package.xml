@@ -22,10 +22,12 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- threadpoolctl (optional: caps BLAS threads in the GP) comes with python3-sklearn. -->
 
-  <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-cov</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <!-- pytest-randomly (test order) has no rosdep key: requirements.txt installs it. -->
   <test_depend>python3-sklearn</test_depend>
 
   <export>

@@ -17,8 +17,9 @@ Run the nodes as separate processes and watch them over DDS (used by the demo an
 
 :class:`NodeProcess` starts ``python -m imgp_mapping <node> --ros-args ...`` in its own process
 (with a chosen ``ROS_DOMAIN_ID``) and ends it with SIGINT, as Ctrl-C would. :class:`Watcher` is
-a small rclpy node that keeps the latest ``map``, ``map_variance``, ``ground_truth_map`` and
-the ``~/status`` JSON of both nodes, and calls the mapper's services.
+a small rclpy node that keeps the latest ``map``, ``map_variance``, ``map_metadata``,
+``ground_truth_map`` and the ``~/status`` JSON of both nodes, calls the mapper's services and
+sets node parameters.
 
 """
 
@@ -37,7 +38,9 @@ from typing import Any, Callable, Sequence
 
 from imgp_mapping.ros import convert
 from imgp_mapping.ros.mapper import LATCHED_QOS
-from nav_msgs.msg import OccupancyGrid
+from nav_msgs.msg import MapMetaData, OccupancyGrid
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue, SetParametersResult
+from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -46,7 +49,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
-__all__ = ['NodeProcess', 'Watcher', 'ros_args']
+__all__ = ['NodeProcess', 'Watcher', 'parameter_value', 'ros_args']
 
 STREAM_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -65,6 +68,24 @@ def ros_args(params: dict[str, Any]) -> list[str]:
             text = str(value)
         out += ['-p', f'{name}:={text}']
     return out
+
+
+def parameter_value(value: Any) -> ParameterValue:
+    """Return the ``rcl_interfaces/ParameterValue`` of a bool, int, float, str or list."""
+    if isinstance(value, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    if isinstance(value, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    if isinstance(value, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    if isinstance(value, str):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    items = list(value)
+    if all(isinstance(v, str) for v in items):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING_ARRAY,
+                              string_array_value=items)
+    return ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                          double_array_value=[float(v) for v in items])
 
 
 class NodeProcess:
@@ -119,6 +140,13 @@ class NodeProcess:
                 self.process.wait()
         return int(self.process.returncode)
 
+    def wait(self, timeout: float) -> int | None:
+        """Wait up to ``timeout`` [s] for the process to end by itself; return its code or None."""
+        try:
+            return int(self.process.wait(timeout))
+        except subprocess.TimeoutExpired:
+            return None
+
     def __enter__(self) -> NodeProcess:
         return self
 
@@ -164,6 +192,8 @@ class Watcher:
         for topic in ('map', 'map_variance', 'ground_truth_map'):
             self.node.create_subscription(OccupancyGrid, topic,
                                           lambda m, t=topic: self._store(t, m), LATCHED_QOS)
+        self.node.create_subscription(MapMetaData, 'map_metadata',
+                                      lambda m: self._store('map_metadata', m), LATCHED_QOS)
         for name in (mapper, simulator):
             self.node.create_subscription(
                 String, f'{name}/status',
@@ -249,6 +279,25 @@ class Watcher:
     def pause(self, paused: bool) -> Any:
         """Pause or resume the mapper."""
         return self.call('pause', SetBool.Request(data=paused))
+
+    def set_parameter(self, name: str, value: Any, *, node: str | None = None,
+                      timeout: float = 20.0) -> SetParametersResult:
+        """Set one parameter of a node (the mapper by default); return the node's answer."""
+        client = self.node.create_client(SetParameters,
+                                         f'{node or self._mapper}/set_parameters')
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                msg = f'set_parameters of {node or self._mapper!r} not available'
+                raise TimeoutError(msg)
+            request = SetParameters.Request(parameters=[Parameter(name=name,
+                                                                  value=parameter_value(value))])
+            future = client.call_async(request)
+            if not self.wait_for(future.done, timeout, period=0.02):
+                msg = f'set_parameters {name}={value!r} got no answer within {timeout} s'
+                raise TimeoutError(msg)
+            return future.result().results[0]
+        finally:
+            self.node.destroy_client(client)
 
     def publisher(self, msg_type: Any, topic: str, qos: Any) -> Any:
         """Return a publisher on the watcher's node (for injecting messages)."""

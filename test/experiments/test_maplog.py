@@ -159,6 +159,7 @@ def test_bad_exclude_reports_error(tmp_path: Path) -> None:
                  '--exclude', '30-40', '--quiet']) == 2
 
 
+@pytest.mark.data
 def test_aces_thinned_ogm(tmp_path: Path) -> None:
     path = data_dir() / 'aces-corrected.log.gz'
     if not path.is_file():

@@ -117,6 +117,7 @@ def test_beam_angles() -> None:
         beam_angles(3, convention='open')  # type: ignore[arg-type]
 
 
+@pytest.mark.data
 @pytest.mark.parametrize('name', sorted(LOGS))
 def test_real_logs(name: str) -> None:
     path = data_dir() / name

@@ -1,0 +1,187 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+What the node tests share: domains, a scan feeder, counters read as differences, waits.
+
+The tests talk to the nodes only through topics, services and parameters, as a user does.
+Every wait polls a condition with a generous timeout (:data:`WAIT`): a slow or busy machine
+makes a test slower, never wrong.
+
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import random
+import time
+from typing import Any, Iterator
+
+from geometry_msgs.msg import PoseStamped
+from imgp_mapping.ros import convert
+from imgp_mapping.ros.harness import NodeProcess, Watcher
+from imgp_mapping.sim import world
+import numpy as np
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import LaserScan
+
+WAIT = 90.0  # [s] for anything that is only slow on a loaded machine
+INJECT_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE)
+#: An OGM mapper on fixed bounds: cheap, deterministic, converged after each integration.
+OGM_PARAMS = {'backend': 'ogm', 'robots': ['robot1'], 'iteration_period': 0.05,
+              'pose_wait': 30.0, 'max_beams': 1000, 'bounds': [-0.2, -0.2, 22.2, 18.2]}
+
+
+def domains(n: int) -> list[int]:
+    """Return ``n`` distinct random ``ROS_DOMAIN_ID`` values, so parallel runs do not meet."""
+    return random.Random().sample(range(1, 201), n)
+
+
+def assert_clean_exit(process: NodeProcess) -> None:
+    """Stop a node with SIGINT and check that it exited with 0 and no traceback."""
+    code = process.stop()
+    out = process.output()
+    assert code == 0, out[-3000:]
+    assert 'Traceback' not in out, out[-3000:]
+
+
+@contextlib.contextmanager
+def running(node: str, params: dict[str, Any], *, domain_id: int,
+            extra_args: tuple[str, ...] = ()) -> Iterator[NodeProcess]:
+    """Run a node for the block and always stop it (a kill after 30 s), whatever failed."""
+    process = NodeProcess(node, params, domain_id=domain_id, extra_args=extra_args)
+    try:
+        yield process
+    finally:
+        process.stop()
+
+
+def fan_scan(n: int = 17, *, r: float = 3.0, half_width: float = 0.2) -> tuple[Any, Any]:
+    """Return ``(angles, ranges)`` of ``n`` beams over +-``half_width`` [rad], hits at ``r``."""
+    return np.linspace(-half_width, half_width, n), np.full(n, r)
+
+
+class Feeder:
+    """Publish scans and poses of ``robot1`` at a mapper, from the test's own node."""
+
+    def __init__(self, watcher: Watcher, *, scan_topic: str = 'robot1/scan',
+                 pose_topic: str = 'robot1/pose') -> None:
+        self.watcher = watcher
+        self.scans = [s for s in world.two_robot_scenario().scans if s.robot == 0]
+        self.scan_pub = watcher.publisher(LaserScan, scan_topic, INJECT_QOS)
+        self.pose_pub = watcher.publisher(PoseStamped, pose_topic, INJECT_QOS)
+        self.k = 0
+
+    def connect(self) -> None:
+        """
+        Wait until the mapper receives what this feeder sends, on both topics.
+
+        A matched publisher can still lose its first messages while the subscriber's side of
+        discovery finishes, so probes go out until the mapper counts one of each: a malformed
+        scan (dropped as such) and a pose far in the past (never paired with a test's scan).
+        """
+        w = self.watcher
+        assert w.wait_for(lambda: self.scan_pub.get_subscription_count() > 0
+                          and self.pose_pub.get_subscription_count() > 0, WAIT)
+
+        def probed() -> bool:
+            status = w.mapper_status
+            if status.get('scans_received', 0) == 0:
+                probe = self.scan_msg([0.0, 0.1], [1.0, 1.0], 1)
+                probe.angle_increment = 0.0
+                self.scan_pub.publish(probe)
+            if status.get('poses_received', 0) == 0:
+                self.pose_pub.publish(convert.xyyaw_to_pose((1.0, 1.0, 0.0), stamp_ns=1,
+                                                            frame_id='map'))
+            return status.get('scans_received', 0) > 0 and status.get('poses_received', 0) > 0
+
+        assert w.wait_for(probed, WAIT, period=1.0), w.mapper_status
+        # A probe sent while the status was on its way counts in a later status: tests read
+        # counters as differences from a status that already holds every probe.
+        status_updates(w, 2)
+
+    def good(self, n: int = 1) -> None:
+        """Publish the next ``n`` scenario scans, each with its pose at the same stamp."""
+        for _ in range(n):
+            s = self.scans[self.k % len(self.scans)]
+            self.k += 1
+            self.send(s.pose, s.angles, s.ranges, range_min=s.range_min, range_max=s.range_max)
+
+    def send(self, pose: Any, angles: Any, ranges: Any, *, stamp_ns: int | None = None,
+             range_min: float = 0.1, range_max: float = 8.0) -> int:
+        """Publish one pose and one scan at the same stamp; return the stamp [ns]."""
+        stamp = time.time_ns() if stamp_ns is None else stamp_ns
+        self.pose(pose, stamp)
+        self.scan_pub.publish(self.scan_msg(angles, ranges, stamp, range_min=range_min,
+                                            range_max=range_max))
+        return stamp
+
+    def pose(self, pose: Any, stamp_ns: int) -> None:
+        """Publish a pose ``(x, y, yaw)`` in the map frame."""
+        self.pose_pub.publish(convert.xyyaw_to_pose(tuple(pose), stamp_ns=stamp_ns,
+                                                    frame_id='map'))
+
+    @staticmethod
+    def scan_msg(angles: Any, ranges: Any, stamp_ns: int, *, range_min: float = 0.1,
+                 range_max: float = 8.0) -> LaserScan:
+        """Return a LaserScan of evenly spaced ``angles``."""
+        return convert.arrays_to_laserscan(np.asarray(angles, dtype=float),
+                                           np.asarray(ranges, dtype=float),
+                                           range_min=range_min, range_max=range_max,
+                                           stamp_ns=stamp_ns, frame_id='robot1/laser')
+
+
+class Counts:
+    """The mapper's ``~/status`` counters as differences from when this object was made."""
+
+    def __init__(self, watcher: Watcher) -> None:
+        self.watcher = watcher
+        self.base = dict(watcher.mapper_status)
+
+    def __call__(self, key: str) -> Any:
+        """Return how much counter ``key`` grew since the start."""
+        return self.watcher.mapper_status.get(key, 0) - self.base.get(key, 0)
+
+    def reach(self, timeout: float = WAIT, **want: int) -> bool:
+        """Wait until every counter ``key`` grew by exactly ``want[key]``."""
+        return self.watcher.wait_for(lambda: all(self(k) == v for k, v in want.items()),
+                                     timeout)
+
+
+def status_updates(watcher: Watcher, n: int) -> None:
+    """Wait until the mapper has published ``n`` more status messages (it sends one per 0.5 s)."""
+    key = '/mapper/status'
+    start = watcher.counts.get(key, 0)
+    assert watcher.wait_for(lambda: watcher.counts.get(key, 0) >= start + n, WAIT)
+
+
+def occupied_centroid(watcher: Watcher) -> tuple[float, float]:
+    """Return the mean ``(x, y)`` [m] of the occupied (>= 65) cells of the latest map."""
+    grid, values = watcher.map_arrays('map')
+    xy = grid.cell_centers()[values.ravel() >= 65]
+    assert len(xy), 'no occupied cell in the map'
+    return float(xy[:, 0].mean()), float(xy[:, 1].mean())
+
+
+def stamp_of(watcher: Watcher, topic: str = 'map') -> int:
+    """Return the header stamp [ns] of the latest message on a grid topic (0 before one)."""
+    msg = watcher.get(topic)
+    return 0 if msg is None else convert.stamp_to_ns(msg.header.stamp)
+
+
+def isclose(a: float, b: float, tol: float) -> bool:
+    """Return ``|a - b| <= tol``."""
+    return math.isclose(a, b, rel_tol=0.0, abs_tol=tol)

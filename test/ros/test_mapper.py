@@ -1,0 +1,298 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+One OGM mapper per test, fed by the test over DDS: what a user sees of each behaviour.
+
+Each test gets a fresh mapper (``fed``), so it runs alone and in any order; counters are read
+as differences from the start of the test (:class:`nodes_common.Counts`).
+
+"""
+
+import json
+import math
+import pathlib
+import time
+
+from imgp_mapping.files import maps
+from imgp_mapping.ros import convert
+from nodes_common import (assert_clean_exit, fan_scan, isclose, occupied_centroid,
+                          stamp_of, status_updates, WAIT)
+import numpy as np
+import pytest
+from sensor_msgs.msg import LaserScan
+
+pytestmark = pytest.mark.ros
+
+MS = 1_000_000  # [ns]
+
+
+def test_malformed_messages_do_not_stop_mapping(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    feeder.good(3)
+    assert counts.reach(scans_integrated=3), watcher.mapper_status
+    s = feeder.scans[0]
+    bad_scans = []
+    for field, value in (('angle_increment', 0.0), ('angle_increment', -0.1),
+                         ('angle_min', math.nan), ('range_max', math.inf)):
+        msg = feeder.scan_msg(s.angles, s.ranges, time.time_ns())
+        setattr(msg, field, value)
+        bad_scans.append(msg)
+    msg = feeder.scan_msg(s.angles, s.ranges, time.time_ns())
+    msg.ranges = msg.ranges[:5]  # wrong array length
+    bad_scans.append(msg)
+    huge = LaserScan()  # absurd size: more beams than max_beams
+    huge.angle_min, huge.angle_increment = -math.pi, 2 * math.pi / 5000
+    huge.angle_max = huge.angle_min + 4999 * huge.angle_increment
+    huge.range_min, huge.range_max = 0.1, 8.0
+    huge.ranges = np.ones(5000, dtype=np.float32)
+    bad_scans.append(huge)
+    bad_poses = []
+    for q in ((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, math.nan, 1.0)):
+        pose = convert.xyyaw_to_pose((1.0, 1.0, 0.0), stamp_ns=time.time_ns(), frame_id='map')
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = q
+        bad_poses.append(pose)
+    bad_poses.append(convert.xyyaw_to_pose((math.inf, 1.0, 0.0), stamp_ns=time.time_ns(),
+                                           frame_id='map'))
+    for msg in bad_scans:
+        feeder.scan_pub.publish(msg)
+    for msg in bad_poses:
+        feeder.pose_pub.publish(msg)
+    feeder.good(3)
+    assert counts.reach(scans_integrated=6, dropped_malformed_scan=len(bad_scans),
+                        dropped_malformed_pose=len(bad_poses)), watcher.mapper_status
+    assert fed.mapper.alive()
+    grid, values = watcher.map_arrays('map')
+    assert (values >= 0).sum() > 1000  # the map built so far survived
+
+
+def test_pause_holds_integration_and_resume_catches_up(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    assert watcher.pause(True).success
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('paused'), WAIT)
+    feeder.good(2)
+    assert counts.reach(scans_buffered=2), watcher.mapper_status
+    # The worker runs every 0.05 s: over the next status messages (0.5 s apart) it would have
+    # integrated the scans many times over, were it not paused.
+    status_updates(watcher, 3)
+    assert counts('scans_integrated') == 0 and watcher.mapper_status['pending_beams'] > 0
+    assert watcher.pause(False).success
+    assert counts.reach(scans_integrated=2), watcher.mapper_status
+    assert not watcher.mapper_status['paused']
+
+
+def test_reset_forgets_the_map(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    feeder.good(2)
+    assert counts.reach(scans_integrated=2), watcher.mapper_status
+    assert watcher.call('reset').success
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('scans_integrated') == 0
+                            and counts('resets') == 1, WAIT), watcher.mapper_status
+    assert watcher.wait_for(lambda: (watcher.map_arrays('map')[1] == -1).all(), WAIT)
+    assert not watcher.call('save_map').success  # nothing to save
+    feeder.good(1)
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('scans_integrated') == 1, WAIT), \
+        watcher.mapper_status
+    assert watcher.wait_for(lambda: (watcher.map_arrays('map')[1] >= 0).any(), WAIT)
+
+
+def test_parameters_are_validated(fed):
+    watcher = fed.watcher
+    assert watcher.set_parameter('iteration_period', 0.1).successful
+    refused = watcher.set_parameter('iteration_period', -1.0)
+    assert not refused.successful and refused.reason
+    assert not watcher.set_parameter('backend', 'imgp').successful  # read-only
+    for name in ('map_save_path', 'map_frame'):
+        refused = watcher.set_parameter(name, '')
+        assert not refused.successful and name in refused.reason
+
+
+def test_save_map_reports_an_unwritable_path(fed, tmp_path):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    feeder.good(2)
+    assert counts.reach(scans_integrated=2), watcher.mapper_status
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('not a folder')
+    assert watcher.set_parameter('map_save_path', str(blocker / 'map')).successful
+    response = watcher.call('save_map')
+    assert not response.success and 'saving failed' in response.message, response.message
+    assert not (blocker / 'map.yaml').exists()
+    # The node answered and goes on: the next save to a good path works.
+    assert watcher.set_parameter('map_save_path', str(tmp_path / 'ok')).successful
+    response = watcher.call('save_map')
+    assert response.success, response.message
+    assert pathlib.Path(json.loads(response.message)['yaml']).exists()
+    assert fed.mapper.alive()
+
+
+def test_a_failing_iteration_is_counted_and_mapping_goes_on(start_fed):
+    # A grid that grows past max_cells fails inside the worker's step, not in a callback.
+    fed = start_fed(bounds=[0.0, 0.0, 0.0, 0.0], grow_margin=1.0, max_cells=200)
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    angles, far = fan_scan(r=6.0)
+    feeder.send((5.0, 5.0, 0.0), angles, far)
+    assert counts.reach(iteration_errors=1), (watcher.mapper_status, fed.mapper.output()[-2000:])
+    assert 'iteration failed: SessionError' in fed.mapper.output()
+    assert fed.mapper.alive() and counts('scans_integrated') == 0
+    _, near = fan_scan(r=0.5)
+    feeder.send((5.0, 5.0, 0.0), angles, near)
+    assert counts.reach(scans_integrated=1, iteration_errors=1), watcher.mapper_status
+    assert watcher.map_arrays('map') is not None
+
+
+def test_map_metadata_describes_the_published_map(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    feeder.good(1)
+    assert counts.reach(scans_integrated=1), watcher.mapper_status
+    assert watcher.wait_for(lambda: watcher.get('map_metadata') is not None, WAIT)
+    assert watcher.wait_for(lambda: watcher.get('map_metadata') == watcher.get('map').info,
+                            WAIT), (watcher.get('map_metadata'), watcher.get('map').info)
+    meta = watcher.get('map_metadata')
+    assert (meta.width, meta.height) == (112, 92)  # bounds [-0.2, 22.2] x [-0.2, 18.2] at 0.2
+    assert math.isclose(meta.resolution, 0.2, rel_tol=1e-6)
+    assert math.isclose(meta.origin.position.x, -0.2, abs_tol=1e-6)
+
+
+def test_map_frame_change_reaches_the_next_map(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    feeder.good(1)
+    assert counts.reach(scans_integrated=1)
+    assert watcher.wait_for(lambda: watcher.get('map') is not None, WAIT)
+    assert watcher.get('map').header.frame_id == 'map'
+    assert watcher.set_parameter('map_frame', 'world').successful
+    feeder.good(1)
+    assert counts.reach(scans_integrated=2)
+    assert watcher.wait_for(lambda: watcher.get('map').header.frame_id == 'world'
+                            and watcher.get('map_variance').header.frame_id == 'world', WAIT)
+
+
+def test_a_scan_between_two_poses_takes_the_interpolated_pose(fed):
+    """Poses at x = 5 m and 7 m, 100 ms apart; the scan halfway is mapped from x = 6 m."""
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    assert watcher.set_parameter('pose_tolerance', 0.2).successful
+    angles, ranges = fan_scan(r=3.0)
+    t0 = time.time_ns()
+    feeder.pose((5.0, 5.0, 0.0), t0)
+    feeder.pose((7.0, 5.0, 0.0), t0 + 100 * MS)
+    feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t0 + 50 * MS))
+    assert counts.reach(scans_integrated=1), watcher.mapper_status
+    assert watcher.wait_for(lambda: watcher.get('map') is not None, WAIT)
+    x, y = occupied_centroid(watcher)
+    assert isclose(x, 9.0, 0.25) and isclose(y, 5.0, 0.25), (x, y)  # 6 m + the 3 m beams
+    assert stamp_of(watcher) == t0 + 50 * MS
+
+
+def test_pose_tolerance_refuses_poses_too_far_from_the_scan(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    assert watcher.set_parameter('pose_tolerance', 0.01).successful
+    assert watcher.set_parameter('pose_wait', 0.5).successful
+    angles, ranges = fan_scan()
+    t0 = time.time_ns()
+    feeder.pose((5.0, 5.0, 0.0), t0)
+    feeder.pose((7.0, 5.0, 0.0), t0 + 100 * MS)
+    feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t0 + 50 * MS))
+    assert counts.reach(dropped_no_pose=1), watcher.mapper_status
+    assert counts('scans_integrated') == 0
+
+
+def test_pose_wait_is_how_long_a_scan_waits_for_its_pose(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    angles, ranges = fan_scan()
+    # pose_wait 30 s (the fixture's): the scan waits until its pose comes.
+    t1 = time.time_ns()
+    feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t1))
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('waiting_for_pose') == 1, WAIT)
+    feeder.pose((5.0, 5.0, 0.0), t1)
+    assert counts.reach(scans_integrated=1, dropped_no_pose=0), watcher.mapper_status
+    # pose_wait 0: a scan with no pose yet is dropped at once, and its pose comes too late.
+    assert watcher.set_parameter('pose_wait', 0.0).successful
+    t2 = time.time_ns()
+    feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t2))
+    assert counts.reach(dropped_no_pose=1), watcher.mapper_status
+    feeder.pose((5.0, 5.0, 0.0), t2)
+    feeder.good(1)  # a marker that the late pose was taken in before it
+    assert counts.reach(scans_integrated=2, dropped_no_pose=1), watcher.mapper_status
+
+
+def test_beam_stride_and_max_beams_apply_to_the_next_scans(fed):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    angles, ranges = fan_scan(n=17)
+    feeder.send((5.0, 5.0, 0.0), angles, ranges)
+    assert counts.reach(scans_integrated=1, beams_integrated=17), watcher.mapper_status
+    assert watcher.set_parameter('beam_stride', 4).successful
+    feeder.send((5.0, 5.0, 0.0), angles, ranges)
+    assert counts.reach(scans_integrated=2, beams_integrated=17 + 5), watcher.mapper_status
+    assert watcher.set_parameter('max_beams', 16).successful
+    feeder.send((5.0, 5.0, 0.0), angles, ranges)
+    assert counts.reach(dropped_malformed_scan=1), watcher.mapper_status
+    assert watcher.set_parameter('max_beams', 17).successful
+    feeder.send((5.0, 5.0, 0.0), angles, ranges)
+    assert counts.reach(scans_integrated=3, beams_integrated=17 + 5 + 5), watcher.mapper_status
+
+
+def saved_arrays(watcher, stem):
+    assert watcher.set_parameter('map_save_path', str(stem)).successful
+    response = watcher.call('save_map')
+    assert response.success, response.message
+    return maps.load_arrays(stem.with_suffix('.npz'))
+
+
+def assert_published_as(watcher, prob, var, *, unknown_variance, variance_scale):
+    """Check that the map is round(100 p), -1 exactly where var >= unknown_variance."""
+    want = np.where(var >= unknown_variance, -1, np.rint(100 * prob)).astype(np.int8)
+    want_var = np.rint(100 * np.minimum(var / variance_scale, 1.0)).astype(np.int8)
+    _, values = watcher.map_arrays('map')
+    _, var_values = watcher.map_arrays('map_variance')
+    np.testing.assert_array_equal(values, want)
+    np.testing.assert_array_equal(var_values, want_var)
+
+
+def test_unknown_cells_and_variance_follow_their_parameters(fed, tmp_path):
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    feeder.good(3)
+    assert counts.reach(scans_integrated=3), watcher.mapper_status
+    _, prob, var = saved_arrays(watcher, tmp_path / 'first')
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('converged'), WAIT)
+    assert_published_as(watcher, prob, var, unknown_variance=0.9, variance_scale=1.0)
+    # Observed cells have p (1 - p) <= 0.25, the rest 1: a threshold between the observed
+    # variances and a scale below 1 change both grids at the next map.
+    observed = var[var < 1.0]
+    threshold = float(np.median(observed))
+    assert 0 < threshold < 0.25, threshold
+    assert watcher.set_parameter('unknown_variance', threshold).successful
+    assert watcher.set_parameter('variance_scale', 0.125).successful
+    stamp = stamp_of(watcher)
+    feeder.good(1)
+    assert counts.reach(scans_integrated=4)
+    assert watcher.wait_for(lambda: stamp_of(watcher) > stamp
+                            and stamp_of(watcher, 'map_variance') > stamp, WAIT)
+    _, prob, var = saved_arrays(watcher, tmp_path / 'second')
+    assert_published_as(watcher, prob, var, unknown_variance=threshold, variance_scale=0.125)
+    _, values = watcher.map_arrays('map')
+    assert ((values == -1) & (var < 1.0)).sum() > 0  # observed cells now shown unknown
+
+
+def test_scan_and_pose_topics_and_remapping(start_fed):
+    fed = start_fed(feed_scan='robot1/laser', feed_pose='tracker/pose',
+                    extra_args=('-r', 'robot1/odom:=tracker/pose'),
+                    scan_topic='laser', pose_topic='odom')
+    fed.feeder.good(2)
+    assert fed.counts.reach(scans_integrated=2), fed.watcher.mapper_status
+
+
+def test_fed_mapper_ends_cleanly(fed):
+    fed.feeder.good(1)
+    assert fed.counts.reach(scans_integrated=1)
+    assert_clean_exit(fed.mapper)
