@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
 from imgp_mapping.ros.harness import NodeProcess, Watcher
-from nodes_common import Counts, domains, Feeder, OGM_PARAMS, running
+from nodes_common import Counts, Feeder, OGM_PARAMS, reserved_domain, running
 import pytest
 
 
@@ -41,7 +41,9 @@ def start_fed() -> Iterator[Callable[..., Fed]]:
 
     def start(extra_args: tuple[str, ...] = (), feed_scan: str = 'robot1/scan',
               feed_pose: str = 'robot1/pose', **params: Any) -> Fed:
-        domain, = domains(1)
+        reservation = reserved_domain()
+        domain = reservation.__enter__()
+        stack.append(reservation)
         ctx = running('mapper', {**OGM_PARAMS, **params}, domain_id=domain,
                       extra_args=extra_args)
         mapper = ctx.__enter__()
@@ -59,6 +61,13 @@ def start_fed() -> Iterator[Callable[..., Fed]]:
             item.close()
         else:
             item.__exit__(None, None, None)
+
+
+@pytest.fixture
+def domain() -> Iterator[int]:
+    """Return a ``ROS_DOMAIN_ID`` held for this test alone (see ``reserved_domain``)."""
+    with reserved_domain() as held:
+        yield held
 
 
 @pytest.fixture

@@ -24,8 +24,11 @@ makes a test slower, never wrong.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import math
+import pathlib
 import random
+import tempfile
 import time
 from typing import Any, Iterator
 
@@ -41,13 +44,47 @@ WAIT = 90.0  # [s] for anything that is only slow on a loaded machine
 INJECT_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE)
 #: An OGM mapper on fixed bounds: cheap, deterministic, converged after each integration.
+#: Scans wait for their poses longer than any wait of a test, so that only a test that sets
+#: ``pose_wait`` sees a scan dropped for want of a pose.
 OGM_PARAMS = {'backend': 'ogm', 'robots': ['robot1'], 'iteration_period': 0.05,
-              'pose_wait': 30.0, 'max_beams': 1000, 'bounds': [-0.2, -0.2, 22.2, 18.2]}
+              'pose_wait': 600.0, 'max_beams': 1000, 'bounds': [-0.2, -0.2, 22.2, 18.2]}
 
 
-def domains(n: int) -> list[int]:
-    """Return ``n`` distinct random ``ROS_DOMAIN_ID`` values, so parallel runs do not meet."""
-    return random.Random().sample(range(1, 201), n)
+#: ``ROS_DOMAIN_ID`` values the tests take, above the 1..200 that the demo (and older test
+#: code) picks at random, so that other test runs on the same machine never meet these.
+DOMAIN_RANGE = range(201, 233)
+
+
+@contextlib.contextmanager
+def reserved_domain() -> Iterator[int]:
+    """
+    Hold a ``ROS_DOMAIN_ID`` that no other test run on this machine holds, for the block.
+
+    An exclusive ``flock`` on ``<tmp>/imgp_mapping_ros_domains/<id>.lock`` is the reservation;
+    the kernel drops it when the holder ends, however it ends.
+    """
+    folder = pathlib.Path(tempfile.gettempdir()) / 'imgp_mapping_ros_domains'
+    folder.mkdir(exist_ok=True)
+    ids = list(DOMAIN_RANGE)
+    random.shuffle(ids)
+    deadline = time.monotonic() + 4 * WAIT
+    while True:
+        for domain in ids:
+            handle = open(folder / f'{domain}.lock', 'w')  # noqa: SIM115 (held for the block)
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.close()
+                continue
+            try:
+                yield domain
+            finally:
+                handle.close()
+            return
+        if time.monotonic() > deadline:
+            msg = f'every ROS_DOMAIN_ID in {DOMAIN_RANGE} is held by other test runs'
+            raise TimeoutError(msg)
+        time.sleep(0.5)
 
 
 def assert_clean_exit(process: NodeProcess) -> None:
@@ -180,6 +217,31 @@ def stamp_of(watcher: Watcher, topic: str = 'map') -> int:
     """Return the header stamp [ns] of the latest message on a grid topic (0 before one)."""
     msg = watcher.get(topic)
     return 0 if msg is None else convert.stamp_to_ns(msg.header.stamp)
+
+
+def get_parameters(watcher: Watcher, node: str, names: list[str]) -> dict[str, Any]:
+    """Return the values of a node's parameters ``names`` over its ``get_parameters`` service."""
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import GetParameters
+
+    client = watcher.node.create_client(GetParameters, f'{node}/get_parameters')
+    assert client.wait_for_service(timeout_sec=WAIT), f'{node}/get_parameters'
+    future = client.call_async(GetParameters.Request(names=list(names)))
+    assert watcher.wait_for(future.done, WAIT)
+    fields = {ParameterType.PARAMETER_BOOL: 'bool_value',
+              ParameterType.PARAMETER_INTEGER: 'integer_value',
+              ParameterType.PARAMETER_DOUBLE: 'double_value',
+              ParameterType.PARAMETER_STRING: 'string_value',
+              ParameterType.PARAMETER_STRING_ARRAY: 'string_array_value',
+              ParameterType.PARAMETER_DOUBLE_ARRAY: 'double_array_value',
+              ParameterType.PARAMETER_INTEGER_ARRAY: 'integer_array_value'}
+    out = {}
+    for name, value in zip(names, future.result().values):
+        got = getattr(value, fields[value.type]) if value.type in fields else None
+        out[name] = list(got) if isinstance(got, (list, tuple)) or hasattr(got, 'tolist') \
+            else got
+    watcher.node.destroy_client(client)
+    return out
 
 
 def isclose(a: float, b: float, tol: float) -> bool:

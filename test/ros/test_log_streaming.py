@@ -27,10 +27,9 @@ from geometry_msgs.msg import PoseStamped
 from imgp_mapping.ros.demo import scan_lags
 from imgp_mapping.ros.harness import Watcher
 from imgp_mapping.ros.mapper import PARAMETERS
-from nodes_common import assert_clean_exit, domains, running, stamp_of, WAIT
+from nodes_common import assert_clean_exit, get_parameters, running, stamp_of, WAIT
 import numpy as np
 import pytest
-from rcl_interfaces.msg import ParameterType
 from sensor_msgs.msg import LaserScan
 import yaml
 
@@ -50,8 +49,7 @@ def caught_up(w):
                 and integrated == w.mapper_status.get('scans_received'))
 
 
-def test_simulator_streams_a_carmen_log():
-    domain, = domains(1)
+def test_simulator_streams_a_carmen_log(domain):
     n = 200
     with running('simulator', {'log_path': str(intel_log()), 'rate': 50.0, 'max_scans': n},
                  domain_id=domain) as simulator, \
@@ -91,9 +89,9 @@ def test_simulator_streams_the_map_log_training_set():
 
 @pytest.mark.parametrize('sampler, proposal', [('metropolis', 'shares'), ('parallel', 'shares'),
                                                ('parallel', 'lattice')])
-def test_streaming_a_log_maps_every_scan_into_ever_newer_maps(sampler, proposal):
+def test_streaming_a_log_maps_every_scan_into_ever_newer_maps(sampler, proposal,
+                                                              domain):
     """Stream the first scans of Intel at 10x real time through simulator + OM_IMGP mapper."""
-    domain, = domains(1)
     n = 60  # about 17 s at 10x real time
     sim_params = {'log_path': str(intel_log()), 'time_scale': 10.0, 'max_scans': n,
                   'min_subscribers': 2}
@@ -134,15 +132,12 @@ def test_streaming_a_log_maps_every_scan_into_ever_newer_maps(sampler, proposal)
         assert_clean_exit(mapper)
 
 
-def test_real_laser_config_file_maps_a_streamed_log():
+def test_real_laser_config_file_maps_a_streamed_log(domain):
     """Start the mapper from config/mapper_real.yaml and map the first scans of Intel."""
-    from rcl_interfaces.srv import GetParameters
-
     path = pathlib.Path(__file__).resolve().parents[2] / 'config' / 'mapper_real.yaml'
     values = yaml.safe_load(path.read_text())['mapper']['ros__parameters']
     declared = {p.name for p in PARAMETERS}
     assert set(values) <= declared, set(values) - declared
-    domain, = domains(1)
     n = 40
     sim_params = {'log_path': str(intel_log()), 'time_scale': 10.0, 'max_scans': n,
                   'min_subscribers': 1}
@@ -153,15 +148,7 @@ def test_real_laser_config_file_maps_a_streamed_log():
             running('mapper', params, domain_id=domain,
                     extra_args=('--params-file', str(path))) as mapper, \
             Watcher(domain_id=domain, record=('map',)) as w:
-        client = w.node.create_client(GetParameters, '/mapper/get_parameters')
-        assert client.wait_for_service(timeout_sec=WAIT), mapper.output()[-2000:]
-        future = client.call_async(GetParameters.Request(names=sorted(values)))
-        assert w.wait_for(future.done, WAIT)
-        got = {}
-        for name, v in zip(sorted(values), future.result().values):
-            got[name] = {ParameterType.PARAMETER_DOUBLE: v.double_value,
-                         ParameterType.PARAMETER_INTEGER: v.integer_value,
-                         ParameterType.PARAMETER_STRING: v.string_value}[v.type]
+        got = get_parameters(w, '/mapper', sorted(values))
         assert got == values
         assert w.wait_for(lambda: caught_up(w), 4 * WAIT, period=0.25), \
             (w.mapper_status, w.simulator_status)

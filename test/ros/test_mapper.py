@@ -179,19 +179,20 @@ def test_map_frame_change_reaches_the_next_map(fed):
 
 
 def test_a_scan_between_two_poses_takes_the_interpolated_pose(fed):
-    """Poses at x = 5 m and 7 m, 100 ms apart; the scan halfway is mapped from x = 6 m."""
+    """Poses at x = 5 m and 7 m, 400 ms apart; the scan halfway is mapped from x = 6 m."""
     watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
-    assert watcher.set_parameter('pose_tolerance', 0.2).successful
+    # 200 ms from each pose: beyond the default tolerance (0.05 s), within the one set here.
+    assert watcher.set_parameter('pose_tolerance', 0.3).successful
     angles, ranges = fan_scan(r=3.0)
     t0 = time.time_ns()
     feeder.pose((5.0, 5.0, 0.0), t0)
-    feeder.pose((7.0, 5.0, 0.0), t0 + 100 * MS)
-    feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t0 + 50 * MS))
+    feeder.pose((7.0, 5.0, 0.0), t0 + 400 * MS)
+    feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t0 + 200 * MS))
     assert counts.reach(scans_integrated=1), watcher.mapper_status
     assert watcher.wait_for(lambda: watcher.get('map') is not None, WAIT)
     x, y = occupied_centroid(watcher)
     assert isclose(x, 9.0, 0.25) and isclose(y, 5.0, 0.25), (x, y)  # 6 m + the 3 m beams
-    assert stamp_of(watcher) == t0 + 50 * MS
+    assert stamp_of(watcher) == t0 + 200 * MS
 
 
 def test_pose_tolerance_refuses_poses_too_far_from_the_scan(fed):
@@ -210,7 +211,7 @@ def test_pose_tolerance_refuses_poses_too_far_from_the_scan(fed):
 def test_pose_wait_is_how_long_a_scan_waits_for_its_pose(fed):
     watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
     angles, ranges = fan_scan()
-    # pose_wait 30 s (the fixture's): the scan waits until its pose comes.
+    # pose_wait 600 s (the fixture's): the scan waits until its pose comes.
     t1 = time.time_ns()
     feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t1))
     assert watcher.wait_for(lambda: watcher.mapper_status.get('waiting_for_pose') == 1, WAIT)

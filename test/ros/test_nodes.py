@@ -34,7 +34,7 @@ from imgp_mapping.ros.demo import score_map
 from imgp_mapping.ros.harness import Watcher
 from imgp_mapping.ros.mapper import PARAMETERS
 from imgp_mapping.sim import world
-from nodes_common import assert_clean_exit, domains, running, WAIT
+from nodes_common import assert_clean_exit, reserved_domain, running, WAIT
 import numpy as np
 import pytest
 import yaml
@@ -50,7 +50,11 @@ N_SCANS = 26  # both robots of the scenario
 @pytest.fixture(scope='module')
 def mapped(tmp_path_factory):
     """Run simulator + mapper to convergence; yield what a subscriber saw."""
-    domain, = domains(1)
+    with reserved_domain() as domain:
+        yield from _mapped(domain, tmp_path_factory)
+
+
+def _mapped(domain, tmp_path_factory):
     save = tmp_path_factory.mktemp('saved') / 'office'
     grid = world.TWO_ROBOT_WORLD.grid(RESOLUTION)
     x0, x1, y0, y1 = grid.extent
@@ -144,9 +148,8 @@ def test_save_map_writes_a_nav2_map(mapped):
     assert prob.shape == grid.shape and np.all((prob >= 0) & (prob <= 1)) and np.all(var >= 0)
 
 
-def test_nodes_end_cleanly_on_sigint():
+def test_nodes_end_cleanly_on_sigint(domain):
     """Both nodes, mid-run, end with 0 and no traceback on Ctrl-C."""
-    domain, = domains(1)
     with running('mapper', {'backend': 'ogm', 'iteration_period': 0.05}, domain_id=domain) \
             as mapper, running('simulator', {'rate': 20.0, 'loop': True},
                                domain_id=domain) as simulator, \

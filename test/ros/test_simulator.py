@@ -20,7 +20,7 @@ import threading
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.ros.harness import Watcher
 from imgp_mapping.sim import world
-from nodes_common import domains, INJECT_QOS, running, WAIT
+from nodes_common import INJECT_QOS, reserved_domain, running, WAIT
 import numpy as np
 import pytest
 from sensor_msgs.msg import LaserScan
@@ -62,8 +62,8 @@ class Scans:
 @contextlib.contextmanager
 def simulated(params):
     """Run a simulator with a watcher that records robot1's scans."""
-    domain, = domains(1)
-    with Watcher(domain_id=domain, streams=OTHER_STREAMS) as watcher:
+    with reserved_domain() as domain, \
+            Watcher(domain_id=domain, streams=OTHER_STREAMS) as watcher:
         scans = Scans(watcher)
         with running('simulator', params, domain_id=domain) as sim:
             yield sim, watcher, scans
@@ -105,8 +105,7 @@ def test_loop_starts_again_after_the_last_scan():
         np.testing.assert_array_equal(ranges[N_ROBOT1], ranges[0])
 
 
-def test_wait_for_subscribers_holds_the_replay_until_a_subscriber_comes():
-    domain, = domains(1)
+def test_wait_for_subscribers_holds_the_replay_until_a_subscriber_comes(domain):
     with running('simulator', {'rate': 50.0, 'start_delay': 0.0}, domain_id=domain) as sim, \
             Watcher(domain_id=domain) as watcher:
         # The status is latched and sent with every scan: a replay that had started without
@@ -121,8 +120,7 @@ def test_wait_for_subscribers_holds_the_replay_until_a_subscriber_comes():
         assert len(scans) == N_ROBOT1
 
 
-def test_without_wait_for_subscribers_the_replay_starts_at_once():
-    domain, = domains(1)
+def test_without_wait_for_subscribers_the_replay_starts_at_once(domain):
     with running('simulator', {'rate': 50.0, 'wait_for_subscribers': False},
                  domain_id=domain), Watcher(domain_id=domain) as watcher:
         # No node subscribes to the scans and poses; the replay runs to its end anyway.

@@ -14,7 +14,7 @@
 
 """A node started with a wrong configuration exits with code 2 and says what was wrong."""
 
-from nodes_common import domains, running, WAIT
+from nodes_common import running, WAIT
 import pytest
 
 pytestmark = pytest.mark.ros
@@ -40,8 +40,7 @@ CASES = {
 
 
 @pytest.mark.parametrize('node, params, named', list(CASES.values()), ids=list(CASES))
-def test_a_bad_configuration_exits_with_its_reason(node, params, named):
-    domain, = domains(1)
+def test_a_bad_configuration_exits_with_its_reason(node, params, named, domain):
     with running(node, params, domain_id=domain) as process:
         code = process.wait(WAIT)
         out = process.output()
