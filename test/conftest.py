@@ -56,6 +56,10 @@ def _children(pid: int) -> set[int]:
         fields = stat[stat.rfind(')') + 2:].split()
         if fields[0] != 'Z':  # a zombie has ended; only its exit status is left
             parents[int(entry.name)] = int(fields[1])
+    # multiprocessing's resource tracker lives as long as the interpreter that started it,
+    # by design; it ends with the test process.
+    helpers = {pid for pid in parents if 'multiprocessing.resource_tracker' in _command(pid)}
+    parents = {c: p for c, p in parents.items() if c not in helpers}
     found: set[int] = set()
     frontier = {pid}
     while frontier:

@@ -223,7 +223,10 @@ def test_pose_wait_is_how_long_a_scan_waits_for_its_pose(fed):
     feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, t2))
     assert counts.reach(dropped_no_pose=1), watcher.mapper_status
     feeder.pose((5.0, 5.0, 0.0), t2)
-    feeder.good(1)  # a marker that the late pose was taken in before it
+    # Scan and pose travel on two topics, in either order: with pose_wait 0 a scan that comes
+    # first is dropped too, so the marker that the late pose was taken in waits again.
+    assert watcher.set_parameter('pose_wait', 600.0).successful
+    feeder.good(1)
     assert counts.reach(scans_integrated=2, dropped_no_pose=1), watcher.mapper_status
 
 
