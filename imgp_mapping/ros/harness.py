@@ -17,13 +17,15 @@ Run the nodes as separate processes and watch them over DDS (used by the demo an
 
 :class:`NodeProcess` starts ``python -m imgp_mapping <node> --ros-args ...`` in its own process
 (with a chosen ``ROS_DOMAIN_ID``) and ends it with SIGINT, as Ctrl-C would. :class:`Watcher` is
-a small rclpy node that keeps the latest ``map``, ``map_variance``, ``ground_truth_map`` and
-the ``~/status`` JSON of both nodes, and calls the mapper's services.
+a small rclpy node that keeps the latest ``map``, ``map_variance``, ``map_metadata``,
+``ground_truth_map`` and the ``~/status`` JSON of both nodes, calls the mapper's services and
+sets node parameters.
 
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import pathlib
@@ -37,7 +39,9 @@ from typing import Any, Callable, Sequence
 
 from imgp_mapping.ros import convert
 from imgp_mapping.ros.mapper import LATCHED_QOS
-from nav_msgs.msg import OccupancyGrid
+from nav_msgs.msg import MapMetaData, OccupancyGrid
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue, SetParametersResult
+from rcl_interfaces.srv import SetParameters
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -46,7 +50,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
 
-__all__ = ['NodeProcess', 'Watcher', 'ros_args']
+__all__ = ['NodeProcess', 'Watcher', 'parameter_value', 'ros_args']
 
 STREAM_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -65,6 +69,24 @@ def ros_args(params: dict[str, Any]) -> list[str]:
             text = str(value)
         out += ['-p', f'{name}:={text}']
     return out
+
+
+def parameter_value(value: Any) -> ParameterValue:
+    """Return the ``rcl_interfaces/ParameterValue`` of a bool, int, float, str or list."""
+    if isinstance(value, bool):
+        return ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    if isinstance(value, int):
+        return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    if isinstance(value, float):
+        return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    if isinstance(value, str):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    items = list(value)
+    if all(isinstance(v, str) for v in items):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING_ARRAY,
+                              string_array_value=items)
+    return ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                          double_array_value=[float(v) for v in items])
 
 
 class NodeProcess:
@@ -119,6 +141,13 @@ class NodeProcess:
                 self.process.wait()
         return int(self.process.returncode)
 
+    def wait(self, timeout: float) -> int | None:
+        """Wait up to ``timeout`` [s] for the process to end by itself; return its code or None."""
+        try:
+            return int(self.process.wait(timeout))
+        except subprocess.TimeoutExpired:
+            return None
+
     def __enter__(self) -> NodeProcess:
         return self
 
@@ -159,15 +188,17 @@ class Watcher:
         self.counts: dict[str, int] = {}
         self.history: dict[str, list[tuple[float, Any]]] = {k: [] for k in record}
         for topic, msg_type in streams:
-            self.node.create_subscription(msg_type, topic,
-                                          lambda m, t=topic: self._store(t, m), STREAM_QOS)
+            self.node.create_subscription(msg_type, topic, functools.partial(self._store, topic),
+                                          STREAM_QOS)
         for topic in ('map', 'map_variance', 'ground_truth_map'):
             self.node.create_subscription(OccupancyGrid, topic,
-                                          lambda m, t=topic: self._store(t, m), LATCHED_QOS)
+                                          functools.partial(self._store, topic), LATCHED_QOS)
+        self.node.create_subscription(MapMetaData, 'map_metadata',
+                                      lambda m: self._store('map_metadata', m), LATCHED_QOS)
         for name in (mapper, simulator):
             self.node.create_subscription(
                 String, f'{name}/status',
-                lambda m, t=f'{name}/status': self._store(t, json.loads(m.data)), LATCHED_QOS)
+                functools.partial(self._store_status, f'{name}/status'), LATCHED_QOS)
         self._mapper, self._simulator = mapper, simulator
         self._clients = {
             'save_map': self.node.create_client(Trigger, f'{mapper}/save_map'),
@@ -183,6 +214,9 @@ class Watcher:
     def _spin(self) -> None:
         while not self._stop.is_set():
             self._executor.spin_once(timeout_sec=0.05)
+
+    def _store_status(self, key: str, msg: String) -> None:
+        self._store(key, json.loads(msg.data))
 
     def _store(self, key: str, value: Any) -> None:
         arrived = time.time()
@@ -236,7 +270,8 @@ class Watcher:
             msg = f'service {service!r} not available after {timeout} s'
             raise TimeoutError(msg)
         if request is None:
-            request = client.srv_type.Request()
+            # rclpy types srv_type as the bare SrvType protocol, without its Request class
+            request = client.srv_type.Request()  # type: ignore[attr-defined]
         future = client.call_async(request)
         end = time.monotonic() + timeout
         while not future.done() and time.monotonic() < end:
@@ -249,6 +284,25 @@ class Watcher:
     def pause(self, paused: bool) -> Any:
         """Pause or resume the mapper."""
         return self.call('pause', SetBool.Request(data=paused))
+
+    def set_parameter(self, name: str, value: Any, *, node: str | None = None,
+                      timeout: float = 20.0) -> SetParametersResult:
+        """Set one parameter of a node (the mapper by default); return the node's answer."""
+        client = self.node.create_client(SetParameters,
+                                         f'{node or self._mapper}/set_parameters')
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                msg = f'set_parameters of {node or self._mapper!r} not available'
+                raise TimeoutError(msg)
+            request = SetParameters.Request(parameters=[Parameter(name=name,
+                                                                  value=parameter_value(value))])
+            future = client.call_async(request)
+            if not self.wait_for(future.done, timeout, period=0.02):
+                msg = f'set_parameters {name}={value!r} got no answer within {timeout} s'
+                raise TimeoutError(msg)
+            return future.result().results[0]
+        finally:
+            self.node.destroy_client(client)
 
     def publisher(self, msg_type: Any, topic: str, qos: Any) -> Any:
         """Return a publisher on the watcher's node (for injecting messages)."""
