@@ -169,7 +169,7 @@ def find_cycles(edges: dict[str, set[str]]) -> list[list[str]]:
 def test_finds_late_and_guarded_imports() -> None:
     found = {(i.source, i.target): i for i in imports()}
     # a late import inside a function counts
-    late = found[('imgp_mapping.online.backends', 'imgp_mapping.models.imgp.mixture')]
+    late = found[('imgp_mapping.models.adapters', 'imgp_mapping.models.imgp.mixture')]
     assert not late.type_checking
     guarded = found[('imgp_mapping.experiments.plotting', 'imgp_mapping.sim.world')]
     assert guarded.type_checking

@@ -15,10 +15,13 @@
 """
 The mapping methods of ``map-log`` and ``bench``, run on a grid, and their progress bar.
 
-Each ``run_*`` maps beams (``ogm``) or their observations (``gp``, ``imgp``) on a grid and
-returns a :data:`MethodOutput`; :func:`imgp_mapping.experiments.maplog.run_method` picks one by
-name. The GP methods predict only the cells of a prediction mask
-(:func:`imgp_mapping.geometry.coverage.prediction_mask`), in blocks that bound the memory.
+Each ``run_*`` sets up one method's model (:mod:`imgp_mapping.models.adapters`), runs it
+through the one pipeline (:func:`imgp_mapping.models.pipeline.run_pipeline`) and returns a
+:data:`MethodOutput` with the method's report fields;
+:func:`imgp_mapping.experiments.maplog.run_method` picks one by name. The GP methods predict
+only the cells of a prediction mask (:func:`imgp_mapping.geometry.coverage.prediction_mask`),
+in blocks of ``block`` cells that bound the memory; a cell outside it reads 0.5 with the
+largest predicted variance.
 
 """
 
@@ -32,19 +35,22 @@ from typing import Any, Dict, Optional, TextIO, Tuple, TYPE_CHECKING
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, Observations
+from imgp_mapping.models.pipeline import IterationRecord, run_pipeline
 import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:  # pragma: no cover
     from imgp_mapping.experiments.maplog import MapLogConfig  # maplog runs these methods
 
-__all__ = ['MethodOutput', 'Progress', 'hyper_summary', 'predict_blocks', 'run_gp', 'run_imgp',
-           'run_ogm']
+__all__ = ['MethodOutput', 'Progress', 'hyper_summary', 'run_gp', 'run_imgp', 'run_ogm']
 
 #: ``(probability (H, W), variance (H, W), observed or predicted cells (H, W) or None,
 #: report fields)`` of a mapping method
 MethodOutput = Tuple[NDArray[np.float64], NDArray[np.float64], Optional[NDArray[np.bool_]],
                      Dict[str, Any]]
+
+#: map-log's cells outside the prediction mask get the largest predicted variance itself
+_NO_FLOOR = -math.inf
 
 
 class Progress:
@@ -89,48 +95,28 @@ class Progress:
 
 def run_ogm(grid: GridSpec, beams: Beams, config: MapLogConfig, show: bool) -> MethodOutput:
     """Map beams with the log-odds grid; its variance is the Bernoulli ``p (1 - p)``."""
-    from imgp_mapping.models.ogm import OccupancyGridMap
+    from imgp_mapping.models.adapters import OGMModel
 
     t0 = time.perf_counter()
-    ogm = OccupancyGridMap(grid)
-    chunk = 20000
     bar = Progress('ogm', len(beams), enabled=show)
-    for s in range(0, len(beams), chunk):
-        ogm.update(Beams(beams.origins[s:s + chunk], beams.endpoints[s:s + chunk],
-                         beams.hit[s:s + chunk]))
-        bar.update(min(chunk, len(beams) - s))
-    prob = np.asarray(ogm.probability(), dtype=float)
+    model = OGMModel()
+    run = run_pipeline(model, grid, Observations.empty(), beams=beams)
     bar.close()
-    observed = np.asarray(ogm.observed(), dtype=bool)
+    prob = run.probability
+    observed = np.asarray(model.grid_map.observed(), dtype=bool)
+    # Bernoulli everywhere, unobserved cells too (0.25), as map-log always wrote it.
     return prob, prob * (1.0 - prob), observed, {
         'time_s': {'prediction': time.perf_counter() - t0},
         'variance_kind': 'bernoulli p(1-p); the log-odds grid has no posterior variance'}
-
-
-def predict_blocks(predict: Any, grid: GridSpec, mask: NDArray[np.bool_], block: int,
-                   label: str, show: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Predict the cells in ``mask`` in blocks; the others get 0.5 and the largest variance."""
-    flat = np.flatnonzero(mask.ravel())
-    centres = grid.cell_centers()[flat]
-    prob = np.full(grid.size, 0.5)
-    var = np.full(grid.size, np.nan)
-    bar = Progress(label, centres.shape[0], enabled=show)
-    for s in range(0, centres.shape[0], block):
-        p, v = predict(centres[s:s + block])
-        prob[flat[s:s + block]], var[flat[s:s + block]] = p, v
-        bar.update(min(block, centres.shape[0] - s))
-    bar.close()
-    if flat.shape[0] < grid.size:
-        var[np.isnan(var)] = np.nanmax(var) if flat.shape[0] else 1.0
-    return prob.reshape(grid.shape), var.reshape(grid.shape)
 
 
 def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: MapLogConfig,
            show: bool) -> MethodOutput:
     """Map observations with one GP (OM_GP), predicting the cells of ``mask``."""
     from imgp_mapping.gp.expert import cap_length_scale
+    from imgp_mapping.models.adapters import GPModel
     from imgp_mapping.models.imgp import IMGPConfig
-    from imgp_mapping.models.omgp import OMGP, OMGPConfig
+    from imgp_mapping.models.omgp import OMGPConfig
 
     if show:
         sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
@@ -141,15 +127,24 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
         bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
                                          float(config.max_length_scale))
         gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
-    t0 = time.perf_counter()
-    model = OMGP(gp_config).fit(obs)
-    t1 = time.perf_counter()
-    prob, var = predict_blocks(model.predict, grid, mask, config.block, 'gp predict', show)
-    t2 = time.perf_counter()
-    fitted = getattr(model.expert, 'hyper', None)
-    return prob, var, None, {
+    model = GPModel(gp_config)
+    bars: list[Progress] = []
+
+    def on_block(done: int, total: int) -> None:
+        if not bars:
+            bars.append(Progress('gp predict', total, enabled=show))
+        bars[0].update(done - bars[0].done)
+
+    run = run_pipeline(model, grid, obs, mask=mask, block=config.block,
+                       variance_floor=_NO_FLOOR, on_block=on_block)
+    for bar in bars:
+        bar.close()
+    totals = run.totals()
+    fitted = getattr(model.model.expert, 'hyper', None)
+    return run.probability, run.variance, None, {
         'experts': 1, 'iterations': 1,
-        'time_s': {'learning': t1 - t0, 'prediction': t2 - t1},
+        'time_s': {'learning': totals.get('learning', 0.0),
+                   'prediction': totals.get('prediction', 0.0)},
         'hyperparameters': asdict(fitted) if fitted is not None else None}
 
 
@@ -170,46 +165,42 @@ def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
                                      learn=config.learn)  # type: ignore[arg-type]
     if config.max_length_scale is not None:
         imgp_config = imgp_config.with_max_length_scale(config.max_length_scale)
-    times = {'setup': 0.0, 'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
     if show:
         sys.stderr.write(f'imgp: partition and initial training of {len(obs)} observations\n')
-    t0 = time.perf_counter()
-    model = mixture.IMGPMap(imgp_config, rng=rng)
-    model.add(obs)
-    times['setup'] = time.perf_counter() - t0
+    model = mixture.IMGPModel(imgp_config, rng=rng)
     median = mixture.MedianMap(grid.shape, burn_in=imgp_config.burn_in,
                                tolerance=imgp_config.tolerance,
                                min_samples=imgp_config.min_samples)
-    history = []
-    bar = Progress('imgp', config.iterations, enabled=show)
-    for it in range(config.iterations):
-        stats = model.iterate()
-        t = time.perf_counter()
-        prob, var = predict_blocks(model.predict, grid, mask, config.block, '', False)
-        change = median.update(prob, var)
-        predict_s = time.perf_counter() - t
-        clus = float(stats.timings.get('clustering', 0.0))
-        learn = float(stats.timings.get('learning', 0.0))
-        times['clustering'] += clus
-        times['learning'] += learn
-        times['prediction'] += predict_s
-        history.append({'iteration': it + 1, 'experts': int(stats.n_experts),
-                        'moves': int(stats.moves), 'splits': int(stats.splits),
-                        'change': float(change) if math.isfinite(change) else None,
-                        'clustering_s': clus, 'learning_s': learn, 'prediction_s': predict_s})
-        bar.update(note=f'experts {stats.n_experts} moves {stats.moves}')
-        if median.converged:
-            break
-    bar.close()
-    iterations = len(history)
-    per_iter = {k: times[k] / iterations for k in ('clustering', 'learning', 'prediction')}
-    per_iter['total'] = sum(per_iter.values())
-    return (np.asarray(median.probability, dtype=float),
-            np.asarray(median.variance, dtype=float), None,
-            {'experts': int(model.n_experts), 'iterations': iterations,
-             'converged': bool(median.converged), 'time_s': times,
+    history: list[dict[str, Any]] = []
+    bars: list[Progress] = []
+
+    def on_iteration(record: IterationRecord) -> None:
+        if not bars:  # after the partition and initial training
+            bars.append(Progress('imgp', config.iterations, enabled=show))
+        t = record.timings
+        history.append({'iteration': record.iteration, 'experts': record.n_experts,
+                        'moves': record.stats['moves'], 'splits': record.stats['splits'],
+                        'change': record.change if math.isfinite(record.change) else None,
+                        'clustering_s': t.get('clustering', 0.0),
+                        'learning_s': t.get('learning', 0.0),
+                        'prediction_s': t['prediction']})
+        bars[0].update(note=f'experts {record.n_experts} moves {record.stats["moves"]}')
+
+    run = run_pipeline(model, grid, obs, median=median, max_iterations=config.iterations,
+                       mask=mask, block=config.block, variance_floor=_NO_FLOOR,
+                       on_iteration=on_iteration)
+    for bar in bars:
+        bar.close()
+    phases = ('clustering', 'learning', 'prediction')
+    totals = run.totals()
+    times = {'setup': run.setup_s, **{k: totals.get(k, 0.0) for k in phases}}
+    per_iter = run.per_iteration(phases)
+    return (np.asarray(run.probability, dtype=float),
+            np.asarray(run.variance, dtype=float), None,
+            {'experts': int(model.n_experts), 'iterations': run.iterations,
+             'converged': bool(run.converged), 'time_s': times,
              'seconds_per_iteration': per_iter['total'], 'per_iteration_s': per_iter,
-             'expert_hyperparameters': hyper_summary(model, imgp_config),
+             'expert_hyperparameters': hyper_summary(model.model, imgp_config),
              'history': history})
 
 

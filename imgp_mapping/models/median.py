@@ -16,16 +16,18 @@
 
 from __future__ import annotations
 
+import collections
 import math
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import DTypeLike, NDArray
 
 __all__ = ['MedianError', 'MedianMap']
 
 
 class MedianError(ValueError):
-    """A median map asked for before it holds any map."""
+    """A median map asked for before it holds any map, or an invalid window."""
 
 
 class MedianMap:
@@ -42,17 +44,30 @@ class MedianMap:
         converged when the median probability's mean absolute change is below this.
     min_samples
         fewest kept maps before convergence is declared.
+    window
+        keep only the latest ``window`` maps (None: every map after the burn-in). The online
+        session takes its median over such a window, so that old maps of a mixture that kept
+        sampling fall out.
+    dtype
+        precision the kept maps are stored in. float32 halves the memory of a long run; the
+        median of float32 maps differs from the float64 one by about 1e-8.
 
     """
 
     def __init__(self, shape: tuple[int, ...], *, burn_in: int = 5, tolerance: float = 2e-3,
-                 min_samples: int = 5) -> None:
+                 min_samples: int = 5, window: int | None = None,
+                 dtype: DTypeLike = np.float32) -> None:
+        if window is not None and window < 1:
+            msg = f'window must be None or >= 1, got {window!r}'
+            raise MedianError(msg)
         self.shape = tuple(shape)
         self.burn_in = burn_in
         self.tolerance = tolerance
         self.min_samples = max(1, min_samples)
-        self._prob: list[NDArray[np.float32]] = []
-        self._var: list[NDArray[np.float32]] = []
+        self.window = window
+        self.dtype = np.dtype(dtype)
+        self._prob: collections.deque[NDArray[Any]] = collections.deque(maxlen=window)
+        self._var: collections.deque[NDArray[Any]] = collections.deque(maxlen=window)
         self._latest: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._median: NDArray[np.float64] | None = None
         self._median_var: NDArray[np.float64] | None = None
@@ -112,8 +127,8 @@ class MedianMap:
         self._latest = (prob, var)
         if self.updates <= self.burn_in:
             return self.change
-        self._prob.append(prob.astype(np.float32))
-        self._var.append(var.astype(np.float32))
+        self._prob.append(prob.astype(self.dtype))
+        self._var.append(var.astype(self.dtype))
         median = np.median(np.stack(self._prob), axis=0).astype(float)
         self._median_var = np.median(np.stack(self._var), axis=0).astype(float)
         if self._median is not None:

@@ -45,17 +45,19 @@ passed through or ended in (as ``map-log --predict-margin``); the others read 0.
 
 from __future__ import annotations
 
-import collections
 from dataclasses import dataclass, field
 import math
 import threading
 import time
-from typing import Any, Callable, Literal
+from typing import Callable, Literal
 
 from imgp_mapping.geometry.coverage import near_observed, observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 scan_to_beams, SEGMENT_FORMS)
+from imgp_mapping.models.base import MapModel
+from imgp_mapping.models.median import MedianMap
+from imgp_mapping.models.pipeline import iterate_once
 from imgp_mapping.online.backends import make_backend, UNOBSERVED_VARIANCE
 import numpy as np
 from numpy.typing import NDArray
@@ -324,12 +326,11 @@ class MappingSession:
         self._clear()
 
     def _clear(self) -> None:
-        self._backend: Any = None
+        self._backend: MapModel | None = None
         self._grid: GridSpec | None = (None if self.config.bounds is None else
                                        GridSpec.covering(*self.config.bounds,
                                                          self.config.resolution))
-        self._window: collections.deque[tuple[NDArray[np.float64], NDArray[np.float64]]] = \
-            collections.deque(maxlen=self.config.median_window)
+        self._median: MedianMap | None = None  # since the newest data (Alg. 1, line 10)
         self._iteration = 0
         self._since_data = 0
         self._n_scans = 0
@@ -444,35 +445,37 @@ class MappingSession:
         if batch:
             self._integrate(concat_beams(batch), n_scans, stamp)
         timings['integrate'] = time.perf_counter() - tic
-        if self._n_obs == 0 or self._grid is None or (self._converged and not batch) or stop():
+        backend, grid = self._backend, self._grid
+        if (self._n_obs == 0 or backend is None or grid is None or (self._converged and not batch)
+                or stop()):
             return None
         self._iteration += 1
         self._since_data += 1
-        timings.update(self._backend.iterate())
-        if stop():
+        done = iterate_once(backend, grid, median=self._median_map(grid),
+                            iteration=self._iteration, mask=self._prediction_mask(),
+                            should_stop=stop)
+        if done is None:
             return None
-        tic = time.perf_counter()
-        prob, var = self._backend.predict(self._grid, self._prediction_mask())
-        timings['prediction'] = time.perf_counter() - tic
-        prob, var = self._accumulate(prob, var)
+        record, prob, var = done
+        timings.update(record.timings)
         change = (math.inf if self._last_prob is None or self._last_prob.shape != prob.shape
                   else float(np.mean(np.abs(prob - self._last_prob))))
         self._last_prob = prob
         pending = self.pending_beams
-        if self._backend.deterministic:
+        if backend.deterministic:
             self._converged = pending == 0
         else:
-            settled = (len(self._window) >= min(self.config.min_samples,
-                                                self.config.median_window)
+            kept = 0 if self._median is None else self._median.samples
+            settled = (kept >= min(self.config.min_samples, self.config.median_window)
                        and change <= self.config.tolerance)
             self._converged = pending == 0 and (settled or
                                                 self._since_data >= self.config.max_iterations)
         stats = StepStats(iteration=self._iteration, since_data=self._since_data,
                           n_scans=self._n_scans, n_beams=self._n_beams,
-                          n_observations=self._n_obs, n_experts=int(self._backend.n_experts),
+                          n_observations=self._n_obs, n_experts=int(backend.n_experts),
                           pending_beams=pending, change=change, converged=self._converged,
                           timings=timings)
-        snap = Snapshot(grid=self._grid, prob=prob, var=var, stamp_ns=self._stamp_ns,
+        snap = Snapshot(grid=grid, prob=prob, var=var, stamp_ns=self._stamp_ns,
                         stats=stats)
         with self._lock:
             if not self._reset_requested:
@@ -496,7 +499,7 @@ class MappingSession:
         self._stamp_ns = max(self._stamp_ns, stamp)
         self._since_data = 0
         self._converged = False
-        self._window.clear()
+        self._median = None
 
     def _grow(self, beams: Beams) -> None:
         if len(beams) == 0:
@@ -542,14 +545,17 @@ class MappingSession:
             self._mask = near_observed(self._seen, self.config.resolution, margin)
         return self._mask
 
-    def _accumulate(self, prob: NDArray[np.float64], var: NDArray[np.float64]
-                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Alg. 1, line 10: element-wise median over the window of maps after burn-in."""
-        if self._backend.deterministic or self._since_data <= self.config.burn_in:
-            return prob, var
-        self._window.append((prob, var))
-        if len(self._window) == 1:
-            return prob, var
-        probs = np.stack([p for p, _ in self._window])
-        variances = np.stack([v for _, v in self._window])
-        return np.median(probs, axis=0), np.median(variances, axis=0)
+    def _median_map(self, grid: GridSpec) -> MedianMap:
+        """
+        Return the median of the maps since the newest data (Alg. 1, line 10).
+
+        After ``burn_in`` maps, over at most the latest ``median_window``; in float64, so the
+        published map is the median of the maps as predicted.
+
+        """
+        if self._median is None:
+            self._median = MedianMap(grid.shape, burn_in=self.config.burn_in,
+                                     tolerance=self.config.tolerance,
+                                     min_samples=self.config.min_samples,
+                                     window=self.config.median_window, dtype=np.float64)
+        return self._median

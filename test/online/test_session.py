@@ -72,10 +72,10 @@ def test_invalid_configuration_is_refused_with_the_value(kwargs, match):
 
 
 def test_quadrature_settings_reach_the_mixture():
-    from imgp_mapping.online.backends import _ImgpBackend
+    from imgp_mapping.online.backends import make_backend
 
     config = SessionConfig(quadrature_panel_length=1.5, quadrature_panel_nodes=9)
-    quadrature = _ImgpBackend(config, np.random.default_rng(0))._model.config.quadrature
+    quadrature = make_backend(config, np.random.default_rng(0)).model.config.quadrature
     assert (quadrature.panel_length, quadrature.panel_nodes) == (1.5, 9)
 
 

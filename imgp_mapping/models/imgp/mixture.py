@@ -69,9 +69,10 @@ import math
 import time
 
 from imgp_mapping.geometry.grid import GridSpec
-from imgp_mapping.geometry.observations import Observations
+from imgp_mapping.geometry.observations import Beams, Observations
 from imgp_mapping.gp.expert import GPExpert
 from imgp_mapping.gp.linalg import single_blas
+from imgp_mapping.models.base import cell_centres
 from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError, PREDICTION_MODES, PredictionMode
 from imgp_mapping.models.imgp.gates import Gate, make_gate
 from imgp_mapping.models.imgp.gates.field import FieldGate
@@ -82,11 +83,12 @@ from imgp_mapping.models.imgp.samplers import make_sampler, Sampler
 from imgp_mapping.models.imgp.training import split_large, Trainer
 from imgp_mapping.models.imgp.units import beam_units, UnitBook
 from imgp_mapping.models.median import MedianMap
+from imgp_mapping.models.pipeline import run_pipeline
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['beam_units', 'IMGPConfig', 'IMGPError', 'IMGPMap', 'IMGPResult', 'IterationStats',
-           'MedianMap', 'run_imgp']
+__all__ = ['beam_units', 'IMGPConfig', 'IMGPError', 'IMGPMap', 'IMGPModel', 'IMGPResult',
+           'IterationStats', 'MedianMap', 'run_imgp']
 
 
 @dataclass(frozen=True)
@@ -336,6 +338,53 @@ class IMGPMap:
         return prob, var
 
 
+class IMGPModel:
+    """
+    OM_IMGP (:class:`IMGPMap`) as a map model of :mod:`imgp_mapping.models.pipeline`.
+
+    Parameters
+    ----------
+    config
+        mixture parameters (None: the defaults).
+    rng
+        the mixture's only source of randomness.
+
+    """
+
+    deterministic = False
+
+    def __init__(self, config: IMGPConfig | None = None, *, rng: np.random.Generator) -> None:
+        self.model = IMGPMap(IMGPConfig() if config is None else config, rng=rng)
+        self._stats: dict[str, int] = {}
+
+    @property
+    def n_experts(self) -> int:
+        """Return the number of experts."""
+        return self.model.n_experts
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Return the last iteration's counts (:class:`IterationStats` without timings)."""
+        return dict(self._stats)
+
+    def add(self, beams: Beams | None, observations: Observations) -> None:
+        """Add the observations (Alg. 1, lines 3-4 on the first call; Eq. 17 later)."""
+        self.model.add(observations)
+
+    def iterate(self) -> dict[str, float]:
+        """Run a sweep and train the experts (lines 6-7); return their seconds."""
+        stats = self.model.iterate()
+        self._stats = {'moves': stats.moves, 'created': stats.created,
+                       'removed': stats.removed, 'splits': stats.splits,
+                       'updated': stats.updated}
+        return {k: float(v) for k, v in stats.timings.items()}
+
+    def predict(self, grid: GridSpec, cells: NDArray[np.intp] | None = None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return one sample of the map at cells (every cell if None), flat (lines 8-9)."""
+        return self.model.predict(cell_centres(grid, cells))
+
+
 @dataclass(frozen=True)
 class IMGPResult:
     """
@@ -397,32 +446,14 @@ def run_imgp(obs: Observations, grid: GridSpec, config: IMGPConfig = IMGPConfig(
         median maps, iterations, experts and mean seconds per iteration and phase.
 
     """
-    t0 = time.perf_counter()
-    model = IMGPMap(config, rng=rng)
-    model.add(obs)
-    setup = time.perf_counter() - t0
-    cells = grid.cell_centers()
     median = MedianMap(grid.shape, burn_in=config.burn_in, tolerance=config.tolerance,
                        min_samples=config.min_samples)
-    totals = {'clustering': 0.0, 'learning': 0.0, 'prediction': 0.0}
-    history: list[dict[str, float]] = []
-    for _ in range(config.max_iterations):
-        stats = model.iterate()
-        t1 = time.perf_counter()
-        prob, var = model.predict(cells)
-        change = median.update(prob, var)
-        predict_s = time.perf_counter() - t1
-        totals['clustering'] += stats.timings['clustering']
-        totals['learning'] += stats.timings['learning']
-        totals['prediction'] += predict_s
-        history.append({'experts': float(stats.n_experts), 'moves': float(stats.moves),
-                        'change': change})
-        if median.converged:
-            break
-    iterations = len(history)
-    timings = {k: v / iterations for k, v in totals.items()}
-    timings['total'] = sum(timings.values())
-    return IMGPResult(probability=median.probability, variance=median.variance,
-                      iterations=iterations, experts=model.n_experts,
-                      converged=median.converged, timings=timings, setup_s=setup,
-                      history=history, model=model)
+    adapter = IMGPModel(config, rng=rng)
+    run = run_pipeline(adapter, grid, obs, median=median, max_iterations=config.max_iterations)
+    history = [{'experts': float(r.n_experts), 'moves': float(r.stats['moves']),
+                'change': r.change} for r in run.history]
+    return IMGPResult(probability=run.probability, variance=run.variance,
+                      iterations=run.iterations, experts=adapter.n_experts,
+                      converged=run.converged,
+                      timings=run.per_iteration(('clustering', 'learning', 'prediction')),
+                      setup_s=run.setup_s, history=history, model=adapter.model)
