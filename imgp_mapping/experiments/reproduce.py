@@ -29,15 +29,15 @@ import json
 import pathlib
 import platform
 import sys
-import time
 from typing import Any, Callable, Sequence
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import beams_to_observations, Observations, SEGMENT_FORMS
+from imgp_mapping.models.pipeline import PipelineResult, run_pipeline
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['main', 'MethodResult', 'PAPER_TABLE_1']
+__all__ = ['main', 'MethodResult', 'PAPER_TABLE_1', 'run_method']
 
 #: Table 1 of the paper: seconds per iteration, MATLAB on a Core 2 Duo 3.0 GHz.
 PAPER_TABLE_1: dict[str, dict[str, float]] = {
@@ -71,47 +71,60 @@ class Experiment:
     sampler: str = 'metropolis'
 
 
-def _run_ogm(exp: Experiment) -> MethodResult:
-    from imgp_mapping.models.ogm import OccupancyGridMap
+def _gp_fields(run: PipelineResult, config: Any) -> dict[str, Any]:
+    from imgp_mapping.models.adapters import GPModel
 
-    t0 = time.perf_counter()
-    ogm = OccupancyGridMap(exp.grid)
-    ogm.update(exp.scenario.beams())
-    prob = ogm.probability()
-    return MethodResult(prob, None, {'prediction': time.perf_counter() - t0})
-
-
-def _run_gp(exp: Experiment) -> MethodResult:
-    from imgp_mapping.models.omgp import OMGP
-
-    model = OMGP().fit(exp.observations)
-    prob, var = model.predict(exp.grid.cell_centers())
-    assert model.expert is not None and model.plsc is not None
-    hyper = model.expert.hyper
-    return MethodResult(prob.reshape(exp.grid.shape), var.reshape(exp.grid.shape),
-                        {'learning': model.timings['learning'],
-                         'prediction': model.timings['prediction']},
-                        {'hyperparameters': {'length_scale': hyper.length_scale,
-                                             'signal_var': hyper.signal_var,
-                                             'noise_var': hyper.noise_var},
-                         'plsc': {'alpha': model.plsc.alpha, 'beta': model.plsc.beta}})
+    assert isinstance(run.model, GPModel)
+    omgp = run.model.model
+    assert omgp.expert is not None and omgp.plsc is not None
+    hyper = omgp.expert.hyper
+    return {'hyperparameters': {'length_scale': hyper.length_scale,
+                                'signal_var': hyper.signal_var,
+                                'noise_var': hyper.noise_var},
+            'plsc': {'alpha': omgp.plsc.alpha, 'beta': omgp.plsc.beta}}
 
 
-def _run_imgp(exp: Experiment) -> MethodResult:
-    from imgp_mapping.models.imgp import IMGPConfig, run_imgp
-
-    config = IMGPConfig(max_iterations=exp.iterations,
-                        sampler=exp.sampler)  # type: ignore[arg-type]
-    result = run_imgp(exp.observations, exp.grid, config, rng=np.random.default_rng(exp.seed))
-    return MethodResult(result.probability, result.variance, dict(result.timings),
-                        {'iterations': result.iterations, 'experts': result.experts,
-                         'converged': result.converged, 'setup_s': result.setup_s,
-                         'alpha': config.alpha, 'phi': config.phi,
-                         'sampler': config.sampler})
+def _imgp_fields(run: PipelineResult, config: Any) -> dict[str, Any]:
+    return {'iterations': run.iterations, 'experts': run.model.n_experts,
+            'converged': run.converged, 'setup_s': run.setup_s,
+            'alpha': config.alpha, 'phi': config.phi, 'sampler': config.sampler}
 
 
-RUNNERS: dict[str, Callable[[Experiment], MethodResult]] = {
-    'ogm': _run_ogm, 'gp': _run_gp, 'imgp': _run_imgp}
+#: a method's report fields beyond AUC and time, from its run and model config
+REPORT_FIELDS: dict[str, Callable[[PipelineResult, Any], dict[str, Any]]] = {
+    'ogm': lambda run, config: {}, 'gp': _gp_fields, 'imgp': _imgp_fields}
+
+
+def run_method(name: str, exp: Experiment) -> MethodResult:
+    """
+    Map the experiment with a method through the one pipeline; time each phase.
+
+    OGM and OM_GP run with their defaults, OM_IMGP with ``exp.iterations`` and
+    ``exp.sampler``. ``time_s`` holds the mean seconds per iteration of each phase; the grid
+    has no posterior variance (None).
+
+    """
+    from imgp_mapping.models.adapters import make_model
+    from imgp_mapping.models.median import MedianMap
+
+    config: Any = None
+    median = None
+    if name == 'imgp':
+        from imgp_mapping.models.imgp import IMGPConfig
+
+        config = IMGPConfig(max_iterations=exp.iterations,
+                            sampler=exp.sampler)  # type: ignore[arg-type]
+        median = MedianMap(exp.grid.shape, burn_in=config.burn_in, tolerance=config.tolerance,
+                           min_samples=config.min_samples)
+    model = make_model(name, config, rng=np.random.default_rng(exp.seed))
+    run = run_pipeline(model, exp.grid, exp.observations, beams=exp.scenario.beams(),
+                       median=median, max_iterations=exp.iterations)
+    time_s = run.per_iteration()
+    if name == 'ogm':
+        # The grid's counts are its map: their update is its prediction (Table 1's OGM row).
+        time_s = {'prediction': time_s['prediction'] + run.setup_s}
+    variance = None if name == 'ogm' else run.variance
+    return MethodResult(run.probability, variance, time_s, REPORT_FIELDS[name](run, config))
 
 
 def _score(result: MethodResult, truth: NDArray[np.bool_],
@@ -227,7 +240,7 @@ def run(*, out: pathlib.Path, methods: Sequence[str], resolution: float, seed: i
     results: dict[str, MethodResult] = {}
     for name in methods:
         print(f'[reproduce] {LABELS[name]} ...', file=sys.stderr, flush=True)
-        result = RUNNERS[name](exp)
+        result = run_method(name, exp)
         results[name] = result
         scored = _score(result, truth, observed)
         total = sum(v for k, v in result.time_s.items() if k != 'total')

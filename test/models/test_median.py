@@ -47,3 +47,22 @@ def test_the_latest_map_stands_in_during_the_burn_in():
     np.testing.assert_allclose(acc.probability, [0.2, 0.8])
     np.testing.assert_allclose(acc.variance, [3.0, 4.0])
     assert acc.samples == 0 and acc.change == float('inf')
+
+
+def test_a_window_keeps_the_latest_maps_in_the_precision_asked_for() -> None:
+    maps = [np.array([0.1, 0.7]), np.array([0.3, 0.2]), np.array([0.9, 0.4]),
+            np.array([1 / 3, 0.5])]
+    acc = MedianMap((2,), burn_in=0, window=2, dtype=np.float64)
+    for m in maps:
+        acc.update(m, m)
+    assert acc.samples == 2
+    # float64: the median of the last two maps to the bit, not through float32.
+    np.testing.assert_array_equal(acc.probability, np.median(np.stack(maps[-2:]), axis=0))
+    single = MedianMap((2,), burn_in=0, dtype=np.float64)
+    single.update(maps[3], maps[3])
+    np.testing.assert_array_equal(single.probability, maps[3])
+    default = MedianMap((2,), burn_in=0)
+    default.update(maps[3], maps[3])
+    assert default.probability[0] == float(np.float32(1 / 3)) != 1 / 3  # stored in float32
+    with pytest.raises(MedianError, match='window'):
+        MedianMap((2,), window=0)
