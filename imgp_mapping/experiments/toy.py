@@ -23,62 +23,45 @@ one length-scale, misfits the third region and the infinite mixture (alpha = 1, 
 
 The 1-D inputs are embedded as points ``(x, 0)`` so the 2-D experts and gate serve unchanged.
 
-What the measurements say (RMSE against the truth per region, mean over seeds 0-9; 600 test
-inputs; ``python3 -m imgp_mapping reproduce --out DIR --methods imgp --toy-seeds 10`` prints
-these rows in ``report.md``), for the two readings of theta (:func:`toy_config`'s ``theta``),
-on main at ca29d13 with this module:
-
-==================================  =================  =================
-..                                  theta = learned    theta = paper
-fit                                 [0,1) [1,2) [2,3)  [0,1) [1,2) [2,3)
-==================================  =================  =================
-single GP                           0.364 0.569 0.770  0.170 1.158 1.738
-three GPs on the true regions       0.079 0.574 0.658  0.122 2.361 1.503
-IMGP, phi = 0.1 (default)           0.091 0.560 0.694  0.125 1.631 1.579
-IMGP, phi = 0.01 (the paper)        0.131 0.655 0.693  0.196 2.092 1.918
-==================================  =================  =================
-
-``learned`` (the default) learns ``{sf2, sn2, l}`` within the GP's default bounds (the GP:
-``l`` = 0.22-0.37; ``sf2`` = 25-30 and ``sn2`` = 1.0-1.3 on seeds 0-4); ``paper`` is the
-paper's ``theta = {sn2, l}`` with ``sf2`` fixed at 1, for the GP and for every expert.
-Experts at the end: 3-7 at phi = 0.1 and 5-10 at phi = 0.01 (learned), 3-6 and 7-15 (paper).
-The GP rows are deterministic; the IMGP rows are Gibbs chains that amplify rounding: with
-gp.py changes in progress that leave the GP rows equal, they moved by up to 0.03 (learned)
-and 0.27 (paper, phi = 0.01, second region), so read differences below that as noise.
+What the measurements say (RMSE against the truth per region over seeds 0-9, for the two
+readings of theta, :func:`toy_config`'s ``theta``; ``python3 -m imgp_mapping reproduce --out DIR
+--methods imgp --toy-seeds 10`` prints them in ``report.md``; the figures, with their commits,
+are in docs/results.md, "The toy example (Fig. 2)"). ``learned`` (the default) learns
+``{sf2, sn2, l}`` within the GP's default bounds; ``paper`` is the paper's ``theta = {sn2, l}``
+with ``sf2`` fixed at 1, for the GP and for every expert. The GP rows are deterministic; the
+IMGP rows are Gibbs chains that amplify rounding, so small differences between runs are noise
+(results.md gives the size seen).
 
 - Neither reading reproduces both halves of the paper's claim. With the paper's theta the
-  single GP does misfit the third region (1.738, against 0.770 with ``sf2`` learned), as
-  Fig. 2b says; but so does every zero-mean GP with ``sf2 = 1``, the mixture's experts and
-  three GPs trained on the true regions included: an offset of 7 is seven prior standard
-  deviations, so each GP's marginal likelihood explains it with a long length-scale (the
-  third region's GP ends on the bound, ``l`` = 20, in 8 of 10 seeds, and at 3.1 and 5.6 in
-  the others) and calls much of the sinusoid of amplitude 2 noise (``sn2`` = 1.6-3.9
-  instead of 1); the quartic of the second region (range -10.4 to 6) gets ``sn2`` = 3.9-9.7
-  instead of 1.5. So the paper's claim does not reproduce at phi = 0.01 nor at 0.1 under
-  either reading: Fig. 2c's fit of the third region needs a GP that can reach 7, i.e. a
-  learned (or data-scaled) ``sf2``, and then the single GP fits it too. Bounding ``l`` at 1
-  (the map's bound) changes nothing (0.170 1.158 1.738 / 0.154 2.361 1.547 / 0.166 1.646
-  1.606 / 0.217 2.064 1.950 in the rows' order). The paper implies no mean function, so we
-  add none; centring the data on its mean would shift it by only 0.6 against offsets of 7
-  and -5 (not measured), and ``sf2`` fixed at the data's variance (29-35, i.e. standardised
-  data) gives the learned column within 0.06.
+  single GP does misfit the third region, as Fig. 2b says; but so does every zero-mean GP with
+  ``sf2 = 1``, the mixture's experts and three GPs trained on the true regions included: an
+  offset of 7 is seven prior standard deviations, so each GP's marginal likelihood explains
+  it with a long length-scale (the third region's GP mostly ends on the upper bound of ``l``)
+  and calls much of the sinusoid of amplitude 2 noise (``sn2`` well above the true 1); the
+  quartic of the second region (range -10.4 to 6) gets an ``sn2`` well above the true 1.5.
+  So the paper's claim does not reproduce at phi = 0.01 nor at 0.1 under either reading:
+  Fig. 2c's fit of the third region needs a GP that can reach 7, i.e. a learned (or
+  data-scaled) ``sf2``, and then the single GP fits it too. Bounding ``l`` at 1 (the map's
+  bound) changes nothing. The paper implies no mean function, so we add none; centring the
+  data on its mean would shift it little against offsets of 7 and -5 (not measured), and
+  ``sf2`` fixed at the data's variance (i.e. standardised data) gives about the learned
+  column.
 - With ``sf2`` learned, the single GP fits the third region honestly (its ``l`` is short
   enough for the period 0.25; its optimum is the same from ``l`` = 0.1, 0.3, 1 and 3, so it
-  is not a local minimum): three GPs on the true regions gain only 15% there, and nothing in
+  is not a local minimum): three GPs on the true regions gain little there, and nothing in
   the second. scikit-learn's GP with the same kernel and bounds learns the same length-scale
   and misses each region by the same RMSE within 5%, under either reading (``test_toy``).
   What a mixture wins is the first region, where one expert can learn a long, flat fit the
   single GP's short length-scale cannot.
 - At phi = 0.01, a tenth of the mean spacing of the inputs (0.02), the gate of Eq. 15 is a
   nearest-neighbour rule: singletons opened by Eq. 16 grow by their neighbours into experts
-  of 2-7 points (5-10 experts instead of 3-4), too small to learn from, and each test point
-  near them is gated to them. Their zero-mean fits of a few noisy points (noise variance 1
-  and 1.5) make the steps of Fig. 2c and cost the second region; started from the true
-  regions the sampler still fragments them (0.147, 0.613, 0.730 on seeds 0-4), so it is not
-  the k-means start; a prior cut-off of 0 or a cut-off of 5 phi change nothing, training
-  experts down to 3 points neither, and 100 iterations fragment further (0.244, 0.703,
-  0.798). With phi = 0.1 the gate pools about five neighbours and the mixture is within
-  0.04 of the true-region fit everywhere.
+  of a few points (more experts than at phi = 0.1), too small to learn from, and each test
+  point near them is gated to them. Their zero-mean fits of a few noisy points (noise
+  variance 1 and 1.5) make the steps of Fig. 2c and cost the second region; started from the
+  true regions the sampler still fragments them, so it is not the k-means start; a prior
+  cut-off of 0 or a cut-off of 5 phi change nothing, training experts down to 3 points
+  neither, and more iterations fragment further. With phi = 0.1 the gate pools about five
+  neighbours and the mixture comes close to the true-region fit everywhere.
 - The paper's Eq. 15 writes ``K_phi`` with ``phi_d^2``; a reading with 0.01 as ``phi^2``
   (``exp(-d^2 / (2 * 0.01))``) is our phi = 0.1, the default column. Either way phi is
   :func:`toy_config`'s one change from the paper.
@@ -171,10 +154,10 @@ def toy_config(*, theta: Literal['learned', 'paper'] = 'learned', **changes: Any
     The paper's phi = 0.01 is a tenth of the mean spacing of the inputs (0.02), so most
     points gate on their one or two nearest neighbours and the mixture breaks into many small
     experts with jumps between them (see the module docstring): over seeds 0-9 its RMSE
-    over all three regions is 0.565 against the single GP's 0.601 and phi = 0.1's 0.528
-    (phi = 0.03: 0.561), so 0.1 is the default; ``toy_config(phi=0.01)`` is the paper's
-    setting. ``prediction='mixture'`` (gate-weighted, instead of sampled test indicators)
-    gives 0.560 at phi = 0.01 and 0.534 at phi = 0.1.
+    over all three regions is below the single GP's but above phi = 0.1's, the lowest of
+    the values tried, so 0.1 is the default (docs/results.md, "The toy example (Fig. 2)");
+    ``toy_config(phi=0.01)`` is the paper's setting. ``prediction='mixture'``
+    (gate-weighted, instead of sampled test indicators) is an option too.
 
     One indicator per point; k-means starts three experts (Alg. 1, line 3); experts of at
     least 10 points learn their hyperparameters within the GP's default bounds from an
@@ -215,7 +198,7 @@ def toy_config(*, theta: Literal['learned', 'paper'] = 'learned', **changes: Any
         'max_expert_size': 0, 'initial_partition': 'midpoints', 'plsc': 'expert',
         'hyper': Hyperparameters(length_scale=0.3, signal_var=sf2, noise_var=1.0),
         'bounds': HyperBounds(), 'learn_signal_var': theta == 'learned',
-        # The paper's sampler and the exact (disk) gate: the figures above were measured so,
+        # The paper's sampler and the exact (disk) gate: the toy's figures were measured so,
         # and 150 points need neither the fields nor Metropolis-Hastings of a real log.
         'sampler': 'gibbs', 'gate_backend': 'graph',
     }
