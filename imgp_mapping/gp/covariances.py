@@ -28,9 +28,9 @@ nodes serve every entry. Node blocks are contiguous, so ``W^T A`` is a weighted
 The node-pair work is done in cache-sized tiles (256 x 256 nodes for :func:`unit_covariance`,
 2048 nodes x 128 points for :func:`cross_covariance`), each reduced over its rows' nodes by a
 cached sparse ``W^T`` and over its columns by ``reduceat``; the distances are recomputed per
-tile, which costs less than storing them for a fit (11,541 nodes: 0.5 GB) and reading them
-back. Every observation's row sums run over the same nodes in the same order whatever the
-tiling.
+tile, which costs less than storing them for a fit (half a gigabyte for a large expert) and
+reading them back (docs/results.md, "Implementation timings"). Every observation's row sums
+run over the same nodes in the same order whatever the tiling.
 
 """
 
@@ -58,7 +58,8 @@ __all__ = ['NodeSet', 'cross_covariance', 'expand_observations', 'node_cross_cov
 # ``_BLOCK_ROWS * n_nodes`` floats per temporary and keeps the work cache-friendly.
 _BLOCK_ROWS = 256
 # Row blocks per tile of :func:`unit_covariance`: tiles of 256 x 256 nodes (512 KiB) stay in
-# L2 cache and were the fastest of 1, 2, 4 and 8 blocks (11,541 nodes: 0.42 s, 0.44, 0.49).
+# L2 cache and were the fastest of 1, 2, 4 and 8 blocks (docs/results.md, "Implementation
+# timings").
 _TILE_GROUP = 1
 # Entries of a point-to-node kernel matrix computed in one piece; larger ones are tiled by
 # about _CROSS_TILE_NODES nodes and _CROSS_TILE_POINTS points.

@@ -27,12 +27,10 @@ ends more than ``renode_ratio`` away from the reference, the nodes are re-derive
 length-scale and the optimisation continues from there (at most eight times per fit). The
 final factor is exact.
 
-Predicting many points multiplies by ``L^-1`` (``trmm``) instead of solving with ``L``. On the
-two-robot scenario (1653 observations, 11,541 nodes; a busy two-core machine, old and new run
-alternately) learning took 10.0-13.0 s before the changes of :mod:`~imgp_mapping.gp.fitting`
-and this one and 5.7-7.1 s after (1.6-2.1x), prediction of the 10,304 cells 1.5-2.2 s and
-1.2-1.8 s, at the same AUC (0.9545734) and ``l`` to 1e-12. Every public method runs on one BLAS
-thread (:func:`~imgp_mapping.gp.linalg.one_blas_thread`).
+Predicting many points multiplies by ``L^-1`` (``trmm``) instead of solving with ``L``. With
+the changes of :mod:`~imgp_mapping.gp.fitting`, this makes learning and prediction on large
+experts faster at the same AUC and learned ``l`` (docs/results.md, "Implementation timings").
+Every public method runs on one BLAS thread (:func:`~imgp_mapping.gp.linalg.one_blas_thread`).
 
 ``GPError``, ``Hyperparameters``, ``HyperBounds``, ``cap_length_scale``, ``cholesky_jitter``
 and ``QuadratureConfig`` are re-exported here for the modules that import them from this one.
@@ -412,8 +410,8 @@ class GPExpert:
         mean = np.empty(m)
         var = np.empty(m)
         # A large expert and many points: multiply by L^-1 (BLAS trmm, made once per factor)
-        # instead of solving with L (trsm) for every block; the same flops, but trmm runs
-        # about 1.4 times faster.
+        # instead of solving with L (trsm) for every block; the same flops, but trmm ran
+        # faster (docs/results.md, "Implementation timings").
         if self.n < _INVERSE_PREDICT_MIN or m < self.n // 2:
             for j in range(0, m, max(int(block), 1)):
                 ks = cross_covariance(kern, x[j:j + block], self._nodes)

@@ -25,8 +25,8 @@ interpolates between them by cubic Hermite; every optimiser step then costs one 
 starting ``l`` (:func:`presolve_scales`) and then moves in a window of +-1 knot that follows
 the solution, widening while the solution keeps reaching its edge
 (:func:`minimise_in_window`), so it does not probe ``l`` far away for nothing. On the
-two-robot scenario (696 observations, 9120 nodes) a fit from ``l = 1`` evaluates 2 knots and
-reaches the exact optimiser's NLML to 1e-9 relative.
+two-robot scenario a fit from ``l = 1`` evaluates a few knots and reaches the exact
+optimiser's NLML (docs/results.md, "Implementation timings").
 
 Costs on large experts (OM_GP; with free segments split into 2 m pieces the two-robot scenario
 has 1653 observations and 11,541 nodes): a step's gradient takes ``tr(K^-1 M)`` from the lower
@@ -230,8 +230,8 @@ def spectral_nlml(y: NDArray[np.float64], k1: NDArray[np.float64]
     """
     Return the NLML and its ``sf2``, ``sn2`` gradient at a fixed ``l``, in O(n) a step.
 
-    LAPACK ``sytrd`` reduces ``K1 = Q T Q^T`` to a tridiagonal ``T`` (no eigenvectors: 0.6 s
-    where an eigendecomposition took 1.2 s, at n = 1653); then
+    LAPACK ``sytrd`` reduces ``K1 = Q T Q^T`` to a tridiagonal ``T`` (no eigenvectors, so
+    cheaper than an eigendecomposition: docs/results.md, "Implementation timings"); then
     ``K = Q (sf2 T + sn2 I) Q^T = Q A Q^T``, so with ``z = Q^T y`` the data term is a
     tridiagonal solve, the log determinant and traces come from the eigenvalues of ``T``
     (``sterf``), and ``d/dsf2 z^T A^-1 z = -u^T T u`` for ``u = A^-1 z`` (GPML Eqs. 2.30,

@@ -17,9 +17,9 @@ Dense linear algebra of the GP experts: one BLAS thread, jittered Cholesky, fact
 The experts' dense linear algebra runs on one BLAS thread (through ``threadpoolctl`` where it
 is installed; it comes with scikit-learn). Their matrices have hundreds of rows, where one
 thread is as fast as two, and a multi-threaded OpenBLAS on a busy two-core machine was seen to
-stall for seconds per Cholesky after its threads had idled through the element-wise kernel
-work. :func:`one_blas_thread` is the one cap, :func:`single_blas` its decorator form; nested
-uses cost nothing.
+stall on each Cholesky after its threads had idled through the element-wise kernel work
+(docs/results.md, "Implementation timings"). :func:`one_blas_thread` is the one cap,
+:func:`single_blas` its decorator form; nested uses cost nothing.
 
 """
 

@@ -136,7 +136,8 @@ class QuadratureConfig:
     length-scale, at least 7 per segment) keep the relative error of the integral kernels
     below 1e-3 against ``scipy.integrate`` (``test/gp/test_quadrature.py``), also for segments
     that share an end point and for a segment with itself; fewer nodes on short segments
-    (``min_nodes=3``) cost up to 6e-3 on their self-covariance.
+    (``min_nodes=3``) cost accuracy on their self-covariance (docs/results.md,
+    "Implementation timings").
 
     Attributes
     ----------

@@ -24,7 +24,8 @@ learned by the marginal likelihood, probabilities by PLSC (Eq. 8). Timings follo
 
 Learning can run on a coarser quadrature (``learning_quadrature``, off by default): every step
 then costs less, but on the two-robot scenario one node per length-scale biased the learned
-length-scale up by 40 % and cost 0.01 AUC; the default learns on ``quadrature`` itself with
+length-scale up and cost AUC (docs/results.md, "Measurements behind the design choices", "OM_GP
+learning quadrature"); the default learns on ``quadrature`` itself with
 the covariance interpolated in ``log l`` between knots (:class:`~imgp_mapping.gp.expert.GPExpert`).
 The final factorisation and the prediction always use ``quadrature``.
 

@@ -87,8 +87,9 @@ class IMGPConfig:
         moments in its own expert, so all experts share one threshold; ``'expert'``: one per
         expert (small experts' thresholds scatter and speckle the sampled map).
     prediction
-        ``'median'`` (sampled test indicators, Eq. 16; AUC 0.930-0.934) or ``'mixture'``
-        (gate-weighted; 0.927-0.928, and its prediction costs three times as much).
+        ``'median'`` (sampled test indicators, Eq. 16) or ``'mixture'`` (gate-weighted;
+        lower variance, but it scored lower on the two-robot scenario at a higher prediction
+        cost, see docs/results.md, "Measurements behind the design choices", "prediction").
     mixture_threshold
         gate weights below this are dropped in the mixture prediction.
     prior_floor
@@ -97,23 +98,22 @@ class IMGPConfig:
     hyper
         default / initial hyperparameters of every expert.
     quadrature
-        quadrature of the integral kernels (5 nodes per panel: the same AUC as 7 on the
-        two-robot scenario, fewer nodes in every kernel matrix).
+        quadrature of the integral kernels (5 nodes per panel: fewer nodes in every kernel
+        matrix than OM_GP's 7, at the same AUC on the two-robot scenario; docs/results.md,
+        "Measurements behind the design choices", "quadrature nodes").
     bounds
         hyperparameter bounds. An expert sees a subset, where free segments constrain only
-        integrals of ``f``; without bounds its marginal likelihood drives ``l`` to 20 m and
-        ``sn2`` to 1e-4 and the map degrades (AUC 0.75-0.85 instead of 0.93). With ``l`` at
-        most 1 m and ``sn2`` at least 0.1 the AUC is 0.930-0.934 (``l <= 1.5`` m: 0.918-0.922;
-        no learning at all, ``min_expert_size`` above ``n``: 0.933-0.935). Every expert then
-        ends on the bounds: ``sn2`` because the simulated labels are exact (OM_GP on all the
-        data also ends on its lower bound, 1e-4), ``l`` because a subset's likelihood keeps
-        asking for longer ones. Measured alternatives (seeds 0-2), none interior without
-        losing AUC: one pooled theta (``hyper_sharing='pooled'``) stays on the same bounds
-        (AUC unchanged) and unbounded goes to ``l`` = 2.7-3.7 m, ``sn2`` = 1e-4 (0.902-0.918);
-        a log-normal prior on ``l`` (``length_prior``, median 1 m) with ``l <= 20`` m gives
-        interior ``l`` = 1.1-10 m at sd 0.25 (0.875-0.907) and 1.1-20 m at sd 0.5
-        (0.857-0.858); the segment-mean form stays on the bounds (0.928-0.929) and unbounded
-        leaves them at 0.836-0.881; learning only experts of 150 or more unbounded: 0.916.
+        integrals of ``f``; without bounds its marginal likelihood drives ``l`` to the upper
+        bound and ``sn2`` to the lower one and the map degrades. The default bounds (``l`` at
+        most 1 m, ``sn2`` at least 0.1) gave the best AUC on the two-robot scenario of the
+        bounds tried. Every expert then ends on the bounds: ``sn2`` because the simulated
+        labels are exact (OM_GP on all the data also ends on its lower bound), ``l`` because a
+        subset's likelihood keeps asking for longer ones. The alternatives (one pooled theta,
+        ``hyper_sharing='pooled'``; a log-normal prior on ``l``, ``length_prior``; the
+        segment-mean form; learning only large experts) found no interior optimum without
+        losing AUC. The figures: docs/results.md, "Measurements behind the design choices",
+        "hyperparameter bounds" and "hyperparameter alternatives"; the reasoning:
+        docs/design.md, "Hyperparameters".
     learn_signal_var
         learn the signal variance too (the paper's theta is ``{sn2, l}``, ``sf2 = 1``).
     hyper_sharing
@@ -129,11 +129,11 @@ class IMGPConfig:
     gate_backend
         ``'field'``: per-expert ``K_phi`` fields on a lattice
         (:mod:`imgp_mapping.models.imgp.gates.field`), whose memory and cost per Gibbs step do not
-        grow
-        with the density of the data; ``'graph'``: the observation-by-observation neighbour
-        graph of :mod:`imgp_mapping.models.imgp.gates.graph` (exact disk cut-off, but 3 GB at 12k
-        observations
-        of a real log).
+        grow with the density of the data; ``'graph'``: the observation-by-observation
+        neighbour graph of :mod:`imgp_mapping.models.imgp.gates.graph` (exact disk cut-off,
+        but its memory grows with the density of the data, to gigabytes on a real log:
+        docs/results.md, "Measurements behind the design choices", "field gate vs neighbour
+        graph").
     gate_spacing
         lattice spacing of the field gate [m] (default ``phi / 4``).
     sampler
@@ -141,18 +141,18 @@ class IMGPConfig:
         line 6, the paper's sampler); ``'metropolis'`` (default): a Metropolis-Hastings step
         proposes one expert from the gate and accepts it by the likelihood ratio. Both keep
         Eq. 17's distribution; Metropolis-Hastings evaluates one expert's predictive density
-        per unit instead of every candidate's (about six on Intel). Two-robot scenario, seeds
-        0-2: AUC 0.931 against Gibbs' 0.928; Intel at scan and beam stride 5: held-out AUC
-        0.936 in 261 s against 0.934 in 761 s. ``'parallel'``: the same Metropolis-Hastings
-        proposal and acceptance, but every unit of a batch is evaluated against the mixture
-        as it stood at the start of the batch, and the batch's accepted moves are applied
-        together. The gate shares, leave-one-out moments and cross-covariances are then
-        vectorised per expert, and an expert is edited once per batch and refactorised
-        once when it is trained. It is an approximation (moves within a batch do not see each
-        other), the one of parallel samplers for mixtures; a batch of one unit is exactly
-        the sequential step. Two-robot scenario, seed 0: AUC 0.932 at 0.16 s per iteration
-        against 0.929 at 0.42 s; Intel at scan and beam stride 5, seeds 0-2: held-out AUC
-        0.957 / 0.962 / 0.960 against 0.951 / 0.963 / 0.960, in 174 s against 277 s.
+        per unit instead of every candidate's; it is the default because it scored at least
+        as well as Gibbs in a fraction of the time (docs/results.md, "Measurements behind the
+        design choices", "Metropolis-Hastings vs Gibbs"). ``'parallel'``: the same
+        Metropolis-Hastings proposal and acceptance, but every unit of a batch is evaluated
+        against the mixture as it stood at the start of the batch, and the batch's accepted
+        moves are applied together. The gate shares, leave-one-out moments and
+        cross-covariances are then vectorised per expert, and an expert is edited once per
+        batch and refactorised once when it is trained. It is an approximation (moves
+        within a batch do not see each other), the one of parallel samplers for mixtures; a
+        batch of one unit is exactly the sequential step. It runs faster than
+        ``'metropolis'`` at about the same AUC (docs/results.md, "Measurements behind the
+        design choices", "parallel sampler").
     parallel_batches
         batches per sweep of the ``'parallel'`` sampler (each sees the moves of the ones
         before it; more batches are closer to the sequential sampler and cost one

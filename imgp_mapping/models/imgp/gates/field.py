@@ -23,7 +23,8 @@ and the sum of those shares over every expert.
 :class:`~imgp_mapping.models.imgp.gates.graph.DirichletGate`
 stores the observation-by-observation neighbour graph, whose size grows with the density of
 the data: a real log has thousands of gate nodes within the cut-off of each observation, and
-the graph of 12k observations took 3 GB. Here each expert keeps instead the field
+the graph of a real log takes gigabytes (docs/results.md, "Measurements behind the design
+choices", "field gate vs neighbour graph"). Here each expert keeps instead the field
 
     F_k(x) = sum_{i' : c_i' = k} K_phi(x, x_i')
 

@@ -39,8 +39,9 @@ its weights are rescaled by the nearest neighbour's, so the nearest neighbours d
 Growth. Adding a batch evaluates only the pairs with a new observation: the KD trees over the
 nodes and the sparse weights are kept as a few parts merged like a binary counter, and only
 the fallback rows that a new observation can enter are recomputed, so an add costs about
-``O(new * neighbourhood)`` amortised instead of ``O(n)`` (one scan into a 62k-observation gate:
-4 ms instead of 660 ms). :attr:`DirichletGate.changed` names the older rows that changed.
+``O(new * neighbourhood)`` amortised instead of ``O(n)`` (docs/results.md, "Measurements
+behind the design choices", "graph growth"). :attr:`DirichletGate.changed` names the older rows
+that changed.
 
 """
 

@@ -133,10 +133,9 @@ class ParallelSampler(Sampler):
         are applied together (:meth:`UnitBook.apply_many`). By default a chunk is 8,192 units
         under the shares proposal and 32,768 under the lattice proposal: a lattice unit has
         one candidate, so bigger chunks cost little memory and give each expert's likelihood
-        call more units (on Intel at every second scan, 125k units, the proposals took 11.7 s
-        per sweep instead of 17.0 s, and peak memory rose from 744 to 765 MB; under the
-        shares proposal the chunk's size changes the time little and the whole batch at once
-        needed 4 GB).
+        call more units, which made the sweep faster on Intel; under the shares proposal the
+        chunk's size changes the time little and the whole batch at once needs gigabytes
+        (docs/results.md, "Measurements behind the design choices", "lattice chunk size").
 
         Returns
         -------
