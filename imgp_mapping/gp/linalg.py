@@ -61,8 +61,9 @@ def one_blas_thread() -> Iterator[None]:
     if getattr(_DEPTH, 'value', 0):
         yield
         return
-    # Direct calls to the libraries' setters: about 10 us per outermost use, where
-    # threadpoolctl's own context manager takes 60 us (the Gibbs sweep comes in here often).
+    # Direct calls to the libraries' setters cost a fraction of threadpoolctl's own context
+    # manager, and the Gibbs sweep comes in here often (docs/results.md, "Implementation
+    # timings").
     libs = _blas_libraries()
     saved = [lc.num_threads for lc in libs]
     for lc, n in zip(libs, saved):
