@@ -108,14 +108,11 @@ class MapLogConfig:
     ``exclude``, ``heldout_seed`` (None: no held-out evaluation) and ``max_range`` (None: every
     reading below the log's cap) say which data to map, and are flags of their own.
 
-    Notes from the measurements behind the profile: ``angles`` ``'half_open'`` gives sharper
-    maps than ``'closed'`` on Intel and ACES (held-out AUC of the log-odds grid 0.969 against
-    0.966 on Intel, 0.957 against 0.939 on ACES). The ``'parallel'`` sampler on Intel at scan
-    and beam stride 5, seeds 0-2: held-out AUC 0.957 / 0.962 / 0.960 against the sequential
-    sampler's 0.951 / 0.963 / 0.960, at 1.6 times the speed. Every expert ends on
-    ``max_length_scale``, so it sets the map's sharpness. 0.3 m: Intel at scan and beam stride
-    5, held-out seed 0, AUC 0.951 against 0.936 with 1 m (stride 10: 0.904 at 1 m, 0.916 at
-    0.5, 0.932 at 0.3 and 0.2); ACES at stride 4 x 5, 0.965 against 0.960.
+    The real-laser profile rests on measurements on the CARMEN logs (``docs/results.md``,
+    "Real logs, held out" and "Measurements behind the design choices"): the ``'half_open'``
+    beam angles give sharper maps than ``'closed'``; the ``'parallel'`` sampler maps as well
+    as the sequential one in less time; and every expert ends on ``max_length_scale``, so the
+    bound sets the map's sharpness.
 
     """
 

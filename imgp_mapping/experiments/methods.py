@@ -121,8 +121,8 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
 
     if show:
         sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
-    # The experts' quadrature (5 nodes per panel instead of 7): on the two-robot scenario
-    # with l <= 0.3 m, AUC 0.9546 against 0.9544, learning + prediction 2.4 s against 4.2 s.
+    # The experts' quadrature (5 nodes per panel instead of 7): the same AUC at about half the
+    # cost on the scenario (docs/results.md, 'Against scikit-learn').
     gp_config = OMGPConfig(quadrature=IMGPConfig().quadrature)
     if math.isfinite(config.max_length_scale):
         bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,

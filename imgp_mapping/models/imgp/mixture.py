@@ -34,19 +34,18 @@ Every training observation carries an indicator ``c_i`` naming its expert; each 
 - Lines 10-11: :class:`~imgp_mapping.models.median.MedianMap` keeps the element-wise median
   after a burn-in and tests convergence.
 
-Choices beyond the paper (each an option of :class:`IMGPConfig`, measured on the two-robot
-scenario at 0.2 m, seeds 0 and 1, up to 30 iterations; OM_GP scores 0.934 there):
+Choices beyond the paper, each an option of :class:`IMGPConfig` whose default rests on the
+two-robot scenario's AUC (``docs/results.md``, "Measurements behind the design choices"):
 
 - Indicator units (``units``). Per observation, Eq. 17 can sort the data by class: an expert
   of hits alone (a constant +1) or of free segments alone explains its labels almost exactly,
-  and a cell gated to a hits-only expert reads occupied. With unbounded expert learning and a
-  k-means start on midpoints this took the AUC to 0.69-0.80. A beam's hit and free segment
-  therefore share one indicator and are resampled together (a blocked Gibbs step with their
-  joint predictive density); beams without return are units of one segment. With the default
-  bounds the per-observation sampler does almost as well (AUC 0.928-0.929 against
-  0.930-0.934).
+  and a cell gated to a hits-only expert reads occupied (with unbounded expert learning the
+  map degrades badly). A beam's hit and free segment therefore share one indicator and are
+  resampled together (a blocked Gibbs step with their joint predictive density); beams
+  without return are units of one segment. With the default bounds the per-observation
+  sampler does almost as well.
 - Segment location in the gate (``gate_location``): the average of ``K_phi`` over nodes along
-  the segment (AUC 0.930-0.934) rather than its midpoint (0.919-0.925, but a third cheaper).
+  the segment, which maps better than its midpoint at some extra cost.
 - Initial partition (``initial_partition``): k-means on segment end points, so each expert
   starts with a stretch of obstacle and the beams that see it.
 - Squashing (``plsc``): one PLSC fitted to the pooled leave-one-out moments of all experts, so
