@@ -300,8 +300,7 @@ def _figures(out: pathlib.Path, scenario: Any, grid: GridSpec,
         plotting.plot_roc(curves, out / 'fig4_roc.png')
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``reproduce`` from the command line."""
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='python3 -m imgp_mapping reproduce',
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument('--out', type=pathlib.Path, required=True, help='output folder')
@@ -317,6 +316,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument('--toy-seeds', type=int, default=5,
                         help='seeds the toy RMSEs are averaged over (default 5)')
     parser.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``reproduce`` from the command line."""
+    parser = _parser()
     args = parser.parse_args(argv)
     methods = [m.strip() for m in args.methods.split(',') if m.strip()]
     unknown = sorted(set(methods) - set(METHODS))

@@ -77,15 +77,19 @@ def parameters_markdown() -> str:
     ])
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``params``; return the exit code."""
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='python3 -m imgp_mapping params',
                                 description=__doc__.split('\n\n')[1] if __doc__ else None)
     what = p.add_mutually_exclusive_group()
     what.add_argument('--markdown', action='store_true', help='print docs/parameters.md')
     what.add_argument('--defaults', choices=sorted(_NODES),
                       help="print the node's params file with every default")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``params``; return the exit code."""
+    args = _parser().parse_args(argv)
     if args.markdown:
         sys.stdout.write(parameters_markdown())
     elif args.defaults:
