@@ -1,0 +1,667 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Every flag of every offline command, run on a tiny input, changes what it says it changes.
+
+The flags are read from each command's parser; :data:`TABLE` maps each one to the run that
+sets it and a check of that run's output (``report.json``, the written files, stdout and
+stderr), mostly against the command's baseline run. A flag the parser has and the table lacks
+fails :func:`test_every_flag_is_in_the_table`, so a new flag must come with its check. Runs
+are in-process (``main(argv)``) and shared between the flags one run can check.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from dataclasses import dataclass, field
+import importlib
+import io
+import json
+from pathlib import Path
+from typing import Any, Callable
+
+from experiments.test_maplog import _simulated_log
+from imgp_mapping.cli import COMMANDS
+import numpy as np
+from numpy.typing import NDArray
+import pytest
+
+
+@dataclass
+class Output:
+    """What one run of a command left: exit code, streams, output folder and its report."""
+
+    rc: int
+    stdout: str
+    stderr: str
+    out: Path
+    report: dict[str, Any] = field(default_factory=dict)
+
+    def probability(self) -> NDArray[np.float64]:
+        """Return the written ``map.npz`` probability grid."""
+        with np.load(self.out / 'map.npz') as data:
+            return np.asarray(data['probability'], dtype=np.float64)
+
+
+Get = Callable[[str], Output]
+Check = Callable[[Output, Get], None]
+
+
+@dataclass(frozen=True)
+class Row:
+    """
+    One flag: the run that sets it (``run`` names a key of :data:`RUNS`) and its check.
+
+    ``elsewhere`` names the test that checks a flag which needs DDS (``demo``); ``note`` says
+    why a check is weaker than the flag's full effect.
+    """
+
+    run: str = ''
+    check: Check | None = None
+    elsewhere: str = ''
+    note: str = ''
+
+
+def _differs(a: Output, b: Output) -> None:
+    assert a.rc == 0 and b.rc == 0
+    assert not np.array_equal(a.probability(), b.probability(), equal_nan=True)
+
+
+def _config(o: Output, **values: Any) -> None:
+    assert o.rc == 0, o.stderr
+    for key, value in values.items():
+        assert o.report['config'][key] == value, (key, o.report['config'][key])
+
+
+def _progress(o: Output) -> bool:
+    return '%' in o.stderr
+
+
+# --- map-log ---------------------------------------------------------------------------------
+
+def _ml_out(o: Output, get: Get) -> None:
+    assert o.rc == 0, o.stderr
+    for name in ('map.yaml', 'map.pgm', 'map.npz', 'variance.pgm', 'report.json'):
+        assert (o.out / name).is_file(), name
+    assert f'wrote {o.out}' in o.stdout
+
+
+def _ml_profile(o: Output, get: Get) -> None:
+    # the paper profile: the declared defaults, none of real_laser's (0.3 m length-scale
+    # bound, no-return beams dropped, segments 5 cm short)
+    from imgp_mapping.experiments.maplog import MapLogConfig
+
+    paper = MapLogConfig()
+    _config(o, max_length_scale=paper.max_length_scale, stop_short=paper.stop_short,
+            no_return_range=paper.no_return_range)
+    assert get('base').report['config']['stop_short'] == 0.05 != paper.stop_short
+    assert o.report['observations']['segments'] > get('base').report['observations']['segments']
+
+
+def _ml_params_file(o: Output, get: Get) -> None:
+    # --resolution on the command line overrides the file's, as every flag does
+    _config(o, resolution=1.0, beam_stride=2, stop_short=0.2)
+
+
+def _ml_exclude(o: Output, get: Get) -> None:
+    _config(o, exclude=[[0, 9]])
+    assert (o.report['scans']['excluded'], o.report['scans']['used']) == (10, 30)
+
+
+def _ml_heldout(o: Output, get: Get) -> None:
+    h = o.report['heldout']
+    assert h['seed'] == 3 and len(h['blocks']) == 1 and h['blocks'][0][1] - h['blocks'][0][0] == 39
+    assert o.report['scans']['heldout'] == 40 and h['test_points'] > 0
+    assert 0.5 < h['auc'] <= 1.0 and 'held-out AUC' in o.stdout
+
+
+def _ml_lookup(o: Output, get: Get) -> None:
+    h, ref = o.report['heldout'], get('heldout').report['heldout']
+    assert h['lookup'] == 'nearest' and h['auc'] == h['auc_by_lookup']['nearest']
+    assert h['auc'] == ref['auc_by_lookup']['nearest'] != ref['auc']
+
+
+def _ml_max_range(o: Output, get: Get) -> None:
+    base = get('base').report['beams']
+    assert o.report['config']['max_range'] == 5.0
+    assert o.report['beams']['returns'] < base['returns']
+
+
+def _ml_method(o: Output, get: Get) -> None:
+    assert o.report['method'] == 'ogm' and get('base').report['method'] == 'imgp'
+    _differs(o, get('base'))
+
+
+def _ml_resolution(o: Output, get: Get) -> None:
+    grid, base = o.report['grid'], get('base').report['grid']
+    assert grid['resolution'] == 0.5
+    assert abs(grid['width'] - 2 * base['width']) <= 2
+    assert o.probability().shape == (grid['height'], grid['width'])
+
+
+def _ml_scan_stride(o: Output, get: Get) -> None:
+    assert o.report['scans']['used'] == 14 and o.report['beams']['thinning']['scan_stride'] == 3
+    base = get('base').report['beams']['used']
+    assert 0.25 * base < o.report['beams']['used'] < 0.42 * base
+
+
+def _ml_beam_stride(o: Output, get: Get) -> None:
+    # every beam instead of every third (the real_laser profile's); invalid beams vary
+    base = get('base').report['beams']['used']
+    assert o.report['beams']['thinning']['beam_stride'] == 1
+    assert 2.8 * base < o.report['beams']['used'] <= 3.1 * base
+
+
+def _ml_range_min(o: Output, get: Get) -> None:
+    _config(o, range_min=3.0)
+    assert o.report['beams']['returns'] < get('base').report['beams']['returns']
+
+
+def _ml_no_return(o: Output, get: Get) -> None:
+    _config(o, no_return_range=5.0)
+    base = get('base').report['observations']['segments']
+    assert o.report['observations']['segments'] > base
+
+
+def _ml_max_segment(o: Output, get: Get) -> None:
+    _config(o, max_segment_length=0.5)
+    base = get('base').report['observations']['segments']
+    assert o.report['observations']['segments'] > 2 * base
+
+
+def _ml_margin(o: Output, get: Get) -> None:
+    grid, base = o.report['grid'], get('base').report['grid']
+    assert grid['width'] == base['width'] + 4 and grid['height'] == base['height'] + 4
+    assert grid['origin'] == [v - 2.0 for v in base['origin']]
+
+
+def _ml_iterations(o: Output, get: Get) -> None:
+    assert o.report['iterations'] == 2 and len(o.report['history']) == 2
+    assert get('base').report['iterations'] == 1
+
+
+def _ml_predict_margin(o: Output, get: Get) -> None:
+    grid = o.report['grid']
+    assert o.report['predicted_cells'] == grid['width'] * grid['height']
+    assert get('base').report['predicted_cells'] < o.report['predicted_cells']
+    _differs(o, get('base'))
+
+
+def _ml_block(o: Output, get: Get) -> None:
+    # the deterministic (mixture) prediction: the median's sampled indicators are drawn per
+    # block, so their map depends on the block size (reported to the integrator)
+    _config(o, block=7)
+    np.testing.assert_allclose(o.probability(), get('--prediction').probability(),
+                               rtol=1e-9, atol=1e-12)
+
+
+def _ml_learn(o: Output, get: Get) -> None:
+    # an expert whose data did not change retrains to the hyperparameters it has
+    _config(o, learn='changed')
+    np.testing.assert_allclose(o.probability(), get('iterations3').probability(),
+                               rtol=1e-9, atol=1e-12)
+
+
+def _ml_max_length_scale(o: Output, get: Get) -> None:
+    hyper = o.report['expert_hyperparameters']
+    assert hyper['length_scale_bounds'][1] == 0.2 and max(hyper['length_scale']) <= 0.2
+
+
+def _ml_quiet(o: Output, get: Get) -> None:
+    assert o.rc == 0 and not _progress(o) and _progress(get('base'))
+
+
+def _differs_from(run: str, **config: Any) -> Check:
+    def check(o: Output, get: Get) -> None:
+        _config(o, **config)
+        _differs(o, get(run))
+    return check
+
+
+def _help(o: Output, get: Get) -> None:
+    assert o.rc == 0 and o.stdout.startswith('usage:')
+
+
+MAPLOG_RUNS: dict[str, list[str]] = {
+    'base': [],
+    '--help': ['--help'],
+    '--profile': ['--profile', 'paper', '--beam-stride', '3', '--sampler', 'parallel'],
+    '--params-file': ['--params-file', '{params}'],
+    '--exclude': ['--exclude', '0-9'],
+    'heldout': ['--method', 'ogm', '--heldout-seed', '3', '{big}'],
+    '--lookup': ['--method', 'ogm', '--heldout-seed', '3', '--lookup', 'nearest', '{big}'],
+    '--max-range': ['--max-range', '5'],
+    '--method': ['--method', 'ogm'],
+    '--resolution': ['--resolution', '0.5'],
+    '--scan-stride': ['--scan-stride', '3'],
+    '--beam-stride': ['--beam-stride', '1'],
+    '--angles': ['--angles', 'closed'],
+    '--range-min': ['--range-min', '3'],
+    '--no-return-range': ['--no-return-range', '5'],
+    '--stop-short': ['--stop-short', '0.5'],
+    '--segment-form': ['--segment-form', 'mean'],
+    '--max-segment-length': ['--max-segment-length', '0.5'],
+    '--margin': ['--margin', '3'],
+    'iterations2': ['--iterations', '2'],
+    '--seed': ['--seed', '1'],
+    '--prediction': ['--prediction', 'mixture'],
+    '--predict-margin': ['--predict-margin', 'inf'],
+    '--block': ['--prediction', 'mixture', '--block', '7'],
+    '--sampler': ['--sampler', 'gibbs'],
+    '--parallel-batches': ['--parallel-batches', '4'],
+    '--proposal': ['--proposal', 'shares'],
+    # the lattice proposal (real_laser's) needs the field gate
+    '--gate': ['--proposal', 'shares', '--gate', 'graph'],
+    '--sweep-fraction': ['--iterations', '2', '--sweep-fraction', '0.3'],
+    'iterations3': ['--iterations', '3'],
+    '--learn': ['--iterations', '3', '--learn', 'changed'],
+    '--max-length-scale': ['--max-length-scale', '0.2'],
+    '--quiet': ['--quiet'],
+}
+
+MAPLOG: dict[str, Row] = {
+    '--help': Row('--help', _help),
+    '--out': Row('base', _ml_out),
+    '--profile': Row('--profile', _ml_profile),
+    '--params-file': Row('--params-file', _ml_params_file),
+    '--exclude': Row('--exclude', _ml_exclude),
+    '--heldout-seed': Row('heldout', _ml_heldout, note='a 400-scan log: one 40-scan block'),
+    '--lookup': Row('--lookup', _ml_lookup),
+    '--max-range': Row('--max-range', _ml_max_range),
+    '--method': Row('--method', _ml_method),
+    '--resolution': Row('--resolution', _ml_resolution),
+    '--scan-stride': Row('--scan-stride', _ml_scan_stride),
+    '--beam-stride': Row('--beam-stride', _ml_beam_stride),
+    '--angles': Row('--angles', _differs_from('base', angles='closed')),
+    '--range-min': Row('--range-min', _ml_range_min),
+    '--no-return-range': Row('--no-return-range', _ml_no_return),
+    '--stop-short': Row('--stop-short', _differs_from('base', stop_short=0.5)),
+    '--segment-form': Row('--segment-form', _differs_from('base', segment_form='mean')),
+    '--max-segment-length': Row('--max-segment-length', _ml_max_segment),
+    '--margin': Row('--margin', _ml_margin),
+    '--iterations': Row('iterations2', _ml_iterations),
+    '--seed': Row('--seed', _differs_from('base', seed=1)),
+    '--prediction': Row('--prediction', _differs_from('base', prediction='mixture')),
+    '--predict-margin': Row('--predict-margin', _ml_predict_margin),
+    '--block': Row('--block', _ml_block,
+                   note='blocks bound memory only: the same map is what can be checked'),
+    '--sampler': Row('--sampler', _differs_from('base', sampler='gibbs')),
+    '--parallel-batches': Row('--parallel-batches',
+                              _differs_from('base', parallel_batches=4)),
+    '--proposal': Row('--proposal', _differs_from('base', proposal='shares')),
+    '--gate': Row('--gate', _differs_from('--proposal', gate='graph')),
+    '--sweep-fraction': Row('--sweep-fraction',
+                            _differs_from('iterations2', sweep_fraction=0.3),
+                            note='the first iteration updates every (new) unit: two'),
+    '--learn': Row('--learn', _ml_learn,
+                   note='skipping unchanged experts must not change the map: the same map'),
+    '--max-length-scale': Row('--max-length-scale', _ml_max_length_scale),
+    '--quiet': Row('--quiet', _ml_quiet),
+}
+
+
+# --- reproduce -------------------------------------------------------------------------------
+
+def _rp_out(o: Output, get: Get) -> None:
+    assert o.rc == 0
+    for name in ('report.json', 'report.md', 'fig3a_scenario.png', 'fig3b_ogm_occupancy.png'):
+        assert (o.out / name).is_file(), name
+
+
+def _rp_methods(o: Output, get: Get) -> None:
+    assert set(o.report['methods']) == {'imgp'} and set(get('base').report['methods']) == {'ogm'}
+
+
+def _rp_iterations(o: Output, get: Get) -> None:
+    assert o.report['methods']['imgp']['iterations'] == 1
+
+
+def _rp_sampler(o: Output, get: Get) -> None:
+    assert o.report['methods']['imgp']['sampler'] == 'parallel'
+
+
+def _rp_no_toy(o: Output, get: Get) -> None:
+    assert 'toy' not in o.report and 'toy' in get('toy').report
+
+
+def _rp_toy_seeds(o: Output, get: Get) -> None:
+    assert o.report['toy']['over_seeds']['seeds'] == [0]
+
+
+def _rp_seed(o: Output, get: Get) -> None:
+    # the scenario is fixed; the seed drives OM_IMGP's sampler
+    assert o.report['methods']['imgp']['auc'] != get('imgp').report['methods']['imgp']['auc']
+
+
+def _rp_resolution(o: Output, get: Get) -> None:
+    sc, base = o.report['scenario'], get('base').report['scenario']
+    assert sc['resolution'] == 0.5 and 3.5 * base['cells'] < sc['cells'] < 4.5 * base['cells']
+
+
+def _rp_segment_form(o: Output, get: Get) -> None:
+    assert o.report['scenario']['segment_form'] == 'mean'
+    assert get('base').report['scenario']['segment_form'] == 'integral'
+
+
+def _rp_max_segment(o: Output, get: Get) -> None:
+    sc, base = o.report['scenario'], get('base').report['scenario']
+    assert sc['max_segment_length'] == 0.5 and sc['observations'] > base['observations']
+
+
+def _rp_no_figures(o: Output, get: Get) -> None:
+    assert not list(o.out.glob('*.png')) and list(get('base').out.glob('*.png'))
+
+
+_IMGP = ['--methods', 'imgp', '--iterations', '1', '--sampler', 'parallel', '--no-figures',
+         '--no-toy']
+REPRODUCE_RUNS: dict[str, list[str]] = {
+    'base': ['--methods', 'ogm', '--no-toy'],
+    '--help': ['--help'],
+    'imgp': _IMGP,
+    'toy': _IMGP[:-1] + ['--toy-seeds', '1'],
+    '--seed': _IMGP + ['--seed', '2'],
+    '--resolution': ['--methods', 'ogm', '--no-toy', '--no-figures', '--resolution', '0.5'],
+    '--segment-form': ['--methods', 'ogm', '--no-toy', '--no-figures', '--segment-form', 'mean'],
+    '--max-segment-length': ['--methods', 'ogm', '--no-toy', '--no-figures',
+                             '--max-segment-length', '0.5'],
+    '--no-figures': ['--methods', 'ogm', '--no-toy', '--no-figures'],
+}
+
+REPRODUCE: dict[str, Row] = {
+    '--help': Row('--help', _help),
+    '--out': Row('base', _rp_out),
+    '--methods': Row('imgp', _rp_methods),
+    '--iterations': Row('imgp', _rp_iterations),
+    '--sampler': Row('imgp', _rp_sampler),
+    '--no-toy': Row('imgp', _rp_no_toy),
+    '--toy-seeds': Row('toy', _rp_toy_seeds),
+    '--seed': Row('--seed', _rp_seed),
+    '--resolution': Row('--resolution', _rp_resolution),
+    '--segment-form': Row('--segment-form', _rp_segment_form,
+                          note='the OGM does not read segment labels: the scenario says it'),
+    '--max-segment-length': Row('--max-segment-length', _rp_max_segment),
+    '--no-figures': Row('--no-figures', _rp_no_figures),
+}
+
+
+# --- bench -----------------------------------------------------------------------------------
+
+def _bn_out(o: Output, get: Get) -> None:
+    assert o.rc == 0 and (o.out / 'bench.json').is_file() and 'bench.json' in o.stdout
+
+
+def _bn_quick(o: Output, get: Get) -> None:
+    assert o.report['quick'] is True and get('base').report['quick'] is False
+    # quick's default of 2 IMGP iterations (30 without)
+    assert o.report['side_by_side']['methods']['imgp']['iterations'] == 2
+
+
+def _bn_methods(o: Output, get: Get) -> None:
+    assert set(o.report['side_by_side']['methods']) == {'imgp'}
+
+
+def _bn_max_length_scale(o: Output, get: Get) -> None:
+    a = o.report['side_by_side']
+    bounds = a['methods']['imgp']['expert_hyperparameters']['length_scale_bounds']
+    assert a['max_length_scale'] == 0.2 and bounds[1] == 0.2
+
+
+def _bn_sampler(o: Output, get: Get) -> None:
+    assert o.report['side_by_side']['imgp_sampler'] == 'parallel'
+    assert get('base').report['side_by_side']['imgp_sampler'] == 'metropolis'
+
+
+def _bn_parts(o: Output, get: Get) -> None:
+    assert 'side_by_side' not in o.report and 'scaling' in o.report
+    assert 'scaling' not in get('base').report
+
+
+def _bn_sizes(o: Output, get: Get) -> None:
+    points = o.report['scaling']['points']
+    assert o.report['scaling']['sizes'] == [60, 120]
+    assert [abs(p['n_beams'] - n) <= 17 for p, n in zip(points, (60, 120))] == [True, True]
+
+
+def _bn_iterations(o: Output, get: Get) -> None:
+    assert all(p['imgp']['iterations'] == 1 for p in o.report['scaling']['points'])
+
+
+def _bn_gp_limit(o: Output, get: Get) -> None:
+    first, second = o.report['scaling']['points']
+    assert o.report['scaling']['gp_limit_s'] == 0.0
+    assert first.get('gp') is not None and second.get('gp') is None
+
+
+def _bn_resolution(o: Output, get: Get) -> None:
+    sc, base = o.report['side_by_side']['scenario'], get('base').report['side_by_side']['scenario']
+    assert sc['resolution'] == 0.5 and 3.5 * base['cells'] < sc['cells'] < 4.5 * base['cells']
+
+
+def _bn_max_segment(o: Output, get: Get) -> None:
+    sc = o.report['side_by_side']['scenario']
+    assert sc['max_segment_length'] == 0.5 and sc['observations_split'] > sc['observations']
+
+
+def _bn_seed(o: Output, get: Get) -> None:
+    # the scenario is fixed; the seed drives OM_IMGP's sampler
+    assert o.report['seed'] == 1
+    imgp, ref = (r.report['side_by_side']['methods']['imgp']['auc'] for r in (o, get('imgp')))
+    assert imgp != ref
+
+
+def _bn_sk_spacing(o: Output, get: Get) -> None:
+    sk = o.report['side_by_side']['methods']['sklearn']
+    assert sk['spacing_m'] == 8.0
+
+
+def _bn_quiet(o: Output, get: Get) -> None:
+    assert o.rc == 0 and not _progress(o) and _progress(get('base'))
+
+
+_OGM = ['--parts', 'a', '--methods', 'ogm']
+BENCH_RUNS: dict[str, list[str]] = {
+    'base': _OGM,
+    '--help': ['--help'],
+    'imgp': ['--parts', 'a', '--quick', '--methods', 'imgp', '--max-length-scale', '0.2',
+             '--sampler', 'parallel', '--quiet'],
+    'b': ['--parts', 'b', '--sizes', '60,120', '--iterations', '1', '--gp-limit', '0',
+          '--quiet'],
+    '--resolution': _OGM + ['--resolution', '0.5', '--quiet'],
+    '--max-segment-length': _OGM + ['--max-segment-length', '0.5', '--quiet'],
+    '--seed': ['--parts', 'a', '--quick', '--methods', 'imgp', '--max-length-scale', '0.2',
+               '--sampler', 'parallel', '--quiet', '--seed', '1'],
+    '--sk-spacing': ['--parts', 'a', '--methods', 'sklearn', '--sk-spacing', '8', '--quiet'],
+    '--quiet': _OGM + ['--quiet'],
+}
+
+BENCH: dict[str, Row] = {
+    '--help': Row('--help', _help),
+    '--out': Row('base', _bn_out),
+    '--quick': Row('imgp', _bn_quick),
+    '--methods': Row('imgp', _bn_methods),
+    '--max-length-scale': Row('imgp', _bn_max_length_scale),
+    '--sampler': Row('imgp', _bn_sampler),
+    '--parts': Row('b', _bn_parts),
+    '--sizes': Row('b', _bn_sizes),
+    '--iterations': Row('b', _bn_iterations),
+    '--gp-limit': Row('b', _bn_gp_limit),
+    '--resolution': Row('--resolution', _bn_resolution),
+    '--max-segment-length': Row('--max-segment-length', _bn_max_segment,
+                                note='with ogm alone: the split count, no split rows'),
+    '--seed': Row('--seed', _bn_seed),
+    '--sk-spacing': Row('--sk-spacing', _bn_sk_spacing),
+    '--quiet': Row('--quiet', _bn_quiet),
+}
+
+
+# --- params ----------------------------------------------------------------------------------
+
+_ROOT = Path(__file__).resolve().parents[2]
+
+
+def _pm_markdown(o: Output, get: Get) -> None:
+    assert o.stdout == (_ROOT / 'docs' / 'parameters.md').read_text()
+
+
+def _pm_defaults(o: Output, get: Get) -> None:
+    assert o.stdout == (_ROOT / 'config' / 'paper.yaml').read_text()
+    assert o.stdout != get('base').stdout
+
+
+PARAMS_RUNS: dict[str, list[str]] = {
+    'base': [], '--help': ['--help'], '--markdown': ['--markdown'],
+    '--defaults': ['--defaults', 'mapper'],
+}
+
+PARAMS: dict[str, Row] = {
+    '--help': Row('--help', _help),
+    '--markdown': Row('--markdown', _pm_markdown),
+    '--defaults': Row('--defaults', _pm_defaults),
+}
+
+
+# --- demo: DDS; only --help runs here ----------------------------------------------------------
+
+_SCENARIO = 'test/ros/test_demo.py::test_demo_maps_the_scenario_and_writes_its_files'
+_LOG = 'test/ros/test_demo.py::test_demo_streams_a_log_and_scores_the_held_out_scans'
+_REFUSE = 'test/ros/test_demo.py::test_demo_refuses_an_output_path_that_is_a_file'
+_UNCHECKED = 'not checked yet: its effect needs a DDS run no test makes'
+DEMO_RUNS: dict[str, list[str]] = {'--help': ['--help']}
+DEMO: dict[str, Row] = {
+    '--help': Row('--help', _help),
+    '--param': Row(elsewhere='test_cli_flags.py::test_demo_param_is_checked_against_the_'
+                             'declarations'),
+    '--out': Row(elsewhere=_REFUSE),
+    '--backend': Row(elsewhere=_SCENARIO),
+    '--rate': Row(elsewhere=_SCENARIO, note='accepted; its pacing is not asserted'),
+    '--domain-id': Row(elsewhere=_SCENARIO),
+    '--timeout': Row(elsewhere=_SCENARIO, note='accepted; the give-up path is not run'),
+    '--resolution': Row(elsewhere=_LOG),
+    '--log': Row(elsewhere=_LOG),
+    '--time-scale': Row(elsewhere=_LOG, note='accepted; its pacing is not asserted'),
+    '--heldout-seed': Row(elsewhere=_LOG),
+    '--max-scans': Row(elsewhere=_LOG),
+    '--beam-stride': Row(elsewhere=_LOG, note='accepted; the beam count is not asserted'),
+    '--iterations': Row(elsewhere=_LOG, note='accepted; the iteration count is not asserted'),
+    '--seed': Row(note=_UNCHECKED),
+    '--integration-delay': Row(note=_UNCHECKED),
+    '--exclude': Row(note=_UNCHECKED),
+    '--scan-stride': Row(note=_UNCHECKED),
+    '--offline': Row(note=_UNCHECKED),
+}
+
+
+#: command -> (flag table, runs: name -> argv after the common part)
+TABLE: dict[str, tuple[dict[str, Row], dict[str, list[str]]]] = {
+    'map-log': (MAPLOG, MAPLOG_RUNS),
+    'reproduce': (REPRODUCE, REPRODUCE_RUNS),
+    'bench': (BENCH, BENCH_RUNS),
+    'params': (PARAMS, PARAMS_RUNS),
+    'demo': (DEMO, DEMO_RUNS),
+}
+
+
+def _module(command: str) -> Any:
+    return importlib.import_module(COMMANDS[command][0])
+
+
+def _flags(parser: argparse.ArgumentParser) -> set[str]:
+    return {max(a.option_strings, key=len) for a in parser._actions if a.option_strings}
+
+
+@pytest.mark.parametrize('command', sorted(TABLE))
+def test_every_flag_is_in_the_table(command: str) -> None:
+    table, runs = TABLE[command]
+    assert _flags(_module(command)._parser()) == set(table)
+    for flag, row in table.items():
+        assert row.run in runs or row.elsewhere or row.note, flag
+        assert (row.check is None) == (not row.run), flag
+
+
+class Runner:
+    """Runs each (command, run) once per module, in-process, and keeps its :class:`Output`."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.done: dict[tuple[str, str], Output] = {}
+        small, big = root / 'small.log', root / 'big.log'
+        _simulated_log(small, n_scans=40, n_beams=30)
+        _simulated_log(big, n_scans=400, n_beams=12)
+        params = root / 'params.yaml'
+        params.write_text('mapper:\n  ros__parameters:\n    resolution: 0.5\n'
+                          '    beam_stride: 2\n    stop_short: 0.2\n')
+        self.paths = {'small': small, 'big': big, 'params': params}
+
+    def get(self, command: str, name: str) -> Output:
+        """Return the output of run ``name`` of ``command``, running it the first time."""
+        key = (command, name)
+        if key not in self.done:
+            self.done[key] = self._run(command, TABLE[command][1][name],
+                                       self.root / f'{command}-{name.strip("-")}')
+        return self.done[key]
+
+    def _run(self, command: str, extra: list[str], out: Path) -> Output:
+        log = str(self.paths['small'])
+        argv = []
+        for arg in extra:
+            if arg == '{big}':
+                log = str(self.paths['big'])
+            else:
+                argv.append(str(self.paths['params']) if arg == '{params}' else arg)
+        if command == 'map-log':
+            argv = [log, '--out', str(out), '--resolution', '1.0', '--iterations', '1'] + argv
+        elif command in ('reproduce', 'bench'):
+            argv = ['--out', str(out), '--resolution', '1.0'] + argv
+        stdout, stderr = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                rc = int(_module(command).main(argv) or 0)
+            except SystemExit as stop:
+                rc = int(stop.code or 0)
+        report: dict[str, Any] = {}
+        for name in ('report.json', 'bench.json'):
+            if (out / name).is_file():
+                report = json.loads((out / name).read_text())
+        return Output(rc, stdout.getvalue(), stderr.getvalue(), out, report)
+
+
+@pytest.fixture(scope='module')
+def runner(tmp_path_factory: pytest.TempPathFactory) -> Runner:
+    return Runner(tmp_path_factory.mktemp('cli_flags'))
+
+
+_CASES = [(command, flag) for command, (table, _) in TABLE.items()
+          for flag, row in table.items() if row.check is not None]
+
+
+@pytest.mark.parametrize(('command', 'flag'), _CASES, ids=[f'{c}{f}' for c, f in _CASES])
+def test_flag_does_what_it_says(runner: Runner, command: str, flag: str) -> None:
+    row = TABLE[command][0][flag]
+    assert row.check is not None
+    output = runner.get(command, row.run)
+    assert output.rc == 0, (output.rc, output.stderr)
+    row.check(output, lambda name: runner.get(command, name))
+
+
+def test_demo_param_is_checked_against_the_declarations() -> None:
+    from imgp_mapping.ros.demo import _extra_params
+
+    assert _extra_params(['backend:=ogm', 'resolution:=0.4']) == {'backend': 'ogm',
+                                                                  'resolution': 0.4}
+    for bad, says in (('resolution', 'NAME:=VALUE'), ('nope:=1', "'nope'"),
+                      ('resolution:=-1', '-1')):
+        with pytest.raises(SystemExit, match=says):
+            _extra_params([bad])
