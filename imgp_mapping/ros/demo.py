@@ -559,7 +559,6 @@ def run_log(args: argparse.Namespace) -> int:
         from imgp_mapping.experiments.maplog import map_log
 
         log('offline map-log with the same settings ...')
-        import dataclasses
 
         result = map_log(str(args.log), dataclasses.replace(offline_cfg, resolution=resolution))
         off = result.report

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import pathlib
 import signal
@@ -64,11 +65,18 @@ def ros_args(params: dict[str, Any]) -> list[str]:
         if isinstance(value, bool):
             text = 'true' if value else 'false'
         elif isinstance(value, (list, tuple)):
-            text = '[' + ','.join(str(v) for v in value) + ']'
+            text = '[' + ','.join(_yaml_scalar(v) for v in value) + ']'
         else:
-            text = str(value)
+            text = _yaml_scalar(value)
         out += ['-p', f'{name}:={text}']
     return out
+
+
+def _yaml_scalar(value: Any) -> str:
+    # ROS reads '-p' values as YAML, where infinity ("no limit") is spelled .inf, not inf.
+    if isinstance(value, float) and math.isinf(value):
+        return '.inf' if value > 0 else '-.inf'
+    return str(value)
 
 
 def parameter_value(value: Any) -> ParameterValue:

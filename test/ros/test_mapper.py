@@ -139,7 +139,8 @@ def test_save_map_reports_an_unwritable_path(fed, tmp_path):
 
 def test_a_failing_iteration_is_counted_and_mapping_goes_on(start_fed):
     # A grid that grows past max_cells fails inside the worker's step, not in a callback.
-    fed = start_fed(bounds=[0.0, 0.0, 0.0, 0.0], grow_margin=1.0, max_cells=200)
+    fed = start_fed(bounds=[-math.inf, -math.inf, math.inf, math.inf], grow_margin=1.0,
+                    max_cells=200)
     watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
     angles, far = fan_scan(r=6.0)
     feeder.send((5.0, 5.0, 0.0), angles, far)
