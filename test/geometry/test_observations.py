@@ -94,3 +94,66 @@ def test_splitting_free_segments_keeps_each_beams_integral():
     np.testing.assert_allclose(mean.y[mean.is_segment], -1.0)
     with pytest.raises(ObservationError, match='max_segment_length'):
         beams_to_observations(beams, max_segment_length=0.0)
+
+
+def test_no_scans_and_no_observations_concatenate_to_empty():
+    beams = concat_beams([])
+    assert len(beams) == 0 and beams.origins.shape == (0, 2) and beams.hit.dtype == bool
+    obs = Observations.concat([])
+    assert len(obs) == 0 and obs.start.shape == (0, 2) and obs.segment_form == 'integral'
+    assert len(beams_to_observations(beams)) == 0
+    assert Observations.empty('mean').segment_form == 'mean'
+
+
+@pytest.mark.parametrize('range_min, range_max', [
+    (-0.1, 1.0), (1.0, 1.0), (2.0, 1.0), (0.0, np.inf), (np.nan, 1.0)])
+def test_bad_range_limits_are_rejected_with_their_values(range_min, range_max):
+    with pytest.raises(ObservationError, match='range_min < range_max') as err:
+        scan_to_beams((0, 0, 0), np.zeros(1), np.ones(1), range_min=range_min,
+                      range_max=range_max)
+    assert repr(range_min) in str(err.value) and repr(range_max) in str(err.value)
+
+
+def test_range_min_zero_is_allowed():
+    beams = scan_to_beams((0, 0, 0), np.zeros(2), np.array([0.0, 0.5]), range_min=0.0,
+                          range_max=1.0)
+    np.testing.assert_array_equal(beams.hit, [True, True])
+
+
+@pytest.mark.parametrize('stride', [0, -1])
+def test_beam_stride_below_one_is_rejected(stride):
+    with pytest.raises(ObservationError, match=f'beam_stride must be >= 1, got {stride}'):
+        _scan([1.0, 2.0], beam_stride=stride)
+
+
+@pytest.mark.parametrize('start, end, y, is_segment', [
+    ((2, 2), (2, 2), (3,), (3,)),
+    ((3, 2), (2, 2), (3,), (3,)),
+    ((3, 2), (3, 2), (3,), (2,)),
+    ((3, 3), (3, 3), (3,), (3,)),
+])
+def test_observations_with_inconsistent_shapes_are_rejected(start, end, y, is_segment):
+    with pytest.raises(ObservationError, match='inconsistent shapes') as err:
+        Observations(np.zeros(start), np.zeros(end), np.zeros(y), np.zeros(is_segment, bool))
+    assert f'start {start}' in str(err.value) and f'is_segment {is_segment}' in str(err.value)
+
+
+def test_unknown_segment_form_is_rejected():
+    with pytest.raises(ObservationError, match="got 'sum'"):
+        Observations(np.zeros((1, 2)), np.zeros((1, 2)), np.ones(1), np.zeros(1, bool),
+                     'sum')  # type: ignore[arg-type]
+    with pytest.raises(ObservationError, match="got 'sum'"):
+        beams_to_observations(_scan([1.0]), segment_form='sum')  # type: ignore[arg-type]
+
+
+def test_negative_stop_short_is_rejected_and_zero_keeps_the_whole_beam():
+    with pytest.raises(ObservationError, match='stop_short must be >= 0, got -0.1'):
+        beams_to_observations(_scan([1.0]), stop_short=-0.1)
+    obs = beams_to_observations(_scan([1.0]), stop_short=0.0)
+    np.testing.assert_allclose(obs.lengths, [0.0, 1.0])
+
+
+def test_midpoints_are_points_or_segment_centres():
+    obs = beams_to_observations(_scan([2.0]), stop_short=0.0)
+    # pose (1, 2), one beam at angle -pi/2 + yaw pi/2: along +x.
+    np.testing.assert_allclose(obs.midpoints, [[3.0, 2.0], [2.0, 2.0]], atol=1e-12)
