@@ -141,3 +141,39 @@ def test_segment_self_covariance_matches_closed_form(config):
         s = segment((0.0, 0.0), (length, 0.0))
         got = quadrature_cov(s, s, ell, quadrature)[0, 0]
         assert got == pytest.approx(ref, rel=rtol)
+
+
+def test_composite_rule_rejects_no_panels():
+    with pytest.raises(QuadratureError, match='at least one panel, got 0'):
+        composite_clenshaw_curtis(0, 5)
+
+
+@pytest.mark.parametrize('panels', [1, 3])
+def test_composite_midpoint_rule_has_one_node_per_panel(panels):
+    u, w = composite_clenshaw_curtis(panels, 1)
+    np.testing.assert_allclose(u, (np.arange(panels) + 0.5) / panels)
+    np.testing.assert_allclose(w, 1.0 / panels)
+    # The midpoint rule is exact for lines on each panel.
+    assert w @ (3 * u + 1) == pytest.approx(2.5, rel=1e-12)
+
+
+@pytest.mark.parametrize('field, value, message', [
+    ('panel_length', 0.0, 'panel_length must be > 0, got 0.0'),
+    ('panel_length', -1.0, 'panel_length must be > 0, got -1.0'),
+    ('panel_length', np.inf, 'panel_length must be > 0, got inf'),
+    ('panel_length', np.nan, 'panel_length must be > 0, got nan'),
+    ('panel_nodes', 1, r'panel_nodes must be in \[2, 1023\], got 1'),
+    ('panel_nodes', 1024, r'panel_nodes must be in \[2, 1023\], got 1024'),
+    ('min_nodes', 1, 'need 2 <= min_nodes <= panel_nodes, got 1'),
+    ('min_nodes', 8, 'need 2 <= min_nodes <= panel_nodes, got 8'),
+    ('max_panels', 0, 'max_panels must be >= 1, got 0'),
+])
+def test_config_rejects_out_of_range_values(field, value, message):
+    with pytest.raises(QuadratureError, match=message):
+        QuadratureConfig(**{field: value})
+
+
+def test_config_accepts_its_boundaries():
+    for kwargs in ({'panel_nodes': 2, 'min_nodes': 2}, {'panel_nodes': 1023},
+                   {'min_nodes': 7}, {'max_panels': 1}, {'panel_length': 1e-3}):
+        QuadratureConfig(**kwargs)
