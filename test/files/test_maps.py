@@ -110,3 +110,72 @@ def test_bad_inputs_are_refused(tmp_path, example):
     (tmp_path / 'bad.yaml').write_text('image: x.pgm\n')
     with pytest.raises(MapIOError, match='lacks'):
         load_map(tmp_path / 'bad.yaml')
+
+
+def test_write_pgm_refuses_an_image_that_is_not_2d(tmp_path):
+    with pytest.raises(MapIOError, match=r'2-D, got shape \(2, 3, 3\)'):
+        write_pgm(tmp_path / 'x.pgm', np.zeros((2, 3, 3), dtype=np.uint8))
+    assert not (tmp_path / 'x.pgm').exists()
+
+
+@pytest.mark.parametrize('raw, message', [
+    (b'', 'truncated PGM header'),
+    (b'P5\n4 3\n', 'truncated PGM header'),
+    (b'P5 # only a comment\n', 'truncated PGM header'),
+    (b'P2\n1 1\n255\n7', r"magic b'P2'"),
+    (b'P5\n1 1\n65535\n\x00\x07', 'maxval 65535'),
+])
+def test_read_pgm_refuses_what_it_cannot_read(tmp_path, raw, message):
+    path = tmp_path / 'x.pgm'
+    path.write_bytes(raw)
+    with pytest.raises(MapIOError, match=message):
+        read_pgm(path)
+
+
+def test_read_pgm_header_fields_may_be_split_by_any_whitespace(tmp_path):
+    path = tmp_path / 'x.pgm'
+    path.write_bytes(b'P5 2\t1\r\n# two pixels\n 255\n\x05\x06')
+    np.testing.assert_array_equal(read_pgm(path), [[5, 6]])
+
+
+@pytest.mark.parametrize('var_max', [0.0, -1.0, np.inf, np.nan])
+def test_save_map_refuses_a_bad_var_max(tmp_path, example, var_max):
+    grid, prob, var, _ = example
+    with pytest.raises(MapIOError, match=f'var_max must be a finite number > 0, got {var_max}'):
+        save_map(tmp_path / 'm', grid, prob, var, var_max=var_max)
+
+
+def _write_yaml(path, **meta):
+    base = {'image': 'map.pgm', 'resolution': 0.5, 'origin': [1.0, 2.0, 0.0], 'negate': 0,
+            'occupied_thresh': 0.65, 'free_thresh': 0.25}
+    base.update(meta)
+    path.write_text(yaml.safe_dump(base))
+    return path
+
+
+def test_load_map_refuses_a_yaml_that_is_not_a_mapping(tmp_path):
+    path = tmp_path / 'list.yaml'
+    path.write_text('- image\n- map.pgm\n')
+    with pytest.raises(MapIOError, match="not a mapping: '.*list.yaml'"):
+        load_map(path)
+
+
+@pytest.mark.parametrize('mode', ['scale', 'raw'])
+def test_load_map_refuses_modes_other_than_trinary(tmp_path, mode):
+    with pytest.raises(MapIOError, match=f"only mode trinary is supported, got '{mode}'"):
+        load_map(_write_yaml(tmp_path / 'm.yaml', mode=mode))
+
+
+def test_load_map_reads_an_absolute_image_path_and_the_negate_rule(tmp_path):
+    # One row, image order: black, mid grey, white.
+    image = np.array([[0, 128, 255]], dtype=np.uint8)
+    write_pgm(tmp_path / 'elsewhere.pgm', image)
+    sub = tmp_path / 'sub'
+    sub.mkdir()
+    plain = load_map(_write_yaml(sub / 'plain.yaml', image=str(tmp_path / 'elsewhere.pgm'),
+                                 mode='Trinary'))
+    np.testing.assert_array_equal(plain.data, [[100, -1, 0]])
+    assert plain.grid == GridSpec(1.0, 2.0, 0.5, width=3, height=1)
+    negated = load_map(_write_yaml(sub / 'neg.yaml', image=str(tmp_path / 'elsewhere.pgm'),
+                                   negate=1))
+    np.testing.assert_array_equal(negated.data, [[0, -1, 100]])
