@@ -15,11 +15,18 @@
 
 """GPExpert against scikit-learn, finite differences and a freshly built expert."""
 
+from dataclasses import dataclass
+import functools
+import re
+
 from gp_reference import SquaredExponential
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
-from imgp_mapping.gp.expert import GPError, GPExpert, Hyperparameters
+from imgp_mapping.gp.expert import GPError, GPExpert, HyperBounds, Hyperparameters
+from imgp_mapping.gp.kernels import Kernel, Matern32
+from imgp_mapping.gp.linalg import cholesky_jitter
 import numpy as np
 import pytest
+from scipy.linalg import LinAlgError
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, RBF, WhiteKernel
 
@@ -312,3 +319,238 @@ def test_a_second_kernel_plugs_into_the_expert():
     exact = GPExpert(beams.obs, kernel=SquaredExponential, hyper=hyper, length_knot_ratio=None)
     assert beams.fit(max_iter=50) == pytest.approx(exact.fit(max_iter=50), rel=1e-6, abs=1e-6)
     assert beams.nlml() < GPExpert(beams.obs, kernel=SquaredExponential, hyper=hyper).nlml()
+
+
+@pytest.mark.parametrize('kwargs, message', [
+    ({'renode_ratio': 1.0}, 'renode_ratio must be > 1, got 1.0'),
+    ({'renode_ratio': 0.5}, 'renode_ratio must be > 1, got 0.5'),
+    ({'length_knot_ratio': 1.0}, 'length_knot_ratio must be > 1 or None, got 1.0'),
+    ({'length_knot_ratio': 0.9}, 'length_knot_ratio must be > 1 or None, got 0.9'),
+])
+def test_rejects_ratios_that_are_not_above_one(kwargs, message):
+    with pytest.raises(GPError, match=message):
+        GPExpert(Observations.empty(), **kwargs)
+
+
+def test_len_and_jitter_of_a_factor_not_yet_made():
+    # Two copies of one point and almost no noise: singular without jitter.
+    x = np.array([[1.0, 2.0], [1.0, 2.0], [3.0, 0.0]])
+    expert = GPExpert(Observations(x, x.copy(), np.ones(3), np.zeros(3, dtype=bool)),
+                      hyper=Hyperparameters(1.0, 1.0, 1e-300))
+    assert len(expert) == 3
+    assert expert.jitter > 0.0
+    gram = expert.chol @ expert.chol.T
+    np.testing.assert_allclose(np.diag(gram), 1.0 + expert.jitter, rtol=1e-12)
+
+
+@dataclass(frozen=True)
+class Indefinite(Kernel):
+    """A Matern-3/2 negated for ``l > above``: there its covariance has a negative diagonal."""
+
+    length_scale: float = 1.0
+    signal_var: float = 1.0
+    above: float = 0.0
+
+    def evaluate_unit(self, r, *, out, scratch, d_length=None):
+        Matern32(self.length_scale).evaluate_unit(r, out=out, scratch=scratch,
+                                                  d_length=d_length)
+        if self.length_scale <= self.above:
+            return out
+        np.negative(out, out=out)
+        if d_length is not None:
+            np.negative(d_length, out=d_length)
+        return out
+
+
+@pytest.mark.parametrize('knot_ratio', [1.2, None])
+def test_a_covariance_that_cannot_be_factorised_is_a_gp_error(knot_ratio):
+    rng = np.random.default_rng(11)
+    hyper = Hyperparameters(1.0, 1.0, 0.1)
+    # With sf2 fixed at 1 and sn2 at most 0.5 no hyperparameter in the bounds helps.
+    expert = GPExpert(point_obs(rng, 10), kernel=Indefinite, hyper=hyper,
+                      learn_signal_var=False, length_knot_ratio=knot_ratio,
+                      bounds=HyperBounds(noise_var=(1e-4, 0.5)))
+    message = re.escape(f'cannot factorise the covariance at {hyper!r}')
+    with pytest.raises(GPError, match=message):
+        expert.nlml()
+    with pytest.raises(GPError, match='cannot factorise the covariance'):
+        expert.fit(max_iter=5)
+    # The failed fit keeps the starting hyperparameters.
+    assert expert.hyper == hyper
+
+
+def test_nlml_and_gradient_of_an_empty_expert_are_zero():
+    value, grad = GPExpert(Observations.empty()).nlml_and_gradient(np.zeros(3))
+    assert value == 0.0
+    np.testing.assert_array_equal(grad, np.zeros(3))
+
+
+def _on_the_upper_length_bound():
+    # A nearly linear function asks for a length-scale far above the bound of 1 m, so the
+    # fit ends on the bound, which is the first knot (the start).
+    rng = np.random.default_rng(12)
+    x = rng.uniform(0.0, 5.0, (40, 2))
+    obs = Observations(x, x.copy(), 0.3 * x[:, 0] + 0.01 * rng.standard_normal(40),
+                       np.zeros(40, dtype=bool))
+    return GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1),
+                    bounds=HyperBounds(length_scale=(0.05, 1.0)))
+
+
+def test_fit_ending_on_a_knot_gives_the_exact_factor():
+    expert = _on_the_upper_length_bound()
+    value = expert.fit(max_iter=30)
+    assert expert.hyper.length_scale == pytest.approx(1.0, rel=1e-12)
+    fresh = GPExpert(expert.obs, hyper=expert.hyper)
+    np.testing.assert_allclose(expert.chol, fresh.chol, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(expert.alpha, fresh.alpha, rtol=1e-9, atol=1e-10)
+    assert value == pytest.approx(fresh.nlml(), rel=1e-10)
+
+
+def test_fit_falls_back_to_an_exact_factor_when_the_knot_factor_fails(monkeypatch):
+    import imgp_mapping.gp.expert as expert_module
+
+    calls = []
+
+    def fail_once(a):
+        calls.append(a.shape)
+        if len(calls) == 1:
+            raise LinAlgError('refused once by the test')
+        return cholesky_jitter(a)
+
+    expert = _on_the_upper_length_bound()
+    # A factor at the starting hyperparameters, which the fit must not leave in place.
+    expert.nlml()
+    monkeypatch.setattr(expert_module, 'cholesky_jitter', fail_once)
+    value = expert.fit(max_iter=30)
+    assert len(calls) == 2
+    fresh = GPExpert(expert.obs, hyper=expert.hyper)
+    np.testing.assert_allclose(expert.chol, fresh.chol, rtol=1e-10, atol=1e-12)
+    assert value == pytest.approx(fresh.nlml(), rel=1e-10)
+
+
+def test_set_hyper_refactorises_and_renodes_only_past_the_ratio():
+    rng = np.random.default_rng(13)
+    obs = beam_obs(rng, scans=4)
+    start = Hyperparameters(1.0, 1.0, 0.1)
+    near, far = Hyperparameters(1.3, 0.8, 0.2), Hyperparameters(3.0, 0.8, 0.2)
+    expert = GPExpert(obs, hyper=start)
+    expert.nlml()
+    expert.set_hyper(near)
+    # Within renode_ratio (1.5) the nodes stay those made for l = 1.
+    assert expert.hyper == near and expert.reference_length == 1.0
+    same_nodes = GPExpert(obs, hyper=start).nlml_and_gradient(near.to_log())[0]
+    assert expert.nlml() == pytest.approx(same_nodes, rel=1e-10)
+    expert.set_hyper(far)
+    assert expert.reference_length == 3.0
+    fresh = GPExpert(obs, hyper=far)
+    np.testing.assert_allclose(expert.chol, fresh.chol, rtol=1e-10, atol=1e-12)
+    assert expert.nlml() == pytest.approx(fresh.nlml(), rel=1e-10)
+    empty = GPExpert(Observations.empty())
+    empty.set_hyper(far)
+    assert empty.hyper == far and empty.nlml() == 0.0
+
+
+def test_a_failed_set_hyper_leaves_no_stale_factor():
+    rng = np.random.default_rng(20)
+    expert = GPExpert(point_obs(rng, 10), kernel=functools.partial(Indefinite, above=2.0),
+                      hyper=Hyperparameters(1.0, 1.0, 0.1))
+    before = expert.nlml()
+    assert np.isfinite(before)
+    with pytest.raises(GPError, match='cannot factorise'):
+        expert.set_hyper(Hyperparameters(3.0, 1.0, 0.1))
+    with pytest.raises(GPError, match='cannot factorise'):
+        expert.nlml()
+
+
+def test_the_inverse_factor_is_made_once_per_factor(monkeypatch):
+    import imgp_mapping.gp.expert as expert_module
+
+    rng = np.random.default_rng(14)
+    expert = GPExpert(large_obs(rng), hyper=Hyperparameters(0.9, 1.1, 0.1))
+    xs = rng.uniform(-1.0, 7.0, (expert.n, 2))
+    calls = []
+    dtrtri = expert_module.lapack.dtrtri
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return dtrtri(*args, **kwargs)
+
+    monkeypatch.setattr(expert_module.lapack, 'dtrtri', counted)
+    first = expert.predict(xs)
+    second = expert.predict(xs)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(first[0], second[0])
+    np.testing.assert_array_equal(first[1], second[1])
+
+
+def test_a_singular_triangular_inverse_is_a_gp_error(monkeypatch):
+    import imgp_mapping.gp.expert as expert_module
+
+    rng = np.random.default_rng(15)
+    expert = GPExpert(large_obs(rng), hyper=Hyperparameters(0.9, 1.1, 0.1))
+    monkeypatch.setattr(expert_module.lapack, 'dtrtri', lambda c, lower: (c, 3))
+    with pytest.raises(GPError, match=r'singular Cholesky factor \(trtri info 3\)'):
+        expert.loo()
+    with pytest.raises(GPError, match=r'singular Cholesky factor \(trtri info 3\)'):
+        expert.predict(rng.uniform(0.0, 5.0, (expert.n, 2)))
+
+
+def test_predict_obs_of_an_empty_expert_is_the_prior():
+    rng = np.random.default_rng(16)
+    obs = beam_obs(rng)
+    hyper = Hyperparameters(0.8, 1.7, 0.1)
+    mean, var = GPExpert(Observations.empty(), hyper=hyper).predict_obs(obs)
+    np.testing.assert_array_equal(mean, 0.0)
+    # An expert whose data lie a kilometre away predicts the prior as well.
+    far = obs.subset(np.arange(4))
+    far = Observations(far.start + 1e3, far.end + 1e3, far.y, far.is_segment)
+    ref_mean, ref_var = GPExpert(far, hyper=hyper).predict_obs(obs)
+    np.testing.assert_allclose(ref_mean, 0.0, atol=1e-12)
+    np.testing.assert_allclose(var, ref_var, rtol=1e-12)
+    np.testing.assert_allclose(var[~obs.is_segment], 1.7)
+
+
+def test_append_to_a_factorised_expert_extends_the_factor():
+    rng = np.random.default_rng(17)
+    obs = beam_obs(rng, scans=4)
+    hyper = Hyperparameters(0.7, 1.3, 0.05)
+    grown = GPExpert(obs.subset(np.arange(10)), hyper=hyper)
+    grown.nlml()
+    grown.append(obs.subset(np.arange(10, len(obs))))
+    fresh = GPExpert(obs, hyper=hyper)
+    np.testing.assert_allclose(grown.chol, fresh.chol, atol=1e-10)
+    np.testing.assert_allclose(grown.alpha, fresh.alpha, rtol=1e-8, atol=1e-10)
+    # An empty expert that was factorised (an empty factor) factorises on its first data.
+    empty = GPExpert(Observations.empty(), hyper=hyper)
+    assert empty.jitter == 0.0
+    empty.append(obs)
+    np.testing.assert_allclose(empty.chol, fresh.chol, atol=1e-10)
+
+
+def test_append_refactorises_when_the_block_update_fails(monkeypatch):
+    import imgp_mapping.gp.expert as expert_module
+
+    rng = np.random.default_rng(18)
+    obs = beam_obs(rng, scans=4)
+    hyper = Hyperparameters(0.7, 1.3, 0.05)
+    grown = GPExpert(obs.subset(np.arange(10)), hyper=hyper)
+    grown.nlml()
+
+    def refuse(*args, **kwargs):
+        raise LinAlgError('Schur complement refused by the test')
+
+    monkeypatch.setattr(expert_module, 'cholesky', refuse)
+    grown.append(obs.subset(np.arange(10, len(obs))))
+    fresh = GPExpert(obs, hyper=hyper)
+    np.testing.assert_allclose(grown.chol, fresh.chol, atol=1e-10)
+    assert grown.nlml() == pytest.approx(fresh.nlml(), rel=1e-10)
+
+
+def test_append_refuses_another_segment_form():
+    rng = np.random.default_rng(19)
+    expert = GPExpert(beam_obs(rng, 'integral'))
+    with pytest.raises(GPError, match="segment form 'mean' differs from 'integral'"):
+        expert.append(beam_obs(rng, 'mean'))
+    empty = GPExpert(Observations.empty())
+    empty.append(beam_obs(rng, 'mean'))
+    assert empty.obs.segment_form == 'mean'
