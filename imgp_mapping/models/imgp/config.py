@@ -250,48 +250,16 @@ class IMGPConfig:
 
     def __post_init__(self) -> None:
         validate(self, IMGPError)
-        if self.prediction not in PREDICTION_MODES:
-            msg = f'prediction must be one of {PREDICTION_MODES}, got {self.prediction!r}'
-            raise IMGPError(msg)
-        for name in ('max_iterations', 'initial_expert_size', 'min_samples'):
-            if getattr(self, name) < 1:
-                msg = f'{name} must be >= 1, got {getattr(self, name)!r}'
-                raise IMGPError(msg)
-        for name in ('burn_in', 'learn_iters', 'initial_learn_iters', 'min_expert_size',
-                     'max_expert_size'):
-            if getattr(self, name) < 0:
-                msg = f'{name} must be >= 0, got {getattr(self, name)!r}'
-                raise IMGPError(msg)
+        # The declared ranges and choices are checked by validate; what follows relates options.
         if 0 < self.max_expert_size < 2:
             msg = f'max_expert_size must be 0 or >= 2, got {self.max_expert_size!r}'
-            raise IMGPError(msg)
-        if not (0.0 < self.sweep_fraction <= 1.0):
-            msg = f'sweep_fraction must be in (0, 1], got {self.sweep_fraction!r}'
-            raise IMGPError(msg)
-        if self.learn not in ('all', 'changed'):
-            msg = f"learn must be 'all' or 'changed', got {self.learn!r}"
-            raise IMGPError(msg)
-        if self.sampler not in SAMPLERS:
-            msg = f'sampler must be one of {SAMPLERS}, got {self.sampler!r}'
-            raise IMGPError(msg)
-        if self.parallel_batches < 1:
-            msg = f'parallel_batches must be >= 1, got {self.parallel_batches!r}'
-            raise IMGPError(msg)
-        if self.proposal not in PROPOSALS:
-            msg = f'proposal must be one of {PROPOSALS}, got {self.proposal!r}'
             raise IMGPError(msg)
         if self.proposal == 'lattice' and self.gate_backend != 'field':
             msg = "proposal 'lattice' draws from the field gate: it needs gate_backend 'field'"
             raise IMGPError(msg)
-        if self.gate_backend not in ('field', 'graph'):
-            msg = f"gate_backend must be 'field' or 'graph', got {self.gate_backend!r}"
-            raise IMGPError(msg)
         if self.gate_spacing is not None and not (math.isfinite(self.gate_spacing)
                                                   and self.gate_spacing > 0):
             msg = f'gate_spacing must be None or a finite number > 0, got {self.gate_spacing!r}'
-            raise IMGPError(msg)
-        if not (self.tolerance >= 0):
-            msg = f'tolerance must be >= 0, got {self.tolerance!r}'
             raise IMGPError(msg)
         self.gate_config()  # validates alpha, phi, cutoff, location
 
