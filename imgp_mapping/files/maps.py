@@ -132,7 +132,11 @@ def read_pgm(path: os.PathLike[str] | str) -> NDArray[np.uint8]:
         while pos < len(raw) and raw[pos:pos + 1].isspace():
             pos += 1
         if raw[pos:pos + 1] == b'#':
-            pos = raw.index(b'\n', pos) + 1
+            newline = raw.find(b'\n', pos)
+            if newline < 0:
+                msg = f'truncated PGM header (a comment runs to the end) in {str(path)!r}'
+                raise MapIOError(msg)
+            pos = newline + 1
             continue
         end = pos
         while end < len(raw) and not raw[end:end + 1].isspace():
@@ -145,9 +149,21 @@ def read_pgm(path: os.PathLike[str] | str) -> NDArray[np.uint8]:
     if fields[0] != b'P5':
         msg = f'not a binary PGM (P5): magic {fields[0]!r} in {str(path)!r}'
         raise MapIOError(msg)
-    width, height, maxval = (int(v) for v in fields[1:])
+    try:
+        width, height, maxval = (int(v) for v in fields[1:])
+    except ValueError:
+        msg = f'PGM header fields must be integers, got {fields[1:]!r} in {str(path)!r}'
+        raise MapIOError(msg) from None
+    if width <= 0 or height <= 0 or maxval <= 0:
+        msg = (f'PGM size and maxval must be positive, got {width!r} x {height!r}, '
+               f'maxval {maxval!r} in {str(path)!r}')
+        raise MapIOError(msg)
     if maxval > 255:
         msg = f'16-bit PGM not supported, maxval {maxval!r}'
+        raise MapIOError(msg)
+    if len(raw) - (pos + 1) < width * height:
+        msg = (f'PGM pixel data short: {len(raw) - (pos + 1)!r} bytes for {width!r} x '
+               f'{height!r} in {str(path)!r}')
         raise MapIOError(msg)
     pixels = np.frombuffer(raw, dtype=np.uint8, count=width * height, offset=pos + 1)
     return pixels.reshape(height, width).copy()

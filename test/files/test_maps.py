@@ -179,3 +179,18 @@ def test_load_map_reads_an_absolute_image_path_and_the_negate_rule(tmp_path):
     negated = load_map(_write_yaml(sub / 'neg.yaml', image=str(tmp_path / 'elsewhere.pgm'),
                                    negate=1))
     np.testing.assert_array_equal(negated.data, [[0, -1, 100]])
+
+
+@pytest.mark.parametrize('content, reason', [
+    (b'P5\n# a comment with no end', 'comment runs to the end'),
+    (b'P5\nx 1\n255\n\x00', 'must be integers'),
+    (b'P5\n-1 1\n255\n\x00', 'must be positive'),
+    (b'P5\n2 0\n255\n\x00', 'must be positive'),
+    (b'P5\n3 2\n255\n\x00\x00', 'pixel data short'),
+])
+def test_read_pgm_refuses_a_malformed_file_with_its_path(tmp_path, content, reason):
+    path = tmp_path / 'bad.pgm'
+    path.write_bytes(content)
+    with pytest.raises(MapIOError, match=reason) as err:
+        read_pgm(path)
+    assert str(path) in str(err.value)
