@@ -48,7 +48,8 @@ from typing import Any, Iterator, Mapping, Sequence, TypeVar, Union
 
 __all__ = ['add_arguments', 'build', 'carry', 'declarations', 'from_arguments', 'group',
            'load_profile', 'markdown', 'Option', 'option', 'OptionError', 'PROFILES',
-           'params_file', 'profile_dir', 'profile_path', 'shared', 'validate']
+           'params_file', 'profile_dir', 'profile_path', 'shared', 'unlimited_as_none',
+           'validate']
 
 _KEY = 'imgp_mapping.option'
 _T = TypeVar('_T')
@@ -199,6 +200,11 @@ def shared(cls: type, name: str, *, default: Any = MISSING, dynamic: bool | None
                                dynamic=meta.dynamic if dynamic is None else dynamic)
     return field(default=source.default if default is MISSING else default,
                  metadata={_KEY: meta})
+
+
+def unlimited_as_none(value: float) -> float | None:
+    """Return ``value``, or None where it is ``inf`` (no limit), for functions that spell it so."""
+    return value if math.isfinite(value) else None
 
 
 def carry(config: Any, target: type[_T], **changes: Any) -> _T:

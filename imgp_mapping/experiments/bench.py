@@ -59,7 +59,7 @@ from imgp_mapping.geometry.observations import (Beams, beams_to_observations, co
                                                 Observations)
 from imgp_mapping.models.imgp.config import IMGPConfig, SamplerName
 from imgp_mapping.online.session import SessionConfig
-from imgp_mapping.options import add_arguments
+from imgp_mapping.options import add_arguments, unlimited_as_none
 import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import norm
@@ -516,8 +516,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             methods=methods, resolution=args.resolution, sk_spacing=spacing,
             iterations=args.iterations or (2 if args.quick else 30), seed=args.seed, show=show,
             max_segment_length=args.max_segment_length, sampler=args.sampler,
-            max_length_scale=(args.max_length_scale if math.isfinite(args.max_length_scale)
-                              else None))
+            max_length_scale=unlimited_as_none(args.max_length_scale))
     if 'b' in parts:
         report['scaling'] = scaling_series(
             sizes=sizes, resolution=args.resolution,

@@ -66,7 +66,7 @@ from imgp_mapping.geometry.observations import Beams, beams_to_observations, Obs
 from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.online.session import SessionConfig
 from imgp_mapping.options import (add_arguments, build, declarations, from_arguments, load_profile,
-                                  option, PROFILES, shared, validate)
+                                  option, PROFILES, shared, unlimited_as_none, validate)
 import numpy as np
 from numpy.typing import NDArray
 
@@ -230,7 +230,7 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
         return run_ogm(grid, beams, config, show)
     t0 = time.perf_counter()
     margin = config.predict_margin
-    mask = prediction_mask(grid, beams, margin if math.isfinite(margin) else None)
+    mask = prediction_mask(grid, beams, unlimited_as_none(margin))
     mask_s = time.perf_counter() - t0
     if method in ('gp', 'imgp'):
         run = run_gp if method == 'gp' else run_imgp
@@ -280,9 +280,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     beams = _beams(log, chosen, config)
     obs = beams_to_observations(beams, stop_short=config.stop_short,
                                 segment_form=config.segment_form,
-                                max_segment_length=(config.max_segment_length
-                                                    if math.isfinite(config.max_segment_length)
-                                                    else None))
+                                max_segment_length=unlimited_as_none(config.max_segment_length))
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 import json
-import math
 import pathlib
 import platform
 import sys
@@ -37,7 +36,7 @@ from imgp_mapping.geometry.observations import beams_to_observations, Observatio
 from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.models.pipeline import PipelineResult, run_pipeline
 from imgp_mapping.online.session import SessionConfig
-from imgp_mapping.options import add_arguments
+from imgp_mapping.options import add_arguments, unlimited_as_none
 import numpy as np
 from numpy.typing import NDArray
 
@@ -352,8 +351,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                  segment_form=args.segment_form, iterations=args.iterations,
                  toy='imgp' in methods and not args.no_toy, figures=not args.no_figures,
                  toy_seeds=args.toy_seeds,
-                 max_segment_length=(args.max_segment_length
-                                     if math.isfinite(args.max_segment_length) else None),
+                 max_segment_length=unlimited_as_none(args.max_segment_length),
                  sampler=args.sampler)
     print(_markdown(report))
     return 0

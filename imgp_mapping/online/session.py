@@ -60,7 +60,7 @@ from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.models.median import MedianMap
 from imgp_mapping.models.pipeline import iterate_once
 from imgp_mapping.online.backends import make_backend, UNOBSERVED_VARIANCE
-from imgp_mapping.options import option, shared, validate
+from imgp_mapping.options import option, shared, unlimited_as_none, validate
 import numpy as np
 from numpy.typing import NDArray
 
@@ -222,11 +222,6 @@ class Snapshot:
     var: NDArray[np.float64]
     stamp_ns: int
     stats: StepStats
-
-
-def _limit(value: float) -> float | None:
-    """``value``, or None where it is ``inf`` (no limit) for the functions that spell it so."""
-    return value if math.isfinite(value) else None
 
 
 class MappingSession:
@@ -419,7 +414,8 @@ class MappingSession:
     def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
         obs = beams_to_observations(beams, stop_short=self.config.stop_short,
                                     segment_form=self.config.segment_form,
-                                    max_segment_length=_limit(self.config.max_segment_length))
+                                    max_segment_length=unlimited_as_none(
+                                        self.config.max_segment_length))
         if self._backend is None:
             self._backend = make_backend(self.config, self._rng)
         if self.config.fixed_bounds is None:

@@ -55,6 +55,7 @@ from imgp_mapping.files import maps
 from imgp_mapping.geometry.observations import ObservationError
 from imgp_mapping.online.pairing import ScanPairer
 from imgp_mapping.online.session import MappingSession, SessionError, Snapshot
+from imgp_mapping.options import unlimited_as_none
 from imgp_mapping.ros import convert, parameters
 from imgp_mapping.ros.config import MAPPER_PARAMETERS as PARAMETERS, MapperConfig
 from imgp_mapping.ros.spin import spin_node
@@ -181,8 +182,7 @@ class MapperNode(Node):
     def _buffer(self, robot: str, ready: list[tuple[convert.ScanArrays,
                                                     tuple[float, float, float]]]) -> None:
         # inf: free to the scan's range_max, which add_scan spells None
-        no_return = (self.config.no_return_range if math.isfinite(self.config.no_return_range)
-                     else None)
+        no_return = unlimited_as_none(self.config.no_return_range)
         for scan, pose in ready:
             try:
                 n = self.session.add_scan(pose, scan.angles, scan.ranges,
