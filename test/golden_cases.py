@@ -172,6 +172,36 @@ def golden_path(name: str) -> pathlib.Path:
     return GOLDEN / f'{name}.npz'
 
 
+#: The CPU kernels the cases were recorded with. A sampler's random choices follow the last
+#: bits of its floating-point sums, and OpenBLAS and numpy pick their kernels by the CPU they
+#: run on (AVX-512 ones on a machine that has it), so an unpinned run on another CPU draws
+#: another chain: the same distribution, other numbers. The cases therefore run with the
+#: AVX2 kernels they were recorded with, in a process started for it (numpy and OpenBLAS read
+#: these variables once, when they load).
+PINNED_KERNELS = {'OPENBLAS_CORETYPE': 'Haswell'}
+#: numpy's dispatch targets above AVX2 (turned off where the CPU has them).
+NUMPY_ABOVE_AVX2 = ('X86_V4', 'AVX512_SKX', 'AVX512_CLX', 'AVX512_CNL', 'AVX512_ICL',
+                    'AVX512_SPR')
+
+
+def pinned_environment() -> dict[str, str] | None:
+    """Return the environment that runs the cases on the recorded kernels, or None."""
+    import os
+    from numpy._core._multiarray_umath import __cpu_features__ as features
+    if not (features.get('AVX2') and features.get('FMA3')):
+        return None
+    above = [name for name in NUMPY_ABOVE_AVX2 if features.get(name)]
+    env = dict(os.environ, **PINNED_KERNELS)
+    if above:
+        env['NPY_DISABLE_CPU_FEATURES'] = ' '.join(above)
+    return env
+
+
+def compute(name: str, out: pathlib.Path) -> None:
+    """Compute case ``name`` and save its arrays to ``out`` (run with the pinned kernels)."""
+    np.savez(out, **CASES[name]())
+
+
 def record(names: list[str]) -> None:
     GOLDEN.mkdir(exist_ok=True)
     for name in names:
@@ -182,6 +212,10 @@ def record(names: list[str]) -> None:
 
 
 if __name__ == '__main__':
-    if sys.argv[1:2] != ['--record']:
-        sys.exit('usage: golden_cases.py --record [CASE ...]')
-    record(sys.argv[2:] or list(CASES))
+    if sys.argv[1:2] == ['--compute'] and len(sys.argv) == 4:
+        compute(sys.argv[2], pathlib.Path(sys.argv[3]))
+    elif sys.argv[1:2] == ['--record']:
+        record(sys.argv[2:] or list(CASES))
+    else:
+        sys.exit('usage: golden_cases.py --record [CASE ...] | --compute CASE OUT.npz '
+                 '(with the environment of pinned_environment())')

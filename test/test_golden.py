@@ -14,9 +14,16 @@
 
 """The code reproduces the seeded outputs recorded before the redesign (to 1e-9)."""
 
+import os
+import pathlib
+import subprocess
+import sys
+
 import golden_cases
 import numpy as np
 import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def _params():
@@ -26,12 +33,21 @@ def _params():
 
 
 @pytest.mark.parametrize('name', list(_params()))
-def test_reproduces_the_recorded_outputs(name):
+def test_reproduces_the_recorded_outputs(name, tmp_path):
     if name in golden_cases.DATA_CASES and not golden_cases._data_dir().is_dir():
         pytest.skip(f'real logs not found in {golden_cases._data_dir()} (IMGP_DATA_DIR)')
     with np.load(golden_cases.golden_path(name)) as saved:
         want = {key: saved[key] for key in saved.files}
-    got = golden_cases.CASES[name]()
+    env = golden_cases.pinned_environment()
+    if env is None:
+        pytest.skip('this CPU lacks the AVX2/FMA kernels the cases were recorded with')
+    # The package under test first on the path, as in this process.
+    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(ROOT), env.get('PYTHONPATH')]))
+    out = tmp_path / f'{name}.npz'
+    subprocess.run([sys.executable, golden_cases.__file__, '--compute', name, str(out)],
+                   cwd=ROOT, env=env, check=True, timeout=1800)
+    with np.load(out) as computed:
+        got = {key: computed[key] for key in computed.files}
     assert sorted(got) == sorted(want)
     for key, value in want.items():
         assert got[key].shape == value.shape, key
