@@ -538,7 +538,7 @@ PARAMS: dict[str, Row] = {
 _SCENARIO = 'test/ros/test_demo.py::test_demo_maps_the_scenario_and_writes_its_files'
 _LOG = 'test/ros/test_demo.py::test_demo_streams_a_log_and_scores_the_held_out_scans'
 _REFUSE = 'test/ros/test_demo.py::test_demo_refuses_an_output_path_that_is_a_file'
-_UNCHECKED = 'not checked yet: its effect needs a DDS run no test makes'
+_FLAGS = 'test/ros/test_demo_flags.py::test_demo_flag_does_what_it_says[{}]'
 DEMO_RUNS: dict[str, list[str]] = {'--help': ['--help']}
 DEMO: dict[str, Row] = {
     '--help': Row('--help', _help),
@@ -556,11 +556,11 @@ DEMO: dict[str, Row] = {
     '--max-scans': Row(elsewhere=_LOG),
     '--beam-stride': Row(elsewhere=_LOG, note='accepted; the beam count is not asserted'),
     '--iterations': Row(elsewhere=_LOG, note='accepted; the iteration count is not asserted'),
-    '--seed': Row(note=_UNCHECKED),
-    '--integration-delay': Row(note=_UNCHECKED),
-    '--exclude': Row(note=_UNCHECKED),
-    '--scan-stride': Row(note=_UNCHECKED),
-    '--offline': Row(note=_UNCHECKED),
+    '--seed': Row(elsewhere=_FLAGS.format('--seed')),
+    '--integration-delay': Row(elsewhere=_FLAGS.format('--integration-delay')),
+    '--exclude': Row(elsewhere=_FLAGS.format('--exclude')),
+    '--scan-stride': Row(elsewhere=_FLAGS.format('--scan-stride')),
+    '--offline': Row(elsewhere=_FLAGS.format('--offline')),
 }
 
 
