@@ -26,7 +26,7 @@ import subprocess
 import sys
 
 from imgp_mapping.ros.harness import NodeProcess, parameter_value, ros_args, Watcher
-from nodes_common import reserved_domain
+from nodes_common import reserved_domain, WAIT
 import pytest
 from rcl_interfaces.msg import ParameterType
 
@@ -81,4 +81,15 @@ def test_a_process_that_ignores_ctrl_c_is_killed_after_the_timeout() -> None:
         assert node.process.stdout is not None and node.process.stdout.readline() == 'ready\n'
         assert node.wait(0.2) is None and node.alive()
         assert node.stop(timeout=0.5) == -9 and not node.alive()
+        assert node.stop() == -9  # stopping an ended process only reads its code
         node.process.stdout.close()
+
+
+def test_a_node_process_as_a_context_ends_with_ctrl_c_on_leaving() -> None:
+    with reserved_domain() as domain, Watcher(domain_id=domain) as watcher:
+        with NodeProcess('mapper', {'backend': 'ogm'}, domain_id=domain) as node:
+            # up and spinning (a Ctrl-C during the imports would end it with a traceback)
+            assert watcher.wait_for(lambda: bool(watcher.mapper_status), WAIT)
+            assert node.wait(0.2) is None and node.alive()
+        assert not node.alive() and node.process.returncode == 0
+        assert 'Traceback' not in node.output()
