@@ -65,6 +65,9 @@ def near_observed(seen: NDArray[np.bool_], resolution: float,
         raise ValueError(msg)
     if margin == 0:
         return seen
+    if not seen.any():
+        # distance_transform_edt measures to a background outside the array then.
+        return np.zeros_like(seen)
     from scipy.ndimage import distance_transform_edt
 
     return np.asarray(distance_transform_edt(~seen) * resolution <= margin)

@@ -139,9 +139,6 @@ def test_a_zero_margin_is_the_observed_cells_and_a_negative_one_is_refused() -> 
             coverage.near_observed(seen, 0.5, bad)
 
 
-@pytest.mark.xfail(strict=True, reason='near_observed marks cells near a corner of the grid '
-                   'when no cell is observed: scipy measures distances to a background '
-                   'outside the array (reported; the fix belongs in the package)')
 def test_nothing_is_near_when_nothing_was_observed() -> None:
     seen = np.zeros((3, 4), dtype=bool)
     assert not coverage.near_observed(seen, 0.5, 1.0).any()
