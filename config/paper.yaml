@@ -5,64 +5,116 @@
 # Read-only parameters take effect at start-up; dynamic ones may change at run time.
 mapper:
   ros__parameters:
+    # -- SessionConfig --
     # 'imgp' (OM_IMGP mixture of GP experts) or 'ogm' (log-odds grid)
     backend: imgp
+    # -- GridOptions --
     # grid cell edge [m] [0.005, 10]
     resolution: 0.2
-    # [xmin, ymin, xmax, ymax] covered by the grid [m]; infinite: grow with the data
-    bounds: [-.inf, -.inf, .inf, .inf]
-    # free border around the observations when growing [m] [0, 100]
-    grow_margin: 1.0
+    # 'imgp' predicts only cells within this distance of a cell a beam touched [m], the others
+    # unknown (as map-log); inf: every cell [0, inf]
+    predict_margin: .inf
+    # -- ObservationOptions --
+    # keep every beam_stride-th beam of a scan [1, 10000] (dynamic)
+    beam_stride: 1
+    # free length of a no-return (+inf) reading [m]; 0: drop such beams; inf: to the scan's
+    # range_max (a log's cap) [0, inf] (dynamic)
+    no_return_range: .inf
     # free segment of a returned beam stops this far before the hit [m] [0, 10]
     stop_short: 0.1
     # free segments: 'integral' (label -length, Eq. 7) or 'mean'
     segment_form: integral
-    # iterations after new data before maps enter the median (Alg. 1, line 10) [0, 1000]
-    burn_in: 5
-    # most maps in the element-wise median, the latest (Alg. 1 line 10) [1, 1000]
-    median_window: 30
-    # fewest maps in the median before convergence is tested [1, 1000]
-    min_samples: 10
-    # converged when the median map's mean absolute change falls below this (Alg. 1, line 11) [0,
-    # 1]
-    tolerance: 0.005
-    # most iterations (Alg. 1, line 11; 30 in the paper) [1, 100000]
-    max_iterations: 30
-    # Dirichlet-process concentration (Eq. 16; 5 in the paper) [1e-12, 1e+12]
-    alpha: 5.0
-    # gating length-scale of Eq. 15 [m] (1 in the paper) [0.001, 1000]
-    phi: 1.0
-    # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
-    prediction: median
+    # split free segments into pieces no longer than this [m] (an extension); inf: one segment per
+    # beam, the paper's model [0.001, inf]
+    max_segment_length: .inf
+    # -- OnlineOptions --
+    # [xmin, ymin, xmax, ymax] covered by the grid [m]; infinite: grow with the data
+    bounds: [-.inf, -.inf, .inf, .inf]
+    # free border around the observations when growing [m] [0, 100]
+    grow_margin: 1.0
     # largest grid allowed [cells] [1, 100000000]
     max_cells: 4000000
     # buffered scans join the map once the oldest has waited this long [s] (0: at the next step)
     # [0, 3600]
     integration_delay: 0.0
-    # 'imgp' predicts only cells within this distance of a cell a beam touched [m], the others
-    # unknown (as map-log); inf: every cell [0, inf]
-    predict_margin: .inf
-    # Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7) [0.05, 100]
-    quadrature_panel_length: 2.0
-    # Clenshaw-Curtis nodes per panel [2, 1023]
-    quadrature_panel_nodes: 5
-    # split free segments into pieces no longer than this [m] (an extension); inf: one segment per
-    # beam, the paper's model [0.001, inf]
-    max_segment_length: .inf
-    # indicator updates: 'gibbs' (Eq. 17 over every candidate expert), 'metropolis' (one expert
-    # proposed by the gate; cheaper) or 'parallel' (that step for all units of a batch at once,
-    # vectorised)
-    sampler: metropolis
-    # how 'parallel' draws from the gate: 'shares' (every nearby expert's share) or 'lattice' (one
-    # draw through the summed field; cheaper where experts overlap)
-    proposal: shares
-    # share of the units an iteration updates, at random (new units always); 1: all [1e-06, 1]
-    sweep_fraction: 1.0
+    # most maps in the element-wise median, the latest (Alg. 1 line 10) [1, 1000]
+    median_window: 30
+    # seconds between the starts of two iterations [0, 3600] (dynamic)
+    iteration_period: 0.2
+    # -- ExpertOptions --
+    # optimiser iterations per expert and iteration (Alg. 1, line 7), warm-started [0, 1000]
+    learn_iters: 2
+    # optimiser iterations of the initial training (Alg. 1, line 4) [0, 10000]
+    initial_learn_iters: 30
+    # experts with fewer observations keep the default hyperparameters [0, 100000000]
+    min_expert_size: 20
+    # an expert larger than this after a sweep is split along its principal axis (0: never) [0,
+    # 1000000]
+    max_expert_size: 300
+    # the first batch is k-means partitioned into ceil(n / initial_expert_size) experts (Alg. 1,
+    # line 3) [1, 1000000]
+    initial_expert_size: 100
+    # k-means of the first partition on segment 'endpoints' or 'midpoints'
+    initial_partition: endpoints
+    # PLSC squashing (Eq. 8): one 'pooled' over all experts or one per 'expert'
+    plsc: pooled
+    # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
+    prediction: median
+    # gate weights below this are dropped in the 'mixture' prediction [0, 1]
+    mixture_threshold: 0.001
+    # learn the signal variance too (the paper learns sn2 and l, sf2 = 1)
+    learn_signal_var: false
+    # hyperparameters: each 'expert' learns its own, or one 'pooled' theta for all
+    hyper_sharing: expert
     # expert training per iteration: 'all' or 'changed' (experts whose data changed)
     learn: all
     # upper bound of the GP experts' length-scale [m]; inf: the model's own (the mixture's 1 m,
     # OM_GP's 20 m) [0.001, inf]
     max_length_scale: .inf
+    # Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7) [0.05, 100]
+    quadrature_panel_length: 2.0
+    # Clenshaw-Curtis nodes per panel [2, 1023]
+    quadrature_panel_nodes: 5
+    # -- GateOptions --
+    # Dirichlet-process concentration (Eq. 16; 5 in the paper) [1e-12, 1e+12]
+    alpha: 5.0
+    # gating length-scale of Eq. 15 [m] (1 in the paper) [0.001, 1000]
+    phi: 1.0
+    # the gate kernel K_phi is cut off beyond gate_cutoff * phi [0.001, 1000]
+    gate_cutoff: 3.0
+    # segment location for the gate: 'nodes' (average over quadrature nodes) or 'midpoint'
+    gate_location: nodes
+    # gate: per-expert 'field' on a lattice, or the neighbour 'graph' (memory grows with the
+    # density of the data)
+    gate_backend: field
+    # -- SamplerOptions --
+    # indicator updates: 'gibbs' (Eq. 17 over every candidate expert), 'metropolis' (one expert
+    # proposed by the gate; cheaper) or 'parallel' (that step for all units of a batch at once,
+    # vectorised)
+    sampler: metropolis
+    # batches per sweep of the 'parallel' sampler [1, 10000]
+    parallel_batches: 1
+    # how 'parallel' draws from the gate: 'shares' (every nearby expert's share) or 'lattice' (one
+    # draw through the summed field; cheaper where experts overlap)
+    proposal: shares
+    # share of the units an iteration updates, at random (new units always); 1: all [1e-06, 1]
+    sweep_fraction: 1.0
+    # the sweep skips experts whose gate prior is below this fraction of the largest [0, 1]
+    prior_floor: 0.05
+    # indicator units: a 'beam' (hit and free segment together) or each 'observation' (Eq. 17 as
+    # written)
+    units: beam
+    # -- ConvergenceOptions --
+    # most iterations (Alg. 1, line 11; 30 in the paper) [1, 100000]
+    max_iterations: 30
+    # iterations after new data before maps enter the median (Alg. 1, line 10) [0, 1000]
+    burn_in: 5
+    # converged when the median map's mean absolute change falls below this (Alg. 1, line 11) [0,
+    # 1]
+    tolerance: 0.005
+    # fewest maps in the median before convergence is tested [1, 1000]
+    min_samples: 10
+    # -- the mapper node --
     # robot namespaces; each has <ns>/scan and <ns>/pose
     robots: [robot1, robot2]
     # scan topic name relative to each robot namespace
@@ -73,17 +125,12 @@ mapper:
     map_frame: map
     # seed of the Gibbs sampler [0, 2147483647]
     seed: 0
-    # seconds between the starts of two iterations [0, 3600] (dynamic)
-    iteration_period: 0.2
+    # -- PairingOptions --
     # largest gap between a scan and the poses it is interpolated from [s] [0, 60] (dynamic)
     pose_tolerance: 0.05
     # how long a scan waits for its pose before it is dropped [s] [0, 600] (dynamic)
     pose_wait: 2.0
-    # keep every beam_stride-th beam of a scan [1, 10000] (dynamic)
-    beam_stride: 1
-    # free length of a no-return (+inf) reading [m]; 0: drop such beams; inf: to the scan's
-    # range_max (a log's cap) [0, inf] (dynamic)
-    no_return_range: .inf
+    # -- the mapper node --
     # scans with more beams are dropped as malformed [1, 10000000] (dynamic)
     max_beams: 20000
     # cells whose variance is at least this are published as -1 [0, 1e+06] (dynamic)

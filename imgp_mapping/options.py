@@ -13,13 +13,31 @@
 # limitations under the License.
 
 """
-Options declared once: type, default, range and meaning on the config dataclass field.
+Options declared once: type, default, range and meaning on a group dataclass's field.
 
-A config dataclass declares each user-facing option with :func:`option` (or, where it repeats
-another config's option, :func:`shared`, which copies that declaration). :func:`declarations`
-walks a config, nested ones included, and yields an :class:`Option` per declared field: the ROS
-parameters of the nodes (:mod:`imgp_mapping.ros.parameters`), the command-line flags
-(:func:`add_arguments`) and ``docs/parameters.md`` (:func:`markdown`) are generated from them.
+Each user-facing option is declared with :func:`option` on a small *option group*
+(:class:`OptionGroup`), one responsibility each, in the layer it belongs to: the grid and the
+observations in :mod:`imgp_mapping.geometry.options`, log reading in
+:mod:`imgp_mapping.files.logs.options`, the experts, the gate, the sampler and the convergence
+of Alg. 1 in :mod:`imgp_mapping.models.options`, the online session's growth and pace and the
+scan/pose pairing in :mod:`imgp_mapping.online.options`. The user-facing configs (the session,
+``map-log``, the nodes) *compose* groups as fields declared with :func:`group`, and may declare
+options of their own that nothing else has (``map-log``'s ``method``, the node's ``robots``).
+
+A composed group is *flat* by default: its options keep their own names (``resolution``, not
+``grid.resolution``), so the ROS parameters and the flags are flat and unique;
+:func:`declarations` refuses a config where two groups declare the same name. A group can
+rename an option for one config (``map-log``'s ``--iterations`` is
+:class:`~imgp_mapping.models.options.ConvergenceOptions`'s ``max_iterations``).
+:func:`declarations` yields an :class:`Option` per declared field with its name and its
+attribute path (``('grid', 'resolution')``): the ROS parameters of the nodes
+(:mod:`imgp_mapping.ros.parameters`), the command-line flags (:func:`add_arguments`) and
+``docs/parameters.md`` (:func:`markdown`) are generated from them. :class:`Configurable` gives a
+composed config ``of(**flat_names)`` and ``replace(**flat_names)``.
+
+A flat parameter object that a model reads (``IMGPConfig``) declares its fields with
+:func:`shared`, a link to the group's declaration, and :func:`carry` fills it from a composed
+config.
 
 Named profiles are YAML files in ``config/`` in the ROS params-file shape
 (``<node>: ros__parameters: {name: value}``); :func:`load_profile` reads one and
@@ -36,7 +54,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from dataclasses import dataclass, Field, field, fields, is_dataclass, MISSING
+from dataclasses import dataclass, Field, field, fields, MISSING
 import math
 import numbers
 import os
@@ -44,14 +62,15 @@ import pathlib
 import textwrap
 import types
 import typing
-from typing import Any, Iterator, Mapping, Sequence, TypeVar, Union
+from typing import Any, ClassVar, Iterator, Mapping, Self, Sequence, TypeVar, Union
 
-__all__ = ['add_arguments', 'build', 'carry', 'declarations', 'from_arguments', 'group',
-           'load_profile', 'markdown', 'Option', 'option', 'OptionError', 'PROFILES',
-           'params_file', 'profile_dir', 'profile_path', 'shared', 'unlimited_as_none',
-           'validate']
+__all__ = ['add_arguments', 'build', 'carry', 'Configurable', 'declarations', 'from_arguments',
+           'group', 'groups', 'load_profile', 'markdown', 'Option', 'option', 'option_values',
+           'OptionError', 'OptionGroup', 'PROFILES', 'params_file', 'profile_dir',
+           'profile_path', 'shared', 'unlimited_as_none', 'validate']
 
 _KEY = 'imgp_mapping.option'
+_GROUP = 'imgp_mapping.group'
 _T = TypeVar('_T')
 
 #: Profiles shipped in ``config/``: what each holds.
@@ -75,6 +94,12 @@ class _Meta:
 
 
 @dataclass(frozen=True)
+class _Group:
+    flat: bool
+    names: Mapping[str, str]
+
+
+@dataclass(frozen=True)
 class Option:
     """
     One declared option.
@@ -82,7 +107,8 @@ class Option:
     Attributes
     ----------
     name
-        dotted name (``group.option`` for nested configs).
+        the option's name: its field's (or the name its group gives it), flat for a flat
+        group, ``group.option`` for a dotted one.
     kind
         ``bool``, ``int``, ``float``, ``str`` or ``tuple`` (a sequence of ``item``).
     default
@@ -98,7 +124,10 @@ class Option:
     item
         item type of a ``tuple`` option.
     source
-        ``'Class.field'`` whose declaration this one shares, else None.
+        ``'Class.field'`` where the option is declared: the group's field, or the one a
+        :func:`shared` field links to; None for a config's own option.
+    path
+        attribute path from the config (``('grid', 'resolution')``).
 
     """
 
@@ -112,6 +141,7 @@ class Option:
     dynamic: bool = False
     item: type | None = None
     source: str | None = None
+    path: tuple[str, ...] = ()
 
     def check(self, value: Any) -> Any:
         """Return ``value`` coerced to the option's type; raise :class:`OptionError`."""
@@ -185,10 +215,12 @@ def shared(cls: type, name: str, *, default: Any = MISSING, dynamic: bool | None
     """
     Declare a field as the same option as ``cls.name`` (its meaning, range and default).
 
-    The field may have another name (``MapLogConfig.iterations`` is
-    ``IMGPConfig.max_iterations``); :func:`carry` builds ``cls``'s fields from such links.
-    ``default`` overrides the default only where the field's owner documents why; ``dynamic``
-    says whether a node may change it while running (a node's choice, not the option's).
+    For a flat parameter object that a model reads (``IMGPConfig.alpha`` is
+    ``GateOptions.alpha``); a config that users set composes the group instead
+    (:func:`group`). The field may have another name; :func:`carry` follows the links either
+    way. ``default`` overrides the default only where the field's owner documents why;
+    ``dynamic`` says whether a node may change it while running (a node's choice, not the
+    option's).
 
     """
     source = {f.name: f for f in fields(cls)}.get(name)
@@ -209,17 +241,38 @@ def unlimited_as_none(value: float) -> float | None:
 
 def carry(config: Any, target: type[_T], **changes: Any) -> _T:
     """
-    Build ``target`` from the fields of ``config`` declared with :func:`shared` on it.
+    Build ``target`` from the options of ``config``, its composed groups included.
 
-    Every link names a field of ``target`` (checked where it is declared), so no option is
-    dropped because its name differs.
+    A field of ``target`` declared with :func:`shared` takes the value of the option it links
+    to wherever ``config`` holds it (``IMGPConfig.alpha`` from the session's
+    ``gating.alpha``); a field of ``config`` declared as ``shared(target, name)`` sets
+    ``target.name``. Every link names a declared field (checked where it is declared), so no
+    option is dropped because its name differs. Fields ``config`` does not hold keep
+    ``target``'s defaults; ``changes`` come last.
 
     """
-    values = {meta.source[1]: getattr(config, f.name)
-              for f in fields(config) if (meta := f.metadata.get(_KEY)) is not None
-              and meta.source is not None and meta.source[0] is target}
+    held: dict[tuple[type, str], Any] = {}
+    _held(config, held)
+    values: dict[str, Any] = {}
+    for f in fields(typing.cast(Any, target)):
+        meta = f.metadata.get(_KEY)
+        for key in ((meta.source if meta is not None else None), (target, f.name)):
+            if key is not None and key in held:
+                values[f.name] = held[key]
+                break
     values.update(changes)
     return target(**values)
+
+
+def _held(config: Any, out: dict[tuple[type, str], Any]) -> None:
+    """Collect ``{(declaring class, field): value}`` of ``config`` and its groups."""
+    for f in fields(config):
+        meta = f.metadata.get(_KEY)
+        value = getattr(config, f.name)
+        if meta is not None:
+            out[meta.source or (type(config), f.name)] = value
+        elif _GROUP in f.metadata:
+            _held(value, out)
 
 
 def _resolve(tp: Any) -> tuple[type, tuple[str, ...] | None, type | None]:
@@ -249,32 +302,96 @@ def _default(f: Field[Any]) -> Any:
 
 def declarations(cls: type, prefix: str = '') -> Iterator[Option]:
     """
-    Yield the options of a config dataclass in field order, nested configs as ``group.name``.
+    Yield the options of a config dataclass in field order, its composed groups' included.
 
-    A field that holds a config dataclass without being declared itself is a group; fields
-    neither declared nor a group are internal and skipped.
+    A field declared with :func:`group` holds a group: its options follow in its own field
+    order, under their own names (flat) or as ``field.name`` (dotted). Fields neither declared
+    nor a group are internal and skipped. Two options of the same name are an
+    :class:`OptionError` naming both places: a flat parameter or flag must say one thing.
 
     """
+    seen: dict[str, str] = {}
+    for opt in _walk(cls, prefix, (), {}, False):
+        where = '.'.join(opt.path)
+        if opt.name in seen:
+            msg = f'{cls.__name__} declares option {opt.name!r} twice: as {seen[opt.name]} ' \
+                  f'and as {where}'
+            raise OptionError(msg)
+        seen[opt.name] = where
+        yield opt
+
+
+def _walk(cls: type, prefix: str, path: tuple[str, ...], names: Mapping[str, str],
+          grouped: bool) -> Iterator[Option]:
     hints = typing.get_type_hints(cls)
     for f in fields(cls):
         meta = f.metadata.get(_KEY)
         tp = hints[f.name]
         if meta is None:
-            if isinstance(tp, type) and is_dataclass(tp) and f.metadata.get('group', False):
-                yield from declarations(tp, f'{prefix}{f.name}.')
+            g: _Group | None = f.metadata.get(_GROUP)
+            if g is not None:
+                yield from _walk(tp, prefix if g.flat else f'{prefix}{f.name}.',
+                                 (*path, f.name), g.names, True)
             continue
         kind, choices, item = _resolve(tp)
         default = _default(f)
         if kind is float and isinstance(default, int):
             default = float(default)
-        source = None if meta.source is None else f'{meta.source[0].__name__}.{meta.source[1]}'
-        yield Option(f'{prefix}{f.name}', kind, default, meta.meaning, choices, meta.low,
-                     meta.high, meta.dynamic, item, source)
+        source = meta.source if meta.source is not None else (cls, f.name) if grouped else None
+        text = None if source is None else f'{source[0].__name__}.{source[1]}'
+        yield Option(f'{prefix}{names.get(f.name, f.name)}', kind, default, meta.meaning,
+                     choices, meta.low, meta.high, meta.dynamic, item, text, (*path, f.name))
 
 
-def group(factory: type) -> Any:
-    """Declare a field holding a nested config whose options are ``<field>.<option>``."""
-    return field(default_factory=factory, metadata={'group': True})
+def group(factory: type, *, flat: bool = True, names: Mapping[str, str] | None = None
+          ) -> Any:
+    """
+    Declare a field that holds a composed option group, or a composed config.
+
+    Parameters
+    ----------
+    factory
+        the group's dataclass; the field defaults to ``factory()``.
+    flat
+        its options keep their names (``resolution``); else they are ``<field>.<option>``.
+    names
+        ``{field: name}``: options this config gives another name (a flag kept from before
+        the groups, ``{'max_iterations': 'iterations'}``).
+
+    """
+    declared = {f.name for f in fields(factory) if _KEY in f.metadata}
+    unknown = sorted(set(names or ()) - declared)
+    if unknown:
+        msg = f'{factory.__name__} declares no option(s) {unknown}'
+        raise OptionError(msg)
+    return field(default_factory=factory, metadata={_GROUP: _Group(flat, dict(names or {}))})
+
+
+def groups(cls: type) -> Iterator[tuple[tuple[str, ...], type, Mapping[str, str]]]:
+    """Yield ``(path, group class, names)`` of every :class:`OptionGroup` ``cls`` composes."""
+    hints = typing.get_type_hints(cls)
+    for f in fields(cls):
+        g: _Group | None = f.metadata.get(_GROUP)
+        if g is None:
+            continue
+        tp = hints[f.name]
+        if isinstance(tp, type) and issubclass(tp, OptionGroup):
+            yield (f.name,), tp, g.names
+        else:
+            for path, inner, names in groups(tp):
+                yield (f.name, *path), inner, names
+
+
+def _get(config: Any, path: Sequence[str]) -> Any:
+    value = config
+    for part in path:
+        value = getattr(value, part)
+    return value
+
+
+def option_values(config: Any) -> dict[str, Any]:
+    """Return ``{name: value}`` of every declared option of ``config`` (flat names)."""
+    return {opt.name: _get(config, opt.path) for opt in declarations(type(config))}
 
 
 def validate(config: Any, error: type[ValueError] = OptionError) -> None:
@@ -285,13 +402,61 @@ def validate(config: Any, error: type[ValueError] = OptionError) -> None:
 
     """
     for opt in declarations(type(config)):
-        value: Any = config
-        for part in opt.name.split('.'):
-            value = getattr(value, part)
         try:
-            opt.check(value)
+            opt.check(_get(config, opt.path))
         except OptionError as e:
             raise error(str(e)) from None
+
+
+class OptionGroup:
+    """
+    Base of an option group: a frozen dataclass of options with one responsibility.
+
+    A group validates its options on construction (:class:`OptionError`); the configs that
+    compose it (:func:`group`) validate them again in their own exception family.
+
+    """
+
+    def __post_init__(self) -> None:
+        """Check the declared options."""
+        validate(self)
+
+
+class Configurable:
+    """
+    A config that composes groups, built and changed by its options' (flat) names.
+
+    ``SessionConfig.of(resolution=0.1, sampler='parallel')`` and
+    ``config.replace(beam_stride=3)`` route each option name to its group; the config's
+    fields that are no option (``map-log``'s ``exclude``) are set by their names too. Unknown
+    names and bad values raise :attr:`error`, the config's own exception family.
+
+    """
+
+    #: the exception family of the config's errors
+    error: ClassVar[type[ValueError]] = OptionError
+
+    @classmethod
+    def of(cls, **values: Any) -> Self:
+        """Return the config with ``values`` (option names) set, the rest at the defaults."""
+        return cls._build(values, None)
+
+    def replace(self, **values: Any) -> Self:
+        """Return a copy with ``values`` (option names) changed."""
+        return self._build(values, self)
+
+    @classmethod
+    def _build(cls, values: dict[str, Any], base: Self | None) -> Self:
+        plain = {f.name for f in fields(typing.cast(Any, cls))
+                 if _KEY not in f.metadata and _GROUP not in f.metadata}
+        direct = {k: values.pop(k) for k in sorted(plain & set(values))}
+        try:
+            config = build(cls, values, base)
+        except OptionError as e:
+            if cls.error is OptionError:
+                raise
+            raise cls.error(str(e)) from None
+        return dataclasses.replace(typing.cast(Any, config), **direct) if direct else config
 
 
 def build(cls: type[_T], values: Mapping[str, Any], base: _T | None = None) -> _T:
@@ -310,8 +475,8 @@ def build(cls: type[_T], values: Mapping[str, Any], base: _T | None = None) -> _
     nested: dict[str, Any] = {}
     for name, value in values.items():
         node = nested
-        *groups, leaf = name.split('.')
-        for g in groups:
+        *parts, leaf = declared[name].path
+        for g in parts:
             node = node.setdefault(g, {})
         node[leaf] = declared[name].check(value)
     return _apply(cls, nested, base)
@@ -431,32 +596,80 @@ def _cell(v: Any) -> str:
     return f'`{v!r}`'
 
 
+_COLUMNS = ['| name | type | default | range | dynamic | meaning |',
+            '| --- | --- | --- | --- | --- | --- |']
+
+
+def _row(o: Option) -> str:
+    kind = o.kind.__name__ if o.item is None else f'list of {o.item.__name__}'
+    rng = ' / '.join(f"`'{c}'`" for c in o.choices) if o.choices else o.range_text()
+    return (f'| `{o.name}` | {kind} | {_cell(o.default)} | {rng} | '
+            f'{"yes" if o.dynamic else ""} | {o.meaning.replace("|", "/")} |')
+
+
+def _linked(cls: type) -> dict[str, type]:
+    """Return ``{field: group}`` of ``cls``'s :func:`shared` links to an option group."""
+    out: dict[str, type] = {}
+    for f in fields(cls):
+        meta = f.metadata.get(_KEY)
+        source = None if meta is None else meta.source
+        if source is not None and issubclass(source[0], OptionGroup):
+            out[f.name] = source[0]
+    return out
+
+
 def markdown(tables: Sequence[tuple[str, str, type]]) -> str:
     """
     Return the parameter tables of ``docs/parameters.md``.
 
-    ``tables`` holds ``(title, text, config class)``; each becomes a section with a row per
-    option: name, type, default, range or choices, dynamic, meaning.
+    ``tables`` holds ``(title, text, config class)``; each becomes a section that names the
+    option groups the config composes (with the names it gives them) and has a row per option
+    of its own: name, type, default, range or choices, dynamic, meaning. Every group follows
+    once, with a row per option.
 
     """
     out = ['<!-- Generated by `python3 -m imgp_mapping params --markdown`; do not edit. -->',
            '', '# Parameters', '',
-           'Every option is declared once, on its config dataclass '
-           '(`imgp_mapping.options`); the node parameters, the command-line flags '
-           '(`max_length_scale` is `--max-length-scale`) and this page are generated from '
-           'those declarations. "No limit" is spelled `inf` (YAML `.inf`) everywhere.', '',
+           'Every option is declared once, on an option group: a small dataclass with one '
+           'responsibility in the layer it belongs to (`imgp_mapping.options`). The nodes, the '
+           'online session and `map-log` compose these groups and add options of their own; '
+           'the node parameters, the command-line flags (`max_length_scale` is '
+           '`--max-length-scale`) and this page are generated from the declarations. Names '
+           "are flat: a node parameter or a flag is the option's name, whichever group "
+           'declares it. "No limit" is spelled `inf` (YAML `.inf`) everywhere.', '',
            'Profiles in `config/` (ROS params files, `<node>: ros__parameters:`): '
            + '; '.join(f'`{k}.yaml`: {v}' for k, v in PROFILES.items()) + '.', '']
+    every: dict[type, None] = {}
     for title, text, cls in tables:
-        out += [f'## {title}', '', text, '',
-                '| name | type | default | range | dynamic | meaning |',
-                '| --- | --- | --- | --- | --- | --- |']
-        for o in declarations(cls):
-            kind = o.kind.__name__ if o.item is None else f'list of {o.item.__name__}'
-            rng = ' / '.join(f"`'{c}'`" for c in o.choices) if o.choices else o.range_text()
-            out.append(f'| `{o.name}` | {kind} | {_cell(o.default)} | {rng} | '
-                       f'{"yes" if o.dynamic else ""} | {o.meaning.replace("|", "/")} |')
-        out.append('')
+        composed = list(groups(cls))
+        paths = {path for path, _, _ in composed}
+        links = _linked(cls)
+        linked = list(dict.fromkeys(links.values()))
+        own = [o for o in declarations(cls)
+               if o.path[:-1] not in paths and o.path[0] not in links]
+        out += [f'## {title}', '', text, '']
+        if composed or linked:
+            items = []
+            for path, g, names in composed:
+                every[g] = None
+                renamed = ''.join(f'; `{k}` is `{v}` here' for k, v in names.items())
+                items.append(f'[`{g.__name__}`](#{g.__name__.lower()}) '
+                             f'(`{".".join(path)}`{renamed})')
+            for g in linked:
+                every[g] = None
+                items.append(f'[`{g.__name__}`](#{g.__name__.lower()})')
+            verb = 'Composes' if composed else 'Shares the declarations of'
+            out += [f'{verb}: ' + ', '.join(items) + '.', '']
+        if own:
+            out += ['Its own options:' if composed or linked else 'Options:', '', *_COLUMNS,
+                    *(_row(o) for o in own), '']
+    out += ['## Option groups', '',
+            'Each option once, on the group that declares it; the sections above say which '
+            'configs compose a group.', '']
+    for g in every:
+        doc = (g.__doc__ or '').strip().split('\n\n', 1)[0].replace('\n', ' ')
+        out += [f'### {g.__name__}', '', f'`{g.__module__}`: {doc}', '', *_COLUMNS,
+                *(_row(o) for o in declarations(g)), '']
     return '\n'.join(out)
 
 
@@ -475,7 +688,8 @@ def params_file(node: str, options: Sequence[Option], values: Mapping[str, Any] 
     Return a ROS params file (``<node>: ros__parameters:``) of ``options``.
 
     With ``values``, only those options are written (a profile); without, every option with
-    its default. Each is preceded by its meaning, range and whether it is dynamic.
+    its default. Each is preceded by its meaning, range and whether it is dynamic; the
+    options of each group follow a comment that names it.
 
     """
     by_name = {o.name: o for o in options}
@@ -485,9 +699,14 @@ def params_file(node: str, options: Sequence[Option], values: Mapping[str, Any] 
         raise OptionError(msg)
     lines = [f'# {line}'.rstrip() for line in header.splitlines()]
     lines += [f'{node}:', '  ros__parameters:']
+    last: str | None = None
     for opt in options:
         if values is not None and opt.name not in values:
             continue
+        label = opt.source.split('.', 1)[0] if opt.source else f'the {node} node'
+        if label != last:
+            lines.append(f'    # -- {label} --')
+            last = label
         note = ' '.join(t for t in (opt.range_text(), '(dynamic)' if opt.dynamic else '') if t)
         lines += textwrap.wrap(opt.meaning + (f' {note}' if note else ''), 99,
                                initial_indent='    # ', subsequent_indent='    # ')

@@ -99,7 +99,7 @@ def case_session() -> dict[str, np.ndarray]:
     sc = _scenario()
     # Recorded when the session's convergence defaults were its own (2e-3, 5); they are the
     # mixture's now (options declared once), so the case states the old ones.
-    config = SessionConfig(sampler='parallel', tolerance=2e-3, min_samples=5)
+    config = SessionConfig.of(sampler='parallel', tolerance=2e-3, min_samples=5)
     session = MappingSession(config, rng=np.random.default_rng(0))
     out: dict[str, np.ndarray] = {}
     thirds = np.array_split(np.arange(len(sc.scans)), 3)
@@ -139,8 +139,8 @@ def case_map_log_simulated() -> dict[str, np.ndarray]:
             lines.append(f'FLASER {ranges.size} {values} {x:.6f} {y:.6f} {yaw:.6f} '
                          f'{x:.6f} {y:.6f} {yaw:.6f} {float(i):.3f} sim {float(i):.3f}')
         path.write_text('\n'.join(lines) + '\n')
-        config = MapLogConfig(**{**MAP_LOG_RECORDED, 'resolution': 0.2}, method='imgp',
-                              angles='closed', iterations=ITERATIONS, heldout_seed=1)
+        config = MapLogConfig.of(**{**MAP_LOG_RECORDED, 'resolution': 0.2}, method='imgp',
+                                 angles='closed', iterations=ITERATIONS, heldout_seed=1)
         result = map_log(path, config, show_progress=False)
     return {'prob': result.probability, 'var': result.variance,
             'auc': np.array([result.report['heldout']['auc']], dtype=float)}
@@ -150,8 +150,8 @@ def case_map_log_intel() -> dict[str, np.ndarray]:
     """``map-log`` on a slice of Intel (every 20th scan, every 6th beam)."""
     from imgp_mapping.experiments.maplog import map_log, MapLogConfig
     path = _data_dir() / 'intel-corrected.log.gz'
-    result = map_log(path, MapLogConfig(**MAP_LOG_RECORDED, method='imgp', scan_stride=20,
-                                        beam_stride=6, iterations=ITERATIONS, heldout_seed=0),
+    result = map_log(path, MapLogConfig.of(**MAP_LOG_RECORDED, method='imgp', scan_stride=20,
+                                           beam_stride=6, iterations=ITERATIONS, heldout_seed=0),
                      show_progress=False)
     return {'prob': result.probability, 'var': result.variance,
             'auc': np.array([result.report['heldout']['auc']], dtype=float)}

@@ -24,11 +24,17 @@ from typing import Literal
 
 from imgp_mapping import options
 from imgp_mapping.experiments.maplog import _parser as maplog_parser
-from imgp_mapping.experiments.maplog import MapLogConfig, profile_config
+from imgp_mapping.experiments.maplog import MapLogConfig, MapLogError, profile_config
+from imgp_mapping.files.logs.options import LogOptions
+from imgp_mapping.geometry.options import GridOptions, ObservationOptions
 from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError
+from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, GateOptions,
+                                         SamplerOptions)
+from imgp_mapping.online.options import OnlineOptions, PairingOptions
 from imgp_mapping.online.session import SessionConfig, SessionError
-from imgp_mapping.options import (add_arguments, build, carry, declarations, from_arguments, group,
-                                  load_profile, option, OptionError, shared)
+from imgp_mapping.options import (add_arguments, build, carry, Configurable, declarations,
+                                  from_arguments, group, groups, load_profile, option,
+                                  option_values, OptionError, OptionGroup, shared)
 from imgp_mapping.ros import params
 from imgp_mapping.ros.config import (MAPPER_PARAMETERS, MapperConfig, SIMULATOR_PARAMETERS,
                                      SimulatorConfig)
@@ -37,6 +43,8 @@ import yaml
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIGS = (IMGPConfig, SessionConfig, MapperConfig, SimulatorConfig, MapLogConfig)
+GROUPS = (GridOptions, ObservationOptions, LogOptions, ExpertOptions, GateOptions,
+          SamplerOptions, ConvergenceOptions, OnlineOptions, PairingOptions)
 
 
 @dataclass(frozen=True)
@@ -49,7 +57,7 @@ class _Outer:
     mode: Literal['a', 'b'] = option('a', 'a mode')
     count: int = option(3, 'a count', low=1, high=5, dynamic=True)
     names: tuple[str, ...] = option(('x',), 'some names')
-    inner: _Inner = group(_Inner)
+    inner: _Inner = group(_Inner, flat=False)
     internal: float = 1.0
 
 
@@ -91,9 +99,23 @@ def test_every_config_validates_its_declared_ranges_in_its_own_error():
     with pytest.raises(IMGPError, match=r'sweep_fraction must be in \[1e-06, 1\], got 1.5'):
         IMGPConfig(sweep_fraction=1.5)
     with pytest.raises(SessionError, match='predict_margin must be in'):
-        SessionConfig(predict_margin=-1.0)
+        SessionConfig.of(predict_margin=-1.0)
+    with pytest.raises(MapLogError, match=r"unknown option\(s\) \['max_iterations'\]"):
+        MapLogConfig.of(max_iterations=3)  # map-log calls it iterations
     with pytest.raises(OptionError, match='rate must be in'):
         SimulatorConfig(rate=0.0)
+    # a group checks itself
+    with pytest.raises(OptionError, match='resolution must be in'):
+        GridOptions(resolution=0.0)
+    with pytest.raises(OptionError, match='pose_wait must be in'):
+        PairingOptions(pose_wait=-1.0)
+
+
+def test_a_composed_config_refuses_what_the_mixture_refuses_in_its_own_error():
+    with pytest.raises(SessionError, match="proposal 'lattice' draws from the field gate"):
+        SessionConfig.of(proposal='lattice', gate_backend='graph')
+    with pytest.raises(MapLogError, match='max_expert_size must be 0 or >= 2'):
+        MapLogConfig.of(max_expert_size=1)
 
 
 def test_declared_options_spell_no_limit_as_inf_never_none():
@@ -114,35 +136,123 @@ def test_every_default_is_within_its_declaration():
 # -- one declaration per option: shared links and no drift -----------------------------------
 
 def test_shared_copies_the_declaration_and_refuses_unknown_names():
-    alpha = {o.name: o for o in declarations(SessionConfig)}['alpha']
-    source = {o.name: o for o in declarations(IMGPConfig)}['alpha']
+    alpha = {o.name: o for o in declarations(IMGPConfig)}['alpha']
+    source = {o.name: o for o in declarations(GateOptions)}['alpha']
     assert (alpha.meaning, alpha.default, alpha.low, alpha.high) == \
         (source.meaning, source.default, source.low, source.high)
-    assert alpha.source == 'IMGPConfig.alpha'
-    with pytest.raises(OptionError, match="IMGPConfig declares no option 'hyper'"):
-        shared(IMGPConfig, 'hyper')
+    assert alpha.source == 'GateOptions.alpha'
+    with pytest.raises(OptionError, match="GateOptions declares no option 'hyper'"):
+        shared(GateOptions, 'hyper')
 
 
-def test_the_session_and_map_log_carry_every_shared_option_to_the_mixture():
-    changed = {'alpha': 2.0, 'phi': 0.5, 'prediction': 'mixture', 'burn_in': 2,
-               'tolerance': 1e-3, 'min_samples': 3, 'max_iterations': 7, 'sampler': 'parallel',
-               'proposal': 'lattice', 'sweep_fraction': 0.5, 'learn': 'changed'}
-    linked = {o.name for o in declarations(SessionConfig) if o.source
-              and o.source.startswith('IMGPConfig.')}
-    assert linked == set(changed)
-    mix = carry(SessionConfig(**changed), IMGPConfig)
+def test_every_option_is_declared_on_exactly_one_group():
+    """The configs declare only what no group has; IMGPConfig declares nothing, it links."""
+    declared: dict[str, str] = {}
+    for g in GROUPS:
+        assert issubclass(g, OptionGroup)
+        for f in fields(g):
+            assert f.name not in declared, f'{g.__name__}.{f.name} and {declared[f.name]}'
+            declared[f.name] = g.__name__
+    assert all(o.source and o.source.split('.')[0] in {g.__name__ for g in GROUPS}
+               for o in declarations(IMGPConfig))
+    for cls in (SessionConfig, MapLogConfig, MapperConfig, SimulatorConfig):
+        for o in declarations(cls):
+            own = o.source is None or o.source.split('.')[0] in {'SessionConfig'}
+            # an option of a config's own is one no group declares
+            assert not own or o.name not in declared, f'{cls.__name__}.{o.name}'
+
+
+def test_the_configs_compose_the_groups_of_their_layers():
+    def composed(cls):
+        return [g for _, g, _ in groups(cls)]
+    model = [ExpertOptions, GateOptions, SamplerOptions, ConvergenceOptions]
+    assert composed(SessionConfig) == [GridOptions, ObservationOptions, OnlineOptions, *model]
+    assert composed(MapLogConfig) == [LogOptions, GridOptions, ObservationOptions, *model]
+    assert composed(MapperConfig) == [*composed(SessionConfig), PairingOptions]
+    assert composed(SimulatorConfig) == [LogOptions]
+    for g in GROUPS:  # each in the layer it belongs to
+        layer = g.__module__.split('.')[1]
+        assert layer in {'geometry', 'files', 'models', 'online'}, g
+
+
+@dataclass(frozen=True)
+class _Other(OptionGroup):
+    resolution: float = option(0.5, 'another resolution', low=0.1, high=1.0)
+
+
+@dataclass(frozen=True)
+class _Twice:
+    grid: GridOptions = group(GridOptions)
+    other: _Other = group(_Other)
+
+
+@dataclass(frozen=True)
+class _Renamed:
+    grid: GridOptions = group(GridOptions)
+    other: _Other = group(_Other, names={'resolution': 'other_resolution'})
+
+
+def test_two_groups_declaring_one_name_are_refused_naming_both():
+    with pytest.raises(OptionError, match="option 'resolution' twice: as grid.resolution "
+                                          'and as other.resolution'):
+        list(declarations(_Twice))
+    with pytest.raises(OptionError, match="option 'resolution' twice"):
+        build(_Twice, {'resolution': 0.5})
+    assert [o.name for o in declarations(_Renamed)] == ['resolution', 'predict_margin',
+                                                        'other_resolution']
+    with pytest.raises(OptionError, match=r"_Other declares no option\(s\) \['nope'\]"):
+        group(_Other, names={'nope': 'x'})
+    for cls in CONFIGS:  # the shipped ones: every name once (declarations raises otherwise)
+        names = [o.name for o in declarations(cls)]
+        assert len(names) == len(set(names)), cls
+
+
+def test_flat_names_reach_their_groups_and_back():
+    config = SessionConfig.of(resolution=0.1, sampler='parallel', beam_stride=3,
+                              max_iterations=7)
+    assert (config.grid.resolution, config.sampling.sampler, config.observations.beam_stride,
+            config.convergence.max_iterations) == (0.1, 'parallel', 3, 7)
+    changed = config.replace(alpha=2.0)
+    assert changed.gating.alpha == 2.0 and changed.grid == config.grid
+    values = option_values(changed)
+    assert values['alpha'] == 2.0 and values['resolution'] == 0.1
+    assert SessionConfig.of(**values) == changed
+    log = MapLogConfig.of(iterations=4, gate='graph', exclude=((1, 2),))
+    assert (log.convergence.max_iterations, log.gating.gate_backend, log.exclude) == \
+        (4, 'graph', ((1, 2),))
+    assert issubclass(MapLogConfig, Configurable)
+
+
+def test_the_session_and_map_log_carry_every_model_option_to_the_mixture():
+    changed = {'alpha': 2.0, 'phi': 0.5, 'gate_cutoff': 2.0, 'gate_location': 'midpoint',
+               'prediction': 'mixture', 'burn_in': 2, 'tolerance': 1e-3, 'min_samples': 3,
+               'max_iterations': 7, 'sampler': 'parallel', 'proposal': 'lattice',
+               'sweep_fraction': 0.5, 'learn': 'changed', 'parallel_batches': 2,
+               'prior_floor': 0.1, 'units': 'observation', 'learn_iters': 3,
+               'initial_learn_iters': 4, 'min_expert_size': 5, 'max_expert_size': 50,
+               'initial_expert_size': 60, 'initial_partition': 'midpoints', 'plsc': 'expert',
+               'mixture_threshold': 0.01, 'learn_signal_var': True, 'hyper_sharing': 'pooled'}
+    linked = {o.name for o in declarations(IMGPConfig)}
+    assert linked == set(changed) | {'gate_backend'}
+    mix = IMGPConfig.from_options(SessionConfig.of(**changed, quadrature_panel_nodes=7,
+                                                   max_length_scale=0.4))
     assert {k: getattr(mix, k) for k in changed} == changed
+    assert mix.quadrature.panel_nodes == 7 and mix.bounds.length_scale[1] == 0.4
+    assert carry(SessionConfig.of(**changed), IMGPConfig) == \
+        IMGPConfig.from_options(SessionConfig.of(**changed))
     # Names that differ are linked too, never dropped.
-    mix = carry(MapLogConfig(iterations=4, gate='graph', parallel_batches=3), IMGPConfig)
+    mix = IMGPConfig.from_options(MapLogConfig.of(iterations=4, gate='graph',
+                                                  parallel_batches=3))
     assert (mix.max_iterations, mix.gate_backend, mix.parallel_batches) == (4, 'graph', 3)
+    # The defaults: the mixture's own, whatever carries them.
+    assert IMGPConfig.from_options(SessionConfig()) == IMGPConfig()
+    assert IMGPConfig.from_options(MapLogConfig()) == IMGPConfig()
 
 
 #: Options of the same name that are different options, and why.
 SAME_NAME_DIFFERENT_OPTION = {
     'seed': 'the sampler seed of the mapper and map-log, the range-noise seed of the simulator',
     'map_frame': "the mapper's published grids, the simulator's poses and ground truth",
-    'no_return_range': "the node can free a no-return beam to its scan's range_max (inf); "
-                       'map-log reads no range_max from a CARMEN log, so 0 drops them',
 }
 
 
@@ -161,12 +271,17 @@ def test_an_option_of_the_same_name_is_the_same_option_everywhere():
         assert sum(name in {o.name for o in declarations(c)} for c in CONFIGS) >= 2, name
 
 
-def test_the_mapper_parameters_are_the_session_and_node_options():
+def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     names = [o.name for o in MAPPER_PARAMETERS]
-    assert len(names) == len(set(names)) == 39
-    assert set(names) == ({f.name for f in fields(SessionConfig)}
-                          | {f.name for f in fields(MapperConfig)} - {'session'})
-    assert [o.name for o in SIMULATOR_PARAMETERS] == [f.name for f in fields(SimulatorConfig)]
+    # 39 before the groups; the session now composes every model group whole (+16)
+    assert len(names) == len(set(names)) == 55
+    in_groups = {f.name for _, g, _ in groups(MapperConfig) for f in fields(g)}
+    own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
+    assert set(names) == in_groups | own
+    assert [o.name for o in SIMULATOR_PARAMETERS] == [
+        'rate', 'time_scale', 'loop', 'log_path', 'noise_std', 'seed',
+        'ground_truth_resolution', 'map_frame', 'exclude', 'scan_stride', 'angles',
+        'range_min', 'max_scans', 'wait_for_subscribers', 'start_delay', 'min_subscribers']
 
 
 # -- profiles -------------------------------------------------------------------------------
@@ -189,10 +304,11 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'proposal': 'lattice', 'beam_stride': 3, 'stop_short': 0.05,
                       'no_return_range': 0.0, 'predict_margin': 1.0}
     config = MapperConfig.from_values(values)
-    assert config.session.resolution == 0.1 and config.beam_stride == 3
+    assert config.session.grid.resolution == 0.1
+    assert config.session.observations.beam_stride == 3
     offline, node_only = profile_config('real_laser')
     assert node_only == []
-    assert {k: getattr(offline, k) for k in values} == values
+    assert {k: option_values(offline)[k] for k in values} == values
 
 
 def test_a_profile_with_unknown_names_is_refused_naming_them(tmp_path):
@@ -206,7 +322,7 @@ def test_a_profile_with_unknown_names_is_refused_naming_them(tmp_path):
     path.write_text('mapper:\n  ros__parameters:\n    resolution: 0.1\n'
                     '    iteration_period: 0.5\n')
     config, node_only = profile_config(path)
-    assert config.resolution == 0.1 and node_only == ['iteration_period']
+    assert config.grid.resolution == 0.1 and node_only == ['iteration_period']
     with pytest.raises(OptionError, match='no simulator: ros__parameters: section'):
         load_profile(path, node='simulator')
     with pytest.raises(OptionError, match="no profile 'nope'"):
@@ -216,9 +332,15 @@ def test_a_profile_with_unknown_names_is_refused_naming_them(tmp_path):
 def test_the_paper_profile_is_every_default():
     assert MapperConfig.from_values(load_profile('paper')) == MapperConfig()
     own = {d.name for d in declarations(MapLogConfig)}
-    # max_iterations is map-log's iterations: the same option (IMGPConfig.max_iterations).
-    assert profile_config('paper') == (MapLogConfig(), sorted(
-        o.name for o in MAPPER_PARAMETERS if o.name not in own | {'max_iterations'}))
+    # map-log's iterations and gate are the node's max_iterations and gate_backend.
+    node_only = sorted(o.name for o in MAPPER_PARAMETERS
+                       if o.name not in own | {'max_iterations', 'gate_backend'})
+    assert profile_config('paper') == (MapLogConfig(), node_only)
+    assert node_only == ['backend', 'bounds', 'grow_margin', 'integration_delay',
+                         'iteration_period', 'map_frame', 'map_save_path', 'max_beams',
+                         'max_cells', 'median_window', 'pose_tolerance', 'pose_topic',
+                         'pose_wait', 'robots', 'scan_topic', 'unknown_variance',
+                         'variance_scale']
 
 
 # -- command-line flags and the docs --------------------------------------------------------
@@ -244,14 +366,19 @@ def test_map_log_has_a_flag_per_option_and_says_which_profile_it_loads():
                               '--sampler', 'gibbs'])
     base, _ = profile_config(args.profile)
     config = from_arguments(MapLogConfig, args, base)
-    assert config.max_length_scale == math.inf and config.sampler == 'gibbs'
-    assert config.resolution == 0.1  # the profile's, not overridden
+    assert config.experts.max_length_scale == math.inf and config.sampling.sampler == 'gibbs'
+    assert config.grid.resolution == 0.1  # the profile's, not overridden
 
 
 def test_the_parameter_docs_are_the_generated_ones():
     text = (ROOT / 'docs' / 'parameters.md').read_text()
     assert text == params.parameters_markdown(), \
         'regenerate: python3 -m imgp_mapping params --markdown > docs/parameters.md'
+    groups_part = text.split('## Option groups', 1)[1]
+    for g in GROUPS:  # each group's table once, a row per option
+        assert groups_part.count(f'### {g.__name__}\n') == 1
+        for opt in declarations(g):
+            assert groups_part.count(f'| `{opt.name}` |') == 1, opt.name
     for cls in CONFIGS:
         for opt in declarations(cls):
-            assert f'| `{opt.name}` |' in text
+            assert f'`{opt.name}`' in text

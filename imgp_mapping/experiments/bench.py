@@ -188,10 +188,10 @@ def side_by_side(*, methods: Sequence[str], resolution: float, sk_spacing: float
         'imgp_sampler': sampler, 'max_length_scale': max_length_scale,
         'methods': {}}
     # every cell is predicted, as in the paper's figures
-    config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
-                          resolution=resolution, predict_margin=math.inf, sampler=sampler,
-                          max_length_scale=(math.inf if max_length_scale is None
-                                            else max_length_scale))
+    config = MapLogConfig.of(method='imgp', iterations=iterations, seed=seed,
+                             resolution=resolution, predict_margin=math.inf, sampler=sampler,
+                             max_length_scale=(math.inf if max_length_scale is None
+                                               else max_length_scale))
     runs: list[tuple[str, str, Observations, float | None]] = []
     for method in methods:
         runs.append((method, method, obs, None))
@@ -350,9 +350,9 @@ def _scaling_point(n_beams: int, methods: tuple[str, ...], resolution: float,
     truth = _truth_raster(sw.world, grid)
     seen = observed_cells(grid, sw.beams)
     # map-log's real-laser prediction margin and length-scale bound, as recorded in the README.
-    config = MapLogConfig(method='imgp', iterations=iterations, seed=seed,
-                          resolution=resolution, sampler=sampler, predict_margin=1.0,
-                          max_length_scale=0.3)
+    config = MapLogConfig.of(method='imgp', iterations=iterations, seed=seed,
+                             resolution=resolution, sampler=sampler, predict_margin=1.0,
+                             max_length_scale=0.3)
     for method in methods:
         t = time.perf_counter()
         prob, _, _, extra = run_method(method, grid, sw.beams, obs, config=config)

@@ -44,29 +44,33 @@ origin's y; ``origin`` ``(x, y)`` [m]; ``resolution`` [m]), nav2 ``map.yaml`` + 
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 import json
-import math
 import os
 import pathlib
 import resource
 import sys
 import time
-from typing import Any, Literal, Sequence
+from typing import Any, ClassVar, Literal, Sequence
 
 from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, LOOKUPS, PROTOCOL_ANGLES,
                                        score_map)
 from imgp_mapping.experiments.methods import MethodOutput, Progress, run_gp, run_imgp, run_ogm
 from imgp_mapping.files.logs import base
 from imgp_mapping.files.logs.base import log_beams, LogError, LogScan, ScanLog, select_scans
+from imgp_mapping.files.logs.options import LogOptions
 from imgp_mapping.files.logs.registry import open_log
 from imgp_mapping.geometry.coverage import prediction_mask
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
-from imgp_mapping.models.imgp.config import IMGPConfig
-from imgp_mapping.online.session import SessionConfig
-from imgp_mapping.options import (add_arguments, build, declarations, from_arguments, load_profile,
-                                  option, PROFILES, shared, unlimited_as_none, validate)
+from imgp_mapping.geometry.options import GridOptions, ObservationOptions
+from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError
+from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, GateOptions,
+                                         SamplerOptions)
+from imgp_mapping.options import (add_arguments, build, Configurable, declarations,
+                                  from_arguments, group, load_profile, option, option_values,
+                                  PROFILES,
+                                  unlimited_as_none, validate)
 import numpy as np
 from numpy.typing import NDArray
 
@@ -96,15 +100,17 @@ def peak_memory_mb() -> float:
 
 
 @dataclass(frozen=True)
-class MapLogConfig:
+class MapLogConfig(Configurable):
     """
     Options of :func:`map_log` (the command line's, one to one).
 
-    Each option is declared with its meaning, default and range (:mod:`imgp_mapping.options`);
-    the grid's and the mixture's are :func:`~imgp_mapping.options.shared` with
-    :class:`~imgp_mapping.online.session.SessionConfig` and
-    :class:`~imgp_mapping.models.imgp.config.IMGPConfig`, so the defaults are the paper's
-    and ``map-log`` loads the ``real_laser`` profile (``config/real_laser.yaml``) on top.
+    It composes the option groups (:mod:`imgp_mapping.options`) of log reading, the grid and
+    the observations and the model's (the experts, the gate, the sampler, the convergence of
+    Alg. 1), under their flat names, the ones the online session composes too; two keep the
+    flags they had before the groups: ``--iterations`` is ``max_iterations`` and ``--gate`` is
+    ``gate_backend``. ``MapLogConfig.of(iterations=4, resolution=0.2)`` sets them by name;
+    they are read as ``config.convergence.max_iterations``. The defaults are the paper's and
+    ``map-log`` loads the ``real_laser`` profile (``config/real_laser.yaml``) on top.
     ``exclude``, ``heldout_seed`` (None: no held-out evaluation) and ``max_range`` (None: every
     reading below the log's cap) say which data to map, and are flags of their own.
 
@@ -116,49 +122,38 @@ class MapLogConfig:
 
     """
 
+    error: ClassVar[type[ValueError]] = MapLogError
+
     method: Literal['ogm', 'gp', 'imgp'] = option(
         'imgp', "'ogm' (log-odds grid), 'gp' (one GP, OM_GP) or 'imgp' (OM_IMGP, Alg. 1)")
-    resolution: float = shared(SessionConfig, 'resolution')
-    scan_stride: int = option(1, 'keep every scan_stride-th training scan', low=1,
-                              high=100_000)
-    beam_stride: int = option(1, 'keep every beam_stride-th beam of a scan', low=1,
-                              high=10_000)
+    log: LogOptions = group(LogOptions)
     exclude: tuple[tuple[int, int], ...] = ()
     heldout_seed: int | None = None
-    angles: Literal['half_open', 'closed'] = option(
-        'half_open', "training beam angles: 'half_open' (-pi/2 + i pi/n) or 'closed' "
-        '(-pi/2 + i pi/(n-1))')
-    range_min: float = option(0.05, 'shortest valid reading [m]', low=0.0, high=1e3)
     max_range: float | None = None
-    no_return_range: float = option(math.inf, 'free length of a no-return (+inf) reading [m]; '
-                                    "0: drop such beams; inf: to the scan's range_max (a "
-                                    "log's cap)", low=0.0, high=math.inf)
-    stop_short: float = shared(SessionConfig, 'stop_short')
-    segment_form: Literal['integral', 'mean'] = shared(SessionConfig, 'segment_form')
-    max_segment_length: float = shared(SessionConfig, 'max_segment_length')
+    grid: GridOptions = group(GridOptions)
+    observations: ObservationOptions = group(ObservationOptions)
     margin: float = option(1.0, 'margin of the grid around the data [m]', low=0.0, high=1e3)
     lookup: Literal['bilinear', 'nearest'] = option(
         'bilinear', "how held-out test points read the map: 'bilinear' or 'nearest'")
-    iterations: int = shared(IMGPConfig, 'max_iterations')
     seed: int = option(0, "seed of the method's own randomness (OM_IMGP's sampler)", low=0,
                        high=2**31 - 1)
-    prediction: Literal['median', 'mixture'] = shared(IMGPConfig, 'prediction')
-    predict_margin: float = shared(SessionConfig, 'predict_margin')
     block: int = option(16384, 'cells predicted per block (bounds memory)', low=1,
                         high=100_000_000)
-    sampler: Literal['gibbs', 'metropolis', 'parallel'] = shared(IMGPConfig, 'sampler')
-    parallel_batches: int = shared(IMGPConfig, 'parallel_batches')
-    proposal: Literal['shares', 'lattice'] = shared(IMGPConfig, 'proposal')
-    gate: Literal['field', 'graph'] = shared(IMGPConfig, 'gate_backend')
-    sweep_fraction: float = shared(IMGPConfig, 'sweep_fraction')
-    learn: Literal['all', 'changed'] = shared(IMGPConfig, 'learn')
-    max_length_scale: float = shared(SessionConfig, 'max_length_scale')
+    experts: ExpertOptions = group(ExpertOptions)
+    gating: GateOptions = group(GateOptions, names={'gate_backend': 'gate'})
+    sampling: SamplerOptions = group(SamplerOptions)
+    convergence: ConvergenceOptions = group(ConvergenceOptions,
+                                            names={'max_iterations': 'iterations'})
 
     def __post_init__(self) -> None:
         validate(self, MapLogError)
         if self.lookup not in LOOKUPS:
             msg = f'lookup must be one of {LOOKUPS}, got {self.lookup!r}'
             raise MapLogError(msg)
+        try:  # the mixture's checks of how options relate
+            IMGPConfig.from_options(self)
+        except IMGPError as e:
+            raise MapLogError(str(e)) from None
 
 
 @dataclass
@@ -176,27 +171,28 @@ class MapLogResult:
 def read_log(path: str | os.PathLike[str], config: MapLogConfig,
              angles: str | None = None) -> ScanLog:
     """Read a log with the training beam angles of ``config`` (or ``angles``) for CARMEN."""
-    return open_log(path, options={'carmen': {'convention': angles or config.angles}})
+    return open_log(path, options={'carmen': {'convention': angles or config.log.angles}})
 
 
 def heldout_scans(path: str | os.PathLike[str], log: ScanLog,
                   config: MapLogConfig) -> Sequence[LogScan]:
     """Return the scans of ``log`` with the held-out protocol's beam angles (step 1)."""
-    if config.angles == PROTOCOL_ANGLES:
+    if config.log.angles == PROTOCOL_ANGLES:
         return log.scans
     return read_log(path, config, PROTOCOL_ANGLES).scans
 
 
 def _training_scans(n: int, config: MapLogConfig,
                     split: HeldoutSplit | None) -> NDArray[np.intp]:
-    return select_scans(n, exclude=config.exclude, scan_stride=config.scan_stride,
+    return select_scans(n, exclude=config.exclude, scan_stride=config.log.scan_stride,
                         leave_out=() if split is None else split.heldout)
 
 
 def _beams(log: ScanLog, chosen: NDArray[np.intp], config: MapLogConfig) -> Beams:
-    return log_beams((log.scans[int(i)] for i in chosen), range_min=config.range_min,
-                     max_range=config.max_range, no_return_range=config.no_return_range,
-                     beam_stride=config.beam_stride)
+    seen = config.observations
+    return log_beams((log.scans[int(i)] for i in chosen), range_min=config.log.range_min,
+                     max_range=config.max_range, no_return_range=seen.no_return_range,
+                     beam_stride=seen.beam_stride)
 
 
 def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> GridSpec:
@@ -209,7 +205,7 @@ def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> Gri
         raise MapLogError(msg)
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     return GridSpec.covering(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]),
-                             config.resolution, margin=config.margin)
+                             config.grid.resolution, margin=config.margin)
 
 
 def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
@@ -229,7 +225,7 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
     if method == 'ogm':
         return run_ogm(grid, beams, config, show)
     t0 = time.perf_counter()
-    margin = config.predict_margin
+    margin = config.grid.predict_margin
     mask = prediction_mask(grid, beams, unlimited_as_none(margin))
     mask_s = time.perf_counter() - t0
     if method in ('gp', 'imgp'):
@@ -278,9 +274,10 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     t0 = time.perf_counter()
     chosen = _training_scans(n, config, split)
     beams = _beams(log, chosen, config)
-    obs = beams_to_observations(beams, stop_short=config.stop_short,
-                                segment_form=config.segment_form,
-                                max_segment_length=unlimited_as_none(config.max_segment_length))
+    seen = config.observations
+    obs = beams_to_observations(beams, stop_short=seen.stop_short,
+                                segment_form=seen.segment_form,
+                                max_segment_length=unlimited_as_none(seen.max_segment_length))
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:
@@ -294,8 +291,10 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     report: dict[str, Any] = {
         'log': os.path.abspath(os.fspath(path)),
         'method': config.method,
-        'config': {k: (list(map(list, v)) if k == 'exclude' else v)
-                   for k, v in asdict(config).items()},
+        # by option name, as the flags and the profiles spell them
+        'config': {'exclude': [list(r) for r in config.exclude],
+                   'heldout_seed': config.heldout_seed, 'max_range': config.max_range,
+                   **option_values(config)},
         'scans': {'total': n, 'excluded': int(sum(min(b, n - 1) - a + 1
                                                   for a, b in config.exclude)),
                   'heldout': 0 if split is None else int(split.heldout.shape[0]),
@@ -305,8 +304,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
                   'available_training': int(sum(log.scans[int(i)].n_beams for i in chosen)),
                   'used': len(beams), 'returns': beams.returns,
                   'no_returns': beams.no_returns,
-                  'thinning': {'scan_stride': config.scan_stride,
-                               'beam_stride': config.beam_stride}},
+                  'thinning': {'scan_stride': config.log.scan_stride,
+                               'beam_stride': config.observations.beam_stride}},
         'observations': {'total': len(obs), 'points': obs.n_points,
                          'segments': obs.n_segments},
         'grid': {'origin': [grid.origin_x, grid.origin_y], 'resolution': grid.resolution,

@@ -36,7 +36,6 @@ from typing import Any, Dict, Optional, TextIO, Tuple, TYPE_CHECKING
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, Observations
 from imgp_mapping.models.pipeline import IterationRecord, run_pipeline
-from imgp_mapping.options import carry
 import numpy as np
 from numpy.typing import NDArray
 
@@ -116,17 +115,16 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
     """Map observations with one GP (OM_GP), predicting the cells of ``mask``."""
     from imgp_mapping.gp.expert import cap_length_scale
     from imgp_mapping.models.adapters import GPModel
-    from imgp_mapping.models.imgp import IMGPConfig
     from imgp_mapping.models.omgp import OMGPConfig
 
     if show:
         sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
     # The experts' quadrature (5 nodes per panel instead of 7): the same AUC at about half the
     # cost on the scenario (docs/results.md, 'Against scikit-learn').
-    gp_config = OMGPConfig(quadrature=IMGPConfig().quadrature)
-    if math.isfinite(config.max_length_scale):
+    gp_config = OMGPConfig(quadrature=config.experts.quadrature())
+    if math.isfinite(config.experts.max_length_scale):
         bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
-                                         float(config.max_length_scale))
+                                         float(config.experts.max_length_scale))
         gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
     model = GPModel(gp_config)
     bars: list[Progress] = []
@@ -155,9 +153,7 @@ def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
     from imgp_mapping.models.imgp import mixture
 
     rng = np.random.default_rng(config.seed)
-    imgp_config = carry(config, mixture.IMGPConfig)
-    if math.isfinite(config.max_length_scale):
-        imgp_config = imgp_config.with_max_length_scale(config.max_length_scale)
+    imgp_config = mixture.IMGPConfig.from_options(config)
     if show:
         sys.stderr.write(f'imgp: partition and initial training of {len(obs)} observations\n')
     model = mixture.IMGPModel(imgp_config, rng=rng)
@@ -169,7 +165,7 @@ def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
 
     def on_iteration(record: IterationRecord) -> None:
         if not bars:  # after the partition and initial training
-            bars.append(Progress('imgp', config.iterations, enabled=show))
+            bars.append(Progress('imgp', imgp_config.max_iterations, enabled=show))
         t = record.timings
         history.append({'iteration': record.iteration, 'experts': record.n_experts,
                         'moves': record.stats['moves'], 'splits': record.stats['splits'],
@@ -179,7 +175,7 @@ def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
                         'prediction_s': t['prediction']})
         bars[0].update(note=f'experts {record.n_experts} moves {record.stats["moves"]}')
 
-    run = run_pipeline(model, grid, obs, median=median, max_iterations=config.iterations,
+    run = run_pipeline(model, grid, obs, median=median, max_iterations=imgp_config.max_iterations,
                        mask=mask, block=config.block, variance_floor=_NO_FLOOR,
                        on_iteration=on_iteration)
     for bar in bars:

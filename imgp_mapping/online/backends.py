@@ -26,13 +26,10 @@ session of one kind never loads the other.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
-from imgp_mapping.gp.quadrature import QuadratureConfig
 from imgp_mapping.models.adapters import make_model
 from imgp_mapping.models.base import MapModel, UNOBSERVED_VARIANCE
-from imgp_mapping.options import carry
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -47,13 +44,8 @@ def imgp_config(config: SessionConfig) -> IMGPConfig:
     # Imported late: the 'ogm' backend does not need it.
     from imgp_mapping.models.imgp.config import IMGPConfig
 
-    # Every option the session shares with the mixture, the offline loop's too.
-    mix = carry(config, IMGPConfig, quadrature=QuadratureConfig(
-        panel_length=config.quadrature_panel_length,
-        panel_nodes=config.quadrature_panel_nodes))
-    if math.isfinite(config.max_length_scale):
-        mix = mix.with_max_length_scale(config.max_length_scale)
-    return mix
+    # The session's model groups, as the offline loop carries map-log's.
+    return IMGPConfig.from_options(config)
 
 
 def make_backend(config: SessionConfig, rng: np.random.Generator) -> MapModel:

@@ -49,18 +49,22 @@ from dataclasses import dataclass, field
 import math
 import threading
 import time
-from typing import Callable, Literal
+from typing import Callable, ClassVar, Literal
 
 from imgp_mapping.geometry.coverage import near_observed, observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 scan_to_beams)
+from imgp_mapping.geometry.options import GridOptions, ObservationOptions
 from imgp_mapping.models.base import MapModel
-from imgp_mapping.models.imgp.config import IMGPConfig
+from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError
 from imgp_mapping.models.median import MedianMap
+from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, GateOptions,
+                                         SamplerOptions)
 from imgp_mapping.models.pipeline import iterate_once
 from imgp_mapping.online.backends import make_backend, UNOBSERVED_VARIANCE
-from imgp_mapping.options import option, shared, unlimited_as_none, validate
+from imgp_mapping.online.options import OnlineOptions, UNBOUNDED
+from imgp_mapping.options import Configurable, group, option, unlimited_as_none, validate
 import numpy as np
 from numpy.typing import NDArray
 
@@ -70,90 +74,63 @@ __all__ = ['BACKENDS', 'SessionConfig', 'SessionError', 'StepStats', 'Snapshot',
 Backend = Literal['imgp', 'ogm']
 BACKENDS: tuple[str, ...] = ('imgp', 'ogm')
 
-#: ``bounds`` of a grid that grows with the data.
-UNBOUNDED = (-math.inf, -math.inf, math.inf, math.inf)
-
 
 class SessionError(ValueError):
     """An invalid session configuration or scan."""
 
 
 @dataclass(frozen=True)
-class SessionConfig:
+class SessionConfig(Configurable):
     """
     Configuration of a :class:`MappingSession` (validated on construction).
 
-    Each field is declared with its meaning, default and range (:mod:`imgp_mapping.options`);
-    the mixture's options are :func:`~imgp_mapping.options.shared` with
-    :class:`~imgp_mapping.models.imgp.config.IMGPConfig`, so they have its defaults and reach
-    it through :func:`~imgp_mapping.options.carry`. ``integration_delay``: a burst of scans
-    joins the model as one batch, which is what the batch algorithm sees; the mixture's
-    incremental join of many small batches starts from a different partition.
+    It composes the option groups (:mod:`imgp_mapping.options`) of the grid and the
+    observations (:mod:`imgp_mapping.geometry.options`), of the online session's growth and
+    pace (:mod:`imgp_mapping.online.options`) and of the mixture's experts, gate, sampler and
+    convergence (:mod:`imgp_mapping.models.options`), under their flat names:
+    ``SessionConfig.of(resolution=0.1, sampler='parallel')``, read as
+    ``config.grid.resolution`` and ``config.sampling.sampler``. The mixture's parameters are
+    built from them with :meth:`IMGPConfig.from_options
+    <imgp_mapping.models.imgp.config.IMGPConfig.from_options>`. ``integration_delay``: a
+    burst of scans joins the model as one batch, which is what the batch algorithm sees; the
+    mixture's incremental join of many small batches starts from a different partition.
 
     """
 
+    error: ClassVar[type[ValueError]] = SessionError
+
     backend: Backend = option('imgp', "'imgp' (OM_IMGP mixture of GP experts) or 'ogm' "
                               '(log-odds grid)')
-    resolution: float = option(0.2, 'grid cell edge [m]', low=0.005, high=10.0)
-    bounds: tuple[float, float, float, float] = option(
-        UNBOUNDED, '[xmin, ymin, xmax, ymax] covered by the grid [m]; infinite: grow with the '
-        'data')
-    grow_margin: float = option(1.0, 'free border around the observations when growing [m]',
-                                low=0.0, high=100.0)
-    stop_short: float = option(0.1, 'free segment of a returned beam stops this far before the '
-                               'hit [m]', low=0.0, high=10.0)
-    segment_form: Literal['integral', 'mean'] = option(
-        'integral', "free segments: 'integral' (label -length, Eq. 7) or 'mean'")
-    burn_in: int = shared(IMGPConfig, 'burn_in')
-    median_window: int = option(30, 'most maps in the element-wise median, the latest '
-                                '(Alg. 1 line 10)', low=1, high=1000)
-    min_samples: int = shared(IMGPConfig, 'min_samples')
-    tolerance: float = shared(IMGPConfig, 'tolerance')
-    max_iterations: int = shared(IMGPConfig, 'max_iterations')
-    alpha: float = shared(IMGPConfig, 'alpha')
-    phi: float = shared(IMGPConfig, 'phi')
-    prediction: Literal['median', 'mixture'] = shared(IMGPConfig, 'prediction')
-    max_cells: int = option(4_000_000, 'largest grid allowed [cells]', low=1, high=100_000_000)
-    integration_delay: float = option(0.0, 'buffered scans join the map once the oldest has '
-                                      'waited this long [s] (0: at the next step)', low=0.0,
-                                      high=3600.0)
-    predict_margin: float = option(math.inf, "'imgp' predicts only cells within this distance "
-                                   'of a cell a beam touched [m], the others unknown (as '
-                                   'map-log); inf: every cell', low=0.0, high=math.inf)
-    quadrature_panel_length: float = option(2.0, 'Clenshaw-Curtis panel length of the integral '
-                                            'kernels, in length-scales (Eq. 7)', low=0.05,
-                                            high=100.0)
-    quadrature_panel_nodes: int = option(5, 'Clenshaw-Curtis nodes per panel', low=2,
-                                         high=1023)
-    max_segment_length: float = option(math.inf, 'split free segments into pieces no longer '
-                                       'than this [m] (an extension); inf: one segment per '
-                                       "beam, the paper's model", low=1e-3, high=math.inf)
-    sampler: Literal['gibbs', 'metropolis', 'parallel'] = shared(IMGPConfig, 'sampler')
-    proposal: Literal['shares', 'lattice'] = shared(IMGPConfig, 'proposal')
-    sweep_fraction: float = shared(IMGPConfig, 'sweep_fraction')
-    learn: Literal['all', 'changed'] = shared(IMGPConfig, 'learn')
-    max_length_scale: float = option(math.inf, "upper bound of the GP experts' length-scale "
-                                     "[m]; inf: the model's own (the mixture's 1 m, OM_GP's "
-                                     '20 m)', low=1e-3, high=math.inf)
+    grid: GridOptions = group(GridOptions)
+    observations: ObservationOptions = group(ObservationOptions)
+    online: OnlineOptions = group(OnlineOptions)
+    experts: ExpertOptions = group(ExpertOptions)
+    gating: GateOptions = group(GateOptions)
+    sampling: SamplerOptions = group(SamplerOptions)
+    convergence: ConvergenceOptions = group(ConvergenceOptions)
 
     def __post_init__(self) -> None:
         validate(self, SessionError)
-        b = tuple(float(v) for v in self.bounds)
+        try:  # the mixture's checks of how options relate
+            IMGPConfig.from_options(self)
+        except IMGPError as e:
+            raise SessionError(str(e)) from None
+        b = tuple(float(v) for v in self.online.bounds)
         if b != UNBOUNDED:
             if len(b) != 4 or not all(map(math.isfinite, b)) or b[2] <= b[0] or b[3] <= b[1]:
                 msg = f'bounds must be finite (xmin, ymin, xmax, ymax) with max > min, or ' \
-                      f'infinite, got {self.bounds!r}'
+                      f'infinite, got {self.online.bounds!r}'
                 raise SessionError(msg)
-            grid = GridSpec.covering(*b, self.resolution)
-            if grid.size > self.max_cells:
-                msg = f'bounds {self.bounds!r} need {grid.size} cells > max_cells ' \
-                      f'{self.max_cells!r}'
+            grid = GridSpec.covering(*b, self.grid.resolution)
+            if grid.size > self.online.max_cells:
+                msg = f'bounds {self.online.bounds!r} need {grid.size} cells > max_cells ' \
+                      f'{self.online.max_cells!r}'
                 raise SessionError(msg)
 
     @property
     def fixed_bounds(self) -> tuple[float, float, float, float] | None:
         """``bounds`` if the grid is fixed, None if it grows with the data."""
-        b = tuple(float(v) for v in self.bounds)
+        b = tuple(float(v) for v in self.online.bounds)
         return None if b == UNBOUNDED else b  # type: ignore[return-value]
 
 
@@ -258,7 +235,7 @@ class MappingSession:
         self._backend: MapModel | None = None
         bounds = self.config.fixed_bounds
         self._grid: GridSpec | None = (None if bounds is None else
-                                       GridSpec.covering(*bounds, self.config.resolution))
+                                       GridSpec.covering(*bounds, self.config.grid.resolution))
         self._median: MedianMap | None = None  # since the newest data (Alg. 1, line 10)
         self._iteration = 0
         self._since_data = 0
@@ -359,7 +336,7 @@ class MappingSession:
         """
         stop = should_stop if should_stop is not None else (lambda: False)
         with self._lock:
-            due = time.monotonic() - self._pending_since >= self.config.integration_delay
+            due = time.monotonic() - self._pending_since >= self.config.online.integration_delay
             batch: list[Beams] = []
             n_scans = stamp = 0
             if due:
@@ -395,10 +372,11 @@ class MappingSession:
             self._converged = pending == 0
         else:
             kept = 0 if self._median is None else self._median.samples
-            settled = (kept >= min(self.config.min_samples, self.config.median_window)
-                       and change <= self.config.tolerance)
+            rule = self.config.convergence
+            settled = (kept >= min(rule.min_samples, self.config.online.median_window)
+                       and change <= rule.tolerance)
             self._converged = pending == 0 and (settled or
-                                                self._since_data >= self.config.max_iterations)
+                                                self._since_data >= rule.max_iterations)
         stats = StepStats(iteration=self._iteration, since_data=self._since_data,
                           n_scans=self._n_scans, n_beams=self._n_beams,
                           n_observations=self._n_obs, n_experts=int(backend.n_experts),
@@ -412,15 +390,15 @@ class MappingSession:
         return snap
 
     def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
-        obs = beams_to_observations(beams, stop_short=self.config.stop_short,
-                                    segment_form=self.config.segment_form,
+        obs = beams_to_observations(beams, stop_short=self.config.observations.stop_short,
+                                    segment_form=self.config.observations.segment_form,
                                     max_segment_length=unlimited_as_none(
-                                        self.config.max_segment_length))
+                                        self.config.observations.max_segment_length))
         if self._backend is None:
             self._backend = make_backend(self.config, self._rng)
         if self.config.fixed_bounds is None:
             self._grow(beams)
-        if math.isfinite(self.config.predict_margin) and self.config.backend == 'imgp':
+        if math.isfinite(self.config.grid.predict_margin) and self.config.backend == 'imgp':
             self._mark_seen(beams)
         self._backend.add(beams, obs)
         self._n_scans += n_scans
@@ -435,15 +413,15 @@ class MappingSession:
         if len(beams) == 0:
             return
         xy = np.concatenate([beams.origins, beams.endpoints])
-        m = self.config.grow_margin
+        m = self.config.online.grow_margin
         lo, hi = xy.min(axis=0) - m, xy.max(axis=0) + m
         if self._grid is None:
-            grid = GridSpec.covering(lo[0], lo[1], hi[0], hi[1], self.config.resolution)
+            grid = GridSpec.covering(lo[0], lo[1], hi[0], hi[1], self.config.grid.resolution)
         else:
             grid = self._grid.grown_to(lo[0], lo[1], hi[0], hi[1])
-        if grid.size > self.config.max_cells:
+        if grid.size > self.config.online.max_cells:
             msg = f'the grid would grow to {grid.width} x {grid.height} cells, more than ' \
-                  f'max_cells {self.config.max_cells!r}'
+                  f'max_cells {self.config.online.max_cells!r}'
             raise SessionError(msg)
         self._grid = grid
 
@@ -468,11 +446,11 @@ class MappingSession:
 
     def _prediction_mask(self) -> NDArray[np.bool_] | None:
         """``(H, W)`` cells within ``predict_margin`` of an observed one, or None for all."""
-        margin = self.config.predict_margin
+        margin = self.config.grid.predict_margin
         if not math.isfinite(margin) or self._seen is None:
             return None
         if self._mask is None:
-            self._mask = near_observed(self._seen, self.config.resolution, margin)
+            self._mask = near_observed(self._seen, self.config.grid.resolution, margin)
         return self._mask
 
     def _median_map(self, grid: GridSpec) -> MedianMap:
@@ -484,8 +462,8 @@ class MappingSession:
 
         """
         if self._median is None:
-            self._median = MedianMap(grid.shape, burn_in=self.config.burn_in,
-                                     tolerance=self.config.tolerance,
-                                     min_samples=self.config.min_samples,
-                                     window=self.config.median_window, dtype=np.float64)
+            self._median = MedianMap(grid.shape, burn_in=self.config.convergence.burn_in,
+                                     tolerance=self.config.convergence.tolerance,
+                                     min_samples=self.config.convergence.min_samples,
+                                     window=self.config.online.median_window, dtype=np.float64)
         return self._median

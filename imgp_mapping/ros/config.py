@@ -26,40 +26,36 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 import os
-from typing import Any, Literal, Mapping
+from typing import Any, Mapping
 
-from imgp_mapping.experiments.maplog import MapLogConfig
+from imgp_mapping.files.logs.options import LogOptions
+from imgp_mapping.online.options import PairingOptions
 from imgp_mapping.online.session import SessionConfig
-from imgp_mapping.options import build, declarations, Option, option, shared, validate
+from imgp_mapping.options import build, Configurable, declarations, group, Option, option, validate
 
 __all__ = ['MAPPER_PARAMETERS', 'MapperConfig', 'SIMULATOR_PARAMETERS', 'SimulatorConfig']
 
 
 @dataclass(frozen=True)
-class MapperConfig:
+class MapperConfig(Configurable):
     """
     The mapper's validated configuration (built from the ROS parameters).
 
-    The node's parameters are the options of :class:`SessionConfig` and the node's own
-    declared here, under the same flat names (:data:`PARAMETERS`).
+    It composes the online session's configuration (:class:`SessionConfig`, itself composed
+    of option groups) and the scan/pose pairing group, flat, and declares the node's own
+    options (topics, publication); the node's parameters are all of them under their flat
+    names (:data:`MAPPER_PARAMETERS`).
 
     """
 
-    session: SessionConfig = dataclasses.field(default_factory=SessionConfig)
+    session: SessionConfig = group(SessionConfig)
     robots: tuple[str, ...] = option(('robot1', 'robot2'), 'robot namespaces; each has '
                                      '<ns>/scan and <ns>/pose')
     scan_topic: str = option('scan', 'scan topic name relative to each robot namespace')
     pose_topic: str = option('pose', 'laser pose topic name relative to each robot namespace')
     map_frame: str = option('map', 'frame_id of the published grids', dynamic=True)
     seed: int = option(0, 'seed of the Gibbs sampler', low=0, high=2**31 - 1)
-    iteration_period: float = option(0.2, 'seconds between the starts of two iterations',
-                                     low=0.0, high=3600.0, dynamic=True)
-    pose_tolerance: float = option(0.05, 'largest gap between a scan and the poses it is '
-                                   'interpolated from [s]', low=0.0, high=60.0, dynamic=True)
-    pose_wait: float = option(2.0, 'how long a scan waits for its pose before it is dropped '
-                              '[s]', low=0.0, high=600.0, dynamic=True)
-    beam_stride: int = shared(MapLogConfig, 'beam_stride', dynamic=True)
-    no_return_range: float = shared(MapLogConfig, 'no_return_range', dynamic=True)
+    pairing: PairingOptions = group(PairingOptions)
     max_beams: int = option(20_000, 'scans with more beams are dropped as malformed', low=1,
                             high=10_000_000, dynamic=True)
     unknown_variance: float = option(0.9, 'cells whose variance is at least this are published '
@@ -84,23 +80,19 @@ class MapperConfig:
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> MapperConfig:
         """Build and validate the configuration; raise ``ValueError`` with a reason."""
-        session_names = {o.name for o in declarations(SessionConfig)}
-        session = build(SessionConfig, {k: v for k, v in values.items() if k in session_names})
-        config = build(cls, {k: v for k, v in values.items() if k not in session_names},
-                       cls(session=session))
+        config = build(cls, values)
         return dataclasses.replace(config,
                                    map_save_path=os.path.expanduser(config.map_save_path))
 
 
-#: Every parameter of the mapper node, declared once on :class:`SessionConfig` and
-#: :class:`MapperConfig`; ``config/paper.yaml`` repeats the defaults (a test checks it).
-MAPPER_PARAMETERS: tuple[Option, ...] = (*declarations(SessionConfig),
-                                         *declarations(MapperConfig))
+#: Every parameter of the mapper node, declared once on the groups :class:`MapperConfig`
+#: composes and on it; ``config/paper.yaml`` repeats the defaults (a test checks it).
+MAPPER_PARAMETERS: tuple[Option, ...] = tuple(declarations(MapperConfig))
 
 
 @dataclass(frozen=True)
-class SimulatorConfig:
-    """The scan simulator's configuration (its ROS parameters)."""
+class SimulatorConfig(Configurable):
+    """The scan simulator's configuration (its ROS parameters), with map-log's log reading."""
 
     rate: float = option(10.0, 'scans published per second (time_scale 0)', low=1e-3,
                          high=1e4)
@@ -117,9 +109,7 @@ class SimulatorConfig:
     exclude: str = option('', "log scan index ranges left out, e.g. '394-433,864-903' "
                           "(0-based, inclusive: map-log's --exclude plus held-out blocks)")
     # The log is read as map-log reads it, so the stream can equal its training set.
-    scan_stride: int = shared(MapLogConfig, 'scan_stride')
-    angles: Literal['half_open', 'closed'] = shared(MapLogConfig, 'angles')
-    range_min: float = shared(MapLogConfig, 'range_min')
+    log: LogOptions = group(LogOptions)
     max_scans: int = option(0, 'publish at most the first max_scans scans (0: all)', low=0,
                             high=100_000_000)
     wait_for_subscribers: bool = option(True, 'start once every scan and pose topic has '

@@ -384,7 +384,7 @@ def run_log(args: argparse.Namespace) -> int:
     from imgp_mapping.experiments.maplog import (heldout_scans, MapLogConfig, parse_ranges,
                                                  profile_config, read_log)
     from imgp_mapping.files.logs.base import select_scans
-    from imgp_mapping.options import build, declarations
+    from imgp_mapping.options import declarations, option_values
     from imgp_mapping.ros.config import MAPPER_PARAMETERS
     from imgp_mapping.ros.harness import NodeProcess, Watcher
     from sensor_msgs.msg import LaserScan
@@ -397,11 +397,12 @@ def run_log(args: argparse.Namespace) -> int:
     offline_names = {o.name for o in declarations(MapLogConfig)}
     profile, _ = profile_config('real_laser')
     offline_cfg = dataclasses.replace(
-        build(MapLogConfig, {k: v for k, v in extra.items() if k in offline_names}, profile),
-        method='imgp', scan_stride=args.scan_stride, beam_stride=args.beam_stride,
-        exclude=parse_ranges(args.exclude), heldout_seed=args.heldout_seed,
-        iterations=args.iterations, seed=args.seed)
-    resolution = offline_cfg.resolution if args.resolution is None else args.resolution
+        profile.replace(**{k: v for k, v in extra.items() if k in offline_names},
+                        method='imgp', scan_stride=args.scan_stride,
+                        beam_stride=args.beam_stride, iterations=args.iterations,
+                        seed=args.seed),
+        exclude=parse_ranges(args.exclude), heldout_seed=args.heldout_seed)
+    resolution = offline_cfg.grid.resolution if args.resolution is None else args.resolution
     log_data = read_log(args.log, offline_cfg)
     n = len(log_data)
     split = (heldout_split(heldout_scans(args.log, log_data, offline_cfg),
@@ -412,7 +413,7 @@ def run_log(args: argparse.Namespace) -> int:
     if args.max_scans:
         keep = keep[:args.max_scans]
     grid = _offline_grid(log_data, keep, split, beam_stride=args.beam_stride,
-                         range_min=offline_cfg.range_min, resolution=resolution,
+                         range_min=offline_cfg.log.range_min, resolution=resolution,
                          margin=offline_cfg.margin)
     x0, x1, y0, y1 = grid.extent
     inset = 0.25 * grid.resolution  # the node's covering() then yields exactly these cells
@@ -426,17 +427,18 @@ def run_log(args: argparse.Namespace) -> int:
     }
     # The offline settings the node shares by name (the profile's among them), where they are
     # not the node's defaults already.
+    offline_values = option_values(offline_cfg)
     for opt in MAPPER_PARAMETERS:
         if opt.name in offline_names and opt.name not in mapper_params:
-            value = getattr(offline_cfg, opt.name)
+            value = offline_values[opt.name]
             if value != opt.default:
                 mapper_params[opt.name] = value
     mapper_params.update(extra)
     sim_params: dict[str, Any] = {
         'log_path': str(args.log.resolve()), 'time_scale': args.time_scale,
         'exclude': ','.join(f'{a}-{b}' for a, b in excluded) or "''",
-        'scan_stride': args.scan_stride, 'angles': offline_cfg.angles,
-        'range_min': offline_cfg.range_min, 'max_scans': args.max_scans,
+        'scan_stride': args.scan_stride, 'angles': offline_cfg.log.angles,
+        'range_min': offline_cfg.log.range_min, 'max_scans': args.max_scans,
         'min_subscribers': 2}  # the mapper and the demo's watcher (it records scan stamps)
 
     t0 = time.monotonic()
@@ -560,7 +562,7 @@ def run_log(args: argparse.Namespace) -> int:
 
         log('offline map-log with the same settings ...')
 
-        result = map_log(str(args.log), dataclasses.replace(offline_cfg, resolution=resolution))
+        result = map_log(str(args.log), offline_cfg.replace(resolution=resolution))
         off = result.report
         report['offline'] = {
             'command': ' '.join(['python3 -m imgp_mapping map-log', str(args.log), '--out DIR',

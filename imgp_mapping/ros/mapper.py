@@ -96,7 +96,7 @@ class MapperNode(Node):
         self.session = MappingSession(self.config.session,
                                       rng=np.random.default_rng(self.config.seed))
         self._pairer: ScanPairer[str, convert.ScanArrays] = ScanPairer(
-            tolerance=self.config.pose_tolerance, wait=self.config.pose_wait)
+            tolerance=self.config.pairing.pose_tolerance, wait=self.config.pairing.pose_wait)
         self._lock = threading.Lock()  # counters and the last step's statistics
         self._publish_lock = threading.Lock()  # map publication vs reset
         self._counts: collections.Counter[str] = collections.Counter()
@@ -123,8 +123,8 @@ class MapperNode(Node):
         self._worker.start()
         self.get_logger().info(
             f'mapping {list(self.config.robots)} with backend {self.config.session.backend!r} '
-            f'at {self.config.session.resolution} m, an iteration every '
-            f'{self.config.iteration_period} s')
+            f'at {self.config.session.grid.resolution} m, an iteration every '
+            f'{self.config.session.online.iteration_period} s')
 
     # -- parameters -----------------------------------------------------------------------
 
@@ -134,7 +134,8 @@ class MapperNode(Node):
         except (ValueError, TypeError) as e:
             return SetParametersResult(successful=False, reason=str(e))
         self.config = config
-        self._pairer.tolerance, self._pairer.wait = config.pose_tolerance, config.pose_wait
+        pairing = config.pairing
+        self._pairer.tolerance, self._pairer.wait = pairing.pose_tolerance, pairing.pose_wait
         return SetParametersResult(successful=True)
 
     # -- input callbacks (executor thread): convert and buffer ----------------------------
@@ -176,19 +177,21 @@ class MapperNode(Node):
         self._buffer(robot, ready)
 
     def _on_expire_timer(self) -> None:
-        self._drop('no_pose', f'scan waited more than {self.config.pose_wait} s for a pose',
+        wait = self.config.pairing.pose_wait
+        self._drop('no_pose', f'scan waited more than {wait} s for a pose',
                    self._pairer.expire(time.monotonic()))
 
     def _buffer(self, robot: str, ready: list[tuple[convert.ScanArrays,
                                                     tuple[float, float, float]]]) -> None:
         # inf: free to the scan's range_max, which add_scan spells None
-        no_return = unlimited_as_none(self.config.no_return_range)
+        seen = self.config.session.observations  # dynamic: the latest parameters
+        no_return = unlimited_as_none(seen.no_return_range)
         for scan, pose in ready:
             try:
                 n = self.session.add_scan(pose, scan.angles, scan.ranges,
                                           range_min=scan.range_min, range_max=scan.range_max,
                                           stamp_ns=scan.stamp_ns,
-                                          beam_stride=self.config.beam_stride,
+                                          beam_stride=seen.beam_stride,
                                           no_return_range=no_return)
             except (ObservationError, SessionError) as e:
                 self._drop('malformed_scan', f'{robot}/scan: {e}')
@@ -256,7 +259,7 @@ class MapperNode(Node):
     def _work(self) -> None:
         next_start = time.monotonic()
         while not self._stop.wait(max(0.0, next_start - time.monotonic())):
-            next_start = time.monotonic() + self.config.iteration_period
+            next_start = time.monotonic() + self.config.session.online.iteration_period
             if self._paused.is_set() or self.session.idle:
                 continue
             try:

@@ -30,7 +30,6 @@ from typing import Sequence
 
 from imgp_mapping.experiments.maplog import MapLogConfig
 from imgp_mapping.models.imgp.config import IMGPConfig
-from imgp_mapping.online.session import SessionConfig
 from imgp_mapping.options import markdown, Option, params_file
 from imgp_mapping.ros.config import MAPPER_PARAMETERS, MapperConfig, SIMULATOR_PARAMETERS
 from imgp_mapping.ros.config import SimulatorConfig
@@ -60,20 +59,19 @@ def defaults_file(node: str) -> str:
 def parameters_markdown() -> str:
     """Return ``docs/parameters.md``."""
     return markdown([
-        ('Mapper node: the mapping session',
-         'Parameters of the `mapper` node shared with the online session '
-         "(`SessionConfig`); the mixture options among them are `IMGPConfig`'s.",
-         SessionConfig),
-        ('Mapper node: topics, pairing and publication',
-         "The `mapper` node's own parameters (`MapperConfig`).", MapperConfig),
+        ('Mapper node',
+         "Parameters of the `mapper` node (`MapperConfig`): the online session's "
+         "(`SessionConfig`, its groups and `backend`), the scan/pose pairing and the node's "
+         'own (topics, publication).', MapperConfig),
         ('Simulator node', 'Parameters of the `simulator` node (`SimulatorConfig`).',
          SimulatorConfig),
         ('map-log', '`python3 -m imgp_mapping map-log` flags (`--name-with-dashes`, '
          '`MapLogConfig`); it loads `config/real_laser.yaml` on top of these defaults unless '
          'told `--profile paper`. `--exclude`, `--heldout-seed` and `--max-range` choose the '
          'data.', MapLogConfig),
-        ('OM_IMGP', 'Options of the mixture (`IMGPConfig`); the session, the node and '
-         'map-log share the ones they expose.', IMGPConfig),
+        ('OM_IMGP', "The mixture's parameter object (`IMGPConfig`), flat as the model reads "
+         "it: its options are the groups' (linked, not repeated) and are built from a "
+         'composed config by `IMGPConfig.from_options`.', IMGPConfig),
     ])
 
 

@@ -187,8 +187,8 @@ class SimulatorNode(Node):
         self._min_subscribers, max_scans = cfg.min_subscribers, cfg.max_scans
         exclude = parse_exclude(cfg.exclude)
         self._matched_at: float | None = None
-        self._scans = (load_log(log_path, angles=cfg.angles, range_min=cfg.range_min,
-                                exclude=exclude, scan_stride=cfg.scan_stride)
+        self._scans = (load_log(log_path, angles=cfg.log.angles, range_min=cfg.log.range_min,
+                                exclude=exclude, scan_stride=cfg.log.scan_stride)
                        if log_path else [])
         truth_msg = None
         if not log_path:

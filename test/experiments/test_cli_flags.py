@@ -107,7 +107,7 @@ def _ml_profile(o: Output, get: Get) -> None:
     paper = MapLogConfig()
     _config(o, max_length_scale=paper.max_length_scale, stop_short=paper.stop_short,
             no_return_range=paper.no_return_range)
-    assert get('base').report['config']['stop_short'] == 0.05 != paper.stop_short
+    assert get('base').report['config']['stop_short'] == 0.05 != paper.observations.stop_short
     assert o.report['observations']['segments'] > get('base').report['observations']['segments']
 
 

@@ -72,9 +72,9 @@ def test_progress_bar_writes_to_its_stream() -> None:
 
 def test_config_validation() -> None:
     with pytest.raises(MapLogError):
-        MapLogConfig(method='svm')
+        MapLogConfig.of(method='svm')
     with pytest.raises(MapLogError):
-        MapLogConfig(scan_stride=0)
+        MapLogConfig.of(scan_stride=0)
 
 
 def test_simulated_log_end_to_end(tmp_path: Path) -> None:
@@ -108,36 +108,36 @@ def test_simulated_log_end_to_end(tmp_path: Path) -> None:
 def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=60, n_beams=30)
-    result = map_log(log, MapLogConfig(method='imgp', resolution=0.2, angles='closed',
-                                       scan_stride=3, iterations=3, sampler='metropolis',
-                                       sweep_fraction=0.5, learn='changed',
-                                       max_length_scale=0.3))
+    result = map_log(log, MapLogConfig.of(method='imgp', resolution=0.2, angles='closed',
+                                          scan_stride=3, iterations=3, sampler='metropolis',
+                                          sweep_fraction=0.5, learn='changed',
+                                          max_length_scale=0.3))
     report = result.report
     assert report['config']['sampler'] == 'metropolis'
     hyper = report['expert_hyperparameters']
     assert hyper['length_scale_bounds'][1] == 0.3
     assert hyper['length_scale'][2] <= 0.3 + 1e-12
     assert report['iterations'] == 3
-    gp = map_log(log, MapLogConfig(method='gp', resolution=0.2, angles='closed',
-                                   scan_stride=3, max_length_scale=0.3))
+    gp = map_log(log, MapLogConfig.of(method='gp', resolution=0.2, angles='closed',
+                                      scan_stride=3, max_length_scale=0.3))
     assert gp.report['hyperparameters']['length_scale'] <= 0.3 + 1e-12
-    lattice = map_log(log, MapLogConfig(method='imgp', resolution=0.2, angles='closed',
-                                        scan_stride=3, iterations=2, sampler='parallel',
-                                        proposal='lattice'))
+    lattice = map_log(log, MapLogConfig.of(method='imgp', resolution=0.2, angles='closed',
+                                           scan_stride=3, iterations=2, sampler='parallel',
+                                           proposal='lattice'))
     assert lattice.report['config']['proposal'] == 'lattice'
     assert lattice.report['iterations'] == 2 and lattice.report['experts'] >= 1
     with pytest.raises(MapLogError):
-        MapLogConfig(max_length_scale=0.0)
+        MapLogConfig.of(max_length_scale=0.0)
     with pytest.raises(ValueError):
-        map_log(log, MapLogConfig(method='imgp', sweep_fraction=1.5, iterations=1))
+        map_log(log, MapLogConfig.of(method='imgp', sweep_fraction=1.5, iterations=1))
 
 
 def test_simulated_log_heldout_auc(tmp_path: Path) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=400, n_beams=60)
     # no-return beams dropped, free segments 5 cm short: the real_laser profile's settings
-    result = map_log(log, MapLogConfig(method='ogm', heldout_seed=3, resolution=0.1,
-                                       angles='closed', no_return_range=0.0, stop_short=0.05))
+    result = map_log(log, MapLogConfig.of(method='ogm', heldout_seed=3, resolution=0.1,
+                                          angles='closed', no_return_range=0.0, stop_short=0.05))
     held = result.report['heldout']
     assert len(held['blocks']) == 1 and held['test_points'] > 1000
     # a log-odds grid of noiseless scans separates walls from free space on unseen scans
@@ -166,8 +166,8 @@ def test_aces_thinned_ogm(tmp_path: Path) -> None:
     path = data_dir() / 'aces-corrected.log.gz'
     if not path.is_file():
         pytest.skip(f'{path} not found (set IMGP_DATA_DIR)')
-    result = map_log(path, MapLogConfig(method='ogm', heldout_seed=0, scan_stride=4,
-                                        beam_stride=4, resolution=0.2))
+    result = map_log(path, MapLogConfig.of(method='ogm', heldout_seed=0, scan_stride=4,
+                                           beam_stride=4, resolution=0.2))
     r = result.report
     assert r['scans']['total'] == 440 and r['scans']['heldout'] == 40
     assert r['beams']['available'] == 440 * 180

@@ -68,13 +68,13 @@ def hit_points(n=6):
 ])
 def test_invalid_configuration_is_refused_with_the_value(kwargs, match):
     with pytest.raises(SessionError, match=match):
-        SessionConfig(**kwargs)
+        SessionConfig.of(**kwargs)
 
 
 def test_quadrature_settings_reach_the_mixture():
     from imgp_mapping.online.backends import make_backend
 
-    config = SessionConfig(quadrature_panel_length=1.5, quadrature_panel_nodes=9)
+    config = SessionConfig.of(quadrature_panel_length=1.5, quadrature_panel_nodes=9)
     quadrature = make_backend(config, np.random.default_rng(0)).model.config.quadrature
     assert (quadrature.panel_length, quadrature.panel_nodes) == (1.5, 9)
 
@@ -82,7 +82,7 @@ def test_quadrature_settings_reach_the_mixture():
 def test_max_segment_length_splits_what_the_session_integrates(ogm):
     counts = {}
     for max_len in (math.inf, 2.0):
-        session = MappingSession(SessionConfig(backend='ogm', max_segment_length=max_len),
+        session = MappingSession(SessionConfig.of(backend='ogm', max_segment_length=max_len),
                                  rng=np.random.default_rng(0))
         # One 6 m return: a hit plus a 5.9 m free segment, or the hit plus three pieces.
         session.add_scan((0.0, 0.0, 0.0), np.array([0.0]), np.array([6.0]), range_min=0.1,
@@ -94,12 +94,12 @@ def test_max_segment_length_splits_what_the_session_integrates(ogm):
 
 
 def test_session_without_data_does_nothing():
-    session = MappingSession(SessionConfig(backend='ogm'), rng=np.random.default_rng(0))
+    session = MappingSession(SessionConfig.of(backend='ogm'), rng=np.random.default_rng(0))
     assert session.idle and session.step() is None and session.snapshot is None
 
 
 def test_bad_beams_are_refused():
-    session = MappingSession(SessionConfig(backend='ogm'), rng=np.random.default_rng(0))
+    session = MappingSession(SessionConfig.of(backend='ogm'), rng=np.random.default_rng(0))
     with pytest.raises(ValueError):
         session.add_scan((0.0, math.nan, 0.0), ANGLES, np.ones(17), range_min=0.1,
                          range_max=8.0, stamp_ns=1)
@@ -114,7 +114,7 @@ def ogm():
 
 
 def test_grid_grows_on_the_lattice_and_stamp_is_the_newest(ogm):
-    session = MappingSession(SessionConfig(backend='ogm', resolution=0.2, grow_margin=0.5),
+    session = MappingSession(SessionConfig.of(backend='ogm', resolution=0.2, grow_margin=0.5),
                              rng=np.random.default_rng(0))
     scans = scans_in_a_box()
     for k, (pose, ranges) in enumerate(scans[:2]):
@@ -140,7 +140,7 @@ def test_grid_grows_on_the_lattice_and_stamp_is_the_newest(ogm):
 
 def test_ogm_snapshot_marks_walls_free_space_and_unobserved(ogm):
     bounds = (-1.0, -1.0, 11.0, 9.0)
-    session = MappingSession(SessionConfig(backend='ogm', bounds=bounds),
+    session = MappingSession(SessionConfig.of(backend='ogm', bounds=bounds),
                              rng=np.random.default_rng(0))
     for pose, ranges in scans_in_a_box():
         session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
@@ -155,7 +155,7 @@ def test_ogm_snapshot_marks_walls_free_space_and_unobserved(ogm):
 
 
 def test_reset_forgets_everything(ogm):
-    session = MappingSession(SessionConfig(backend='ogm'), rng=np.random.default_rng(0))
+    session = MappingSession(SessionConfig.of(backend='ogm'), rng=np.random.default_rng(0))
     pose, ranges = scans_in_a_box()[0]
     session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
     assert session.step() is not None
@@ -172,8 +172,8 @@ def test_reset_forgets_everything(ogm):
 
 def test_imgp_session_converges_to_a_map():
     pytest.importorskip('imgp_mapping.models.imgp.mixture')
-    config = SessionConfig(backend='imgp', bounds=(-1.0, -1.0, 11.0, 9.0), resolution=0.4,
-                           burn_in=1, min_samples=2, max_iterations=6)
+    config = SessionConfig.of(backend='imgp', bounds=(-1.0, -1.0, 11.0, 9.0), resolution=0.4,
+                              burn_in=1, min_samples=2, max_iterations=6)
     session = MappingSession(config, rng=np.random.default_rng(1))
     for k, (pose, ranges) in enumerate(scans_in_a_box(4)):
         session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
@@ -192,7 +192,7 @@ def test_imgp_session_converges_to_a_map():
 
 
 def test_integration_delay_batches_a_burst(ogm):
-    session = MappingSession(SessionConfig(backend='ogm', integration_delay=0.3),
+    session = MappingSession(SessionConfig.of(backend='ogm', integration_delay=0.3),
                              rng=np.random.default_rng(0))
     scans = scans_in_a_box(3)
     pose, ranges = scans[0]
@@ -207,7 +207,7 @@ def test_integration_delay_batches_a_burst(ogm):
 
 
 def test_a_stopped_step_returns_no_map(ogm):
-    session = MappingSession(SessionConfig(backend='ogm'), rng=np.random.default_rng(0))
+    session = MappingSession(SessionConfig.of(backend='ogm'), rng=np.random.default_rng(0))
     pose, ranges = scans_in_a_box()[0]
     session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
     assert session.step(should_stop=lambda: True) is None
@@ -216,7 +216,7 @@ def test_a_stopped_step_returns_no_map(ogm):
 
 
 def test_no_return_range_zero_drops_beams_without_a_return(ogm):
-    session = MappingSession(SessionConfig(backend='ogm'), rng=np.random.default_rng(0))
+    session = MappingSession(SessionConfig.of(backend='ogm'), rng=np.random.default_rng(0))
     pose, ranges = scans_in_a_box()[0]
     n_inf = int(np.isposinf(ranges).sum())
     assert 0 < n_inf < ranges.shape[0]
@@ -233,8 +233,8 @@ def test_predict_margin_predicts_only_near_observed_cells_as_map_log_does():
     from imgp_mapping.geometry.observations import concat_beams, scan_to_beams
 
     # No bounds: the grid grows with each scan, so the observed mask is re-placed too.
-    config = SessionConfig(backend='imgp', resolution=0.3, grow_margin=3.0, predict_margin=0.8,
-                           burn_in=0, min_samples=1, max_iterations=2)
+    config = SessionConfig.of(backend='imgp', resolution=0.3, grow_margin=3.0,
+                              predict_margin=0.8, burn_in=0, min_samples=1, max_iterations=2)
     session = MappingSession(config, rng=np.random.default_rng(2))
     scans = scans_in_a_box(3)
     for k, (pose, ranges) in enumerate(scans):

@@ -88,10 +88,11 @@ def offline_auc(grid, truth_grid, truth):
 
     session = SessionConfig()
     scenario = world.two_robot_scenario()
-    obs = beams_to_observations(scenario.beams(), stop_short=session.stop_short)
-    config = IMGPConfig(alpha=session.alpha, phi=session.phi, burn_in=IMGP['burn_in'],
-                        min_samples=IMGP['min_samples'], max_iterations=IMGP['max_iterations'],
-                        tolerance=session.tolerance)
+    obs = beams_to_observations(scenario.beams(), stop_short=session.observations.stop_short)
+    config = IMGPConfig(alpha=session.gating.alpha, phi=session.gating.phi,
+                        burn_in=IMGP['burn_in'], min_samples=IMGP['min_samples'],
+                        max_iterations=IMGP['max_iterations'],
+                        tolerance=session.convergence.tolerance)
     result = run_imgp(obs, grid, config, rng=np.random.default_rng(IMGP['seed']))
     values = maps.occupancy_values(result.probability, result.variance >= 0.9)
     return score_map(truth_grid, truth, grid, values)['auc']

@@ -99,9 +99,10 @@ def test_rcl_reads_the_profiles_as_map_log_does(profile):
         got = MapperConfig.from_values(parameters.values(node, MAPPER_PARAMETERS))
         assert got == MapperConfig.from_values(load_profile(ROOT / 'config' / profile))
         if profile == 'paper.yaml':
-            assert got == MapperConfig() and math.isinf(got.session.predict_margin)
+            assert got == MapperConfig() and math.isinf(got.session.grid.predict_margin)
         else:
-            assert got.session.resolution == 0.1 and got.beam_stride == 3
+            assert got.session.grid.resolution == 0.1
+            assert got.session.observations.beam_stride == 3
     finally:
         _close(node, context)
 
@@ -110,7 +111,7 @@ def test_the_simulator_reads_config_simulator_yaml():
     node, context = _node('simulator', SIMULATOR_PARAMETERS, 'simulator.yaml')
     try:
         values = parameters.values(node, SIMULATOR_PARAMETERS)
-        assert SimulatorConfig(**values) == SimulatorConfig()
+        assert SimulatorConfig.of(**values) == SimulatorConfig()
         loop = node.get_parameter('loop')
         assert loop.type_ == Parameter.Type.BOOL
         assert node.describe_parameters(['angles'])[0].type == ParameterType.PARAMETER_STRING

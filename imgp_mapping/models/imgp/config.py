@@ -12,25 +12,34 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The configuration of OM_IMGP (:class:`IMGPConfig`) and the mixture's error."""
+"""
+The parameters of OM_IMGP (:class:`IMGPConfig`) and the mixture's error.
+
+:class:`IMGPConfig` is the flat parameter object the mixture and its strategies read
+(``config.alpha``, ``config.sampler``). Its options are declared on the groups of
+:mod:`imgp_mapping.models.options` and only linked here (:func:`~imgp_mapping.options.shared`),
+so a composed config (the session's, ``map-log``'s) builds it with
+:meth:`IMGPConfig.from_options`.
+
+"""
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
 import math
-from typing import Literal
+from typing import Any, Iterator, Literal
 
 from imgp_mapping.gp.expert import cap_length_scale, HyperBounds, Hyperparameters
 from imgp_mapping.gp.quadrature import QuadratureConfig
 from imgp_mapping.models.imgp.gates.graph import GateConfig, LocationMode
-from imgp_mapping.options import option, validate
+from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, GateOptions,
+                                         PredictionMode, SamplerName, SamplerOptions)
+from imgp_mapping.options import carry, shared, validate
 
 __all__ = ['IMGPConfig', 'IMGPError', 'PREDICTION_MODES', 'PredictionMode', 'PROPOSALS',
            'SamplerName', 'SAMPLERS']
 
-PredictionMode = Literal['median', 'mixture']
-SamplerName = Literal['gibbs', 'metropolis', 'parallel']
 PREDICTION_MODES: tuple[str, ...] = ('median', 'mixture')
 
 SAMPLERS = ('gibbs', 'metropolis', 'parallel')
@@ -45,6 +54,13 @@ class IMGPError(ValueError):
 class IMGPConfig:
     """
     Parameters of OM_IMGP (Alg. 1).
+
+    The options are those of :class:`~imgp_mapping.models.options.GateOptions`,
+    :class:`~imgp_mapping.models.options.ConvergenceOptions`,
+    :class:`~imgp_mapping.models.options.ExpertOptions` and
+    :class:`~imgp_mapping.models.options.SamplerOptions` (their declarations are shared, not
+    repeated); ``hyper``, ``quadrature``, ``bounds``, ``length_prior``, ``sweep_quadrature``
+    and ``gate_spacing`` are the model's own parameters, set in code.
 
     Attributes
     ----------
@@ -176,77 +192,43 @@ class IMGPConfig:
 
     """
 
-    alpha: float = option(5.0, 'Dirichlet-process concentration (Eq. 16; 5 in the paper)',
-                          low=1e-12, high=1e12)
-    phi: float = option(1.0, 'gating length-scale of Eq. 15 [m] (1 in the paper)',
-                        low=1e-3, high=1e3)
-    gate_cutoff: float = option(3.0, 'the gate kernel K_phi is cut off beyond gate_cutoff * phi',
-                                low=1e-3, high=1e3)
-    gate_location: LocationMode = option('nodes', "segment location for the gate: 'nodes' "
-                                         "(average over quadrature nodes) or 'midpoint'")
-    max_iterations: int = option(30, 'most iterations (Alg. 1, line 11; 30 in the paper)',
-                                 low=1, high=100_000)
-    burn_in: int = option(5, 'iterations after new data before maps enter the median '
-                          '(Alg. 1, line 10)', low=0, high=1000)
-    tolerance: float = option(5e-3, "converged when the median map's mean absolute change "
-                              'falls below this (Alg. 1, line 11)', low=0.0, high=1.0)
-    min_samples: int = option(10, 'fewest maps in the median before convergence is tested',
-                              low=1, high=1000)
-    learn_iters: int = option(2, 'optimiser iterations per expert and iteration (Alg. 1, '
-                              'line 7), warm-started', low=0, high=1000)
-    initial_learn_iters: int = option(30, 'optimiser iterations of the initial training '
-                                      '(Alg. 1, line 4)', low=0, high=10_000)
-    min_expert_size: int = option(20, 'experts with fewer observations keep the default '
-                                  'hyperparameters', low=0, high=100_000_000)
-    max_expert_size: int = option(300, 'an expert larger than this after a sweep is split '
-                                  'along its principal axis (0: never)', low=0, high=1_000_000)
-    initial_expert_size: int = option(100, 'the first batch is k-means partitioned into '
-                                      'ceil(n / initial_expert_size) experts (Alg. 1, line 3)',
-                                      low=1, high=1_000_000)
-    initial_partition: Literal['endpoints', 'midpoints'] = option(
-        'endpoints', "k-means of the first partition on segment 'endpoints' or 'midpoints'")
-    units: Literal['beam', 'observation'] = option(
-        'beam', "indicator units: a 'beam' (hit and free segment together) or each "
-        "'observation' (Eq. 17 as written)")
-    plsc: Literal['pooled', 'expert'] = option(
-        'pooled', "PLSC squashing (Eq. 8): one 'pooled' over all experts or one per 'expert'")
-    prediction: PredictionMode = option(
-        'median', "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' "
-        '(gate-weighted)')
-    mixture_threshold: float = option(1e-3, 'gate weights below this are dropped in the '
-                                      "'mixture' prediction", low=0.0, high=1.0)
-    prior_floor: float = option(5e-2, 'the sweep skips experts whose gate prior is below this '
-                                'fraction of the largest', low=0.0, high=1.0)
+    alpha: float = shared(GateOptions, 'alpha')
+    phi: float = shared(GateOptions, 'phi')
+    gate_cutoff: float = shared(GateOptions, 'gate_cutoff')
+    gate_location: LocationMode = shared(GateOptions, 'gate_location')
+    max_iterations: int = shared(ConvergenceOptions, 'max_iterations')
+    burn_in: int = shared(ConvergenceOptions, 'burn_in')
+    tolerance: float = shared(ConvergenceOptions, 'tolerance')
+    min_samples: int = shared(ConvergenceOptions, 'min_samples')
+    learn_iters: int = shared(ExpertOptions, 'learn_iters')
+    initial_learn_iters: int = shared(ExpertOptions, 'initial_learn_iters')
+    min_expert_size: int = shared(ExpertOptions, 'min_expert_size')
+    max_expert_size: int = shared(ExpertOptions, 'max_expert_size')
+    initial_expert_size: int = shared(ExpertOptions, 'initial_expert_size')
+    initial_partition: Literal['endpoints', 'midpoints'] = shared(ExpertOptions,
+                                                                  'initial_partition')
+    units: Literal['beam', 'observation'] = shared(SamplerOptions, 'units')
+    plsc: Literal['pooled', 'expert'] = shared(ExpertOptions, 'plsc')
+    prediction: PredictionMode = shared(ExpertOptions, 'prediction')
+    mixture_threshold: float = shared(ExpertOptions, 'mixture_threshold')
+    prior_floor: float = shared(SamplerOptions, 'prior_floor')
     hyper: Hyperparameters = field(default_factory=Hyperparameters)
     quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=5))
     bounds: HyperBounds = field(
         default_factory=lambda: HyperBounds(length_scale=(0.05, 1.0), noise_var=(0.1, 10.0)))
-    learn_signal_var: bool = option(False, 'learn the signal variance too (the paper learns '
-                                    'sn2 and l, sf2 = 1)')
-    hyper_sharing: Literal['expert', 'pooled'] = option(
-        'expert', "hyperparameters: each 'expert' learns its own, or one 'pooled' theta for "
-        'all')
+    learn_signal_var: bool = shared(ExpertOptions, 'learn_signal_var')
+    hyper_sharing: Literal['expert', 'pooled'] = shared(ExpertOptions, 'hyper_sharing')
     length_prior: tuple[float, float] | None = None
     sweep_quadrature: QuadratureConfig = field(
         default_factory=lambda: QuadratureConfig(panel_nodes=3, min_nodes=2))
-    gate_backend: Literal['field', 'graph'] = option(
-        'field', "gate: per-expert 'field' on a lattice, or the neighbour 'graph' (memory "
-        'grows with the density of the data)')
+    gate_backend: Literal['field', 'graph'] = shared(GateOptions, 'gate_backend')
     gate_spacing: float | None = None
-    sampler: SamplerName = option(
-        'metropolis', "indicator updates: 'gibbs' (Eq. 17 over every candidate expert), "
-        "'metropolis' (one expert proposed by the gate; cheaper) or 'parallel' (that step for "
-        'all units of a batch at once, vectorised)')
-    parallel_batches: int = option(1, "batches per sweep of the 'parallel' sampler", low=1,
-                                   high=10_000)
-    proposal: Literal['shares', 'lattice'] = option(
-        'shares', "how 'parallel' draws from the gate: 'shares' (every nearby expert's share) "
-        "or 'lattice' (one draw through the summed field; cheaper where experts overlap)")
-    sweep_fraction: float = option(1.0, 'share of the units an iteration updates, at random '
-                                   '(new units always); 1: all', low=1e-6, high=1.0)
-    learn: Literal['all', 'changed'] = option(
-        'all', "expert training per iteration: 'all' or 'changed' (experts whose data changed)")
+    sampler: SamplerName = shared(SamplerOptions, 'sampler')
+    parallel_batches: int = shared(SamplerOptions, 'parallel_batches')
+    proposal: Literal['shares', 'lattice'] = shared(SamplerOptions, 'proposal')
+    sweep_fraction: float = shared(SamplerOptions, 'sweep_fraction')
+    learn: Literal['all', 'changed'] = shared(ExpertOptions, 'learn')
 
     def __post_init__(self) -> None:
         validate(self, IMGPError)
@@ -262,6 +244,25 @@ class IMGPConfig:
             msg = f'gate_spacing must be None or a finite number > 0, got {self.gate_spacing!r}'
             raise IMGPError(msg)
         self.gate_config()  # validates alpha, phi, cutoff, location
+
+    @classmethod
+    def from_options(cls, config: Any, **changes: Any) -> IMGPConfig:
+        """
+        Return the mixture's parameters from a config that composes the model's groups.
+
+        Every option ``config`` holds (its groups included) is carried
+        (:func:`~imgp_mapping.options.carry`); the others keep their defaults. An
+        :class:`~imgp_mapping.models.options.ExpertOptions` group also sets ``quadrature``
+        and, where finite, ``max_length_scale`` (:meth:`with_max_length_scale`).
+
+        """
+        experts = next((v for v in _groups_of(config) if isinstance(v, ExpertOptions)), None)
+        if experts is not None:
+            changes = {'quadrature': experts.quadrature(), **changes}
+        mix = carry(config, cls, **changes)
+        if experts is not None and math.isfinite(experts.max_length_scale):
+            mix = mix.with_max_length_scale(experts.max_length_scale)
+        return mix
 
     def with_max_length_scale(self, top: float) -> IMGPConfig:
         """
@@ -280,3 +281,12 @@ class IMGPConfig:
         """Return the gate's configuration."""
         return GateConfig(alpha=self.alpha, phi=self.phi, cutoff=self.gate_cutoff,
                           location=self.gate_location)
+
+
+def _groups_of(config: Any) -> Iterator[Any]:
+    """Yield ``config`` and every dataclass it holds, depth first."""
+    yield config
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            yield from _groups_of(value)

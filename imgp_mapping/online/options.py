@@ -1,0 +1,69 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+
+"""
+Option groups of online mapping (:mod:`imgp_mapping.options`).
+
+:class:`OnlineOptions`: how the online session's grid grows, when buffered scans join the map,
+how many maps its median keeps and how often it iterates; :class:`PairingOptions`: how a scan
+is paired with the poses around it (:mod:`imgp_mapping.online.pairing`).
+
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+from imgp_mapping.options import option, OptionGroup
+
+__all__ = ['OnlineOptions', 'PairingOptions', 'UNBOUNDED']
+
+#: ``bounds`` of a grid that grows with the data.
+UNBOUNDED = (-math.inf, -math.inf, math.inf, math.inf)
+
+
+@dataclass(frozen=True)
+class OnlineOptions(OptionGroup):
+    """
+    The online session's grid, batches, median window and pace.
+
+    ``iteration_period`` is read by whatever runs the session's steps (the mapper node).
+
+    """
+
+    bounds: tuple[float, float, float, float] = option(
+        UNBOUNDED, '[xmin, ymin, xmax, ymax] covered by the grid [m]; infinite: grow with the '
+        'data')
+    grow_margin: float = option(1.0, 'free border around the observations when growing [m]',
+                                low=0.0, high=100.0)
+    max_cells: int = option(4_000_000, 'largest grid allowed [cells]', low=1, high=100_000_000)
+    integration_delay: float = option(0.0, 'buffered scans join the map once the oldest has '
+                                      'waited this long [s] (0: at the next step)', low=0.0,
+                                      high=3600.0)
+    median_window: int = option(30, 'most maps in the element-wise median, the latest '
+                                '(Alg. 1 line 10)', low=1, high=1000)
+    iteration_period: float = option(0.2, 'seconds between the starts of two iterations',
+                                     low=0.0, high=3600.0, dynamic=True)
+
+
+@dataclass(frozen=True)
+class PairingOptions(OptionGroup):
+    """How long a scan may wait for, and how far it may be from, the poses it is paired with."""
+
+    pose_tolerance: float = option(0.05, 'largest gap between a scan and the poses it is '
+                                   'interpolated from [s]', low=0.0, high=60.0, dynamic=True)
+    pose_wait: float = option(2.0, 'how long a scan waits for its pose before it is dropped '
+                              '[s]', low=0.0, high=600.0, dynamic=True)
