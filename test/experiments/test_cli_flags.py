@@ -105,8 +105,9 @@ def _ml_profile(o: Output, get: Get) -> None:
     from imgp_mapping.experiments.maplog import MapLogConfig
 
     paper = MapLogConfig()
-    _config(o, max_length_scale=paper.max_length_scale, stop_short=paper.stop_short,
-            no_return_range=paper.no_return_range)
+    _config(o, max_length_scale=paper.experts.max_length_scale,
+            stop_short=paper.observations.stop_short,
+            no_return_range=paper.observations.no_return_range)
     assert get('base').report['config']['stop_short'] == 0.05 != paper.observations.stop_short
     assert o.report['observations']['segments'] > get('base').report['observations']['segments']
 
@@ -224,6 +225,43 @@ def _ml_quiet(o: Output, get: Get) -> None:
     assert o.rc == 0 and not _progress(o) and _progress(get('base'))
 
 
+def _ml_burn_in(o: Output, get: Get) -> None:
+    # burn-in 0: the median is over the three maps, not the last one alone
+    _config(o, burn_in=0)
+    assert o.report['iterations'] == 3
+    _differs(o, get('iterations3'))
+
+
+def _ml_tolerance(o: Output, get: Get) -> None:
+    # a tolerance of 1 is met as soon as min_samples maps are in the median
+    _config(o, tolerance=1.0)
+    assert o.report['converged'] and o.report['iterations'] == 2
+    assert get('converge').report['iterations'] == 6
+
+
+def _ml_min_samples(o: Output, get: Get) -> None:
+    _config(o, min_samples=4)
+    assert o.report['converged'] and o.report['iterations'] == 4
+    assert get('--tolerance').report['iterations'] == 2
+
+
+def _ml_min_expert_size(o: Output, get: Get) -> None:
+    # no expert is large enough to learn: every one keeps the default hyperparameters
+    _config(o, min_expert_size=100_000_000)
+    assert set(o.report['expert_hyperparameters']['length_scale']) == {0.3}
+    _differs(o, get('base'))
+
+
+def _ml_max_expert_size(o: Output, get: Get) -> None:
+    _config(o, max_expert_size=10)
+    assert o.report['experts'] > get('base').report['experts']
+
+
+def _ml_initial_expert_size(o: Output, get: Get) -> None:
+    _config(o, initial_expert_size=10)
+    assert o.report['experts'] > get('base').report['experts']
+
+
 def _differs_from(run: str, **config: Any) -> Check:
     def check(o: Output, get: Get) -> None:
         _config(o, **config)
@@ -270,6 +308,31 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--learn': ['--iterations', '3', '--learn', 'changed'],
     '--max-length-scale': ['--max-length-scale', '0.2'],
     '--quiet': ['--quiet'],
+    '--learn-iters': ['--learn-iters', '0'],
+    '--initial-learn-iters': ['--initial-learn-iters', '0'],
+    '--min-expert-size': ['--min-expert-size', '100000000'],
+    '--max-expert-size': ['--max-expert-size', '10'],
+    '--initial-expert-size': ['--initial-expert-size', '10'],
+    '--initial-partition': ['--initial-partition', 'midpoints'],
+    '--plsc': ['--plsc', 'expert'],
+    '--mixture-threshold': ['--prediction', 'mixture', '--mixture-threshold', '0.5'],
+    '--learn-signal-var': ['--learn-signal-var', 'true'],
+    '--hyper-sharing': ['--hyper-sharing', 'pooled'],
+    '--quadrature-panel-length': ['--quadrature-panel-length', '0.5'],
+    '--quadrature-panel-nodes': ['--quadrature-panel-nodes', '3'],
+    '--alpha': ['--alpha', '0.05'],
+    '--phi': ['--phi', '0.2'],
+    '--gate-cutoff': ['--gate-cutoff', '0.5'],
+    '--gate-location': ['--gate-location', 'midpoint'],
+    # the Gibbs sweep skips the experts below the floor
+    '--prior-floor': ['--sampler', 'gibbs', '--prior-floor', '0.9'],
+    '--units': ['--units', 'observation'],
+    '--burn-in': ['--iterations', '3', '--burn-in', '0'],
+    'converge': ['--iterations', '6', '--burn-in', '0', '--min-samples', '2'],
+    '--tolerance': ['--iterations', '6', '--burn-in', '0', '--min-samples', '2',
+                    '--tolerance', '1'],
+    '--min-samples': ['--iterations', '6', '--burn-in', '0', '--min-samples', '4',
+                      '--tolerance', '1'],
 }
 
 MAPLOG: dict[str, Row] = {
@@ -310,6 +373,34 @@ MAPLOG: dict[str, Row] = {
                    note='skipping unchanged experts must not change the map: the same map'),
     '--max-length-scale': Row('--max-length-scale', _ml_max_length_scale),
     '--quiet': Row('--quiet', _ml_quiet),
+    # the model's options map-log gained when it composed the model's groups whole
+    '--learn-iters': Row('--learn-iters', _differs_from('base', learn_iters=0)),
+    '--initial-learn-iters': Row('--initial-learn-iters',
+                                 _differs_from('base', initial_learn_iters=0)),
+    '--min-expert-size': Row('--min-expert-size', _ml_min_expert_size),
+    '--max-expert-size': Row('--max-expert-size', _ml_max_expert_size),
+    '--initial-expert-size': Row('--initial-expert-size', _ml_initial_expert_size),
+    '--initial-partition': Row('--initial-partition',
+                               _differs_from('base', initial_partition='midpoints')),
+    '--plsc': Row('--plsc', _differs_from('base', plsc='expert')),
+    '--mixture-threshold': Row('--mixture-threshold',
+                               _differs_from('--prediction', mixture_threshold=0.5)),
+    '--learn-signal-var': Row('--learn-signal-var',
+                              _differs_from('base', learn_signal_var=True)),
+    '--hyper-sharing': Row('--hyper-sharing', _differs_from('base', hyper_sharing='pooled')),
+    '--quadrature-panel-length': Row('--quadrature-panel-length',
+                                     _differs_from('base', quadrature_panel_length=0.5)),
+    '--quadrature-panel-nodes': Row('--quadrature-panel-nodes',
+                                    _differs_from('base', quadrature_panel_nodes=3)),
+    '--alpha': Row('--alpha', _differs_from('base', alpha=0.05)),
+    '--phi': Row('--phi', _differs_from('base', phi=0.2)),
+    '--gate-cutoff': Row('--gate-cutoff', _differs_from('base', gate_cutoff=0.5)),
+    '--gate-location': Row('--gate-location', _differs_from('base', gate_location='midpoint')),
+    '--prior-floor': Row('--prior-floor', _differs_from('--sampler', prior_floor=0.9)),
+    '--units': Row('--units', _differs_from('base', units='observation')),
+    '--burn-in': Row('--burn-in', _ml_burn_in),
+    '--tolerance': Row('--tolerance', _ml_tolerance),
+    '--min-samples': Row('--min-samples', _ml_min_samples),
 }
 
 
