@@ -665,7 +665,8 @@ def markdown(tables: Sequence[tuple[str, str, type]]) -> str:
                     *(_row(o) for o in own), '']
     out += ['## Option groups', '',
             'Each option once, on the group that declares it; the sections above say which '
-            'configs compose a group.', '']
+            'configs compose a group. *dynamic*: a node may change it while it runs (a '
+            'read-only parameter otherwise).', '']
     for g in every:
         doc = (g.__doc__ or '').strip().split('\n\n', 1)[0].replace('\n', ' ')
         out += [f'### {g.__name__}', '', f'`{g.__module__}`: {doc}', '', *_COLUMNS,

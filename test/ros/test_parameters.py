@@ -73,8 +73,8 @@ def test_descriptors_carry_meaning_range_choices_and_read_only():
         assert not result.successful and 'read-only' in result.reason
         result, = node.set_parameters([Parameter('pose_wait', value=5.0)])
         assert result.successful
-        assert MapperConfig.from_values(parameters.values(node, MAPPER_PARAMETERS)).pose_wait \
-            == 5.0
+        config = MapperConfig.from_values(parameters.values(node, MAPPER_PARAMETERS))
+        assert config.pairing.pose_wait == 5.0
     finally:
         _close(node, context)
 
