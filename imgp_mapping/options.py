@@ -55,6 +55,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from dataclasses import dataclass, Field, field, fields, MISSING
+import functools
 import math
 import numbers
 import os
@@ -310,7 +311,14 @@ def declarations(cls: type, prefix: str = '') -> Iterator[Option]:
     :class:`OptionError` naming both places: a flat parameter or flag must say one thing.
 
     """
+    yield from _declared(cls, prefix)
+
+
+@functools.lru_cache(maxsize=None)
+def _declared(cls: type, prefix: str) -> tuple[Option, ...]:
+    """Return the options of ``cls`` (a class's declarations do not change: computed once)."""
     seen: dict[str, str] = {}
+    out = []
     for opt in _walk(cls, prefix, (), {}, False):
         where = '.'.join(opt.path)
         if opt.name in seen:
@@ -318,7 +326,8 @@ def declarations(cls: type, prefix: str = '') -> Iterator[Option]:
                   f'and as {where}'
             raise OptionError(msg)
         seen[opt.name] = where
-        yield opt
+        out.append(opt)
+    return tuple(out)
 
 
 def _walk(cls: type, prefix: str, path: tuple[str, ...], names: Mapping[str, str],
