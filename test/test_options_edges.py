@@ -50,7 +50,7 @@ class _Kinds:
     count: int | None = option(2, 'an optional count', low=-3, high=9, dynamic=True)
     values: tuple[float, ...] = option((0.5, 2.0), 'numbers', low=0.0, high=math.inf)
     floor: float = option(-math.inf, 'no lower limit: -inf', low=-math.inf, high=0.0)
-    leaf: _Leaf = group(_Leaf)
+    leaf: _Leaf = group(_Leaf, flat=False)
 
 
 class _OwnError(ValueError):
