@@ -63,6 +63,18 @@ mapper:
     # upper bound of the GP experts' length-scale [m]; inf: the model's own (the mixture's 1 m,
     # OM_GP's 20 m) [0.001, inf]
     max_length_scale: .inf
+    # which beams join the training set: 'none' (every beam), 'endpoints' (end point in a cell with
+    # fewer than admission_hits), 'coverage' (free segment crosses admission_fresh_cells cells
+    # crossed fewer than admission_crossings times), 'both' (either)
+    admission: none
+    # edge of the admission cells [m] [0.005, 10]
+    admission_cell: 0.1
+    # 'endpoints': admitted end points a cell holds before it refuses more [1, 1000000]
+    admission_hits: 1
+    # 'coverage': admitted free segments that cross a cell before it is covered [1, 1000000]
+    admission_crossings: 1
+    # 'coverage': uncovered cells a free segment must cross to be admitted [1, 1000000]
+    admission_fresh_cells: 2
     # robot namespaces; each has <ns>/scan and <ns>/pose
     robots: [robot1, robot2]
     # scan topic name relative to each robot namespace

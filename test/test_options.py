@@ -163,7 +163,7 @@ def test_an_option_of_the_same_name_is_the_same_option_everywhere():
 
 def test_the_mapper_parameters_are_the_session_and_node_options():
     names = [o.name for o in MAPPER_PARAMETERS]
-    assert len(names) == len(set(names)) == 39
+    assert len(names) == len(set(names)) == 44
     assert set(names) == ({f.name for f in fields(SessionConfig)}
                           | {f.name for f in fields(MapperConfig)} - {'session'})
     assert [o.name for o in SIMULATOR_PARAMETERS] == [f.name for f in fields(SimulatorConfig)]

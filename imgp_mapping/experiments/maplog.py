@@ -19,8 +19,10 @@ Pipeline: read the log (:mod:`imgp_mapping.files.logs.registry`; CARMEN,
 :mod:`imgp_mapping.files.logs.carmen`), leave out the ``--exclude`` scans and, with
 ``--heldout-seed``, the held-out blocks of :mod:`imgp_mapping.eval.heldout`; thin the rest
 (every ``--scan-stride``-th scan, every ``--beam-stride``-th beam,
-:mod:`imgp_mapping.files.logs.base`); turn the beams into observations (Alg. 1, lines 1-2) and
-map them with the chosen method:
+:mod:`imgp_mapping.files.logs.base`); offer each scan's beams to the ``--admission`` rule
+(:mod:`imgp_mapping.geometry.admission`; ``report.json`` counts ``beams_offered``,
+``beams_admitted`` and ``beams_rejected``); turn the beams into observations (Alg. 1, lines
+1-2) and map them with the chosen method:
 
 ``ogm``
     the log-odds occupancy grid (the paper's baseline). It has no posterior variance; the
@@ -60,13 +62,15 @@ from imgp_mapping.experiments.methods import MethodOutput, Progress, run_gp, run
 from imgp_mapping.files.logs import base
 from imgp_mapping.files.logs.base import log_beams, LogError, LogScan, ScanLog, select_scans
 from imgp_mapping.files.logs.registry import open_log
+from imgp_mapping.geometry.admission import Admission, AdmissionConfig, AdmissionRule
 from imgp_mapping.geometry.coverage import prediction_mask
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
 from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.online.session import SessionConfig
-from imgp_mapping.options import (add_arguments, build, declarations, from_arguments, load_profile,
-                                  option, PROFILES, shared, unlimited_as_none, validate)
+from imgp_mapping.options import (add_arguments, build, carry, declarations, from_arguments,
+                                  load_profile, option, PROFILES, shared, unlimited_as_none,
+                                  validate)
 import numpy as np
 from numpy.typing import NDArray
 
@@ -153,6 +157,12 @@ class MapLogConfig:
     sweep_fraction: float = shared(IMGPConfig, 'sweep_fraction')
     learn: Literal['all', 'changed'] = shared(IMGPConfig, 'learn')
     max_length_scale: float = shared(SessionConfig, 'max_length_scale')
+    # Admission after the strides (flat, so that the rule is --admission).
+    admission: AdmissionRule = shared(AdmissionConfig, 'rule')
+    admission_cell: float = shared(AdmissionConfig, 'cell')
+    admission_hits: int = shared(AdmissionConfig, 'hits')
+    admission_crossings: int = shared(AdmissionConfig, 'crossings')
+    admission_fresh_cells: int = shared(AdmissionConfig, 'fresh_cells')
 
     def __post_init__(self) -> None:
         validate(self, MapLogError)
@@ -193,10 +203,11 @@ def _training_scans(n: int, config: MapLogConfig,
                         leave_out=() if split is None else split.heldout)
 
 
-def _beams(log: ScanLog, chosen: NDArray[np.intp], config: MapLogConfig) -> Beams:
+def _beams(log: ScanLog, chosen: NDArray[np.intp], config: MapLogConfig,
+           admission: Admission | None = None) -> Beams:
     return log_beams((log.scans[int(i)] for i in chosen), range_min=config.range_min,
                      max_range=config.max_range, no_return_range=config.no_return_range,
-                     beam_stride=config.beam_stride)
+                     beam_stride=config.beam_stride, admission=admission)
 
 
 def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> GridSpec:
@@ -277,7 +288,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
                               rng=np.random.default_rng(config.heldout_seed))
     t0 = time.perf_counter()
     chosen = _training_scans(n, config, split)
-    beams = _beams(log, chosen, config)
+    admission = Admission(carry(config, AdmissionConfig))
+    beams = _beams(log, chosen, config, admission)
     obs = beams_to_observations(beams, stop_short=config.stop_short,
                                 segment_form=config.segment_form,
                                 max_segment_length=unlimited_as_none(config.max_segment_length))
@@ -289,7 +301,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
                          f'at {grid.resolution} m\n')
     prob, var, observed, extra = run_method(config.method, grid, beams, obs, config=config,
                                             show=show_progress)
-    time_s = {'read': t_read, 'observations': t_obs}
+    time_s = {'read': t_read, 'observations': t_obs, 'admission': admission.seconds}
     time_s.update(extra.pop('time_s'))
     report: dict[str, Any] = {
         'log': os.path.abspath(os.fspath(path)),
@@ -307,6 +319,11 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
                   'no_returns': beams.no_returns,
                   'thinning': {'scan_stride': config.scan_stride,
                                'beam_stride': config.beam_stride}},
+        'beams_offered': admission.offered,
+        'beams_admitted': admission.admitted,
+        'beams_rejected': admission.rejected,
+        'admission': {**asdict(admission.config), 'invalid': admission.invalid,
+                      'cells': admission.cells},
         'observations': {'total': len(obs), 'points': obs.n_points,
                          'segments': obs.n_segments},
         'grid': {'origin': [grid.origin_x, grid.origin_y], 'resolution': grid.resolution,
@@ -464,7 +481,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f'map-log: mapped, but could not write {args.out}: {err}\n')
         return 2
     r = result.report
-    line = (f"{r['method']}: {r['beams']['used']} beams, {r['time_s']['total']:.1f} s, "
+    line = (f"{r['method']}: {r['beams']['used']} beams ({r['beams_offered']} offered, "
+            f"{r['beams_admitted']} admitted, {r['beams_rejected']} rejected by "
+            f"{r['admission']['rule']!r}), {r['time_s']['total']:.1f} s, "
             f"peak {r['peak_memory_mb']:.0f} MiB")
     if 'heldout' in r and r['heldout']['auc'] is not None:
         line += f", held-out AUC {r['heldout']['auc']:.4f} ({r['heldout']['test_points']} points)"

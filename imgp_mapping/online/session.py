@@ -35,6 +35,12 @@ Backends:
   deterministic, converged as soon as everything buffered is integrated. Its variance is the
   Bernoulli variance ``p (1 - p)`` of observed cells and :data:`UNOBSERVED_VARIANCE` elsewhere.
 
+Each scan's beams are offered to the admission rule (:mod:`imgp_mapping.geometry.admission`,
+the ``admission*`` options) as they are buffered; only the admitted ones are buffered and
+integrated, so a robot that stands still stops adding beams, and :class:`StepStats` counts the
+beams offered, admitted and rejected. A scan with no beam admitted is not buffered at all (it
+neither restarts the median nor counts in ``n_scans``).
+
 The grid either covers fixed ``bounds`` or grows with the observations (beam origins and
 endpoints plus ``grow_margin``), its origin always on multiples of the resolution. With
 ``predict_margin`` the GP backend predicts only cells within that distance of a cell a beam
@@ -51,6 +57,7 @@ import threading
 import time
 from typing import Callable, Literal
 
+from imgp_mapping.geometry.admission import Admission, AdmissionConfig, AdmissionRule
 from imgp_mapping.geometry.coverage import near_observed, observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
@@ -60,7 +67,7 @@ from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.models.median import MedianMap
 from imgp_mapping.models.pipeline import iterate_once
 from imgp_mapping.online.backends import make_backend, UNOBSERVED_VARIANCE
-from imgp_mapping.options import option, shared, unlimited_as_none, validate
+from imgp_mapping.options import carry, option, shared, unlimited_as_none, validate
 import numpy as np
 from numpy.typing import NDArray
 
@@ -135,6 +142,12 @@ class SessionConfig:
     max_length_scale: float = option(math.inf, "upper bound of the GP experts' length-scale "
                                      "[m]; inf: the model's own (the mixture's 1 m, OM_GP's "
                                      '20 m)', low=1e-3, high=math.inf)
+    # Which offered beams join the training set (flat, as map-log's --admission).
+    admission: AdmissionRule = shared(AdmissionConfig, 'rule')
+    admission_cell: float = shared(AdmissionConfig, 'cell')
+    admission_hits: int = shared(AdmissionConfig, 'hits')
+    admission_crossings: int = shared(AdmissionConfig, 'crossings')
+    admission_fresh_cells: int = shared(AdmissionConfig, 'fresh_cells')
 
     def __post_init__(self) -> None:
         validate(self, SessionError)
@@ -182,6 +195,9 @@ class StepStats:
     timings
         seconds spent per stage: ``'integrate'``, ``'clustering'``, ``'learning'``,
         ``'prediction'``.
+    n_offered, n_admitted, n_rejected
+        beams offered to the admission rule, admitted and rejected so far (since the start or
+        the last reset); ``n_beams`` counts the admitted beams integrated.
 
     """
 
@@ -195,6 +211,9 @@ class StepStats:
     change: float
     converged: bool
     timings: dict[str, float] = field(default_factory=dict)
+    n_offered: int = 0
+    n_admitted: int = 0
+    n_rejected: int = 0
 
 
 @dataclass(frozen=True)
@@ -252,6 +271,7 @@ class MappingSession:
         self._pending_since = 0.0
         self._reset_requested = False
         self._snapshot: Snapshot | None = None
+        self._admission = Admission(carry(config, AdmissionConfig))
         self._clear()
 
     def _clear(self) -> None:
@@ -304,6 +324,11 @@ class MappingSession:
             msg = 'beams must have finite origins and endpoints'
             raise SessionError(msg)
         with self._lock:
+            keep = self._admission.offer(beams.origins, beams.endpoints, beams.hit)
+            if not keep.any():
+                return
+            if not keep.all():
+                beams = Beams(beams.origins[keep], beams.endpoints[keep], beams.hit[keep])
             if not self._pending:
                 self._pending_since = time.monotonic()
             self._pending.append(beams)
@@ -318,12 +343,20 @@ class MappingSession:
             self._pending_stamp = 0
             self._reset_requested = True
             self._snapshot = None
+            self._admission = Admission(self._admission.config)
 
     @property
     def pending_beams(self) -> int:
         """Return the number of beams buffered and not yet integrated."""
         with self._lock:
             return sum(len(b) for b in self._pending)
+
+    @property
+    def admission_counts(self) -> tuple[int, int, int]:
+        """Return the beams ``(offered, admitted, rejected)`` since the start or last reset."""
+        with self._lock:
+            a = self._admission
+            return a.offered, a.admitted, a.rejected
 
     @property
     def snapshot(self) -> Snapshot | None:
@@ -391,6 +424,7 @@ class MappingSession:
                   else float(np.mean(np.abs(prob - self._last_prob))))
         self._last_prob = prob
         pending = self.pending_beams
+        offered, admitted, rejected = self.admission_counts
         if backend.deterministic:
             self._converged = pending == 0
         else:
@@ -403,7 +437,8 @@ class MappingSession:
                           n_scans=self._n_scans, n_beams=self._n_beams,
                           n_observations=self._n_obs, n_experts=int(backend.n_experts),
                           pending_beams=pending, change=change, converged=self._converged,
-                          timings=timings)
+                          timings=timings, n_offered=offered, n_admitted=admitted,
+                          n_rejected=rejected)
         snap = Snapshot(grid=grid, prob=prob, var=var, stamp_ns=self._stamp_ns,
                         stats=stats)
         with self._lock:

@@ -25,7 +25,9 @@ by name in :mod:`imgp_mapping.files.logs.registry`; CARMEN is
 The selection rules of ``map-log``, ``demo --log`` and the simulator live here once:
 :func:`parse_ranges` reads ``--exclude``, :func:`select_scans` leaves out the excluded (and
 held-out) scans and keeps every ``--scan-stride``-th of the rest, :func:`log_beams` turns the
-chosen scans into beams under the range limits, every ``--beam-stride``-th beam.
+chosen scans into beams under the range limits, every ``--beam-stride``-th beam, and offers
+each scan's beams to an :class:`~imgp_mapping.geometry.admission.Admission` rule when given
+one (``map-log --admission``), after the strides.
 
 """
 
@@ -35,6 +37,7 @@ from dataclasses import dataclass, field
 import math
 from typing import Any, Iterable, Mapping, Protocol, Sequence
 
+from imgp_mapping.geometry.admission import Admission
 from imgp_mapping.geometry.observations import Beams, concat_beams, scan_to_beams
 import numpy as np
 from numpy.typing import NDArray
@@ -149,7 +152,8 @@ def select_scans(n_scans: int, *, exclude: Iterable[tuple[int, int]] = (),
 
 
 def log_beams(scans: Iterable[LogScan], *, range_min: float, max_range: float | None = None,
-              no_return_range: float = 0.0, beam_stride: int = 1) -> Beams:
+              no_return_range: float = 0.0, beam_stride: int = 1,
+              admission: Admission | None = None) -> Beams:
     """
     Turn scans into beams (:func:`~imgp_mapping.geometry.observations.scan_to_beams`).
 
@@ -166,6 +170,9 @@ def log_beams(scans: Iterable[LogScan], *, range_min: float, max_range: float | 
         range limit (``max_range``, else the scan's ``range_max``).
     beam_stride
         keep every ``beam_stride``-th beam of a scan.
+    admission
+        offered each scan's beams (after the strides) and keeps those it admits; its
+        ``offered`` / ``admitted`` / ``rejected`` counters say how many. None: keep all.
 
     """
     parts = []
@@ -173,10 +180,14 @@ def log_beams(scans: Iterable[LogScan], *, range_min: float, max_range: float | 
         ranges = scan.ranges
         if no_return_range == 0:
             ranges = np.where(np.isposinf(ranges), np.nan, ranges)
-        parts.append(scan_to_beams(
+        beams = scan_to_beams(
             scan.pose, scan.angles, ranges, range_min=max(range_min, scan.range_min),
             range_max=float(scan.range_max if max_range is None else max_range),
             no_return_range=(no_return_range if 0 < no_return_range < math.inf
                              else None),
-            beam_stride=beam_stride))
+            beam_stride=beam_stride)
+        if admission is not None:
+            keep = admission.offer(beams.origins, beams.endpoints, beams.hit)
+            beams = Beams(beams.origins[keep], beams.endpoints[keep], beams.hit[keep])
+        parts.append(beams)
     return concat_beams(parts)
