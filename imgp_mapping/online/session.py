@@ -38,8 +38,10 @@ Backends:
 Each scan's beams are offered to the admission rule (:mod:`imgp_mapping.geometry.admission`,
 the ``admission*`` options) as they are buffered; only the admitted ones are buffered and
 integrated, so a robot that stands still stops adding beams, and :class:`StepStats` counts the
-beams offered, admitted and rejected. A scan with no beam admitted is not buffered at all (it
-neither restarts the median nor counts in ``n_scans``).
+beams offered, admitted and rejected. A scan with no beam admitted still counts in ``n_scans``
+and advances the stamp at the next step, but neither restarts the median nor the iterations: a
+converged session answers it with its last map (no iteration), so a robot standing still costs
+a counter update per scan.
 
 The grid either covers fixed ``bounds`` or grows with the observations (beam origins and
 endpoints plus ``grow_margin``), its origin always on multiples of the resolution. With
@@ -51,6 +53,7 @@ passed through or ended in (as ``map-log --predict-margin``); the others read 0.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 import threading
@@ -325,8 +328,6 @@ class MappingSession:
             raise SessionError(msg)
         with self._lock:
             keep = self._admission.offer(beams.origins, beams.endpoints, beams.hit)
-            if not keep.any():
-                return
             if not keep.all():
                 beams = Beams(beams.origins[keep], beams.endpoints[keep], beams.hit[keep])
             if not self._pending:
@@ -408,6 +409,10 @@ class MappingSession:
             self._integrate(concat_beams(batch), n_scans, stamp)
         timings['integrate'] = time.perf_counter() - tic
         backend, grid = self._backend, self._grid
+        last = self._snapshot
+        if batch and self._converged and last is not None and not reset:
+            # nothing admitted: the converged map holds these scans already
+            return self._restamp(last)
         if (self._n_obs == 0 or backend is None or grid is None or (self._converged and not batch)
                 or stop()):
             return None
@@ -446,7 +451,24 @@ class MappingSession:
                 self._snapshot = snap
         return snap
 
+    def _restamp(self, last: Snapshot) -> Snapshot:
+        """Return the last map with the counts and stamp of scans that added no beam."""
+        offered, admitted, rejected = self.admission_counts
+        stats = dataclasses.replace(last.stats, n_scans=self._n_scans,
+                                    pending_beams=self.pending_beams, n_offered=offered,
+                                    n_admitted=admitted, n_rejected=rejected)
+        snap = dataclasses.replace(last, stamp_ns=self._stamp_ns, stats=stats)
+        with self._lock:
+            if not self._reset_requested:
+                self._snapshot = snap
+        return snap
+
     def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
+        if len(beams) == 0:
+            # scans whose every beam was refused: counted, nothing to learn from
+            self._n_scans += n_scans
+            self._stamp_ns = max(self._stamp_ns, stamp)
+            return
         obs = beams_to_observations(beams, stop_short=self.config.stop_short,
                                     segment_form=self.config.segment_form,
                                     max_segment_length=unlimited_as_none(

@@ -264,11 +264,22 @@ def test_session_buffers_only_admitted_beams_and_counts_them():
     assert snap is not None
     s = snap.stats
     assert (s.n_offered, s.n_admitted, s.n_rejected) == (540, first, 540 - first)
-    assert s.n_beams == first and s.n_scans == 1
-    # the map converged and a scan that adds nothing does not restart it
-    _add(session, (1.0, 1.2, 0.3))
-    assert session.idle and session.step() is None
+    # the five scans that added nothing count as scans
+    assert s.n_beams == first and s.n_scans == 6 and s.converged
+    # a scan that adds nothing is answered with the converged map, restamped, no iteration
+    origin, end, _ = _room_scan((1.0, 1.2, 0.3))
+    d = end - origin
+    session.add_scan((1.0, 1.2, 0.3), np.arctan2(d[:, 1], d[:, 0]) - 0.3,
+                     np.hypot(d[:, 0], d[:, 1]), range_min=0.05, range_max=30.0,
+                     stamp_ns=9)
+    assert not session.idle
+    again = session.step()
+    assert again is not None and again.prob is snap.prob and again.stamp_ns == 9
+    assert (again.stats.iteration, again.stats.n_scans, again.stats.n_beams) == (
+        s.iteration, 7, first)
+    assert again.stats.converged and session.snapshot is again and session.idle
     assert session.admission_counts == (630, first, 630 - first)
+    assert (again.stats.n_offered, again.stats.n_rejected) == (630, 630 - first)
     # a reset forgets the counters with the map
     session.reset()
     _add(session, (1.0, 1.2, 0.3))
