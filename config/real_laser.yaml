@@ -3,7 +3,8 @@
 # `map-log` loads it unless told `--profile paper` (its --help says so), and
 # `python3 -m imgp_mapping demo --log ...` hands it to the node; the README's "Streaming a
 # real log" figures were measured with it (Intel at 10x real time, lattice proposal:
-# held-out AUC 0.9608, lag median 17 s). Start the mapper with
+# held-out AUC 0.9608, lag median 17 s), before it set the
+# admission options at the end. Start the mapper with
 #   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/real_laser.yaml
 # or launch with params_file:=<share>/config/real_laser.yaml.
 mapper:
@@ -27,3 +28,13 @@ mapper:
     no_return_range: 0.0
     # cells farther than 1 m from any beam stay unknown
     predict_margin: 1.0
+    # admission after the stride: a beam joins the training set when its end point lands in
+    # a 0.1 m cell holding fewer than 2 admitted ones, or its free segment crosses at least 3
+    # cells no admitted segment crossed, so the training set grows with the area seen, not
+    # with time (docs/results.md, "Admission": on the grid, Intel 0.9664 on 30% of the beams
+    # and ACES 0.9730 on 61%, against 0.9759 and 0.9738 on all of them)
+    admission: 'both'
+    admission_cell: 0.1
+    admission_hits: 2
+    admission_crossings: 1
+    admission_fresh_cells: 3

@@ -187,9 +187,12 @@ def test_the_real_laser_profile_holds_the_measured_settings():
     values = load_profile('real_laser')
     assert values == {'resolution': 0.1, 'max_length_scale': 0.3, 'sampler': 'parallel',
                       'proposal': 'lattice', 'beam_stride': 3, 'stop_short': 0.05,
-                      'no_return_range': 0.0, 'predict_margin': 1.0}
+                      'no_return_range': 0.0, 'predict_margin': 1.0, 'admission': 'both',
+                      'admission_cell': 0.1, 'admission_hits': 2, 'admission_crossings': 1,
+                      'admission_fresh_cells': 3}
     config = MapperConfig.from_values(values)
     assert config.session.resolution == 0.1 and config.beam_stride == 3
+    assert config.session.admission == 'both' and config.session.admission_hits == 2
     offline, node_only = profile_config('real_laser')
     assert node_only == []
     assert {k: getattr(offline, k) for k in values} == values

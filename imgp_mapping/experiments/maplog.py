@@ -435,7 +435,8 @@ def _parser() -> argparse.ArgumentParser:
         description=__doc__.split('\n\n')[1] if __doc__ else None,
         epilog="Settings: the declared defaults (the paper's, docs/parameters.md) with the "
                'real_laser profile (config/real_laser.yaml: 0.1 m cells, length-scale at '
-               'most 0.3 m, parallel sampler with the lattice proposal, every third beam, '
+               'most 0.3 m, parallel sampler with the lattice proposal, every third beam '
+               "offered to admission 'both' (0.1 m cells, k 2, f 3), "
                'free segments 5 cm short, no-return beams dropped, prediction within 1 m) '
                'loaded on top; --profile paper maps with the defaults alone. Flags override '
                'the profile.')

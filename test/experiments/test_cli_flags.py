@@ -154,15 +154,41 @@ def _ml_resolution(o: Output, get: Get) -> None:
 
 def _ml_scan_stride(o: Output, get: Get) -> None:
     assert o.report['scans']['used'] == 14 and o.report['beams']['thinning']['scan_stride'] == 3
-    base = get('base').report['beams']['used']
-    assert 0.25 * base < o.report['beams']['used'] < 0.42 * base
+    # the strides decide what is offered to the admission rule
+    base = get('base').report['beams_offered']
+    assert 0.25 * base < o.report['beams_offered'] < 0.42 * base
 
 
 def _ml_beam_stride(o: Output, get: Get) -> None:
     # every beam instead of every third (the real_laser profile's); invalid beams vary
-    base = get('base').report['beams']['used']
+    base = get('base').report['beams_offered']
     assert o.report['beams']['thinning']['beam_stride'] == 1
-    assert 2.8 * base < o.report['beams']['used'] <= 3.1 * base
+    assert 2.8 * base < o.report['beams_offered'] <= 3.1 * base
+
+
+def _admitted(o: Output) -> int:
+    assert o.rc == 0, o.stderr
+    r = o.report
+    assert r['beams_offered'] == r['beams_admitted'] + r['beams_rejected']
+    assert r['beams_admitted'] == r['beams']['used']
+    return int(r['beams_admitted'])
+
+
+def _ml_admission(o: Output, get: Get) -> None:
+    # every beam offered is admitted, where the real_laser profile's 'both' refuses some
+    _config(o, admission='none')
+    grid = get('grid400')
+    assert o.report['beams_rejected'] == 0 and grid.report['beams_rejected'] > 0
+    assert o.report['beams_offered'] == grid.report['beams_offered']
+    assert _admitted(o) > _admitted(grid)
+
+
+def _admits(run: str, more: bool, **config: Any) -> Check:
+    def check(o: Output, get: Get) -> None:
+        _config(o, **config)
+        base = _admitted(get(run))
+        assert _admitted(o) > base if more else _admitted(o) < base
+    return check
 
 
 def _ml_range_min(o: Output, get: Get) -> None:
@@ -270,6 +296,16 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--learn': ['--iterations', '3', '--learn', 'changed'],
     '--max-length-scale': ['--max-length-scale', '0.2'],
     '--quiet': ['--quiet'],
+    # the 400-scan log: the robot passes its walls again, so the profile's 'both' refuses some
+    'grid400': ['--method', 'ogm', '{big}'],
+    '--admission': ['--method', 'ogm', '--admission', 'none', '{big}'],
+    '--admission-cell': ['--method', 'ogm', '--admission-cell', '0.5', '{big}'],
+    '--admission-hits': ['--method', 'ogm', '--admission-hits', '6', '{big}'],
+    'coverage': ['--method', 'ogm', '--admission', 'coverage', '{big}'],
+    '--admission-crossings': ['--method', 'ogm', '--admission', 'coverage',
+                              '--admission-crossings', '4', '{big}'],
+    '--admission-fresh-cells': ['--method', 'ogm', '--admission', 'coverage',
+                                '--admission-fresh-cells', '30', '{big}'],
 }
 
 MAPLOG: dict[str, Row] = {
@@ -310,6 +346,13 @@ MAPLOG: dict[str, Row] = {
                    note='skipping unchanged experts must not change the map: the same map'),
     '--max-length-scale': Row('--max-length-scale', _ml_max_length_scale),
     '--quiet': Row('--quiet', _ml_quiet),
+    '--admission': Row('--admission', _ml_admission),
+    '--admission-cell': Row('--admission-cell', _admits('grid400', False, admission_cell=0.5)),
+    '--admission-hits': Row('--admission-hits', _admits('grid400', True, admission_hits=6)),
+    '--admission-crossings': Row('--admission-crossings',
+                                 _admits('coverage', True, admission_crossings=4)),
+    '--admission-fresh-cells': Row('--admission-fresh-cells',
+                                   _admits('coverage', False, admission_fresh_cells=30)),
 }
 
 
