@@ -26,6 +26,7 @@ from imgp_mapping import options
 from imgp_mapping.experiments.maplog import _parser as maplog_parser
 from imgp_mapping.experiments.maplog import MapLogConfig, MapLogError, profile_config
 from imgp_mapping.files.logs.options import LogOptions
+from imgp_mapping.geometry.admission import AdmissionOptions
 from imgp_mapping.geometry.options import GridOptions, ObservationOptions
 from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError
 from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, GateOptions,
@@ -166,8 +167,10 @@ def test_the_configs_compose_the_groups_of_their_layers():
     def composed(cls):
         return [g for _, g, _ in groups(cls)]
     model = [ExpertOptions, GateOptions, SamplerOptions, ConvergenceOptions]
-    assert composed(SessionConfig) == [GridOptions, ObservationOptions, OnlineOptions, *model]
-    assert composed(MapLogConfig) == [LogOptions, GridOptions, ObservationOptions, *model]
+    assert composed(SessionConfig) == [GridOptions, ObservationOptions, OnlineOptions, *model,
+                                       AdmissionOptions]
+    assert composed(MapLogConfig) == [LogOptions, GridOptions, ObservationOptions, *model,
+                                      AdmissionOptions]
     assert composed(MapperConfig) == [*composed(SessionConfig), PairingOptions]
     assert composed(SimulatorConfig) == [LogOptions]
     for g in GROUPS:  # each in the layer it belongs to
@@ -274,8 +277,10 @@ def test_an_option_of_the_same_name_is_the_same_option_everywhere():
 def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     names = [o.name for o in MAPPER_PARAMETERS]
     # 39 before the groups; the session now composes every model group whole (+16)
-    assert len(names) == len(set(names)) == 55
-    in_groups = {f.name for _, g, _ in groups(MapperConfig) for f in fields(g)}
+    # and the admission group (+5)
+    assert len(names) == len(set(names)) == 60
+    in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
+                 for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
     assert set(names) == in_groups | own
     assert [o.name for o in SIMULATOR_PARAMETERS] == [
@@ -302,10 +307,13 @@ def test_the_real_laser_profile_holds_the_measured_settings():
     values = load_profile('real_laser')
     assert values == {'resolution': 0.1, 'max_length_scale': 0.3, 'sampler': 'parallel',
                       'proposal': 'lattice', 'beam_stride': 3, 'stop_short': 0.05,
-                      'no_return_range': 0.0, 'predict_margin': 1.0}
+                      'no_return_range': 0.0, 'predict_margin': 1.0, 'admission': 'both',
+                      'admission_cell': 0.1, 'admission_hits': 2, 'admission_crossings': 1,
+                      'admission_fresh_cells': 3}
     config = MapperConfig.from_values(values)
     assert config.session.grid.resolution == 0.1
     assert config.session.observations.beam_stride == 3
+    assert config.session.admission.rule == 'both' and config.session.admission.hits == 2
     offline, node_only = profile_config('real_laser')
     assert node_only == []
     assert {k: option_values(offline)[k] for k in values} == values

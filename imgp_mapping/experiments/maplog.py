@@ -19,8 +19,10 @@ Pipeline: read the log (:mod:`imgp_mapping.files.logs.registry`; CARMEN,
 :mod:`imgp_mapping.files.logs.carmen`), leave out the ``--exclude`` scans and, with
 ``--heldout-seed``, the held-out blocks of :mod:`imgp_mapping.eval.heldout`; thin the rest
 (every ``--scan-stride``-th scan, every ``--beam-stride``-th beam,
-:mod:`imgp_mapping.files.logs.base`); turn the beams into observations (Alg. 1, lines 1-2) and
-map them with the chosen method:
+:mod:`imgp_mapping.files.logs.base`); offer each scan's beams to the ``--admission`` rule
+(:mod:`imgp_mapping.geometry.admission`; ``report.json`` counts ``beams_offered``,
+``beams_admitted`` and ``beams_rejected``); turn the beams into observations (Alg. 1, lines
+1-2) and map them with the chosen method:
 
 ``ogm``
     the log-odds occupancy grid (the paper's baseline). It has no posterior variance; the
@@ -60,6 +62,7 @@ from imgp_mapping.files.logs import base
 from imgp_mapping.files.logs.base import log_beams, LogError, LogScan, ScanLog, select_scans
 from imgp_mapping.files.logs.options import LogOptions
 from imgp_mapping.files.logs.registry import open_log
+from imgp_mapping.geometry.admission import Admission, ADMISSION_NAMES, AdmissionOptions
 from imgp_mapping.geometry.coverage import prediction_mask
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
@@ -144,6 +147,8 @@ class MapLogConfig(Configurable):
     sampling: SamplerOptions = group(SamplerOptions)
     convergence: ConvergenceOptions = group(ConvergenceOptions,
                                             names={'max_iterations': 'iterations'})
+    # Admission after the strides (flat names, so that the rule is --admission).
+    admission: AdmissionOptions = group(AdmissionOptions, names=ADMISSION_NAMES)
 
     def __post_init__(self) -> None:
         validate(self, MapLogError)
@@ -188,11 +193,12 @@ def _training_scans(n: int, config: MapLogConfig,
                         leave_out=() if split is None else split.heldout)
 
 
-def _beams(log: ScanLog, chosen: NDArray[np.intp], config: MapLogConfig) -> Beams:
+def _beams(log: ScanLog, chosen: NDArray[np.intp], config: MapLogConfig,
+           admission: Admission | None = None) -> Beams:
     seen = config.observations
     return log_beams((log.scans[int(i)] for i in chosen), range_min=config.log.range_min,
                      max_range=config.max_range, no_return_range=seen.no_return_range,
-                     beam_stride=seen.beam_stride)
+                     beam_stride=seen.beam_stride, admission=admission)
 
 
 def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> GridSpec:
@@ -273,7 +279,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
                               rng=np.random.default_rng(config.heldout_seed))
     t0 = time.perf_counter()
     chosen = _training_scans(n, config, split)
-    beams = _beams(log, chosen, config)
+    admission = Admission(config.admission)
+    beams = _beams(log, chosen, config, admission)
     seen = config.observations
     obs = beams_to_observations(beams, stop_short=seen.stop_short,
                                 segment_form=seen.segment_form,
@@ -286,7 +293,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
                          f'at {grid.resolution} m\n')
     prob, var, observed, extra = run_method(config.method, grid, beams, obs, config=config,
                                             show=show_progress)
-    time_s = {'read': t_read, 'observations': t_obs}
+    time_s = {'read': t_read, 'observations': t_obs, 'admission': admission.seconds}
     time_s.update(extra.pop('time_s'))
     report: dict[str, Any] = {
         'log': os.path.abspath(os.fspath(path)),
@@ -306,6 +313,11 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
                   'no_returns': beams.no_returns,
                   'thinning': {'scan_stride': config.log.scan_stride,
                                'beam_stride': config.observations.beam_stride}},
+        'beams_offered': admission.offered,
+        'beams_admitted': admission.admitted,
+        'beams_rejected': admission.rejected,
+        'admission': {**option_values(admission.config), 'invalid': admission.invalid,
+                      'cells': admission.cells},
         'observations': {'total': len(obs), 'points': obs.n_points,
                          'segments': obs.n_segments},
         'grid': {'origin': [grid.origin_x, grid.origin_y], 'resolution': grid.resolution,
@@ -417,7 +429,8 @@ def _parser() -> argparse.ArgumentParser:
         description=__doc__.split('\n\n')[1] if __doc__ else None,
         epilog="Settings: the declared defaults (the paper's, docs/parameters.md) with the "
                'real_laser profile (config/real_laser.yaml: 0.1 m cells, length-scale at '
-               'most 0.3 m, parallel sampler with the lattice proposal, every third beam, '
+               'most 0.3 m, parallel sampler with the lattice proposal, every third beam '
+               "offered to admission 'both' (0.1 m cells, k 2, f 3), "
                'free segments 5 cm short, no-return beams dropped, prediction within 1 m) '
                'loaded on top; --profile paper maps with the defaults alone. Flags override '
                'the profile.')
@@ -463,7 +476,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f'map-log: mapped, but could not write {args.out}: {err}\n')
         return 2
     r = result.report
-    line = (f"{r['method']}: {r['beams']['used']} beams, {r['time_s']['total']:.1f} s, "
+    line = (f"{r['method']}: {r['beams']['used']} beams ({r['beams_offered']} offered, "
+            f"{r['beams_admitted']} admitted, {r['beams_rejected']} rejected by "
+            f"{r['admission']['rule']!r}), {r['time_s']['total']:.1f} s, "
             f"peak {r['peak_memory_mb']:.0f} MiB")
     if 'heldout' in r and r['heldout']['auc'] is not None:
         line += f", held-out AUC {r['heldout']['auc']:.4f} ({r['heldout']['test_points']} points)"

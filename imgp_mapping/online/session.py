@@ -35,6 +35,14 @@ Backends:
   deterministic, converged as soon as everything buffered is integrated. Its variance is the
   Bernoulli variance ``p (1 - p)`` of observed cells and :data:`UNOBSERVED_VARIANCE` elsewhere.
 
+Each scan's beams are offered to the admission rule (:mod:`imgp_mapping.geometry.admission`,
+the ``admission*`` options) as they are buffered; only the admitted ones are buffered and
+integrated, so a robot that stands still stops adding beams, and :class:`StepStats` counts the
+beams offered, admitted and rejected. A scan with no beam admitted still counts in ``n_scans``
+and advances the stamp at the next step, but neither restarts the median nor the iterations: a
+converged session answers it with its last map (no iteration), so a robot standing still costs
+a counter update per scan.
+
 The grid either covers fixed ``bounds`` or grows with the observations (beam origins and
 endpoints plus ``grow_margin``), its origin always on multiples of the resolution. With
 ``predict_margin`` the GP backend predicts only cells within that distance of a cell a beam
@@ -45,12 +53,14 @@ passed through or ended in (as ``map-log --predict-margin``); the others read 0.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 import math
 import threading
 import time
 from typing import Callable, ClassVar, Literal
 
+from imgp_mapping.geometry.admission import Admission, ADMISSION_NAMES, AdmissionOptions
 from imgp_mapping.geometry.coverage import near_observed, observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
@@ -108,6 +118,8 @@ class SessionConfig(Configurable):
     gating: GateOptions = group(GateOptions)
     sampling: SamplerOptions = group(SamplerOptions)
     convergence: ConvergenceOptions = group(ConvergenceOptions)
+    # Which offered beams join the training set (flat names, as map-log's --admission).
+    admission: AdmissionOptions = group(AdmissionOptions, names=ADMISSION_NAMES)
 
     def __post_init__(self) -> None:
         validate(self, SessionError)
@@ -159,6 +171,9 @@ class StepStats:
     timings
         seconds spent per stage: ``'integrate'``, ``'clustering'``, ``'learning'``,
         ``'prediction'``.
+    n_offered, n_admitted, n_rejected
+        beams offered to the admission rule, admitted and rejected so far (since the start or
+        the last reset); ``n_beams`` counts the admitted beams integrated.
 
     """
 
@@ -172,6 +187,9 @@ class StepStats:
     change: float
     converged: bool
     timings: dict[str, float] = field(default_factory=dict)
+    n_offered: int = 0
+    n_admitted: int = 0
+    n_rejected: int = 0
 
 
 @dataclass(frozen=True)
@@ -229,6 +247,7 @@ class MappingSession:
         self._pending_since = 0.0
         self._reset_requested = False
         self._snapshot: Snapshot | None = None
+        self._admission = Admission(config.admission)
         self._clear()
 
     def _clear(self) -> None:
@@ -281,6 +300,9 @@ class MappingSession:
             msg = 'beams must have finite origins and endpoints'
             raise SessionError(msg)
         with self._lock:
+            keep = self._admission.offer(beams.origins, beams.endpoints, beams.hit)
+            if not keep.all():
+                beams = Beams(beams.origins[keep], beams.endpoints[keep], beams.hit[keep])
             if not self._pending:
                 self._pending_since = time.monotonic()
             self._pending.append(beams)
@@ -295,12 +317,20 @@ class MappingSession:
             self._pending_stamp = 0
             self._reset_requested = True
             self._snapshot = None
+            self._admission = Admission(self._admission.config)
 
     @property
     def pending_beams(self) -> int:
         """Return the number of beams buffered and not yet integrated."""
         with self._lock:
             return sum(len(b) for b in self._pending)
+
+    @property
+    def admission_counts(self) -> tuple[int, int, int]:
+        """Return the beams ``(offered, admitted, rejected)`` since the start or last reset."""
+        with self._lock:
+            a = self._admission
+            return a.offered, a.admitted, a.rejected
 
     @property
     def snapshot(self) -> Snapshot | None:
@@ -352,6 +382,10 @@ class MappingSession:
             self._integrate(concat_beams(batch), n_scans, stamp)
         timings['integrate'] = time.perf_counter() - tic
         backend, grid = self._backend, self._grid
+        last = self._snapshot
+        if batch and self._converged and last is not None and not reset:
+            # nothing admitted: the converged map holds these scans already
+            return self._restamp(last)
         if (self._n_obs == 0 or backend is None or grid is None or (self._converged and not batch)
                 or stop()):
             return None
@@ -368,6 +402,7 @@ class MappingSession:
                   else float(np.mean(np.abs(prob - self._last_prob))))
         self._last_prob = prob
         pending = self.pending_beams
+        offered, admitted, rejected = self.admission_counts
         if backend.deterministic:
             self._converged = pending == 0
         else:
@@ -381,7 +416,8 @@ class MappingSession:
                           n_scans=self._n_scans, n_beams=self._n_beams,
                           n_observations=self._n_obs, n_experts=int(backend.n_experts),
                           pending_beams=pending, change=change, converged=self._converged,
-                          timings=timings)
+                          timings=timings, n_offered=offered, n_admitted=admitted,
+                          n_rejected=rejected)
         snap = Snapshot(grid=grid, prob=prob, var=var, stamp_ns=self._stamp_ns,
                         stats=stats)
         with self._lock:
@@ -389,7 +425,24 @@ class MappingSession:
                 self._snapshot = snap
         return snap
 
+    def _restamp(self, last: Snapshot) -> Snapshot:
+        """Return the last map with the counts and stamp of scans that added no beam."""
+        offered, admitted, rejected = self.admission_counts
+        stats = dataclasses.replace(last.stats, n_scans=self._n_scans,
+                                    pending_beams=self.pending_beams, n_offered=offered,
+                                    n_admitted=admitted, n_rejected=rejected)
+        snap = dataclasses.replace(last, stamp_ns=self._stamp_ns, stats=stats)
+        with self._lock:
+            if not self._reset_requested:
+                self._snapshot = snap
+        return snap
+
     def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
+        if len(beams) == 0:
+            # scans whose every beam was refused: counted, nothing to learn from
+            self._n_scans += n_scans
+            self._stamp_ns = max(self._stamp_ns, stamp)
+            return
         obs = beams_to_observations(beams, stop_short=self.config.observations.stop_short,
                                     segment_form=self.config.observations.segment_form,
                                     max_segment_length=unlimited_as_none(
