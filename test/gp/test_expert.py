@@ -408,6 +408,7 @@ def test_fit_ending_on_a_knot_gives_the_exact_factor():
 
 def test_fit_falls_back_to_an_exact_factor_when_the_knot_factor_fails(monkeypatch):
     import imgp_mapping.gp.expert as expert_module
+    import imgp_mapping.gp.learning as learning_module
 
     calls = []
 
@@ -420,6 +421,8 @@ def test_fit_falls_back_to_an_exact_factor_when_the_knot_factor_fails(monkeypatc
     expert = _on_the_upper_length_bound()
     # A factor at the starting hyperparameters, which the fit must not leave in place.
     expert.nlml()
+    # The knot's factor is the learning half's, the exact fallback the expert's own.
+    monkeypatch.setattr(learning_module, 'cholesky_jitter', fail_once)
     monkeypatch.setattr(expert_module, 'cholesky_jitter', fail_once)
     value = expert.fit(max_iter=30)
     assert len(calls) == 2
