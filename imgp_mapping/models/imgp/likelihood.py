@@ -16,11 +16,12 @@
 The predictive densities of Eq. 17 and their caches.
 
 A unit's labels ``y_u`` are scored under its own expert by the closed-form leave-unit-out
-moments (GPML 5.12), under any other expert by its predictive moments, and under a new expert
-by the prior under the default hyperparameters. Each density exists for one unit (small
-``(m,)`` Gaussians, :meth:`Likelihoods.moments_own`, :meth:`Likelihoods.moments_other`,
-:meth:`Likelihoods.prior_moments`) and for many one- or two-observation units at once
-(:meth:`Likelihoods.own_logp`, :meth:`Likelihoods.other_logp`, :meth:`Likelihoods.prior_logp`).
+moments (GPML 5.12, :meth:`Likelihoods.own_logp`), under any other expert by its predictive
+moments (:meth:`Likelihoods.other_logp`), and under a new expert by the prior under the default
+hyperparameters (:meth:`Likelihoods.prior_logp`). Each takes a batch of one- or
+two-observation units; a sequential sampler's unit is a batch of one, for which each picks the
+cheaper form inside (a solve instead of the whole inverse, one dense cross-covariance instead
+of the block machinery).
 
 """
 
@@ -40,9 +41,11 @@ from scipy.linalg import cho_solve
 from scipy.linalg.lapack import dpotri, dtrtrs
 from scipy.spatial.distance import cdist
 
-__all__ = ['factor', 'Likelihoods', 'log_mvn', 'log_mvn_pairs']
+__all__ = ['factor', 'Likelihoods', 'log_mvn_pairs']
 
 _LOG_2PI = math.log(2.0 * math.pi)
+# Up to this many quadrature nodes, a cross-covariance is one dense distance matrix.
+_FEW_NODES = 64
 
 
 def factor(expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -90,33 +93,15 @@ class Likelihoods:
     def __init__(self, config: IMGPConfig, book: UnitBook) -> None:
         self.config = config
         self._book = book
-        self._prior_cov: dict[int, NDArray[np.float64]] = {}
         self._node_cache: dict[float, NodeSet] = {}
-        self._unit_nodes: dict[tuple[float, int, int], NodeSet] = {}
-        self._prior_self: dict[tuple[int, float, float], NDArray[np.float64]] = {}
+        # Every unit's log density under a new expert (NaN: not computed yet).
+        self._prior_lp = np.zeros(0)
 
     def add(self, obs: Observations) -> None:
         """Extend the node caches by new observations (old ones keep their nodes)."""
         for level, ns in self._node_cache.items():
             self._node_cache[level] = NodeSet.concat(ns, expand_observations(
                 obs, length_scale=level, quadrature=self.config.sweep_quadrature))
-
-    def new_sweep(self) -> None:
-        """Forget the prior blocks keyed by hyperparameters, which training changed."""
-        self._prior_self.clear()
-
-    def nodes_of(self, idx: NDArray[np.intp], reference: float) -> NodeSet:
-        """Quadrature nodes of observations ``idx`` at least as fine as for ``reference``."""
-        assert self._book.obs is not None
-        # Half-octave levels rounded down: never coarser than the expert's own nodes.
-        level = 2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0)
-        key = (level, int(idx[0]), int(idx.shape[0]))
-        sub = self._unit_nodes.get(key)
-        if sub is not None:
-            return sub
-        sub = self.sweep_nodes(reference).subset(idx)
-        self._unit_nodes[key] = sub
-        return sub
 
     def sweep_nodes(self, reference: float) -> NodeSet:
         """Return the sweep's quadrature nodes of every observation for ``reference``."""
@@ -129,75 +114,48 @@ class Likelihoods:
             self._node_cache[level] = ns
         return ns
 
-    def prior_moments(self, u: int) -> NDArray[np.float64]:
-        """Prior covariance of unit ``u``'s labels under the default hyperparameters."""
-        cov = self._prior_cov.get(u)
-        if cov is None:
-            hyper = self.config.hyper
-            ns = self.nodes_of(self._book.units[u], hyper.length_scale)
-            cov = small_cross(hyper.kernel, ns, ns)
-            cov.flat[::cov.shape[0] + 1] += hyper.noise_var
-            self._prior_cov[u] = cov
-        return cov
-
-    def moments_other(self, k: int, idx: NDArray[np.intp]
-                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Predictive mean and covariance (noise included) of ``y_idx`` under expert ``k``."""
-        expert = self._book.experts[k]
-        chol, alpha = factor(expert)
-        kern = expert.hyper.kernel
-        ns = self.nodes_of(idx, expert.reference_length)
-        ks = small_cross(kern, ns, expert.nodes)
-        pkey = (id(ns), kern.length_scale, kern.signal_var)
-        prior = self._prior_self.get(pkey)
-        if prior is None:
-            prior = small_cross(kern, ns, ns)
-            self._prior_self[pkey] = prior
-        v = lower_solve(chol, ks.T)
-        cov = prior - v.T @ v
-        cov.flat[::cov.shape[0] + 1] += expert.hyper.noise_var
-        return ks @ alpha, cov
-
-    def moments_own(self, k: int, idx: NDArray[np.intp]
-                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Closed-form leave-block-out moments of ``y_idx`` in their own expert (GPML 5.12)."""
-        assert self._book.obs is not None
-        chol, alpha = factor(self._book.experts[k])
-        pos = self._book.pos[idx]
-        p0 = int(pos.min())
-        unit = np.zeros((chol.shape[0] - p0, idx.shape[0]))
-        unit[pos - p0, np.arange(idx.shape[0])] = 1.0
-        z = lower_solve(chol[p0:, p0:], unit)
-        # numpy's stub widens inv's result to floating; a float64 input gives float64.
-        cov = cast('NDArray[np.float64]', np.linalg.inv(z.T @ z))
-        return self._book.obs.y[idx] - cov @ alpha[pos], cov
-
     def own_logp(self, k: int, pair: NDArray[np.intp],
                  inverses: dict[int, NDArray[np.float64]] | None = None
                  ) -> NDArray[np.float64]:
         """
         Leave-unit-out log densities of units ``pair`` (``(B, 2)``) in their expert ``k``.
 
-        ``inverses`` caches each expert's ``(K + sn2 I)^-1`` (lower triangle) across calls.
+        The closed form of GPML 5.12 needs each unit's block of ``(K + sn2 I)^-1``. For many
+        units of the expert it comes from the whole inverse (``dpotri``), which ``inverses``
+        caches per expert across calls; for a few (fewer than a third of the expert's
+        observations, e.g. one unit of a sequential step) from ``L^-1`` applied to their
+        columns of the identity, which costs ``O(n^2)`` per column instead of ``O(n^3)``.
 
         """
         assert self._book.obs is not None
         chol, alpha = factor(self._book.experts[k])
-        inverses = {} if inverses is None else inverses
-        inv = inverses.get(k)
-        if inv is None:
-            inv, info = dpotri(chol, lower=1)
-            if info != 0:
-                inv = cho_solve((chol, True), np.eye(chol.shape[0]), check_finite=False)
-            inverses[k] = inv
+        n = chol.shape[0]
         two = pair[:, 1] >= 0
         p0 = self._book.pos[pair[:, 0]]
         p1 = np.where(two, self._book.pos[np.maximum(pair[:, 1], 0)], p0)
         lo, hi = np.minimum(p0, p1), np.maximum(p0, p1)
+        inv = None if inverses is None else inverses.get(k)
+        if inv is None and 3 * pair.shape[0] >= n:
+            inv, info = dpotri(chol, lower=1)
+            if info != 0:
+                inv = cho_solve((chol, True), np.eye(n), check_finite=False)
+            if inverses is not None:
+                inverses[k] = inv
         # Block of (K + sn2 I)^-1 over the unit; its inverse is the leave-out covariance.
-        a = inv[p0, p0]
-        d = np.where(two, inv[p1, p1], 1.0)
-        b = np.where(two, inv[hi, lo], 0.0)
+        if inv is not None:
+            a, d, b = inv[p0, p0], np.where(two, inv[p1, p1], 1.0), np.where(two, inv[hi, lo], 0.0)
+        else:
+            # Column j of L^-1 is zero above j: solve on the trailing block only.
+            first = int(lo.min())
+            cols = np.concatenate([p0, p1[two]])
+            unit = np.zeros((n - first, cols.shape[0]))
+            unit[cols - first, np.arange(cols.shape[0])] = 1.0
+            z = lower_solve(chol[first:, first:], unit)
+            z0, z1 = z[:, :pair.shape[0]], np.zeros_like(z[:, :pair.shape[0]])
+            z1[:, two] = z[:, pair.shape[0]:]
+            a = np.einsum('ij,ij->j', z0, z0)
+            d = np.where(two, np.einsum('ij,ij->j', z1, z1), 1.0)
+            b = np.where(two, np.einsum('ij,ij->j', z0, z1), 0.0)
         det = a * d - b * b
         cov_a, cov_b, cov_d = d / det, -b / det, a / det
         w0 = alpha[p0]
@@ -215,9 +173,26 @@ class Likelihoods:
                                      **blocks)
 
     def prior_logp(self, pair: NDArray[np.intp]) -> NDArray[np.float64]:
-        """Log densities of units ``pair`` under a new expert (the default prior)."""
-        hyper = self.config.hyper
-        return self._predictive_logp(pair, hyper, hyper.length_scale, None)
+        """
+        Log densities of units ``pair`` under a new expert (the default prior).
+
+        The default hyperparameters never change, so each unit's density is computed once.
+
+        """
+        assert self._book.obs is not None
+        units = self._book.unit_of[pair[:, 0]]
+        if self._prior_lp.shape[0] < self._book.n_units:
+            grown = np.full(self._book.n_units, np.nan)
+            grown[:self._prior_lp.shape[0]] = self._prior_lp
+            self._prior_lp = grown
+        need = np.isnan(self._prior_lp[units])
+        if np.any(need):
+            hyper = self.config.hyper
+            first = np.unique(units[need], return_index=True)[1]
+            rows = np.flatnonzero(need)[first]
+            self._prior_lp[units[rows]] = self._predictive_logp(
+                pair[rows], hyper, hyper.length_scale, None)
+        return self._prior_lp[units]
 
     def _predictive_logp(self, pair: NDArray[np.intp], hyper: Hyperparameters,
                          reference: float, expert: GPExpert | None, *, block: int = 256,
@@ -258,7 +233,10 @@ class Likelihoods:
                 mu, sq, cross = np.zeros(len(ns)), np.zeros(len(ns)), np.zeros(j2.shape[0])
             else:
                 chol, alpha = factor(expert)
-                ks = node_cross_covariance(kern, ns, expert.nodes)
+                # The block machinery pays off over many nodes; a few (a sequential step's
+                # unit) are cheaper as one dense distance matrix.
+                ks = (small_cross(kern, ns, expert.nodes) if ns.n_nodes <= _FEW_NODES
+                      else node_cross_covariance(kern, ns, expert.nodes))
                 mu = ks @ alpha
                 v = lower_solve(chol, ks.T)
                 sq = np.einsum('ij,ij->j', v, v)
@@ -276,27 +254,11 @@ class Likelihoods:
         return out
 
 
-def log_mvn(y: NDArray[np.float64], mu: NDArray[np.float64], cov: NDArray[np.float64]
-            ) -> float:
-    """Return ``log N(y; mu, cov)`` of a small ``(m,)`` Gaussian."""
-    r = y - mu
-    if r.shape[0] == 1:
-        var = max(float(cov[0, 0]), 1e-12)
-        return -0.5 * (_LOG_2PI + math.log(var) + float(r[0]) ** 2 / var)
-    if r.shape[0] == 2:
-        a, b, c = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
-        det = max(a * c - b * b, 1e-24)
-        quad = (c * r[0] ** 2 - 2.0 * b * r[0] * r[1] + a * r[1] ** 2) / det
-        return float(-0.5 * (2.0 * _LOG_2PI + math.log(det) + quad))
-    sign, logdet = np.linalg.slogdet(cov)
-    return float(-0.5 * (r.shape[0] * _LOG_2PI + logdet + r @ np.linalg.solve(cov, r)))
-
-
 def log_mvn_pairs(r0: NDArray[np.float64], r1: NDArray[np.float64], a: NDArray[np.float64],
                   b: NDArray[np.float64], d: NDArray[np.float64], two: NDArray[np.bool_]
                   ) -> NDArray[np.float64]:
     """
-    Return :func:`log_mvn` of many one- or two-observation units at once.
+    Return ``log N(r; 0, cov)`` of many one- or two-observation units at once.
 
     Unit ``i`` has residual ``(r0, r1)`` and covariance ``[[a, b], [b, d]]`` if ``two[i]``,
     else residual ``r0`` and variance ``a`` (``r1``, ``b``, ``d`` unused).

@@ -260,7 +260,6 @@ class IMGPMap:
             msg = f'no observations to iterate over (n={self.n_observations!r})'
             raise IMGPError(msg)
         t0 = time.perf_counter()
-        self.likelihoods.new_sweep()
         order = self._sweep_order()
         moves, created, removed = self.sampler.sweep(self, order)
         splits = split_large(self.book)

@@ -17,9 +17,9 @@ Indicator units and who is in which expert (the state Alg. 1's sampler changes).
 
 A unit is what shares one indicator ``c``: a beam's hit and its free segment
 (:func:`beam_units`), or one observation. :class:`UnitBook` keeps the units, every
-observation's expert and position in it, the experts and their members, and applies moves one
-unit at a time (:meth:`UnitBook.apply`, incremental factor updates) or many at once
-(:meth:`UnitBook.apply_many`, one edit per expert). The gate is told of every change.
+observation's expert and position in it, the experts and their members, and applies the moves
+of a batch of units (:meth:`UnitBook.apply`, one edit per changed expert; a sequential step is
+a batch of one). The gate is told of every change.
 
 """
 
@@ -37,6 +37,10 @@ from scipy.cluster.vq import kmeans2
 from scipy.spatial import cKDTree
 
 __all__ = ['beam_units', 'ExpertListener', 'UnitBook']
+
+# An expert whose change is at most this share of the observations it keeps is updated
+# incrementally (O(n^2) per row) rather than refactorised (O(n^3) and every kernel entry).
+_INCREMENTAL_SHARE = 0.125
 
 
 class ExpertListener(Protocol):
@@ -168,66 +172,18 @@ class UnitBook:
 
     # -- moves -------------------------------------------------------------------------------
 
-    def apply(self, u: int, k0: int, choice: int) -> tuple[bool, bool, bool]:
-        """
-        Move unit ``u`` from expert ``k0`` to ``choice`` (-1: a new expert).
-
-        Returns
-        -------
-        moved, created, removed
-            whether the unit changed expert, opened a new one, emptied its old one.
-
-        """
-        members = self.units[u]
-        m = members.shape[0]
-        if choice == k0 and k0 >= 0:
-            return False, False, False
-        if choice == -1 and k0 >= 0 and self.members[k0].shape[0] == m:
-            return False, False, False  # a lone unit's "new expert" is the one it has
-        removed = self._leave(members) if k0 >= 0 else False
-        if choice == -1:
-            self.new_expert(members, self.new_hyper)
-            self.n_assigned += m
-            return True, True, removed
-        self._join(members, choice)
-        return True, False, removed
-
-    def _leave(self, idx: NDArray[np.intp]) -> bool:
-        k = int(self.labels[idx[0]])
-        members = self.members[k]
-        self.labels[idx] = -1
-        pos = self.pos[idx]
-        self.pos[idx] = -1
-        self.n_assigned -= idx.shape[0]
-        if members.shape[0] == idx.shape[0]:
-            self.drop_expert(k)
-            return True
-        self.experts[k].remove(np.sort(pos))
-        self.dirty.add(k)
-        self.listener.move(int(self.unit_of[idx[0]]), k, -1)
-        members = np.delete(members, pos)
-        self.pos[members] = np.arange(members.shape[0])
-        self.members[k] = members
-        return False
-
-    def _join(self, idx: NDArray[np.intp], k: int) -> None:
-        assert self.obs is not None
-        self.experts[k].append(self.obs.subset(idx))
-        self.dirty.add(k)
-        n_k = self.members[k].shape[0]
-        self.pos[idx] = n_k + np.arange(idx.shape[0])
-        self.members[k] = np.concatenate([self.members[k], idx])
-        self.labels[idx] = k
-        self.n_assigned += idx.shape[0]
-        self.listener.move(int(self.unit_of[idx[0]]), -1, k)
-
-    def apply_many(self, units: NDArray[np.intp], old: NDArray[np.intp],
-                   new: NDArray[np.intp]) -> NDArray[np.int64]:
+    def apply(self, units: NDArray[np.intp], old: NDArray[np.intp], new: NDArray[np.intp]
+              ) -> NDArray[np.int64]:
         """
         Move ``units`` from experts ``old`` (-1: none yet) to ``new`` (-1: a new expert each).
 
-        Every changed expert is edited once (:meth:`GPExpert.edit`) and refactorised when it
-        is next used, and emptied experts are dropped.
+        A move to the expert a unit has, or of a lone unit to a new expert (the one it has),
+        is no move. Every changed expert is edited once: by the incremental updates of its
+        factor (:meth:`GPExpert.remove`, :meth:`GPExpert.append`) when it has a factor and
+        few of its observations change (a sequential step moves one unit, whose next step
+        reads the factors at once), otherwise by :meth:`GPExpert.edit`, which drops the
+        factor to be rebuilt when it is next used (a batch changes many observations, and
+        the changed experts are trained next). Emptied experts are dropped.
 
         Returns
         -------
@@ -236,6 +192,13 @@ class UnitBook:
 
         """
         assert self.obs is not None
+        size = np.fromiter((self.units[u].shape[0] for u in units.tolist()), dtype=np.intp,
+                           count=units.shape[0])
+        held = np.fromiter((self.members[a].shape[0] if a >= 0 else 0 for a in old.tolist()),
+                           dtype=np.intp, count=units.shape[0])
+        moves = (new != old) | (old < 0)
+        moves &= ~((new < 0) & (old >= 0) & (held == size))
+        units, old, new = units[moves], old[moves], new[moves]
         created = removed = 0
         leaving: dict[int, list[NDArray[np.intp]]] = {}
         joining: dict[int, list[NDArray[np.intp]]] = {}
@@ -267,7 +230,12 @@ class UnitBook:
                 self.drop_expert(k)
                 removed += 1
                 continue
-            self.experts[k].edit(drop, self.obs.subset(came))
+            expert = self.experts[k]
+            if expert.factorised and drop.size + came.size <= _INCREMENTAL_SHARE * kept.size:
+                expert.remove(drop)
+                expert.append(self.obs.subset(came))
+            else:
+                expert.edit(drop, self.obs.subset(came))
             members = np.concatenate([kept, came])
             self.members[k] = members
             self.labels[members] = k

@@ -24,10 +24,10 @@ from imgp_mapping.gp.expert import GPExpert, HyperBounds, Hyperparameters
 from imgp_mapping.gp.kernels import expand_observations, observation_covariance
 from imgp_mapping.gp.plsc import fit_plsc, loo_class_moments
 from imgp_mapping.models.imgp import beam_units, IMGPConfig, IMGPError, IMGPMap, run_imgp
-from imgp_mapping.models.imgp.likelihood import factor, log_mvn
-from imgp_mapping.models.imgp.samplers.gibbs import conditional
+from imgp_mapping.models.imgp.likelihood import factor
+from imgp_mapping.models.imgp.samplers.gibbs import conditional, GibbsSampler
 from imgp_mapping.models.imgp.samplers.metropolis import MetropolisSampler
-from imgp_mapping.models.imgp.samplers.parallel import conditional_many, ParallelSampler
+from imgp_mapping.models.imgp.samplers.parallel import ParallelSampler
 from imgp_mapping.models.imgp.units import kmeans
 import numpy as np
 import pytest
@@ -63,6 +63,17 @@ def obs():
 SMALL = {'alpha': 5.0, 'phi': 1.0, 'max_iterations': 4, 'burn_in': 1, 'learn_iters': 2,
          'initial_learn_iters': 5, 'min_expert_size': 8, 'initial_expert_size': 10,
          'max_expert_size': 0}
+
+
+def one_conditional(model, u):
+    """Return Eq. 17's candidates and log weights of unit ``u``, a batch of one."""
+    _, cand, logp = conditional(model, np.array([u]))
+    return cand.tolist(), logp.tolist()
+
+
+def log_density(model, u, mu, cov):
+    """Return ``log N(y_u; mu, cov)`` of unit ``u``'s labels."""
+    return eq17_reference.log_normal(model.observations.y[model.book.units[u]], mu, cov)
 
 
 def check_invariants(model):
@@ -140,17 +151,24 @@ def test_eq17_moments_match_fresh_experts(obs):
     k0 = ks[0]
     members = model.members(k0)
     unit = next(u for u in beam_units(obs) if np.isin(u, members).all() and u.size == 2)
-    # Own expert: the leave-unit-out predictive (on the expert's own nodes) equals an
-    # expert without the unit.
-    mu, cov = model.likelihoods.moments_own(k0, unit)
+    # Own expert: the leave-unit-out density (on the expert's own nodes) is that of an
+    # expert without the unit, built from scratch.
+    u0 = int(model.book.unit_of[unit[0]])
+    own = model.likelihoods.own_logp(k0, model.book.unit_pair[[u0]])[0]
     rest = members[~np.isin(members, unit)]
-    hyper = model.experts[k0].hyper
+    expert = model.experts[k0]
+    hyper = expert.hyper
+    at = dict(zip(members.tolist(), eq17_reference.node_blocks(
+        obs.subset(members), expert.reference_length, cfg.quadrature)))
+    noise = hyper.noise_var + expert.jitter
+    m_ref, c_ref = eq17_reference.predictive([at[j] for j in rest.tolist()], obs.y[rest],
+                                             [at[j] for j in unit.tolist()], hyper, noise,
+                                             noise)
+    assert own == pytest.approx(eq17_reference.log_normal(obs.y[unit], m_ref, c_ref), abs=1e-8)
     without = GPExpert(obs.subset(rest), hyper=hyper, quadrature=cfg.quadrature)
-    m_ref, _ = without.predict_obs(obs.subset(unit))
-    np.testing.assert_allclose(mu, m_ref, rtol=1e-5, atol=1e-5)
-    diag = np.diag(cov) - hyper.noise_var
-    _, v_ref = without.predict_obs(obs.subset(unit))
-    np.testing.assert_allclose(diag, v_ref, rtol=1e-4, atol=1e-6)
+    m_fine, v_fine = without.predict_obs(obs.subset(unit))
+    np.testing.assert_allclose(m_ref, m_fine, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.diag(c_ref) - noise, v_fine, rtol=1e-4, atol=1e-6)
     # Other experts: the predictive of every unit outside them, noise added. On the sweep's
     # nodes it is exactly the GP predictive built from scratch on those nodes; against the
     # fine quadrature (the expert's own, within 1e-3 of scipy) the 3-node rule moves the
@@ -167,21 +185,24 @@ def test_eq17_moments_match_fresh_experts(obs):
         for u in beam_units(obs):
             if np.isin(u, idx).any():
                 continue
-            mu, cov = model.likelihoods.moments_other(k1, u)
+            uu = int(model.book.unit_of[u[0]])
+            got = model.likelihoods.other_logp(k1, model.book.unit_pair[[uu]])[0]
             nodes = eq17_reference.node_blocks(
                 obs.subset(u), eq17_reference.half_octave(other.reference_length),
                 cfg.sweep_quadrature)
-            m_sw, c_sw = eq17_reference.predictive(train, obs.y[idx], nodes, other.hyper,
-                                                   sn2 + other.jitter, sn2)
-            np.testing.assert_allclose(mu, m_sw, rtol=0, atol=1e-9)
-            np.testing.assert_allclose(cov, c_sw, rtol=0, atol=1e-9)
+            mu, cov = eq17_reference.predictive(train, obs.y[idx], nodes, other.hyper,
+                                                sn2 + other.jitter, sn2)
+            assert got == pytest.approx(eq17_reference.log_normal(obs.y[u], mu, cov),
+                                        abs=1e-9)
             m_ref, v_ref = other.predict_obs(obs.subset(u))
             var = v_ref + sn2
             assert np.all(np.abs(mu - m_ref) <= 0.25 * np.sqrt(var)), (k1, u)
             np.testing.assert_allclose(np.diag(cov), var, rtol=0.35)
             for j, y in enumerate(obs.y[u].tolist()):
-                lp = log_mvn(np.array([y]), mu[j:j + 1], cov[j:j + 1, j:j + 1])
-                lp_ref = log_mvn(np.array([y]), m_ref[j:j + 1], var[j:j + 1, None])
+                lp = eq17_reference.log_normal(np.array([y]), mu[j:j + 1],
+                                               cov[j:j + 1, j:j + 1])
+                lp_ref = eq17_reference.log_normal(np.array([y]), m_ref[j:j + 1],
+                                                   var[j:j + 1, None])
                 assert lp == pytest.approx(lp_ref, abs=0.25), (k1, u, j)
             checked += 1
     assert checked >= 20
@@ -232,7 +253,7 @@ def test_incremental_add_joins_existing_mixture(sampler):
         idx = np.array([i])
         ref = expand_observations(model.observations.subset(idx), length_scale=1.0,
                                   quadrature=cfg.sweep_quadrature)
-        got = model.likelihoods.nodes_of(idx, 1.0)
+        got = model.likelihoods.sweep_nodes(1.0).subset(idx)
         np.testing.assert_allclose(got.nodes, ref.nodes)
         np.testing.assert_allclose(got.weights, ref.weights)
     model.iterate()
@@ -339,11 +360,13 @@ def _state(model, u):
 
 
 @pytest.mark.parametrize('backend, sampler, proposal, alpha', [
+    ('field', 'gibbs', 'shares', 5.0), ('graph', 'gibbs', 'shares', 5.0),
     ('field', 'metropolis', 'shares', 5.0), ('graph', 'metropolis', 'shares', 5.0),
     ('field', 'parallel', 'shares', 5.0), ('graph', 'parallel', 'shares', 5.0),
     ('field', 'parallel', 'lattice', 5.0), ('field', 'parallel', 'lattice', 400.0)])
-def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal, alpha):
-    # The parallel sampler's batch of one unit is the sequential step, vectorised; the
+def test_sampler_step_keeps_eq17_conditional(obs, backend, sampler, proposal, alpha):
+    # The sequential steps are batches of one through the batched primitives; the parallel
+    # sampler's batch of one unit is the sequential Metropolis step; the
     # lattice proposal is another proposal for the same target. A large alpha gives the
     # new expert a share of the target, which the moves to and from it must keep.
     cfg = IMGPConfig(**{**SMALL, 'prior_floor': 0.0, 'alpha': alpha}, gate_backend=backend,
@@ -355,7 +378,7 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal,
     # (for the field gate with its box cut-off; its lattice moves weights by < 1%).
     best, best_u = None, -1
     for u in range(model.n_units):
-        cands, logp = conditional(model, u)
+        cands, logp = one_conditional(model, u)
         p = np.exp(np.array(logp) - max(logp))
         if p.max() / p.sum() < 0.8 and (best is None or p.max() / p.sum() < best):
             best, best_u = p.max() / p.sum(), u
@@ -372,8 +395,10 @@ def test_metropolis_step_keeps_eq17_conditional(obs, backend, sampler, proposal,
     counts: dict[int, int] = {}
     n = 4000
     for _ in range(n):
-        if sampler == 'metropolis':
-            MetropolisSampler().step(model, best_u)
+        if sampler == 'gibbs':
+            GibbsSampler().step(model, np.array([best_u]))
+        elif sampler == 'metropolis':
+            MetropolisSampler().step(model, np.array([best_u]))
         else:
             ParallelSampler().batch(model, np.array([best_u]))
         s = _state(model, best_u)
@@ -445,25 +470,34 @@ def test_max_length_scale_bounds_the_experts_and_their_default():
         IMGPConfig().with_max_length_scale(0.0)
 
 
-def test_parallel_likelihoods_equal_the_sequential_ones(obs):
+def test_batched_likelihoods_equal_one_unit_at_a_time(obs):
+    # Every density takes a batch; a batch of one takes the cheap form inside (a solve for
+    # the own expert's block of the inverse, one dense cross-covariance), a large batch the
+    # whole inverse and the block machinery. Both are checked against Eq. 17 from scratch
+    # unit by unit (test_eq17_moments_match_fresh_experts, test_gibbs_conditional_is_eq17_*).
     model = IMGPMap(IMGPConfig(**SMALL), rng=np.random.default_rng(2))
     model.add(obs)
     units = np.arange(model.n_units)
     pair = model.book.unit_pair[units]
     k0 = model.labels[pair[:, 0]]
-    y = model.observations.y
     lik, units_of = model.likelihoods, model.book.units
     for k in model.experts:
         mine = units[(k0 == k)]
         if model.members(k).shape[0] > units_of[int(mine[0])].shape[0]:
-            own = lik.own_logp(k, pair[mine])
-            ref = [log_mvn(y[units_of[u]], *lik.moments_own(k, units_of[u])) for u in mine]
+            inverses = {}
+            own = lik.own_logp(k, pair[mine], inverses)
+            assert k in inverses, 'all the units of an expert take the whole inverse'
+            ref = [lik.own_logp(k, pair[[u]])[0] for u in mine]
             np.testing.assert_allclose(own, ref, rtol=1e-9, atol=1e-9)
+            cached = lik.own_logp(k, pair[mine[:1]], inverses)
+            np.testing.assert_allclose(cached, ref[:1], rtol=1e-9, atol=1e-9)
         others = units[k0 != k]
-        ref = [log_mvn(y[units_of[u]], *lik.moments_other(k, units_of[u])) for u in others]
+        ref = [lik.other_logp(k, pair[[u]])[0] for u in others]
         for blocks in ({}, {'block': 7}, {'max_entries': 1}):  # one, several, one per unit
             other = lik.other_logp(k, pair[others], **blocks)
             np.testing.assert_allclose(other, ref, rtol=1e-9, atol=1e-9)
+    prior = lik.prior_logp(pair)
+    np.testing.assert_array_equal(lik.prior_logp(pair[::-1]), prior[::-1])
 
 
 def test_parallel_sampler_same_seed_same_map(obs):
@@ -524,9 +558,10 @@ def test_new_units_weights_equal_eq17_conditional():
     u0 = model.n_units
     model.add(second)
     new = np.arange(u0, model.n_units)
-    row, cand, logp = conditional_many(model, new)
+    row, cand, logp = conditional(model, new)
     for r, u in enumerate(new.tolist()):
-        cands, ref = conditional(model, u)
+        # The batch reads the gate expert by expert, a batch of one through its tiles.
+        cands, ref = one_conditional(model, u)
         sel = row == r
         assert cand[sel].tolist() == cands
         np.testing.assert_allclose(logp[sel], ref, rtol=1e-9, atol=1e-9)
@@ -555,7 +590,7 @@ def test_gibbs_conditional_is_eq17_from_scratch(obs, units, backend, cutoff, flo
         ref = eq17_conditional(model, u)
         if ref is None:
             continue  # nobody inside the cut-off: the gate's nearest-neighbour limit
-        cands, logp = conditional(model, u)
+        cands, logp = one_conditional(model, u)
         got = dict(zip(cands, logp))
         if backend == 'graph':
             assert set(got) == set(ref), u

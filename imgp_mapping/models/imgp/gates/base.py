@@ -15,12 +15,12 @@
 """
 The gate interface the mixture uses (Eqs. 15-16), and the registry of gates by name.
 
-A gate answers two questions: Eq. 15's share ``n_-i,k(X, phi)`` of every expert near an
-indicator unit (for the sampler), and Eq. 16's choice or weights of the experts at test
-points (for the prediction). It follows the experts' membership through
-:meth:`Gate.set_expert`, :meth:`Gate.drop_expert` and :meth:`Gate.move`. Gates register
-under the name ``IMGPConfig.gate_backend`` takes (``@GATES.register(name)``), so a new gate
-is one new module (imported by the package's ``__init__``).
+A gate answers two questions: Eq. 15's share ``n_-i,k(X, phi)`` of every expert near each
+of a batch of indicator units (for the sampler; a single unit is a batch of one), and Eq. 16's
+choice or weights of the experts at test points (for the prediction). It follows the experts'
+membership through :meth:`Gate.set_expert`, :meth:`Gate.drop_expert` and :meth:`Gate.move`.
+Gates register under the name ``IMGPConfig.gate_backend`` takes (``@GATES.register(name)``),
+so a new gate is one new module (imported by the package's ``__init__``).
 
 """
 
@@ -77,40 +77,21 @@ class Gate(ABC):
         """Follow unit ``u`` from expert ``old`` (-1: none) to ``new`` (-1: a new one)."""
 
     @abstractmethod
-    def shares(self, u: int, own: int, book: UnitBook) -> tuple[list[int], NDArray[np.float64]]:
+    def shares(self, units: NDArray[np.intp], own: NDArray[np.intp], book: UnitBook) -> Shares:
         """
-        Return the assigned experts near unit ``u`` and their Eq. 15 shares.
+        Return Eq. 15's positive shares of the assigned experts near each of ``units``.
 
-        ``own`` is the unit's expert (-1: none), whose share leaves the unit out. A unit with
-        no other observation near it takes the expert of the nearest one (Eq. 15's limit as
-        the kernel vanishes) where the gate can find it.
+        ``own`` holds each unit's expert (-1: none), whose share leaves the unit out. A unit
+        with no other observation near it takes the expert of the nearest one (Eq. 15's limit
+        as the kernel vanishes) where the gate can find it. One unit is a batch of one.
+
+        Returns
+        -------
+        row, expert, share
+            one triplet per unit and expert: the unit's position in ``units``, the expert
+            and its share; sorted by row, then expert.
 
         """
-
-    def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp], book: UnitBook
-                    ) -> Shares:
-        """Return :meth:`shares` of many units as (row, expert, share) triplets."""
-        empty = np.zeros(0, dtype=np.intp)
-        return self._with_lonely(units, own, book, (empty, empty, np.zeros(0)),
-                                 np.arange(units.shape[0]))
-
-    def _with_lonely(self, units: NDArray[np.intp], own: NDArray[np.intp], book: UnitBook,
-                     found: Shares, lonely: NDArray[np.intp]) -> Shares:
-        """Replace the rows ``lonely`` of ``found`` by :meth:`shares`, one unit at a time."""
-        row, expert, share = found
-        if lonely.size == 0:
-            return row, expert, share
-        keep = np.isin(row, lonely, invert=True)
-        rows, experts, shares = [row[keep]], [expert[keep]], [share[keep]]
-        for r in lonely.tolist():
-            ks, sh = self.shares(int(units[r]), int(own[r]), book)
-            rows.append(np.full(len(ks), r, dtype=np.intp))
-            experts.append(np.asarray(ks, dtype=np.intp))
-            shares.append(np.asarray(sh, dtype=float))
-        row, expert, share = (np.concatenate(rows), np.concatenate(experts),
-                              np.concatenate(shares))
-        order = np.argsort(row, kind='stable')
-        return row[order], expert[order], share[order]
 
     @abstractmethod
     def sample_experts(self, points: NDArray[np.float64], book: UnitBook,

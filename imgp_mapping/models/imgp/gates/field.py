@@ -35,6 +35,8 @@ so a lone unit's share is exactly 0) is taken out. Eq. 15's denominator is the s
 shares over the experts whose windows reach the unit. A move subtracts the unit's stamp from
 one field and adds it to another, so a Gibbs step costs in proportion to the unit and its
 candidate experts, never to the data near it, and the memory is that of the experts' windows.
+The fields themselves live in a :class:`~.pool.FieldPool` (one flat pool of blocks and a tile
+index of their windows); this module is the gate over units that reads and moves them.
 
 Differences from the graph (both are measured in the tests): ``K_phi`` is cut off per axis,
 ``|dx|, |dy| <= cutoff * phi`` (a box instead of a disk), and interpolation changes weights by
@@ -47,19 +49,17 @@ of Eq. 15 as the kernel vanishes).
 from __future__ import annotations
 
 import math
-from typing import cast, Iterator
+from typing import cast
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.models.imgp.gates.graph import GateConfig, location_nodes
-from imgp_mapping.models.imgp.gates.lattice import bilinear, Window
+from imgp_mapping.models.imgp.gates.lattice import Window
+from imgp_mapping.models.imgp.gates.pool import CODE, FieldPool, TILE
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 __all__ = ['FieldGate', 'Window']
-
-_TILE = 16  # lattice cells per side of a tile of the candidate index
-_CODE = 1 << 31  # a tile's flat code: row * _CODE + column
 
 
 class FieldGate:
@@ -90,14 +90,7 @@ class FieldGate:
         self._start = np.zeros(1, dtype=np.intp)
         self._self = np.zeros(0)
         self._tiles_of: list[tuple[tuple[int, int], ...]] = []
-        self._pool = np.zeros(1 << 16)
-        self._used = 0
-        # Per slot: r0, c0, H, W, block size, pool offset.
-        self._meta = np.zeros((64, 6), dtype=np.int64)
-        self._n_slots = 0
-        self._free: list[int] = []
-        self._slot_of: dict[int, int] = {}
-        self._tile_experts: dict[tuple[int, int], set[int]] = {}
+        self._pool = FieldPool()
         self._tree: cKDTree | None = None
         self._last_stamp: tuple[int, Window] | None = None
 
@@ -156,7 +149,7 @@ class FieldGate:
         tiles: set[tuple[int, int]] = set()
         for dc in (0, 1):
             for dr in (0, 1):
-                t = (lat + np.array([dc, dr])) // _TILE
+                t = (lat + np.array([dc, dr])) // TILE
                 tiles.update((int(b), int(a)) for a, b in t.tolist())
         return tuple(tiles)
 
@@ -204,173 +197,110 @@ class FieldGate:
             out[rs:rs + part.data.shape[0], cs:cs + part.data.shape[1]] += part.data
         return Window(r0, c0, out)
 
-    # -- experts -----------------------------------------------------------------------------
-    #
-    # Every expert's field lives in one flat pool, as an (H + 2, W + 2) block with a zero
-    # border, so that a unit's shares in all its candidate experts are one vectorised gather.
-
-    def _slot(self, k: int) -> int:
-        return self._slot_of[k]
-
-    def _alloc(self, size: int) -> int:
-        """Return the offset of ``size`` new pool entries (zeroed)."""
-        if self._used + size > self._pool.shape[0]:
-            live = int(self._meta[list(self._slot_of.values()), 4].sum()) if self._slot_of else 0
-            if live + size <= self._pool.shape[0] // 2:
-                self._compact()
-            if self._used + size > self._pool.shape[0]:
-                grown = np.zeros(max(2 * self._pool.shape[0], self._used + size))
-                grown[:self._used] = self._pool[:self._used]
-                self._pool = grown
-        base = self._used
-        self._pool[base:base + size] = 0.0
-        self._used += size
-        return base
-
-    def _compact(self) -> None:
-        """Move the live blocks to the front of the pool."""
-        pos = 0
-        for s in sorted(self._slot_of.values(), key=lambda s: int(self._meta[s, 5])):
-            base, size = int(self._meta[s, 5]), int(self._meta[s, 4])
-            self._pool[pos:pos + size] = self._pool[base:base + size]
-            self._meta[s, 5] = pos
-            pos += size
-        self._used = pos
-
-    def _block(self, k: int) -> NDArray[np.float64]:
-        """Return expert ``k``'s padded ``(H + 2, W + 2)`` block (a view into the pool)."""
-        r0, c0, hh, ww, size, base = self._meta[self._slot(k)].tolist()
-        return self._pool[base:base + size].reshape(hh + 2, ww + 2)
+    # -- experts (their fields live in the pool) -------------------------------------------
 
     def field(self, k: int) -> Window:
         """Return a copy of the field of expert ``k``."""
-        r0, c0 = (int(v) for v in self._meta[self._slot(k), :2])
-        return Window(r0, c0, self._block(k)[1:-1, 1:-1].copy())
-
-    def _place(self, k: int, r0: int, c0: int, hh: int, ww: int) -> NDArray[np.float64]:
-        """Give expert ``k`` a zeroed block for rows ``r0 ..`` and columns ``c0 ..``."""
-        size = (hh + 2) * (ww + 2)
-        base = self._alloc(size)
-        slot = self._slot_of.get(k)
-        if slot is None:
-            slot = self._free.pop() if self._free else self._grow_meta()
-            self._slot_of[k] = slot
-        self._meta[slot] = (r0, c0, hh, ww, size, base)
-        return self._pool[base:base + size].reshape(hh + 2, ww + 2)
-
-    def _grow_meta(self) -> int:
-        slot = self._n_slots
-        if slot >= self._meta.shape[0]:
-            self._meta = np.concatenate([self._meta, np.zeros_like(self._meta)])
-        self._n_slots += 1
-        return slot
+        return self._pool.field(k)
 
     def set_expert(self, k: int, units: NDArray[np.intp] | list[int]) -> None:
         """Build expert ``k``'s field from scratch from its units."""
-        self.drop_expert(k)
-        field = self.field_of(np.asarray(units, dtype=np.intp))
-        hh, ww = field.data.shape
-        block = self._place(k, field.r0, field.c0, hh, ww)
-        block[1:-1, 1:-1] = field.data
-        self._index(k)
+        self._pool.put(k, self.field_of(np.asarray(units, dtype=np.intp)))
 
     def drop_expert(self, k: int) -> None:
         """Forget expert ``k``."""
-        slot = self._slot_of.pop(k, None)
-        if slot is None:
-            return
-        for t in self._window_tiles(self._meta[slot]):
-            s = self._tile_experts.get(t)
-            if s is not None:
-                s.discard(k)
-        self._free.append(slot)
+        self._pool.drop(k)
 
     def move(self, u: int, old: int, new: int) -> None:
         """Move unit ``u``'s stamp from expert ``old`` to ``new`` (-1: none)."""
         stamp = self.stamp(u)
-        if old >= 0 and old in self._slot_of:
-            self._add_stamp(old, stamp, -1.0)
+        if old >= 0 and old in self._pool:
+            self._pool.add(old, stamp, -1.0, pad=self._reach)
         if new >= 0:
-            if new not in self._slot_of:
-                hh, ww = stamp.data.shape
-                self._place(new, stamp.r0, stamp.c0, hh, ww)[1:-1, 1:-1] = stamp.data
-                self._index(new)
+            if new not in self._pool:
+                self._pool.put(new, stamp)
             else:
-                self._add_stamp(new, stamp, 1.0)
-
-    def _add_stamp(self, k: int, stamp: Window, sign: float) -> None:
-        r0, c0, hh, ww = (int(v) for v in self._meta[self._slot(k), :4])
-        o0, p0, o1, p1 = stamp.bounds
-        if o0 < r0 or p0 < c0 or o1 > r0 + hh or p1 > c0 + ww:
-            pad = self._reach
-            n0, m0 = min(r0, o0 - pad), min(c0, p0 - pad)
-            n1, m1 = max(r0 + hh, o1 + pad), max(c0 + ww, p1 + pad)
-            old = self._block(k)[1:-1, 1:-1].copy()
-            block = self._place(k, n0, m0, n1 - n0, m1 - m0)
-            block[1 + r0 - n0:1 + r0 - n0 + hh, 1 + c0 - m0:1 + c0 - m0 + ww] = old
-            self._index(k)
-            r0, c0 = n0, m0
-        block = self._block(k)
-        rs, cs = 1 + o0 - r0, 1 + p0 - c0
-        view = block[rs:rs + stamp.data.shape[0], cs:cs + stamp.data.shape[1]]
-        if sign > 0:
-            view += stamp.data
-        else:
-            view -= stamp.data
-
-    def _window_tiles(self, meta: NDArray[np.int64]) -> list[tuple[int, int]]:
-        r0, c0, hh, ww = (int(v) for v in meta[:4])
-        rows = range(r0 // _TILE, (r0 + hh - 1) // _TILE + 1)
-        cols = range(c0 // _TILE, (c0 + ww - 1) // _TILE + 1)
-        return [(r, c) for r in rows for c in cols]
-
-    def _index(self, k: int) -> None:
-        for t in self._window_tiles(self._meta[self._slot(k)]):
-            self._tile_experts.setdefault(t, set()).add(k)
-
-    def _gather(self, slots: NDArray[np.intp], fr: NDArray[np.float64],
-                fc: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Return ``(K, m)`` fields of expert slots at lattice coordinates (bilinear)."""
-        return bilinear(self._pool, self._meta[slots], fr, fc)
+                self._pool.add(new, stamp, 1.0, pad=self._reach)
 
     # -- Eq. 15 ------------------------------------------------------------------------------
 
-    def shares(self, u: int, own: int) -> tuple[list[int], NDArray[np.float64]]:
+    def shares(self, units: NDArray[np.intp], own: NDArray[np.intp]
+               ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
         """
-        Return the experts near unit ``u`` and their shares ``s_k(u)`` (Eq. 15).
+        Return the positive shares ``s_k(u)`` of the experts near each of ``units`` (Eq. 15).
+
+        A few units (no more than there are experts) find their candidates through the tiles
+        their reads touch and read all of them in one gather each; many units are read
+        expert by expert instead (:meth:`FieldPool.window_reads`: each expert reads the
+        units' gate nodes in the tiles of its window, sorted once), so that the cost follows
+        the units near each expert and not the experts near each unit. Both give the same
+        shares.
 
         Parameters
         ----------
-        u
-            unit.
+        units
+            ``(U,)`` units.
         own
-            the unit's current expert (-1: none); its share excludes the unit itself.
+            ``(U,)`` their current experts (-1: none); a unit's share in its own expert
+            leaves the unit itself out.
 
         Returns
         -------
-        experts, share
-            candidate experts (every expert whose field reaches ``u``) and ``(K,)`` their
-            shares; their sum is Eq. 15's denominator over the assigned observations.
+        rows, experts, share
+            one triplet per unit and expert with a positive share: the unit's position in
+            ``units``, the expert, and its share; by row, then expert. The shares of a unit
+            sum to Eq. 15's denominator over the assigned observations.
 
         """
-        cands: set[int] = set()
-        for t in self._tiles_of[u]:
-            s = self._tile_experts.get(t)
-            if s:
-                cands |= s
-        p, w = self.unit_nodes(u)
-        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
-        experts = sorted(cands)
-        if not experts:
-            return experts, np.zeros(0)
-        slots = np.fromiter((self._slot_of[k] for k in experts), dtype=np.intp,
-                            count=len(experts))
-        share = self._gather(slots, fr, fc) @ w
-        if own in cands:
-            share[experts.index(own)] -= float(self._self[u])
+        units = np.asarray(units, dtype=np.intp)
+        own = np.asarray(own, dtype=np.intp)
+        empty = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), np.zeros(0))
+        if units.size == 0 or not len(self._pool):
+            return empty
+        if units.shape[0] <= len(self._pool):
+            found = [self._unit_shares(r, u) for r, u in enumerate(units.tolist())]
+            row = np.concatenate([f[0] for f in found])
+            expert = np.concatenate([f[1] for f in found])
+            share = np.concatenate([f[2] for f in found])
+        else:
+            row, expert, share = self._window_shares(units)
+        unit = units[row]
+        mine = expert == own[row]
+        share[mine] -= self._self[unit[mine]]
         # Interpolation noise of a subtracted stamp: no share below a millionth of the unit.
-        share[share < 1e-6 * float(self._self[u])] = 0.0
-        return experts, share
+        keep = (share > 0) & (share >= 1e-6 * self._self[unit])
+        row, expert, share = row[keep], expert[keep], share[keep]
+        by_row = np.argsort(row, kind='stable')  # experts are in order within a row
+        return row[by_row], expert[by_row], share[by_row]
+
+    def _unit_shares(self, r: int, u: int
+                     ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """Return unit ``u``'s reads of every expert indexed in its tiles (row ``r``)."""
+        experts = self._pool.experts_in(self._tiles_of[u])
+        p, w = self.unit_nodes(u)
+        share = self._pool.gather(experts, p[:, 1] / self.h, p[:, 0] / self.h) @ w
+        return (np.full(len(experts), r, dtype=np.intp), np.asarray(experts, dtype=np.intp),
+                share)
+
+    def _window_shares(self, units: NDArray[np.intp]
+                       ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """Return the units' reads of every expert whose window reaches them, expert by expert."""
+        node_row, node, _ = self._nodes_of(units)
+        p = self._nodes[node]
+        wt = self._weight[node]
+        rows, experts, shares = [], [], []
+        # Reads from one lattice step before a window on touch its first row / column.
+        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
+        for k, idx, val in self._pool.window_reads(fr, fc, border=1):
+            r, inv = np.unique(node_row[idx], return_inverse=True)
+            rows.append(r)
+            experts.append(np.full(r.shape[0], k, dtype=np.intp))
+            # numpy's stub types every bincount as intp; with float weights it is float64.
+            shares.append(cast('NDArray[np.float64]', np.bincount(
+                inv, weights=val * wt[idx], minlength=r.shape[0])))
+        if not rows:
+            return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), np.zeros(0)
+        return np.concatenate(rows), np.concatenate(experts), np.concatenate(shares)
 
     def _nodes_of(self, units: NDArray[np.intp]
                   ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
@@ -381,110 +311,11 @@ class FieldGate:
         node = np.repeat(lo - (np.cumsum(count) - count), count) + np.arange(int(count.sum()))
         return node_row, node, count
 
-    def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp]
-                    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
-        """
-        Return the positive shares of many units at once, each as :meth:`shares` gives it.
-
-        Expert by expert, the units' gate nodes inside the expert's window (found through
-        their tiles, sorted once) read its field; a unit's share is its nodes' weighted sum.
-
-        Parameters
-        ----------
-        units
-            ``(U,)`` units.
-        own
-            ``(U,)`` their current experts (-1: none).
-
-        Returns
-        -------
-        rows, experts, share
-            one triplet per unit and expert with a positive share: the unit's position in
-            ``units``, the expert, and its share; by row, then expert.
-
-        """
-        units = np.asarray(units, dtype=np.intp)
-        own = np.asarray(own, dtype=np.intp)
-        empty = (np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp), np.zeros(0))
-        if units.size == 0 or not self._slot_of:
-            return empty
-        node_row, node, count = self._nodes_of(units)
-        p = self._nodes[node]
-        fr, fc = p[:, 1] / self.h, p[:, 0] / self.h
-        wt = self._weight[node]
-        rows, experts, shares = [], [], []
-        # Reads from one lattice step before a window on touch its first row / column.
-        for k, idx, val in self._window_reads(fr, fc, border=1):
-            r, inv = np.unique(node_row[idx], return_inverse=True)
-            rows.append(r)
-            experts.append(np.full(r.shape[0], k, dtype=np.intp))
-            # numpy's stub types every bincount as intp; with float weights it is float64.
-            shares.append(cast('NDArray[np.float64]', np.bincount(
-                inv, weights=val * wt[idx], minlength=r.shape[0])))
-        if not rows:
-            return empty
-        row, expert, share = (np.concatenate(rows), np.concatenate(experts),
-                              np.concatenate(shares))
-        unit = units[row]
-        mine = expert == own[row]
-        share[mine] -= self._self[unit[mine]]
-        keep = share >= 1e-6 * self._self[unit]
-        row, expert, share = row[keep], expert[keep], share[keep]
-        by_row = np.argsort(row, kind='stable')  # experts were visited in order
-        return row[by_row], expert[by_row], share[by_row]
-
-    def _window_reads(self, fr: NDArray[np.float64], fc: NDArray[np.float64], *, border: int
-                      ) -> Iterator[tuple[int, NDArray[np.intp], NDArray[np.float64]]]:
-        """
-        Yield every expert's positive field at the points in the tiles its window covers.
-
-        The points (lattice coordinates ``fr``, ``fc``) are sorted by tile once; an expert
-        reads those in the tiles of its window widened by ``border`` lattice steps.
-
-        Yields
-        ------
-        expert, points, field
-            the expert, the indices of the points where its field is positive, and the field.
-
-        """
-        code = (np.floor(fr / _TILE).astype(np.int64) * _CODE
-                + np.floor(fc / _TILE).astype(np.int64))
-        order = np.argsort(code, kind='stable')
-        scode = code[order]
-        for k in sorted(self._slot_of):
-            slot = self._slot_of[k]
-            r0, c0, hh, ww = (int(v) for v in self._meta[slot, :4])
-            t_c0, t_c1 = (c0 - border) // _TILE, (c0 + ww - 1 + border) // _TILE
-            sel = []
-            for t_r in range((r0 - border) // _TILE, (r0 + hh - 1 + border) // _TILE + 1):
-                i0 = int(np.searchsorted(scode, t_r * _CODE + t_c0, side='left'))
-                i1 = int(np.searchsorted(scode, t_r * _CODE + t_c1, side='right'))
-                if i1 > i0:
-                    sel.append(order[i0:i1])
-            if not sel:
-                continue
-            idx = np.concatenate(sel)
-            val = bilinear(self._pool, self._meta[slot:slot + 1], fr[idx], fc[idx])[0]
-            # A window is a box around the expert's nodes; most of it may read 0.
-            keep = val > 0
-            if np.any(keep):
-                yield k, idx[keep], val[keep]
-
     # -- Eq. 15 by ancestral sampling (the parallel sampler's 'lattice' proposal) -------------
 
     def total_field(self) -> Window:
         """Return the sum of every expert's field, on the box that holds their windows."""
-        if not self._slot_of:
-            return Window(0, 0, np.zeros((0, 0)))
-        meta = self._meta[sorted(self._slot_of.values())]
-        r0, c0 = int(meta[:, 0].min()), int(meta[:, 1].min())
-        r1, c1 = int((meta[:, 0] + meta[:, 2]).max()), int((meta[:, 1] + meta[:, 3]).max())
-        out = np.zeros((r1 - r0, c1 - c0))
-        for m in meta.tolist():
-            hh, ww = m[2], m[3]
-            block = self._pool[m[5]:m[5] + m[4]].reshape(hh + 2, ww + 2)
-            out[m[0] - r0:m[0] - r0 + hh, m[1] - c0:m[1] - c0 + ww] += block[1:-1, 1:-1]
-        return Window(r0, c0, out)
+        return self._pool.total()
 
     def self_shares(self, units: NDArray[np.intp]) -> NDArray[np.float64]:
         """Return ``S_u``, each unit's own stamp read at its own gate nodes."""
@@ -520,7 +351,7 @@ class FieldGate:
         units = np.asarray(units, dtype=np.intp)
         n_u = units.shape[0]
         drawn = np.full(n_u, -1, dtype=np.intp)
-        if n_u == 0 or not self._slot_of:
+        if n_u == 0 or not len(self._pool):
             return drawn, np.zeros(n_u)
         node_row, node, count = self._nodes_of(units)
         p = self._nodes[node]
@@ -561,19 +392,15 @@ class FieldGate:
         lc = ci[pick] + which % 2
         # An expert per lattice point, among those whose window covers the point's tile.
         u01 = rng.random(rows.shape[0])
-        code = (lr // _TILE).astype(np.int64) * _CODE + (lc // _TILE).astype(np.int64)
+        code = (lr // TILE).astype(np.int64) * CODE + (lc // TILE).astype(np.int64)
         order = np.argsort(code, kind='stable')
         bounds = np.flatnonzero(np.diff(code[order])) + 1
         for group in np.split(order, bounds):
-            tile = (int(lr[group[0]]) // _TILE, int(lc[group[0]]) // _TILE)
-            experts = sorted(self._tile_experts.get(tile, ()))
+            tile = (int(lr[group[0]]) // TILE, int(lc[group[0]]) // TILE)
+            experts = self._pool.experts_in((tile,))
             if not experts:
                 continue
-            meta = self._meta[[self._slot_of[k] for k in experts]]
-            hh, ww = meta[:, 2:3], meta[:, 3:4]
-            rr = np.clip(lr[group][None, :] - meta[:, 0:1] + 1, 0, hh + 1)
-            cc = np.clip(lc[group][None, :] - meta[:, 1:2] + 1, 0, ww + 1)
-            value = self._pool[meta[:, 5:6] + rr * (ww + 2) + cc]
+            value = self._pool.lattice_values(experts, lr[group], lc[group])
             v_cum = np.cumsum(value, axis=0)
             top = v_cum[-1]
             k = (v_cum < (u01[group] * top)[None, :]).sum(axis=0)
@@ -624,7 +451,7 @@ class FieldGate:
         fr, fc = points[:, 1] / self.h, points[:, 0] / self.h
         experts, rows, values = [], [], []
         total = np.zeros(points.shape[0])
-        for k, idx, val in self._window_reads(fr, fc, border=0):
+        for k, idx, val in self._pool.window_reads(fr, fc, border=0):
             experts.append(k)
             rows.append(idx)
             values.append(val)

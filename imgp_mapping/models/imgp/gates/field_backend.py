@@ -60,24 +60,28 @@ class FieldBackend(Gate):
         """Move unit ``u``'s stamp from field ``old`` to field ``new``."""
         self._gate.move(u, old, new)
 
-    def shares(self, u: int, own: int, book: UnitBook) -> tuple[list[int], NDArray[np.float64]]:
-        """Return Eq. 15's shares of the experts whose fields reach unit ``u``."""
-        experts, share = self._gate.shares(u, own)
-        if not experts or share.sum() <= 0:
-            # No other observation inside the cut-off: the nearest one decides (Eq. 15's
-            # limit as the kernel vanishes).
-            v = self._gate.nearest_unit(u)
-            k = book.expert_of(v) if v >= 0 else -1
-            return ([k], np.ones(1)) if k >= 0 else ([], np.zeros(0))
-        return experts, share
+    def shares(self, units: NDArray[np.intp], own: NDArray[np.intp], book: UnitBook
+               ) -> Shares:
+        """
+        Return Eq. 15's shares of the experts whose fields reach each unit.
 
-    def shares_many(self, units: NDArray[np.intp], own: NDArray[np.intp], book: UnitBook
-                    ) -> Shares:
-        """Return the shares of many units, field by field; lonely units one at a time."""
-        row, expert, share = self._gate.shares_many(units, own)
+        A unit with no other observation inside the cut-off takes the expert of the unit
+        with the nearest gate node, with share 1 (Eq. 15's limit as the kernel vanishes).
+
+        """
+        row, expert, share = self._gate.shares(units, own)
         total = np.bincount(row, weights=share, minlength=units.shape[0])
-        return self._with_lonely(units, own, book, (row, expert, share),
-                                 np.flatnonzero(total <= 0))
+        lonely = np.flatnonzero(total <= 0)
+        if lonely.size == 0:
+            return row, expert, share
+        near = [self._gate.nearest_unit(int(u)) for u in units[lonely].tolist()]
+        k = np.array([book.expert_of(v) if v >= 0 else -1 for v in near], dtype=np.intp)
+        found = k >= 0
+        row = np.concatenate([row, lonely[found]])
+        expert = np.concatenate([expert, k[found]])
+        share = np.concatenate([share, np.ones(int(found.sum()))])
+        order = np.argsort(row, kind='stable')
+        return row[order], expert[order], share[order]
 
     def _weights(self, points: NDArray[np.float64], book: UnitBook
                  ) -> tuple[list[int], list[NDArray[np.intp]], list[NDArray[np.float64]],

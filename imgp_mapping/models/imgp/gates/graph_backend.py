@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import cast, Iterator, TYPE_CHECKING
 
-from imgp_mapping.models.imgp.gates.base import Gate, GATES
+from imgp_mapping.models.imgp.gates.base import Gate, GATES, Shares
 from imgp_mapping.models.imgp.gates.graph import DirichletGate
 import numpy as np
 from numpy.typing import NDArray
@@ -71,17 +71,26 @@ class GraphBackend(Gate):
         self._unit_gate[u] = (idx, w)
         return idx, w
 
-    def shares(self, u: int, own: int, book: UnitBook) -> tuple[list[int], NDArray[np.float64]]:
-        """Return the experts of unit ``u``'s neighbours and their summed weights (Eq. 15)."""
-        idx, w = self._unit_neighbours(u, book)
+    def shares(self, units: NDArray[np.intp], own: NDArray[np.intp], book: UnitBook
+               ) -> Shares:
+        """Return the experts of each unit's neighbours and their summed weights (Eq. 15)."""
+        found = [self._unit_neighbours(u, book) for u in np.asarray(units).tolist()]
+        count = np.fromiter((f[0].shape[0] for f in found), dtype=np.intp, count=len(found))
+        empty = np.zeros(0, dtype=np.intp)
+        idx = np.concatenate([f[0] for f in found]) if found else empty
+        w = np.concatenate([f[1] for f in found]) if found else np.zeros(0)
+        node_row = np.repeat(np.arange(len(found)), count)
         lab = book.labels[idx]
         assigned = lab >= 0
         if not np.any(assigned):
-            return [], np.zeros(0)
-        experts_a, inv = np.unique(lab[assigned], return_inverse=True)
+            return empty, empty, np.zeros(0)
+        node_row, lab = node_row[assigned], lab[assigned]
+        # One key per (unit, expert), sorted by row, then expert.
+        span = int(lab.max()) + 1
+        keys, inv = np.unique(node_row * span + lab, return_inverse=True)
         # numpy's stub types every bincount as intp; with float weights it is float64.
-        return experts_a.tolist(), cast('NDArray[np.float64]',
-                                        np.bincount(inv, weights=w[assigned]))
+        share = cast('NDArray[np.float64]', np.bincount(inv, weights=w[assigned]))
+        return keys // span, keys % span, share
 
     def _point_weights(self, points: NDArray[np.float64]) -> object:
         key = points.tobytes()

@@ -85,7 +85,7 @@ def bilinear_at(flat: NDArray[np.float64], meta: NDArray[np.int64], fr: NDArray[
     Return bilinear reads at ``(fr, fc)`` of the blocks that ``meta[..., :]`` describe.
 
     ``meta[..., j]`` broadcasts against ``fr`` and ``fc``: one block per read
-    (:meth:`~.field.FieldGate.shares_many`), or every block at every point (:func:`bilinear`).
+    (:meth:`~.pool.FieldPool.window_reads`), or every block at every point (:func:`bilinear`).
 
     """
     hh, ww = meta[..., 2], meta[..., 3]

@@ -18,7 +18,8 @@ The sampler interface (Alg. 1, line 6) and the registry of samplers by name.
 A sampler gives the units of a new batch an expert (:meth:`Sampler.assign`) and resamples
 the indicators of a sweep (:meth:`Sampler.sweep`), both against Eq. 17's conditional: the
 gate prior of Eqs. 15-16 (:func:`gate_prior`) times the predictive densities of
-:mod:`~imgp_mapping.models.imgp.likelihood`. Samplers register under the name
+:mod:`~imgp_mapping.models.imgp.likelihood`. Every primitive takes a batch of units; a
+sequential sampler's step is a batch of one. Samplers register under the name
 ``IMGPConfig.sampler`` takes (``@SAMPLERS.register(name)``), so a new sampler is one new
 module.
 
@@ -27,7 +28,7 @@ module.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Iterator, TYPE_CHECKING
+from typing import cast, Iterator, TYPE_CHECKING
 
 from imgp_mapping.models.imgp.registry import Registry
 import numpy as np
@@ -37,7 +38,7 @@ if TYPE_CHECKING:
     from imgp_mapping.models.imgp.config import IMGPConfig
     from imgp_mapping.models.imgp.mixture import IMGPMap
 
-__all__ = ['gate_prior', 'gate_prior_many', 'group_by', 'make_sampler', 'Sampler', 'SAMPLERS']
+__all__ = ['categorical', 'gate_prior', 'group_by', 'make_sampler', 'Sampler', 'SAMPLERS']
 
 
 class Sampler(ABC):
@@ -68,39 +69,26 @@ def make_sampler(config: IMGPConfig) -> Sampler:
     return SAMPLERS[config.sampler]()
 
 
-def gate_prior(model: IMGPMap, u: int, k0: int, n_other: int
-               ) -> tuple[list[int], NDArray[np.float64], float]:
+def gate_prior(model: IMGPMap, units: NDArray[np.intp], own: NDArray[np.intp],
+               n_other: NDArray[np.float64]
+               ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64],
+                          NDArray[np.float64]]:
     """
-    Return Eqs. 15-16's prior of unit ``u`` joining each expert near it, or a new one.
+    Return Eqs. 15-16's prior of each of ``units`` joining each expert near it, or a new one.
+
+    ``own`` holds each unit's expert (-1: none) and ``n_other`` its count of assigned
+    observations besides its own (Eq. 16's ``n - 1``).
 
     Returns
     -------
-    experts, prior, p_new
-        the assigned experts near ``u``, ``(K,)`` their priors
-        ``n_-i,k(X, phi) / (n - 1 + alpha)`` (a unit's weights summed), and the new
-        expert's ``alpha / (n - 1 + alpha)``; with no weight near ``u``, zeros and 1.
+    row, expert, prior, p_new
+        per unit (its position in ``units``) and assigned expert near it, the prior
+        ``n_-i,k(X, phi) / (n - 1 + alpha)`` (a unit's weights summed), by row; and ``(U,)``
+        the new expert's ``alpha / (n - 1 + alpha)``, 1 for a unit with no weight near it.
 
     """
     alpha = model.config.alpha
-    experts, share = model.gating.shares(u, k0, model.book)
-    if not (share.size and share.sum() > 0):
-        return experts, np.zeros(len(experts)), 1.0
-    prior = share * (n_other / (share.sum() * (n_other + alpha)))
-    return experts, prior, alpha / (n_other + alpha)
-
-
-def gate_prior_many(model: IMGPMap, units: NDArray[np.intp], own: NDArray[np.intp],
-                    n_other: NDArray[np.float64]
-                    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64],
-                               NDArray[np.float64]]:
-    """
-    Return :func:`gate_prior` of many units: (row, expert, prior) triplets and p_new.
-
-    ``n_other`` is each unit's count of assigned observations besides its own.
-
-    """
-    alpha = model.config.alpha
-    row, expert, share = model.gating.shares_many(units, own, model.book)
+    row, expert, share = model.gating.shares(units, own, model.book)
     total = np.bincount(row, weights=share, minlength=units.shape[0])
     has = total > 0
     scale = np.where(has, n_other / (np.where(has, total, 1.0) * (n_other + alpha)), 0.0)
@@ -117,3 +105,27 @@ def group_by(keys: NDArray[np.intp], rows: NDArray[np.intp]
     cut = np.flatnonzero(np.diff(keys)) + 1
     for part_k, part_r in zip(np.split(keys, cut), np.split(rows, cut)):
         yield int(part_k[0]), part_r
+
+
+def categorical(row: NDArray[np.intp], weight: NDArray[np.float64], n_rows: int,
+                u01: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """
+    Draw one entry per row from its entries' ``weight`` by inverting the cumulative sum.
+
+    ``row`` is sorted and holds every row ``0 .. n_rows - 1`` at least once; ``u01`` is one
+    uniform per row. A row whose weights are all 0 gets its first entry.
+
+    Returns
+    -------
+    pick, total
+        ``(n_rows,)`` the index of each row's drawn entry, and the row's summed weight.
+
+    """
+    # numpy's stub types every bincount as intp; with float weights it is float64.
+    total = cast('NDArray[np.float64]', np.bincount(row, weights=weight, minlength=n_rows))
+    rows = np.arange(n_rows)
+    start = np.searchsorted(row, rows, side='left')
+    end = np.searchsorted(row, rows, side='right') - 1
+    cum = np.cumsum(weight)
+    target = cum[start] - weight[start] + u01 * total
+    return np.clip(np.searchsorted(cum, target, side='right'), start, end), total

@@ -16,11 +16,10 @@
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
-from imgp_mapping.models.imgp.likelihood import log_mvn
-from imgp_mapping.models.imgp.samplers.base import gate_prior, Sampler, SAMPLERS
+from imgp_mapping.models.imgp.samplers.base import (categorical, gate_prior, group_by, Sampler,
+                                                    SAMPLERS)
 import numpy as np
 from numpy.typing import NDArray
 
@@ -30,33 +29,49 @@ if TYPE_CHECKING:
 __all__ = ['conditional', 'GibbsSampler']
 
 
-def conditional(model: IMGPMap, u: int) -> tuple[list[int], list[float]]:
-    """Return Eq. 17's candidate experts of unit ``u`` (-1: new) and log weights."""
+def conditional(model: IMGPMap, units: NDArray[np.intp]
+                ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+    """
+    Return Eq. 17's conditional of each of ``units``, all against the mixture as it stands.
+
+    A unit's own expert scores it by the leave-unit-out moments, any other expert by its
+    predictive density, a new expert by the prior; experts whose prior is at most
+    ``prior_floor`` times the unit's largest are left out.
+
+    Returns
+    -------
+    row, candidate, logp
+        per candidate (an expert, or -1: new) of each unit (its position in ``units``):
+        Eq. 17's unnormalised log weight; by row, the new expert last.
+
+    """
     book, lik = model.book, model.likelihoods
-    assert book.obs is not None
-    members = book.units[u]
-    m = members.shape[0]
-    k0 = book.expert_of(u)
-    n_other = book.n_assigned - (m if k0 >= 0 else 0)
-    y = book.obs.y[members]
-    candidates: list[int] = []
-    logp: list[float] = []
-    experts, prior, p_new = gate_prior(model, u, k0, n_other)
-    if np.any(prior > 0):
-        floor = model.config.prior_floor * float(prior.max())
-        for k, pk in zip(experts, prior.tolist()):
-            if pk <= floor:
-                continue
-            if k == k0:
-                mu, cov = lik.moments_own(k, members)
-            else:
-                mu, cov = lik.moments_other(k, members)
-            candidates.append(k)
-            logp.append(math.log(pk) + log_mvn(y, mu, cov))
-    p_new = p_new if candidates else 1.0
-    candidates.append(-1)
-    logp.append(math.log(p_new) + log_mvn(y, np.zeros(m), lik.prior_moments(u)))
-    return candidates, logp
+    cfg = model.config
+    n_u = units.shape[0]
+    pair = book.unit_pair[units]
+    own = book.labels[pair[:, 0]]
+    size = 1 + (pair[:, 1] >= 0)
+    n_other = (book.n_assigned - np.where(own >= 0, size, 0)).astype(float)
+    row, expert, prior, p_new = gate_prior(model, units, own, n_other)
+    top = np.zeros(n_u)
+    np.maximum.at(top, row, prior)
+    keep = (prior > 0) & (prior > cfg.prior_floor * top[row])
+    row, expert, prior = row[keep], expert[keep], prior[keep]
+    logp = np.log(prior)
+    for k, rows in group_by(expert, np.arange(row.shape[0])):
+        mine = own[row[rows]] == k
+        if np.any(mine):
+            logp[rows[mine]] += lik.own_logp(k, pair[row[rows[mine]]])
+        if not np.all(mine):
+            logp[rows[~mine]] += lik.other_logp(k, pair[row[rows[~mine]]])
+    # A new expert: the prior predictive under the default hyperparameters.
+    p_new = np.where(np.isin(np.arange(n_u), row), p_new, 1.0)
+    lp_new = np.log(p_new) + lik.prior_logp(pair)
+    row = np.concatenate([row, np.arange(n_u)])
+    cand = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
+    logp = np.concatenate([logp, lp_new])
+    order = np.argsort(row, kind='stable')
+    return row[order], cand[order], logp[order]
 
 
 @SAMPLERS.register('gibbs')
@@ -64,43 +79,42 @@ class GibbsSampler(Sampler):
     """
     Resample each unit in turn from Eq. 17's conditional (Alg. 1, line 6).
 
-    The step scores one unit with the small dense moments of
-    :class:`~imgp_mapping.models.imgp.likelihood.Likelihoods` and moves it with the
-    incremental factor updates of :meth:`UnitBook.apply`, not as a batch of one through the
-    parallel sampler's path: that path's fixed costs (each candidate expert's inverse, the
-    block cross-covariance, a refactorisation after every edit) pay off over thousands of
-    units and dominate a single one.
+    A step is a batch of one through the primitives every sampler shares: the gate prior
+    and the densities take a batch of units, and :meth:`UnitBook.apply` moves them; at one
+    unit each primitive takes its cheap form (the unit's candidates through the gate's tile
+    index, a solve for its block of the own expert's inverse, the incremental update of the
+    two factors it changes).
 
     """
 
-    def step(self, model: IMGPMap, u: int) -> tuple[bool, bool, bool]:
+    def step(self, model: IMGPMap, units: NDArray[np.intp]) -> NDArray[np.int64]:
         """
-        Resample the indicator of unit ``u`` (Eq. 17).
+        Draw the indicators of ``units`` from Eq. 17, all against the mixture as it stands.
+
+        A sequential sweep passes one unit at a time.
 
         Returns
         -------
-        moved, created, removed
-            whether the unit changed expert, opened a new one, emptied its old one.
+        counts
+            ``(3,)`` units moved, experts created, experts removed.
 
         """
-        candidates, logp = conditional(model, u)
-        lp = np.asarray(logp)
-        prob = np.cumsum(np.exp(lp - lp.max()))
-        pick = int(np.searchsorted(prob, model.rng.random() * prob[-1], side='right'))
-        return model.book.apply(u, model.book.expert_of(u),
-                                candidates[min(pick, len(candidates) - 1)])
+        book = model.book
+        n_u: int = units.shape[0]
+        row, cand, logp = conditional(model, units)
+        top = np.full(n_u, -np.inf)
+        np.maximum.at(top, row, logp)
+        pick, _ = categorical(row, np.exp(logp - top[row]), n_u, model.rng.random(n_u))
+        return book.apply(units, book.labels[book.unit_pair[units, 0]], cand[pick])
 
     def assign(self, model: IMGPMap, units: NDArray[np.intp]) -> None:
         """Give each new unit in turn an expert by :meth:`step`."""
         for u in units.tolist():
-            self.step(model, u)
+            self.step(model, np.array([u], dtype=np.intp))
 
     def sweep(self, model: IMGPMap, order: NDArray[np.intp]) -> tuple[int, int, int]:
         """Take :meth:`step` of every unit of ``order`` in turn."""
-        moves = created = removed = 0
+        totals = np.zeros(3, dtype=np.int64)
         for u in order.tolist():
-            mv, cr, rm = self.step(model, u)
-            moves += mv
-            created += cr
-            removed += rm
-        return moves, created, removed
+            totals += self.step(model, np.array([u], dtype=np.intp))
+        return int(totals[0]), int(totals[1]), int(totals[2])

@@ -12,19 +12,28 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Metropolised Gibbs steps with the gate as proposal (``sampler='metropolis'``)."""
+"""
+Metropolised Gibbs steps with the gate as proposal (``sampler='metropolis'``).
+
+:meth:`MetropolisSampler.batch` is one Metropolis-Hastings step of every unit of a batch
+against the same mixture, with the accepted moves applied together. The ``'metropolis'``
+sampler takes it one unit at a time with the ``'shares'`` proposal; the ``'parallel'``
+sampler (:mod:`.parallel`) takes it over large batches with the configured proposal.
+
+"""
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
-from imgp_mapping.models.imgp.likelihood import log_mvn
-from imgp_mapping.models.imgp.samplers.base import gate_prior, SAMPLERS
+from imgp_mapping.models.imgp.samplers.base import group_by, SAMPLERS
 from imgp_mapping.models.imgp.samplers.gibbs import GibbsSampler
+from imgp_mapping.models.imgp.samplers.proposals import PROPOSALS
 import numpy as np
+from numpy.typing import NDArray
 
 if TYPE_CHECKING:
+    from imgp_mapping.models.imgp.config import IMGPConfig
     from imgp_mapping.models.imgp.mixture import IMGPMap
 
 __all__ = ['MetropolisSampler']
@@ -32,60 +41,103 @@ __all__ = ['MetropolisSampler']
 
 @SAMPLERS.register('metropolis')
 class MetropolisSampler(GibbsSampler):
-    """Update each unit in turn by Metropolis-Hastings; new units take a Gibbs step."""
+    """
+    Update each unit in turn by Metropolis-Hastings; new units take a Gibbs step.
 
-    def step(self, model: IMGPMap, u: int) -> tuple[bool, bool, bool]:
+    The target is Eq. 17's conditional. The proposal is the gate prior (Eqs. 15-16, the new
+    expert included) without the current expert, so a step costs the predictive density of
+    one other expert instead of every candidate's; the acceptance probability
+    ``min(1, L(c*) (1 - p(c)) / (L(c) (1 - p(c*))))`` keeps Eq. 17 invariant (Liu's
+    Metropolised Gibbs sampler, :func:`~.proposals.shares_proposal`).
+
+    """
+
+    def proposal(self, config: IMGPConfig) -> str:
+        """Return the name of the proposal of :meth:`batch` (``'shares'``)."""
+        return 'shares'
+
+    def step(self, model: IMGPMap, units: NDArray[np.intp]) -> NDArray[np.int64]:
         """
-        Update the indicator of unit ``u`` by Metropolis-Hastings with the gate as proposal.
-
-        The target is Eq. 17's conditional. The proposal is the gate prior (Eqs. 15-16, the
-        new expert included) without the current expert, so the step costs the predictive
-        density of one other expert instead of every candidate's; the acceptance probability
-        ``min(1, L(c*) (1 - p(c)) / (L(c) (1 - p(c*))))`` keeps Eq. 17 invariant (Liu's
-        Metropolised Gibbs sampler). New units (no expert yet) take a Gibbs step.
+        Update ``units`` by :meth:`batch`; those without an expert take a Gibbs step first.
 
         Returns
         -------
-        moved, created, removed
-            as :meth:`GibbsSampler.step`.
+        counts
+            ``(3,)`` units moved, experts created, experts removed.
 
         """
-        book, lik, rng = model.book, model.likelihoods, model.rng
-        assert book.obs is not None
-        members = book.units[u]
-        m = members.shape[0]
-        k0 = book.expert_of(u)
-        if k0 < 0:
-            return super().step(model, u)
-        n_other = book.n_assigned - m
-        lone = book.members[k0].shape[0] == m
-        experts, existing, p_new = gate_prior(model, u, k0, n_other)
-        cands = list(experts) + [-1]
-        prior = np.append(existing, p_new)
-        current = -1 if lone else k0
-        ic = cands.index(current) if current in cands else -1
-        p_cur = float(prior[ic]) if ic >= 0 else 0.0
-        q = prior.copy()
-        if ic >= 0:
-            q[ic] = 0.0
-        q_sum = float(q.sum())
-        if q_sum <= 0:
-            return False, False, False
-        j = int(np.searchsorted(np.cumsum(q), rng.random() * q_sum, side='right'))
-        j = min(j, len(cands) - 1)
-        proposal = cands[j]
-        y = book.obs.y[members]
-        if lone:
-            mu_c, cov_c = np.zeros(m), lik.prior_moments(u)
-        else:
-            mu_c, cov_c = lik.moments_own(k0, members)
-        if proposal == -1:
-            mu_p, cov_p = np.zeros(m), lik.prior_moments(u)
-        else:
-            mu_p, cov_p = lik.moments_other(proposal, members)
-        log_acc = (log_mvn(y, mu_p, cov_p) - log_mvn(y, mu_c, cov_c)
-                   + math.log1p(-min(p_cur, 1.0 - 1e-15))
-                   - math.log1p(-min(float(prior[j]), 1.0 - 1e-15)))
-        if log_acc < 0 and math.log(max(rng.random(), 1e-300)) >= log_acc:
-            return False, False, False
-        return book.apply(u, k0, proposal)
+        book = model.book
+        new = book.labels[book.unit_pair[units, 0]] < 0
+        counts = np.zeros(3, dtype=np.int64)
+        if np.any(new):
+            counts += super().step(model, units[new])
+        if not np.all(new):
+            counts += self.batch(model, units[~new])
+        return counts
+
+    def batch(self, model: IMGPMap, units: NDArray[np.intp], *, chunk: int | None = None
+              ) -> NDArray[np.int64]:
+        """
+        One Metropolis-Hastings step of every unit in ``units`` against the same mixture.
+
+        The units must have an expert. The likelihoods are evaluated expert by expert for
+        ``chunk`` units at a time (which bounds the memory of their candidate lists), and the
+        accepted moves of all of them are applied together (:meth:`UnitBook.apply`). By
+        default a chunk is 8,192 units under the shares proposal and 32,768 under the
+        lattice proposal: a lattice unit has one candidate, so bigger chunks cost little
+        memory and give each expert's likelihood call more units, which made the sweep
+        faster on Intel; under the shares proposal the chunk's size changes the time little
+        and the whole batch at once needs gigabytes (docs/results.md, "Measurements behind
+        the design choices", "lattice chunk size").
+
+        Returns
+        -------
+        counts
+            ``(3,)`` units moved, experts created, experts removed.
+
+        """
+        proposal = self.proposal(model.config)
+        if chunk is None:
+            chunk = 32768 if proposal == 'lattice' else 8192
+        # Each expert's (K + sn2 I)^-1, once for the batch, which does not change the experts.
+        inverses: dict[int, NDArray[np.float64]] = {}
+        parts = [self._propose_chunk(model, units[s:s + chunk], proposal, inverses)
+                 for s in range(0, units.shape[0], chunk)]
+        moved = np.concatenate([p[0] for p in parts])
+        return model.book.apply(moved, np.concatenate([p[1] for p in parts]),
+                                np.concatenate([p[2] for p in parts]))
+
+    def _propose_chunk(self, model: IMGPMap, units: NDArray[np.intp], proposal_name: str,
+                       inverses: dict[int, NDArray[np.float64]]
+                       ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """Return the accepted units of a chunk, their current and their new experts."""
+        book, lik = model.book, model.likelihoods
+        n_u = units.shape[0]
+        pair = book.unit_pair[units]
+        size = 1 + (pair[:, 1] >= 0)
+        k0 = book.labels[pair[:, 0]]
+        n_other = (book.n_assigned - size).astype(float)
+        count = np.fromiter((book.members[k].shape[0] for k in k0.tolist()), dtype=np.intp,
+                            count=n_u)
+        lone = count == size
+        current = np.where(lone, -1, k0)
+        propose = PROPOSALS[proposal_name]
+        proposal, log_q, valid = propose(model, units, k0, current, n_other)
+        # Log likelihoods of the current and the proposed expert (a lone unit's current one,
+        # and a proposed new one, are the prior).
+        need = lone | (valid & (proposal == -1))
+        lp_prior = np.zeros(n_u)
+        if np.any(need):
+            lp_prior[need] = lik.prior_logp(pair[need])
+        lp_cur = np.where(lone, lp_prior, 0.0)
+        lp_prop = np.where(proposal == -1, lp_prior, 0.0)
+        own = np.flatnonzero(~lone & valid)
+        for k, rows in group_by(k0[own], own):
+            lp_cur[rows] = lik.own_logp(k, pair[rows], inverses)
+        other = np.flatnonzero(valid & (proposal >= 0))
+        for k, rows in group_by(proposal[other], other):
+            lp_prop[rows] = lik.other_logp(k, pair[rows])
+        log_acc = lp_prop - lp_cur + log_q
+        draw = np.log(np.maximum(model.rng.random(n_u), 1e-300))
+        accept = valid & ((log_acc >= 0) | (draw < log_acc))
+        return units[accept], k0[accept], proposal[accept]

@@ -29,7 +29,7 @@ from typing import Callable, TYPE_CHECKING
 from imgp_mapping.models.imgp.config import IMGPError
 from imgp_mapping.models.imgp.gates.field import FieldGate
 from imgp_mapping.models.imgp.registry import Registry
-from imgp_mapping.models.imgp.samplers.base import gate_prior_many
+from imgp_mapping.models.imgp.samplers.base import categorical, gate_prior
 import numpy as np
 from numpy.typing import NDArray
 
@@ -60,8 +60,8 @@ def shares_proposal(model: IMGPMap, units: NDArray[np.intp], k0: NDArray[np.intp
         anything to propose.
 
     """
-    n_u = units.shape[0]
-    row, expert, prior, p_new = gate_prior_many(model, units, k0, n_other)
+    n_u: int = units.shape[0]
+    row, expert, prior, p_new = gate_prior(model, units, k0, n_other)
     # Candidates: the experts near each unit, then a new expert (-1).
     c_row = np.concatenate([row, np.arange(n_u)])
     c_k = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
@@ -70,13 +70,7 @@ def shares_proposal(model: IMGPMap, units: NDArray[np.intp], k0: NDArray[np.intp
     c_row, c_k, c_p = c_row[order], c_k[order], c_p[order]
     is_cur = c_k == current[c_row]
     p_cur = np.bincount(c_row, weights=np.where(is_cur, c_p, 0.0), minlength=n_u)
-    q = np.where(is_cur, 0.0, c_p)
-    q_sum = np.bincount(c_row, weights=q, minlength=n_u)
-    start = np.searchsorted(c_row, np.arange(n_u), side='left')
-    end = np.searchsorted(c_row, np.arange(n_u), side='right') - 1
-    cum = np.cumsum(q)
-    target = cum[start] - q[start] + model.rng.random(n_u) * q_sum
-    pick = np.clip(np.searchsorted(cum, target, side='right'), start, end)
+    pick, q_sum = categorical(c_row, np.where(is_cur, 0.0, c_p), n_u, model.rng.random(n_u))
     p_prop = c_p[pick]
     log_q = (np.log1p(-np.minimum(p_cur, 1.0 - 1e-15))
              - np.log1p(-np.minimum(p_prop, 1.0 - 1e-15)))

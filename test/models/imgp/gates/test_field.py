@@ -68,12 +68,17 @@ def build(obs, units, labels, cfg, spacing=None):
     return gate
 
 
+def one(gate, u, own):
+    """Return unit ``u``'s positive shares as ``{expert: share}`` (a batch of one)."""
+    _, experts, share = gate.shares(np.array([u]), np.array([own]))
+    return dict(zip(experts.tolist(), share.tolist()))
+
+
 def worst_share_error(gate, units, labels, ref):
     """Return the largest share error over units, relative to each unit's total."""
     worst = 0.0
     for u in range(len(units)):
-        experts, share = gate.shares(u, int(labels[u]))
-        got = dict(zip(experts, share))
+        got = one(gate, u, int(labels[u]))
         scale = max(sum(ref[u].values()), 1e-12)
         for e, value in ref[u].items():
             worst = max(worst, abs(got.get(e, 0.0) - value) / scale)
@@ -98,8 +103,8 @@ def test_a_lone_unit_has_no_share_in_its_own_expert(scene):
     obs, units, labels = scene
     gate = build(obs, units, labels, GateConfig())
     gate.set_expert(99, [5])
-    experts, share = gate.shares(5, 99)
-    assert share[experts.index(99)] == 0.0
+    assert 99 not in one(gate, 5, 99)
+    assert one(gate, 5, -1)[99] > 0  # the unit's own stamp, when it is not in the expert
 
 
 def test_moves_keep_fields_equal_to_rebuilt_ones(scene):
@@ -123,9 +128,7 @@ def test_moves_keep_fields_equal_to_rebuilt_ones(scene):
                                    b.read(pts[:, 1] / gate.h, pts[:, 0] / gate.h),
                                    rtol=1e-9, atol=1e-9)
     for u in range(len(units)):
-        e1, s1 = gate.shares(u, int(labels[u]))
-        e2, s2 = fresh.shares(u, int(labels[u]))
-        d1, d2 = dict(zip(e1, s1)), dict(zip(e2, s2))
+        d1, d2 = one(gate, u, int(labels[u])), one(fresh, u, int(labels[u]))
         for e in set(d1) | set(d2):
             assert d1.get(e, 0.0) == pytest.approx(d2.get(e, 0.0), abs=1e-9)
 
@@ -158,20 +161,27 @@ def test_test_point_weights_match_the_graph_gate(scene):
 
 
 def test_shares_of_many_units_equal_one_at_a_time(scene):
+    # Many units are read expert by expert, a few through their tiles: the same shares.
     obs, units, labels = scene
     gate = build(obs, units, labels, GateConfig())
     gate.set_expert(99, [5])  # a lone unit: no share in its own expert
     own = labels.copy()
     own[5] = 99
     order = np.random.default_rng(1).permutation(len(units))
-    rows, experts, share = gate.shares_many(order, own[order])
+    assert order.shape[0] > 5  # more units than experts: the expert-by-expert reads
+    rows, experts, share = gate.shares(order, own[order])
     assert np.all(np.diff(rows) >= 0) and np.all(share > 0)
     for r, u in enumerate(order.tolist()):
-        e1, s1 = gate.shares(u, int(own[u]))
+        d1 = one(gate, u, int(own[u]))
         sel = rows == r
-        positive = s1 > 0  # shares_many leaves out the zero shares
-        assert experts[sel].tolist() == np.asarray(e1)[positive].tolist()
-        np.testing.assert_allclose(share[sel], s1[positive], rtol=1e-12, atol=1e-12)
+        assert experts[sel].tolist() == sorted(d1)
+        np.testing.assert_allclose(share[sel], [d1[k] for k in sorted(d1)], rtol=1e-12,
+                                   atol=1e-12)
+    few = order[:3]
+    rows3, experts3, share3 = gate.shares(few, own[few])
+    first = rows < 3
+    assert rows3.tolist() == rows[first].tolist() and experts3.tolist() == experts[first].tolist()
+    np.testing.assert_allclose(share3, share[first], rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize('shift', [0.0, -5.0])
@@ -184,8 +194,7 @@ def test_ancestral_draws_follow_the_fields_with_the_own_stamp(scene, shift):
     n = 20000
     drawn, total = gate.draw_experts(np.repeat(picks, n), np.random.default_rng(2))
     for i, u in enumerate(picks.tolist()):
-        experts, share = gate.shares(u, int(labels[u]))
-        a = dict(zip(experts, share))
+        a = one(gate, u, int(labels[u]))
         a[int(labels[u])] = a.get(int(labels[u]), 0.0) + float(gate.self_shares([u])[0])
         t = sum(a.values())
         # T(u) is read from the summed field: the experts' reads, summed.

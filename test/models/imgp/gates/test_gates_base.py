@@ -39,25 +39,24 @@ def test_shares_of_many_units_are_the_shares_of_each(backend):
     book, gating = model.book, model.gating
     units = np.arange(model.n_units)
     own = np.array([book.expert_of(u) for u in units.tolist()])
-    row, expert, share = gating.shares_many(units, own, book)
-    assert np.all(np.diff(row) >= 0)
+    row, expert, share = gating.shares(units, own, book)
+    assert np.all(np.diff(row) >= 0) and np.all(share > 0)
     for r, u in enumerate(units.tolist()):
-        # The same positive shares (the field's batched read leaves out the zero ones).
-        ks, sh = gating.shares(u, int(own[r]), book)
-        one = {k: v for k, v in zip(ks, np.asarray(sh).tolist()) if v > 0}
+        # A batch of one gives the unit's row of the batch (the field reads a few units
+        # through their tiles, many expert by expert).
+        _, ks, sh = gating.shares(np.array([u]), own[r:r + 1], book)
         sel = row == r
-        many = {k: v for k, v in zip(expert[sel].tolist(), share[sel].tolist()) if v > 0}
-        assert sorted(many) == sorted(one)
-        np.testing.assert_allclose([many[k] for k in sorted(one)],
-                                   [one[k] for k in sorted(one)], rtol=1e-9, atol=1e-12)
+        assert expert[sel].tolist() == ks.tolist()
+        np.testing.assert_allclose(share[sel], sh, rtol=1e-9, atol=1e-12)
     assert set(expert.tolist()) <= set(model.experts)
     # The far unit has no neighbour in the cut-off: Eq. 15's limit as the kernel vanishes
     # (the graph rescales the nearest neighbours' weights, the field takes the nearest unit).
     far = model.n_units - 1
-    ks, sh = gating.shares(far, book.expert_of(far), book)
-    assert ks and np.sum(sh) > 0
+    _, ks, sh = gating.shares(np.array([far]), np.array([book.expert_of(far)]), book)
+    assert ks.size and np.sum(sh) > 0
     if backend == 'field':
-        assert ks == [book.expert_of(gating.backend.nearest_unit(far))]
+        assert ks.tolist() == [book.expert_of(gating.backend.nearest_unit(far))]
+        np.testing.assert_array_equal(sh, [1.0])
 
 
 @pytest.mark.parametrize('backend', ['field', 'graph'])
