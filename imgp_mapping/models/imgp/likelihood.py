@@ -219,8 +219,11 @@ class Likelihoods:
         s = 0
         while s < pair.shape[0]:
             base = cum[s - 1] if s else 0
-            e = int(np.searchsorted(cum, base + max_entries, side='right'))
-            e = min(max(e, s + 1), s + block)
+            if pair.shape[0] - s <= block and cum[-1] - base <= max_entries:
+                e = pair.shape[0]  # the rest fits in one block (a sequential step's unit)
+            else:
+                e = int(np.searchsorted(cum, base + max_entries, side='right'))
+                e = min(max(e, s + 1), s + block)
             pr = pair[s:e]
             two = pr[:, 1] >= 0
             idx = np.concatenate([pr[:, 0], pr[two, 1]])
@@ -228,7 +231,12 @@ class Likelihoods:
             nb = pr.shape[0]
             second = nb + np.cumsum(two) - 1  # column of each unit's second observation
             j2 = second[two]
-            diag, off = _within_unit_prior(kern, ns, nb, np.flatnonzero(two), j2)
+            if ns.n_nodes <= _FEW_NODES:
+                # A few nodes: every node pair at once, then the units' entries.
+                block_prior = small_cross(kern, ns, ns)
+                diag, off = np.diagonal(block_prior), block_prior[np.flatnonzero(two), j2]
+            else:
+                diag, off = _within_unit_prior(kern, ns, nb, np.flatnonzero(two), j2)
             if expert is None:
                 mu, sq, cross = np.zeros(len(ns)), np.zeros(len(ns)), np.zeros(j2.shape[0])
             else:

@@ -100,6 +100,9 @@ def group_by(keys: NDArray[np.intp], rows: NDArray[np.intp]
     """Yield every distinct key with the ``rows`` that carry it."""
     if keys.size == 0:
         return
+    if keys.size == 1 or np.all(keys == keys[0]):  # a batch of one unit, or one expert
+        yield int(keys[0]), rows
+        return
     order = np.argsort(keys, kind='stable')
     keys, rows = keys[order], rows[order]
     cut = np.flatnonzero(np.diff(keys)) + 1
