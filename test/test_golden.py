@@ -12,11 +12,30 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The code reproduces the seeded outputs recorded before the redesign (to 1e-9)."""
+"""
+The code reproduces the seeded outputs recorded before the redesign (to 1e-9).
+
+Two cases changed on purpose and are checked another way (:data:`CHANGED`).
+
+"""
 
 import golden_cases
 import numpy as np
 import pytest
+
+#: Cases whose random stream changed on purpose, and why. Each is checked by the AUC of its
+#: map against the scenario's ground truth instead (within :data:`AUC_TOLERANCE` of the
+#: recorded map's), and the sampler by the invariance tests of
+#: test/models/imgp/test_mixture.py (``test_sampler_step_keeps_eq17_conditional``: the step
+#: keeps Eq. 17's conditional, written from scratch, for every sampler and gate).
+CHANGED = dict.fromkeys(
+    ('imgp_metropolis', 'imgp_metropolis_graph'),
+    "the 'metropolis' step became the parallel sampler's batch of one unit (issue 13, point 4): "
+    'it draws its proposal and acceptance uniforms for every unit, where the old step skipped '
+    'the acceptance draw of a move it accepted outright and both draws of a unit with nothing '
+    'to propose; the same target, another random stream')
+# Seeds of the recorded map's sampler score within about 0.012 of each other on this scenario.
+AUC_TOLERANCE = 0.02
 
 
 def _params():
@@ -33,7 +52,23 @@ def test_reproduces_the_recorded_outputs(name):
         want = {key: saved[key] for key in saved.files}
     got = golden_cases.CASES[name]()
     assert sorted(got) == sorted(want)
+    if name in CHANGED:
+        _check_changed(name, got, want)
+        return
     for key, value in want.items():
         assert got[key].shape == value.shape, key
         np.testing.assert_allclose(got[key], value, rtol=0, atol=1e-9, equal_nan=True,
                                    err_msg=f'{name}: {key}')
+
+
+def _check_changed(name, got, want):
+    """Compare a case of :data:`CHANGED` by its map's AUC and its experts, not its numbers."""
+    from imgp_mapping.eval.roc import auc
+    scenario = golden_cases._scenario()
+    truth = scenario.world.ground_truth(scenario.grid(0.2))
+    for key, value in want.items():
+        assert got[key].shape == value.shape, key
+    assert np.all((got['prob'] >= 0) & (got['prob'] <= 1)) and np.all(got['var'] >= 0)
+    recorded, now = auc(want['prob'], truth), auc(got['prob'], truth)
+    assert abs(now - recorded) <= AUC_TOLERANCE, (name, now, recorded, CHANGED[name])
+    assert abs(float(got['experts'][0]) - float(want['experts'][0])) <= 2, name
