@@ -94,6 +94,11 @@ class Likelihoods:
         self.config = config
         self._book = book
         self._node_cache: dict[float, NodeSet] = {}
+        # A lone unit's nodes and within-unit prior (a sequential step's batch of one), by
+        # (reference, first observation) and (reference, first observation, l, sf2).
+        self._unit_nodes: dict[tuple[float, int], NodeSet] = {}
+        self._unit_prior: dict[tuple[float, int, float, float],
+                               tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         # Every unit's log density under a new expert (NaN: not computed yet).
         self._prior_lp = np.zeros(0)
 
@@ -106,7 +111,7 @@ class Likelihoods:
     def sweep_nodes(self, reference: float) -> NodeSet:
         """Return the sweep's quadrature nodes of every observation for ``reference``."""
         assert self._book.obs is not None
-        level = 2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0)
+        level = _level(reference)
         ns = self._node_cache.get(level)
         if ns is None:
             ns = expand_observations(self._book.obs, length_scale=level,
@@ -194,6 +199,40 @@ class Likelihoods:
                 pair[rows], hyper, hyper.length_scale, None)
         return self._prior_lp[units]
 
+    def _unit_blocks(self, level_nodes: NodeSet, reference: float, kern: Kernel,
+                     pr: NDArray[np.intp], two: NDArray[np.bool_], j2: NDArray[np.intp]
+                     ) -> tuple[NodeSet, NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Return the nodes of units ``pr`` and their prior variances and within-unit covariances.
+
+        A batch of one unit is kept per unit (and kernel), since a sequential sampler scores
+        every unit against several experts each sweep.
+
+        """
+        key = (_level(reference), int(pr[0, 0]))
+        if pr.shape[0] == 1:
+            ns = self._unit_nodes.get(key)
+            if ns is None:
+                ns = level_nodes.subset(pr[0, :1 + int(two[0])])
+                self._unit_nodes[key] = ns
+            pkey = (*key, kern.length_scale, kern.signal_var)
+            cached = self._unit_prior.get(pkey)
+            if cached is not None:
+                return ns, cached[0], cached[1]
+        else:
+            ns = level_nodes.subset(np.concatenate([pr[:, 0], pr[two, 1]]))
+        if ns.n_nodes <= _FEW_NODES:
+            # A few nodes: every node pair at once, then the units' entries.
+            block_prior = small_cross(kern, ns, ns)
+            diag, off = np.diagonal(block_prior), block_prior[np.flatnonzero(two), j2]
+        else:
+            diag, off = _within_unit_prior(kern, ns, pr.shape[0], np.flatnonzero(two), j2)
+        if pr.shape[0] == 1:
+            if len(self._unit_prior) > 8 * self._book.n_units:
+                self._unit_prior.clear()  # stale kernels of earlier sweeps
+            self._unit_prior[pkey] = (diag, off)
+        return ns, diag, off
+
     def _predictive_logp(self, pair: NDArray[np.intp], hyper: Hyperparameters,
                          reference: float, expert: GPExpert | None, *, block: int = 256,
                          max_entries: int = 4_000_000) -> NDArray[np.float64]:
@@ -226,17 +265,10 @@ class Likelihoods:
                 e = min(max(e, s + 1), s + block)
             pr = pair[s:e]
             two = pr[:, 1] >= 0
-            idx = np.concatenate([pr[:, 0], pr[two, 1]])
-            ns = level_nodes.subset(idx)
             nb = pr.shape[0]
             second = nb + np.cumsum(two) - 1  # column of each unit's second observation
             j2 = second[two]
-            if ns.n_nodes <= _FEW_NODES:
-                # A few nodes: every node pair at once, then the units' entries.
-                block_prior = small_cross(kern, ns, ns)
-                diag, off = np.diagonal(block_prior), block_prior[np.flatnonzero(two), j2]
-            else:
-                diag, off = _within_unit_prior(kern, ns, nb, np.flatnonzero(two), j2)
+            ns, diag, off = self._unit_blocks(level_nodes, reference, kern, pr, two, j2)
             if expert is None:
                 mu, sq, cross = np.zeros(len(ns)), np.zeros(len(ns)), np.zeros(j2.shape[0])
             else:
@@ -260,6 +292,11 @@ class Likelihoods:
             out[s:e] = log_mvn_pairs(r0, r1, a, b, d, two)
             s = e
         return out
+
+
+def _level(reference: float) -> float:
+    """Return the half-octave level at or below ``reference`` (never coarser nodes)."""
+    return float(2.0 ** (math.floor(2.0 * math.log2(reference)) / 2.0))
 
 
 def log_mvn_pairs(r0: NDArray[np.float64], r1: NDArray[np.float64], a: NDArray[np.float64],

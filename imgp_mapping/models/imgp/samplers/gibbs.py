@@ -65,7 +65,9 @@ def conditional(model: IMGPMap, units: NDArray[np.intp]
         if not np.all(mine):
             logp[rows[~mine]] += lik.other_logp(k, pair[row[rows[~mine]]])
     # A new expert: the prior predictive under the default hyperparameters.
-    p_new = np.where(np.isin(np.arange(n_u), row), p_new, 1.0)
+    reached = np.zeros(n_u, dtype=bool)
+    reached[row] = True
+    p_new = np.where(reached, p_new, 1.0)
     lp_new = np.log(p_new) + lik.prior_logp(pair)
     row = np.concatenate([row, np.arange(n_u)])
     cand = np.concatenate([expert, np.full(n_u, -1, dtype=np.intp)])
