@@ -16,8 +16,10 @@
 
 import math
 import time
+import types
 
 from imgp_mapping.geometry.grid import GridSpec
+from imgp_mapping.online import session as session_module
 from imgp_mapping.online.session import MappingSession, SessionConfig, SessionError
 import numpy as np
 import pytest
@@ -191,17 +193,24 @@ def test_imgp_session_converges_to_a_map():
     assert np.all((snap.prob >= 0) & (snap.prob <= 1)) and np.all(snap.var >= 0)
 
 
-def test_integration_delay_batches_a_burst(ogm):
+def test_integration_delay_batches_a_burst(ogm, monkeypatch):
+    # The session's own clock, moved by the test: a stall of the machine between add_scan and
+    # step (a loaded CI runner) cannot make the delay pass early.
+    now = [100.0]
+    monkeypatch.setattr(session_module, 'time', types.SimpleNamespace(
+        monotonic=lambda: now[0], perf_counter=time.perf_counter))
     session = MappingSession(SessionConfig(backend='ogm', integration_delay=0.3),
                              rng=np.random.default_rng(0))
     scans = scans_in_a_box(3)
     pose, ranges = scans[0]
     session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
     assert not session.idle
+    now[0] += 0.29  # the later scans of the burst come before the delay has passed
     assert session.step() is None and session.pending_beams == 17
     for pose, ranges in scans[1:]:
         session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
-    time.sleep(0.35)
+    assert session.step() is None and session.pending_beams == 3 * 17
+    now[0] += 0.01  # 0.3 s after the first scan: the whole burst joins the map at once
     snap = session.step()
     assert snap.stats.n_scans == 3 and session.pending_beams == 0
 
