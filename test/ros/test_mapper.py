@@ -255,11 +255,22 @@ def saved_arrays(watcher, stem):
 
 
 def assert_published_as(watcher, prob, var, *, unknown_variance, variance_scale):
-    """Check that the map is round(100 p), -1 exactly where var >= unknown_variance."""
+    """
+    Check that the grids become round(100 p), -1 exactly where var >= unknown_variance.
+
+    The status that says a scan is integrated and the map that holds it travel on two topics:
+    the watcher may read the status first, so the test waits for the map to catch up.
+    """
     want = np.where(var >= unknown_variance, -1, np.rint(100 * prob)).astype(np.int8)
     want_var = np.rint(100 * np.minimum(var / variance_scale, 1.0)).astype(np.int8)
-    _, values = watcher.map_arrays('map')
-    _, var_values = watcher.map_arrays('map_variance')
+
+    def published():
+        grids = [watcher.map_arrays(topic) for topic in ('map', 'map_variance')]
+        return [None if grid is None else grid[1] for grid in grids]
+
+    watcher.wait_for(lambda: all(np.array_equal(got, expected) for got, expected
+                                 in zip(published(), (want, want_var))), WAIT)
+    values, var_values = published()
     np.testing.assert_array_equal(values, want)
     np.testing.assert_array_equal(var_values, want_var)
 

@@ -78,6 +78,17 @@ def _mapped(domain, tmp_path_factory):
                 lambda: watcher.mapper_status.get('scans_integrated') == N_SCANS
                 and watcher.mapper_status.get('converged'), 4 * WAIT, period=0.2)
             assert done, (watcher.mapper_status, mapper.output()[-3000:])
+            # The converged status and the last map travel on two topics: wait until the map
+            # the watcher holds is the final one (as saved), so that no test reads an older.
+            final = tmp_path_factory.mktemp('final') / 'final'
+            assert watcher.set_parameter('map_save_path', str(final)).successful
+            assert watcher.call('save_map').success
+            assert watcher.set_parameter('map_save_path', str(save)).successful
+            _, prob, var = maps.load_arrays(final.with_suffix('.npz'))
+            unknown = next(p.default for p in PARAMETERS if p.name == 'unknown_variance')
+            values = maps.occupancy_values(prob, var >= unknown)
+            assert watcher.wait_for(lambda: watcher.get('map') is not None and np.array_equal(
+                watcher.map_arrays('map')[1], values), WAIT), 'the final map never came'
             yield {'watcher': watcher, 'mapper': mapper, 'simulator': simulator,
                    'domain': domain, 'save': save, 'grid': grid, 'offline_auc': reference}
 
