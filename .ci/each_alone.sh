@@ -64,7 +64,7 @@ for unit in "${units[@]}"; do
   nice -n "$NICE" python -m pytest -q -p no:cacheprovider $PYTEST_EXTRA "$unit" >"$log" 2>&1
   rc=$?
   dt=$(printf '%.1f' "$(echo "$(date +%s.%N) - $t0" | bc)")
-  summary=$(grep -E '^(=+ )?[0-9]+ (passed|failed|skipped|error)' "$log" | tail -1 | tr -d '=')
+  summary=$(grep -E '[0-9]+ (passed|failed|errors?|skipped|deselected|warnings?).* in [0-9.]+s' "$log" | tail -1 | tr -d '=')
   if [ $rc -eq 0 ]; then
     passed=$((passed + 1))
     printf 'PASS %7ss  %s  (%s)\n' "$dt" "$unit" "${summary# }"

@@ -19,8 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
-from imgp_mapping.ros.harness import NodeProcess, Watcher
-from nodes_common import Counts, Feeder, OGM_PARAMS, reserved_domain, running
+from imgp_mapping.ros.harness import NodeProcess
+from nodes_common import Counts, Feeder, OGM_PARAMS, reserved_domain, running, Watcher
 import pytest
 
 

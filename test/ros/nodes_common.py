@@ -33,8 +33,8 @@ import time
 from typing import Any, Iterator
 
 from geometry_msgs.msg import PoseStamped
-from imgp_mapping.ros import convert
-from imgp_mapping.ros.harness import NodeProcess, Watcher
+from imgp_mapping.ros import convert, harness
+from imgp_mapping.ros.harness import NodeProcess
 from imgp_mapping.sim import world
 import numpy as np
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -87,9 +87,28 @@ def reserved_domain() -> Iterator[int]:
         time.sleep(0.5)
 
 
+class Watcher(harness.Watcher):
+    """
+    The harness's watcher with :data:`WAIT` as the timeout of every service call.
+
+    The harness waits 20 s for a service by default, which a node still importing its
+    libraries on a loaded machine can take: the tests wait as long as for anything else.
+    """
+
+    def call(self, service: str, request: Any = None, *, timeout: float = WAIT) -> Any:
+        """Call ``save_map``, ``reset`` or ``pause`` on the mapper; return the response."""
+        return super().call(service, request, timeout=timeout)
+
+    def set_parameter(self, name: str, value: Any, *, node: str | None = None,
+                      timeout: float = WAIT) -> Any:
+        """Set one parameter of a node (the mapper by default); return the node's answer."""
+        return super().set_parameter(name, value, node=node, timeout=timeout)
+
+
 def assert_clean_exit(process: NodeProcess) -> None:
     """Stop a node with SIGINT and check that it exited with 0 and no traceback."""
-    code = process.stop()
+    # A kill after the harness's 30 s would show as a failed exit: shutting down is only slow.
+    code = process.stop(timeout=WAIT)
     out = process.output()
     assert code == 0, out[-3000:]
     assert 'Traceback' not in out, out[-3000:]

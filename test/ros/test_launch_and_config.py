@@ -23,9 +23,8 @@ the node declares, every launch argument is used, and the files it names exist.
 import ast
 import pathlib
 
-from imgp_mapping.ros.harness import Watcher
 from imgp_mapping.ros.mapper import PARAMETERS
-from nodes_common import get_parameters, running, WAIT
+from nodes_common import get_parameters, running, WAIT, Watcher
 import pytest
 import yaml
 

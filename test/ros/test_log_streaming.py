@@ -25,9 +25,8 @@ import pathlib
 
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.ros.demo import scan_lags
-from imgp_mapping.ros.harness import Watcher
 from imgp_mapping.ros.mapper import PARAMETERS
-from nodes_common import assert_clean_exit, get_parameters, running, stamp_of, WAIT
+from nodes_common import assert_clean_exit, get_parameters, running, stamp_of, WAIT, Watcher
 import numpy as np
 import pytest
 from sensor_msgs.msg import LaserScan

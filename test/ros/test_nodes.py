@@ -31,11 +31,10 @@ from imgp_mapping.geometry.observations import beams_to_observations
 from imgp_mapping.online.session import SessionConfig
 from imgp_mapping.ros import convert
 from imgp_mapping.ros.demo import score_map
-from imgp_mapping.ros.harness import Watcher
 from imgp_mapping.ros.mapper import PARAMETERS
 from imgp_mapping.ros.parameters import ros_value
 from imgp_mapping.sim import world
-from nodes_common import assert_clean_exit, reserved_domain, running, WAIT
+from nodes_common import assert_clean_exit, reserved_domain, running, WAIT, Watcher
 import numpy as np
 import pytest
 import yaml

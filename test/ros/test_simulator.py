@@ -18,9 +18,8 @@ import contextlib
 import threading
 
 from geometry_msgs.msg import PoseStamped
-from imgp_mapping.ros.harness import Watcher
 from imgp_mapping.sim import world
-from nodes_common import INJECT_QOS, reserved_domain, running, WAIT
+from nodes_common import INJECT_QOS, reserved_domain, running, WAIT, Watcher
 import numpy as np
 import pytest
 from sensor_msgs.msg import LaserScan
