@@ -26,11 +26,12 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import math
+import os
 import pathlib
 import random
 import tempfile
 import time
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.ros import convert, harness
@@ -40,7 +41,8 @@ import numpy as np
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
 
-WAIT = 90.0  # [s] for anything that is only slow on a loaded machine
+#: [s] for anything that is only slow on a loaded machine; ``IMGP_TEST_WAIT`` sets another.
+WAIT = float(os.environ.get('IMGP_TEST_WAIT', '90'))
 INJECT_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE)
 #: An OGM mapper on fixed bounds: cheap, deterministic, converged after each integration.
@@ -215,6 +217,27 @@ class Counts:
         """Wait until every counter ``key`` grew by exactly ``want[key]``."""
         return self.watcher.wait_for(lambda: all(self(k) == v for k, v in want.items()),
                                      timeout)
+
+
+def wait_progressing(done: Callable[[], bool], progress: Callable[[], Any], *,
+                     timeout: float = WAIT, period: float = 0.2) -> bool:
+    """
+    Wait until ``done()`` holds for as long as ``progress()`` keeps changing.
+
+    For work whose length scales with the machine's speed (a mixture iterating to convergence,
+    a log being mapped): the test fails when nothing moved for ``timeout`` [s], a node stuck or
+    dead, not when a loaded machine took longer than some total.
+    """
+    last = progress()
+    deadline = time.monotonic() + timeout
+    while not done():
+        now = progress()
+        if now != last:
+            last, deadline = now, time.monotonic() + timeout
+        elif time.monotonic() > deadline:
+            return bool(done())
+        time.sleep(period)
+    return True
 
 
 def status_updates(watcher: Watcher, n: int) -> None:

@@ -26,7 +26,8 @@ import pathlib
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.ros.demo import scan_lags
 from imgp_mapping.ros.mapper import PARAMETERS
-from nodes_common import assert_clean_exit, get_parameters, running, stamp_of, WAIT, Watcher
+from nodes_common import (assert_clean_exit, get_parameters, running, stamp_of, WAIT,
+                          wait_progressing, Watcher)
 import numpy as np
 import pytest
 from sensor_msgs.msg import LaserScan
@@ -48,6 +49,12 @@ def caught_up(w):
                 and integrated == w.mapper_status.get('scans_received'))
 
 
+def progress(w):
+    """Return what changes while the replay and the mapping go on (see wait_progressing)."""
+    return (w.simulator_status.get('published'), w.mapper_status.get('scans_received'),
+            w.mapper_status.get('scans_integrated'), w.mapper_status.get('iteration'))
+
+
 def test_simulator_streams_a_carmen_log(domain):
     n = 200
     with running('simulator', {'log_path': str(intel_log()), 'rate': 50.0, 'max_scans': n},
@@ -55,8 +62,9 @@ def test_simulator_streams_a_carmen_log(domain):
             running('mapper', {'backend': 'ogm', 'robots': ['robot1'], 'iteration_period': 0.5,
                                'beam_stride': 2}, domain_id=domain) as mapper, \
             Watcher(domain_id=domain) as watcher:
-        assert watcher.wait_for(lambda: caught_up(watcher)
-                                and watcher.mapper_status.get('converged'), 2 * WAIT), \
+        assert wait_progressing(lambda: caught_up(watcher)
+                                and watcher.mapper_status.get('converged'),
+                                lambda: progress(watcher)), \
             (watcher.mapper_status, mapper.output()[-2000:])
         status = watcher.mapper_status
         assert watcher.simulator_status['total_scans'] == n
@@ -110,7 +118,8 @@ def test_streaming_a_log_maps_every_scan_into_ever_newer_maps(sampler, proposal,
                                - w.mapper_status.get('scans_integrated', 0))
             return caught_up(w)
 
-        assert w.wait_for(done, 4 * WAIT, period=0.25), (w.mapper_status, mapper.output()[-2000:])
+        assert wait_progressing(done, lambda: progress(w), period=0.25), \
+            (w.mapper_status, mapper.output()[-2000:])
         status = w.mapper_status
         assert w.simulator_status['total_scans'] == n
         assert status['scans_integrated'] == status['scans_received'] >= 0.9 * n
@@ -149,7 +158,7 @@ def test_real_laser_config_file_maps_a_streamed_log(domain):
             Watcher(domain_id=domain, record=('map',)) as w:
         got = get_parameters(w, '/mapper', sorted(values))
         assert got == values
-        assert w.wait_for(lambda: caught_up(w), 4 * WAIT, period=0.25), \
+        assert wait_progressing(lambda: caught_up(w), lambda: progress(w), period=0.25), \
             (w.mapper_status, w.simulator_status)
         assert w.wait_for(lambda: w.mapper_status.get('iteration', 0) >= 1, WAIT)
         grid, occupancy = w.map_arrays('map')

@@ -34,7 +34,8 @@ from imgp_mapping.ros.demo import score_map
 from imgp_mapping.ros.mapper import PARAMETERS
 from imgp_mapping.ros.parameters import ros_value
 from imgp_mapping.sim import world
-from nodes_common import assert_clean_exit, reserved_domain, running, WAIT, Watcher
+from nodes_common import (assert_clean_exit, reserved_domain, running, WAIT, wait_progressing,
+                          Watcher)
 import numpy as np
 import pytest
 import yaml
@@ -67,15 +68,19 @@ def _mapped(domain, tmp_path_factory):
             # The batch reference runs here while the mapper buffers in its own process.
             truth = np.where(world.TWO_ROBOT_WORLD.ground_truth(grid), 100, 0).astype(np.int8)
             reference = offline_auc(grid, grid, truth)
-            assert watcher.wait_for(
+            assert wait_progressing(
                 lambda: watcher.simulator_status.get('done')
-                and watcher.mapper_status.get('scans_buffered') == N_SCANS, 2 * WAIT), \
+                and watcher.mapper_status.get('scans_buffered') == N_SCANS,
+                lambda: watcher.mapper_status.get('scans_buffered')), \
                 (watcher.mapper_status, watcher.simulator_status, mapper.output()[-3000:])
             assert watcher.mapper_status['scans_integrated'] == 0
             assert watcher.pause(False).success
-            done = watcher.wait_for(
+            # Each iteration of the mixture counts as progress: on a loaded machine one took
+            # 27 s (issue 18's stress run), so no total can be generous without being long.
+            done = wait_progressing(
                 lambda: watcher.mapper_status.get('scans_integrated') == N_SCANS
-                and watcher.mapper_status.get('converged'), 4 * WAIT, period=0.2)
+                and watcher.mapper_status.get('converged'),
+                lambda: watcher.mapper_status.get('iteration'))
             assert done, (watcher.mapper_status, mapper.output()[-3000:])
             # The converged status and the last map travel on two topics: wait until the map
             # the watcher holds is the final one (as saved), so that no test reads an older.
