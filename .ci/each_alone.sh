@@ -24,6 +24,9 @@
 #   .ci/each_alone.sh                    # the whole suite
 #   .ci/each_alone.sh test/ros test/online
 #   NICE=0 PYTEST_EXTRA='-p no:randomly' .ci/each_alone.sh test/gp
+#   WHOLE='test_cli_flags' .ci/each_alone.sh test/experiments   # that file as one unit
+# WHOLE (an extended regex of paths) runs matching files as one unit even with shared state:
+# test_cli_flags.py runs a whole command per test (1.5-3 min each alone on a loaded machine).
 # Logs of failed units stay in $LOGS (default /tmp/imgp_each_alone.<pid>).
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -38,7 +41,9 @@ paths=("$@")
 ids=$(python -m pytest --collect-only -q -p no:cacheprovider -p no:randomly "${paths[@]}" \
       | grep '::') || { echo 'collection failed' >&2; exit 2; }
 
+WHOLE=${WHOLE:-}
 shared_state() {  # a file whose tests can see each other's state
+  if [ -n "$WHOLE" ] && [[ $1 =~ $WHOLE ]]; then return 1; fi
   grep -q -E "scope=['\"](module|session|package|class)|^[[:space:]]*global " "$1"
 }
 
