@@ -26,21 +26,23 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import math
+import os
 import pathlib
 import random
 import tempfile
 import time
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from geometry_msgs.msg import PoseStamped
-from imgp_mapping.ros import convert
-from imgp_mapping.ros.harness import NodeProcess, Watcher
+from imgp_mapping.ros import convert, harness
+from imgp_mapping.ros.harness import NodeProcess
 from imgp_mapping.sim import world
 import numpy as np
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
 
-WAIT = 90.0  # [s] for anything that is only slow on a loaded machine
+#: [s] for anything that is only slow on a loaded machine; ``IMGP_TEST_WAIT`` sets another.
+WAIT = float(os.environ.get('IMGP_TEST_WAIT', '90'))
 INJECT_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE)
 #: An OGM mapper on fixed bounds: cheap, deterministic, converged after each integration.
@@ -87,9 +89,28 @@ def reserved_domain() -> Iterator[int]:
         time.sleep(0.5)
 
 
+class Watcher(harness.Watcher):
+    """
+    The harness's watcher with :data:`WAIT` as the timeout of every service call.
+
+    The harness waits 20 s for a service by default, which a node still importing its
+    libraries on a loaded machine can take: the tests wait as long as for anything else.
+    """
+
+    def call(self, service: str, request: Any = None, *, timeout: float = WAIT) -> Any:
+        """Call ``save_map``, ``reset`` or ``pause`` on the mapper; return the response."""
+        return super().call(service, request, timeout=timeout)
+
+    def set_parameter(self, name: str, value: Any, *, node: str | None = None,
+                      timeout: float = WAIT) -> Any:
+        """Set one parameter of a node (the mapper by default); return the node's answer."""
+        return super().set_parameter(name, value, node=node, timeout=timeout)
+
+
 def assert_clean_exit(process: NodeProcess) -> None:
     """Stop a node with SIGINT and check that it exited with 0 and no traceback."""
-    code = process.stop()
+    # A kill after the harness's 30 s would show as a failed exit: shutting down is only slow.
+    code = process.stop(timeout=WAIT)
     out = process.output()
     assert code == 0, out[-3000:]
     assert 'Traceback' not in out, out[-3000:]
@@ -196,6 +217,27 @@ class Counts:
         """Wait until every counter ``key`` grew by exactly ``want[key]``."""
         return self.watcher.wait_for(lambda: all(self(k) == v for k, v in want.items()),
                                      timeout)
+
+
+def wait_progressing(done: Callable[[], bool], progress: Callable[[], Any], *,
+                     timeout: float = WAIT, period: float = 0.2) -> bool:
+    """
+    Wait until ``done()`` holds for as long as ``progress()`` keeps changing.
+
+    For work whose length scales with the machine's speed (a mixture iterating to convergence,
+    a log being mapped): the test fails when nothing moved for ``timeout`` [s], a node stuck or
+    dead, not when a loaded machine took longer than some total.
+    """
+    last = progress()
+    deadline = time.monotonic() + timeout
+    while not done():
+        now = progress()
+        if now != last:
+            last, deadline = now, time.monotonic() + timeout
+        elif time.monotonic() > deadline:
+            return bool(done())
+        time.sleep(period)
+    return True
 
 
 def status_updates(watcher: Watcher, n: int) -> None:
