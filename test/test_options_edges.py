@@ -206,7 +206,7 @@ def test_an_installed_package_reads_its_profiles_from_its_share_folder(tmp_path,
     share = tmp_path / 'share' / 'imgp_mapping'
     (share / 'config').mkdir(parents=True)
     (share / 'config' / 'paper.yaml').write_text('mapper:\n  ros__parameters:\n    seed: 7\n')
-    monkeypatch.setattr(options, '__file__', str(site / 'options.py'))
+    monkeypatch.setattr(options.generate, '__file__', str(site / 'options' / 'generate.py'))
     asked = []
 
     def share_of(package: str) -> str:
@@ -220,7 +220,7 @@ def test_an_installed_package_reads_its_profiles_from_its_share_folder(tmp_path,
 
 
 def test_the_source_tree_reads_the_profiles_beside_the_package() -> None:
-    root = pathlib.Path(options.__file__).resolve().parents[1]
+    root = pathlib.Path(options.__file__).resolve().parents[2]
     assert profile_dir() == root / 'config'
     assert profile_path('real_laser') == root / 'config' / 'real_laser.yaml'
 
