@@ -152,7 +152,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--integration-delay', type=float, default=4.0,
                    help='mapper integration_delay [s]: the 26 scans (2.6 s at 10 Hz) join the '
                         'mixture as one batch, as in the offline algorithm (default: 4; 0 '
-                        'integrates scan by scan)')
+                        'integrates scan by scan). The scenario only: a streamed --log is '
+                        'integrated scan by scan (0), as a robot streams it')
     p.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
                    help='extra mapper parameter (repeatable)')
     g = p.add_argument_group('streaming a CARMEN log (map-log settings)')
