@@ -606,3 +606,17 @@ def test_gibbs_conditional_is_eq17_from_scratch(obs, units, backend, cutoff, flo
                                                                 abs=0.01), (u, k)
         checked += 1
     assert checked >= 0.8 * model.n_units
+
+
+def test_the_lattice_proposal_refuses_a_gate_without_a_lattice(obs):
+    # IMGPConfig refuses proposal='lattice' with the graph gate; the proposal itself refuses
+    # a model built another way rather than reading a lattice it does not have.
+    from imgp_mapping.models.imgp.samplers.proposals import lattice_proposal
+    model = IMGPMap(IMGPConfig(**SMALL, gate_backend='graph', sampler='parallel',
+                               proposal='shares'), rng=np.random.default_rng(0))
+    model.add(obs)
+    units = np.arange(3)
+    k0 = np.array([model.book.expert_of(int(u)) for u in units])
+    with pytest.raises(IMGPError, match="proposal 'lattice' draws from the field gate, not "
+                                        "'DirichletGate'"):
+        lattice_proposal(model, units, k0, k0.copy(), np.full(3, 10.0))
