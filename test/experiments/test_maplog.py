@@ -108,8 +108,10 @@ def test_simulated_log_end_to_end(tmp_path: Path) -> None:
 def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=60, n_beams=30)
+    # cells within 0.5 m of a beam only: what is checked is the model, not a map of every cell
     result = map_log(log, MapLogConfig.of(method='imgp', resolution=0.2, angles='closed',
                                           scan_stride=3, iterations=3, sampler='metropolis',
+                                          predict_margin=0.5,
                                           sweep_fraction=0.5, learn='changed',
                                           max_length_scale=0.3))
     report = result.report
@@ -119,10 +121,12 @@ def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
     assert hyper['length_scale'][2] <= 0.3 + 1e-12
     assert report['iterations'] == 3
     gp = map_log(log, MapLogConfig.of(method='gp', resolution=0.2, angles='closed',
-                                      scan_stride=3, max_length_scale=0.3))
+                                      scan_stride=3, max_length_scale=0.3,
+                                      predict_margin=0.5))
     assert gp.report['hyperparameters']['length_scale'] <= 0.3 + 1e-12
     lattice = map_log(log, MapLogConfig.of(method='imgp', resolution=0.2, angles='closed',
                                            scan_stride=3, iterations=2, sampler='parallel',
+                                           predict_margin=0.5,
                                            proposal='lattice'))
     assert lattice.report['config']['proposal'] == 'lattice'
     assert lattice.report['iterations'] == 2 and lattice.report['experts'] >= 1
