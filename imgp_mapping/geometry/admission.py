@@ -53,6 +53,7 @@ from dataclasses import dataclass
 import time
 from typing import Literal
 
+from imgp_mapping.geometry.observations import Beams
 from imgp_mapping.options import option, OptionGroup, validate
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -255,6 +256,13 @@ class Admission:
         self.invalid += n - int(np.count_nonzero(valid))
         self.seconds += time.perf_counter() - tic
         return admitted
+
+    def admit(self, beams: Beams) -> Beams:
+        """Offer ``beams`` (:meth:`offer`) and return the admitted ones."""
+        keep = self.offer(beams.origins, beams.endpoints, beams.hit)
+        if keep.all():
+            return beams
+        return Beams(beams.origins[keep], beams.endpoints[keep], beams.hit[keep])
 
     def _keys(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
         ij = np.floor(xy / self.config.cell).astype(np.int64) + LIMIT

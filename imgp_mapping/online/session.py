@@ -300,9 +300,7 @@ class MappingSession:
             msg = 'beams must have finite origins and endpoints'
             raise SessionError(msg)
         with self._lock:
-            keep = self._admission.offer(beams.origins, beams.endpoints, beams.hit)
-            if not keep.all():
-                beams = Beams(beams.origins[keep], beams.endpoints[keep], beams.hit[keep])
+            beams = self._admission.admit(beams)
             if not self._pending:
                 self._pending_since = time.monotonic()
             self._pending.append(beams)

@@ -187,7 +187,6 @@ def log_beams(scans: Iterable[LogScan], *, range_min: float, max_range: float | 
                              else None),
             beam_stride=beam_stride)
         if admission is not None:
-            keep = admission.offer(beams.origins, beams.endpoints, beams.hit)
-            beams = Beams(beams.origins[keep], beams.endpoints[keep], beams.hit[keep])
+            beams = admission.admit(beams)
         parts.append(beams)
     return concat_beams(parts)
