@@ -314,6 +314,9 @@ class MapperNode(Node):
         out.setdefault('converged', False)
         out['paused'] = self._paused.is_set()
         out['pending_beams'] = self.session.pending_beams
+        # the admission rule's counts since the start or the last reset
+        (out['beams_offered'], out['beams_admitted'],
+         out['beams_rejected']) = self.session.admission_counts
         out['waiting_for_pose'] = self._pairer.waiting
         out['backend'] = self.config.session.backend
         return out

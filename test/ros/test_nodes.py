@@ -120,6 +120,9 @@ def test_map_scores_like_the_offline_mixture(mapped):
     assert grid.shape == mapped['grid'].shape
     status = watcher.mapper_status
     assert status['beams_integrated'] == 442 and status['observations'] == 696
+    # the default admission ('none') admits every beam offered
+    assert (status['beams_offered'], status['beams_admitted'], status['beams_rejected']) == \
+        (442, 442, 0)
     online = score_map(truth_grid, truth, grid, values)['auc']
     offline = mapped['offline_auc']
     assert online > 0.7
