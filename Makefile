@@ -14,7 +14,7 @@ COLCON_TEST_ARGS ?= --event-handlers console_direct+ --return-code-on-test-failu
 # colcon runs pytest from build/, hence the absolute paths.
 COVERAGE_ARGS ?= --cov=imgp_mapping --cov-config=$(CURDIR)/setup.cfg --cov-report=term-missing \
   --cov-report=xml:$(CURDIR)/build/coverage.xml
-PYTEST_ARGS ?= -ra $(COVERAGE_ARGS)
+PYTEST_ARGS ?= -ra -n 2 --dist loadscope --durations=40 $(COVERAGE_ARGS)
 
 .PHONY: all venv build test demo reproduce bench clean
 
