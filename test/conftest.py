@@ -39,7 +39,6 @@ for _path in (str(_TEST_DIR.parent), str(_TEST_DIR)):
         sys.path.insert(0, _path)
 
 DATA_SKIP = 'real CARMEN logs not found'
-_data_skipped: list[str] = []
 
 
 def _children(pid: int) -> set[int]:
@@ -93,13 +92,25 @@ def no_leftover_processes(request: pytest.FixtureRequest) -> Iterator[None]:
         pytest.fail(f'{request.node.nodeid} left processes running: {listing}')
 
 
-def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
-    """Fail the run when anything the suite started (e.g. a fixture's node) is still alive."""
+@pytest.fixture(scope='session', autouse=True)
+def no_leftover_processes_at_the_end() -> Iterator[None]:
+    """
+    Fail the run when anything the suite started (e.g. a fixture's node) is still alive.
+
+    A session fixture, torn down after every module fixture: its error is reported with the
+    last test, which fails the run under pytest-xdist as well (a worker's exit status is not
+    passed on to the controller, so a ``pytest_sessionfinish`` check would go unseen there).
+
+    """
+    yield
+    deadline = time.monotonic() + 5.0
     left = _children(os.getpid())
+    while left and time.monotonic() < deadline:
+        time.sleep(0.1)
+        left = _children(os.getpid())
     if left:
         listing = '; '.join(f'{pid}: {_command(pid)}' for pid in sorted(left))
-        print(f'\nleftover child processes after the run: {listing}', file=sys.stderr)
-        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+        pytest.fail(f'leftover child processes after the run: {listing}')
 
 
 def _data_dir() -> pathlib.Path:
@@ -117,7 +128,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if item.get_closest_marker('data') is not None:
             item.add_marker(marker)
-            _data_skipped.append(item.nodeid)
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -134,7 +144,11 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
 
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     """Say how many real-log tests did not run, and where the logs were looked for."""
-    if _data_skipped:
+    # Counted from the reports, which reach the controller under pytest-xdist too (the
+    # collection hook above runs in the workers there).
+    skipped = [r for r in terminalreporter.stats.get('skipped', [])
+               if isinstance(r.longrepr, tuple) and DATA_SKIP in str(r.longrepr[2])]
+    if skipped:
         terminalreporter.write_line(
-            f'{len(_data_skipped)} real-log tests (marker "data") skipped: {DATA_SKIP} in '
+            f'{len(skipped)} real-log tests (marker "data") skipped: {DATA_SKIP} in '
             f'{_data_dir()}; CI runs them', yellow=True, bold=True)
