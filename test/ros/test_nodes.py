@@ -44,7 +44,10 @@ pytestmark = pytest.mark.ros
 
 RESOLUTION = 0.2
 # Fewer iterations than the paper's 30 keep the test short; the offline reference uses the same.
-IMGP = {'burn_in': 3, 'min_samples': 3, 'max_iterations': 12, 'seed': 3}
+# The vectorised sampler, not the default Metropolis one: these tests check the node against the
+# batch algorithm, not a sampler (test_log_streaming streams with Metropolis), and it costs a
+# quarter of the CPU time of the two runs (27 s -> 7.5 s for the offline one here, factor 4).
+IMGP = {'burn_in': 3, 'min_samples': 3, 'max_iterations': 12, 'seed': 3, 'sampler': 'parallel'}
 N_SCANS = 26  # both robots of the scenario
 
 
@@ -105,8 +108,8 @@ def offline_auc(grid, truth_grid, truth):
     scenario = world.two_robot_scenario()
     obs = beams_to_observations(scenario.beams(), stop_short=session.observations.stop_short)
     config = IMGPConfig(alpha=session.gating.alpha, phi=session.gating.phi,
-                        burn_in=IMGP['burn_in'], min_samples=IMGP['min_samples'],
-                        max_iterations=IMGP['max_iterations'],
+                        sampler=IMGP['sampler'], burn_in=IMGP['burn_in'],
+                        min_samples=IMGP['min_samples'], max_iterations=IMGP['max_iterations'],
                         tolerance=session.convergence.tolerance)
     result = run_imgp(obs, grid, config, rng=np.random.default_rng(IMGP['seed']))
     values = maps.occupancy_values(result.probability, result.variance >= 0.9)
