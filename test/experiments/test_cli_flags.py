@@ -467,14 +467,6 @@ def _rp_sampler(o: Output, get: Get) -> None:
     assert o.report['methods']['imgp']['sampler'] == 'parallel'
 
 
-def _rp_no_toy(o: Output, get: Get) -> None:
-    assert 'toy' not in o.report and 'toy' in get('toy').report
-
-
-def _rp_toy_seeds(o: Output, get: Get) -> None:
-    assert o.report['toy']['over_seeds']['seeds'] == [0]
-
-
 def _rp_seed(o: Output, get: Get) -> None:
     # the scenario is fixed; the seed drives OM_IMGP's sampler
     assert o.report['methods']['imgp']['auc'] != get('imgp').report['methods']['imgp']['auc']
@@ -499,13 +491,13 @@ def _rp_no_figures(o: Output, get: Get) -> None:
     assert not list(o.out.glob('*.png')) and list(get('base').out.glob('*.png'))
 
 
+_TOY = 'test_reproduce.py::test_toy_seeds_and_no_toy'
 _IMGP = ['--methods', 'imgp', '--iterations', '1', '--sampler', 'parallel', '--no-figures',
          '--no-toy']
 REPRODUCE_RUNS: dict[str, list[str]] = {
     'base': ['--methods', 'ogm', '--no-toy'],
     '--help': ['--help'],
     'imgp': _IMGP,
-    'toy': _IMGP[:-1] + ['--toy-seeds', '1'],
     '--seed': _IMGP + ['--seed', '2'],
     '--resolution': ['--methods', 'ogm', '--no-toy', '--no-figures', '--resolution', '0.5'],
     '--segment-form': ['--methods', 'ogm', '--no-toy', '--no-figures', '--segment-form', 'mean'],
@@ -520,8 +512,9 @@ REPRODUCE: dict[str, Row] = {
     '--methods': Row('imgp', _rp_methods),
     '--iterations': Row('imgp', _rp_iterations),
     '--sampler': Row('imgp', _rp_sampler),
-    '--no-toy': Row('imgp', _rp_no_toy),
-    '--toy-seeds': Row('toy', _rp_toy_seeds),
+    # The toy example costs most of a reproduce run; test_reproduce.py's report has one.
+    '--no-toy': Row(elsewhere=_TOY),
+    '--toy-seeds': Row(elsewhere=_TOY),
     '--seed': Row('--seed', _rp_seed),
     '--resolution': Row('--resolution', _rp_resolution),
     '--segment-form': Row('--segment-form', _rp_segment_form,

@@ -73,6 +73,28 @@ def test_toy_and_files(report):
         assert (out / f'{name}.png').stat().st_size > 1000, name
 
 
+def test_toy_seeds_and_no_toy(report, tmp_path):
+    # test_cli_flags.py sends these two flags here: the fixture's report has the toy example,
+    # which costs most of a reproduce run, and running it again there would only repeat it.
+    from imgp_mapping.experiments import reproduce
+
+    _, rep = report
+    assert rep['toy']['over_seeds']['seeds'] == [0]   # --toy-seeds 1 (default 5: 0-4)
+    out = tmp_path / 'no_toy'
+    assert reproduce.main(['--out', str(out), '--methods', 'imgp', '--iterations', '1',
+                           '--sampler', 'parallel', '--resolution', '1.0', '--no-figures',
+                           '--no-toy', '--toy-seeds', '1']) == 0
+    no_toy = json.loads((out / 'report.json').read_text())
+    assert 'toy' not in no_toy and 'imgp' in no_toy['methods'] and 'toy' in rep
+
+
+def test_these_are_the_flags_the_flag_table_sends_here():
+    from experiments.test_cli_flags import REPRODUCE
+
+    here = {flag for flag, row in REPRODUCE.items() if 'test_reproduce.py' in row.elsewhere}
+    assert here == {'--no-toy', '--toy-seeds'}
+
+
 def test_bad_methods_are_refused():
     done = subprocess.run([sys.executable, '-m', 'imgp_mapping', 'reproduce', '--out', '/tmp/x',
                            '--methods', 'ogm,nope'], capture_output=True, text=True)
