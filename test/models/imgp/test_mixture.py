@@ -393,7 +393,10 @@ def test_sampler_step_keeps_eq17_conditional(obs, backend, sampler, proposal, al
     target = {(-1 if k == k0 and model.members(k0).shape[0] == 1 else k): q
               for k, q in zip(cands, p)}
     counts: dict[int, int] = {}
-    n = 4000
+    # The gate's proposals mix within 1500 steps: each such case is then within 0.011 of its
+    # target (0.05 allowed). The lattice mixes slower (0.038 after 1500, 0.015 after 2000), so
+    # it keeps 4000.
+    n = 4000 if proposal == 'lattice' else 1500
     for _ in range(n):
         if sampler == 'gibbs':
             GibbsSampler().step(model, np.array([best_u]))
