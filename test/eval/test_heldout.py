@@ -114,6 +114,8 @@ def test_lookup_matches_scipy() -> None:
     assert lookup(grid, values, edge)[0] == pytest.approx(values[2, 0])
     with pytest.raises(HeldoutError):
         lookup(grid, values[:, :3], pts)
+    with pytest.raises(HeldoutError, match="lookup must be one of .*'bilinear'.*got 'cubic'"):
+        lookup(grid, values, pts, method='cubic')
 
 
 def test_score_map_perfect_and_unknown() -> None:
@@ -135,3 +137,28 @@ def test_split_reads_each_scans_own_angles() -> None:
     split = heldout_split(scans, rng=np.random.default_rng(0))
     ends = np.unique(np.round(split.points[split.occupied], 9), axis=0)
     np.testing.assert_allclose(ends, [[1.0, 3.0], [4.0, 2.0]])
+
+
+@pytest.mark.parametrize('field, value, message', [
+    ('block', 0, 'block must be >= 1, got 0'),
+    ('fraction', 0.0, r'fraction must be in \(0, 1\), got 0.0'),
+    ('fraction', 1.0, r'fraction must be in \(0, 1\), got 1.0'),
+    ('max_range', 0.0, r'need max_range > 0, .* got \(0.0, 2.0, 0.1\)'),
+    ('free_spacing', -1.0, r'need .*free_spacing > 0, .* got \(40.0, -1.0, 0.1\)'),
+    ('stop_short', -0.01, r'need .*stop_short >= 0, got \(40.0, 2.0, -0.01\)'),
+    ('max_range', math.nan, 'need max_range > 0'),
+])
+def test_config_refuses_what_the_protocol_cannot_use(field: str, value: float,
+                                                     message: str) -> None:
+    with pytest.raises(HeldoutError, match=message):
+        HeldoutConfig(**{field: value})
+
+
+def test_config_accepts_its_edges() -> None:
+    # The closed ends of the ranges are usable: one-scan blocks, points up to the endpoint.
+    scans = [_scan(i, [3.0, 5.0]) for i in range(20)]
+    cfg = HeldoutConfig(block=1, fraction=0.5, max_range=4.0, free_spacing=1.0, stop_short=0.0)
+    split = heldout_split(scans, rng=np.random.default_rng(0), config=cfg)
+    assert len(split.blocks) == 10 and all(a == b for a, b in split.blocks)
+    # per scan: the 3 m beam only (5 m is over max_range), its endpoint and 3 free points
+    assert split.n_points == 10 * 4 and int(split.occupied.sum()) == 10
