@@ -620,3 +620,51 @@ def test_the_lattice_proposal_refuses_a_gate_without_a_lattice(obs):
     with pytest.raises(IMGPError, match="proposal 'lattice' draws from the field gate, not "
                                         "'DirichletGate'"):
         lattice_proposal(model, units, k0, k0.copy(), np.full(3, 10.0))
+
+
+def test_the_lattice_proposal_moves_a_lone_unit_no_field_reaches_by_the_nearest_rule():
+    # A hit 40 m from the room, its beam's free segment with it: one unit, alone in its own
+    # expert, which no other unit's field reaches (T(u) = S_u). The lattice draw can only give
+    # its own expert back; the proposal takes the gate prior's nearest-unit rule instead
+    # (shares_proposal): the expert of the nearest other observation, with Eq. 16's prior
+    # n / (n + alpha) against staying alone, alpha / (n + alpha).
+    from imgp_mapping.models.imgp.samplers.proposals import lattice_proposal
+    room = room_beams()
+    beams = Beams(np.vstack([room.origins, [[40.0, 40.0]]]),
+                  np.vstack([room.endpoints, [[40.0, 41.0]]]), np.append(room.hit, True))
+    far_obs = beams_to_observations(beams, stop_short=0.1)
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel', proposal='lattice'),
+                    rng=np.random.default_rng(5))
+    model.add(far_obs)
+    book = model.book
+    is_far = np.all(far_obs.start > 30.0, axis=1)
+    u = next(v for v in range(model.n_units) if is_far[book.units[v]].all())
+    members = book.units[u]
+    assert sorted(np.flatnonzero(is_far).tolist()) == sorted(members.tolist())
+    k_far = book.expert_of(u)
+    assert book.members[k_far].shape[0] == members.shape[0]  # alone in its expert
+    _, total = model.gate.draw_experts(np.array([u]), np.random.default_rng(0))
+    assert total[0] == pytest.approx(model.gate.self_shares(np.array([u]))[0])
+
+    # The nearest other observation, point to segment, from the far unit's end points.
+    def distance(p, a, b):
+        d = b - a
+        t = np.clip((p - a) @ d / max(d @ d, 1e-300), 0.0, 1.0)
+        return float(np.linalg.norm(p - (a + t * d)))
+
+    ends = np.vstack([far_obs.start[members], far_obs.end[members]])
+    room_obs = np.flatnonzero(~is_far)
+    nearest = room_obs[np.argmin([min(distance(p, far_obs.start[i], far_obs.end[i])
+                                      for p in ends) for i in room_obs])]
+    k_near = int(book.labels[nearest])
+    assert k_near >= 0 and k_near != k_far
+    n = float(book.n_assigned - members.shape[0])
+    alpha = model.config.alpha
+    for seed in range(40):
+        model.rng = np.random.default_rng(seed)
+        # current -1: a lone unit's state is the new expert (as MetropolisSampler passes it).
+        proposal, log_q, valid = lattice_proposal(model, np.array([u]), np.array([k_far]),
+                                                  np.array([-1]), np.array([n]))
+        assert proposal.tolist() == [k_near] and valid.tolist() == [True], seed
+        # log((1 - p(stay alone)) / (1 - p(join))) = log(n / alpha)
+        assert log_q[0] == pytest.approx(math.log(n / alpha), rel=1e-12)
