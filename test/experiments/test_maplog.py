@@ -197,6 +197,38 @@ def test_unwritable_output_is_refused_before_any_work(tmp_path: Path, command: s
     assert 'Traceback' not in err and not (blocker / 'out').exists()
 
 
+def _unwritable_folder(tmp_path: Path) -> Path:
+    """Return an existing folder this process may not write to."""
+    import os
+    import stat
+
+    folder = tmp_path / 'read_only'
+    folder.mkdir()
+    folder.chmod(stat.S_IRUSR | stat.S_IXUSR)
+    if not os.access(folder, os.W_OK):
+        return folder
+    # root writes to any mode: Linux's /proc refuses a process's own folder even to root.
+    folder.chmod(stat.S_IRWXU)
+    proc = Path('/proc/self')
+    if proc.is_dir() and not os.access(proc, os.W_OK):
+        return proc
+    pytest.skip('no folder this process cannot write to (root without /proc)')
+
+
+@pytest.mark.parametrize('command', ['map-log', 'reproduce'])
+def test_existing_read_only_output_is_refused_before_any_work(
+        tmp_path: Path, command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from imgp_mapping.cli import main as cli_main
+
+    folder = _unwritable_folder(tmp_path)
+    before = sorted(p.name for p in folder.iterdir())
+    extra = {'map-log': [str(tmp_path / 'missing.log')]}.get(command, [])
+    assert cli_main([command, *extra, '--out', str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert err == f'{command}: the output folder {str(folder)!r} is not writable\n', err
+    assert sorted(p.name for p in folder.iterdir()) == before
+
+
 def test_failed_write_is_reported(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=20, n_beams=10)
