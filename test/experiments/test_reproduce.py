@@ -73,7 +73,9 @@ def test_toy_and_files(report):
         assert (out / f'{name}.png').stat().st_size > 1000, name
 
 
-def test_bad_methods_are_refused():
-    done = subprocess.run([sys.executable, '-m', 'imgp_mapping', 'reproduce', '--out', '/tmp/x',
-                           '--methods', 'ogm,nope'], capture_output=True, text=True)
+def test_bad_methods_are_refused(tmp_path):
+    # Its own output folder: a fixed one (/tmp/x) was shared by runs at once and by users.
+    done = subprocess.run([sys.executable, '-m', 'imgp_mapping', 'reproduce',
+                           '--out', str(tmp_path / 'out'), '--methods', 'ogm,nope'],
+                          capture_output=True, text=True)
     assert done.returncode == 2 and 'nope' in done.stderr
