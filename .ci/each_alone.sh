@@ -25,8 +25,13 @@
 #   .ci/each_alone.sh test/ros test/online
 #   NICE=0 PYTEST_EXTRA='-p no:randomly' .ci/each_alone.sh test/gp
 #   WHOLE='test_cli_flags' .ci/each_alone.sh test/experiments   # that file as one unit
+#   JOBS=2 .ci/each_alone.sh test/experiments   # two units at once (each in its own pytest)
+#   UNITS='test_cli_flags.py::test_flag_does_what_it_says\[(bench|demo)' .ci/each_alone.sh \
+#       test/experiments/test_cli_flags.py     # only the units matching that extended regex
 # WHOLE (an extended regex of paths) runs matching files as one unit even with shared state:
 # test_cli_flags.py runs a whole command per test (1.5-3 min each alone on a loaded machine).
+# JOBS (default 1) units run at once: many tests wait on processes they start, and the units
+# hold different ROS_DOMAIN_IDs and temporary folders, so they cannot see each other.
 # Logs of failed units stay in $LOGS (default /tmp/imgp_each_alone.<pid>).
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -59,10 +64,18 @@ while IFS= read -r id; do
   fi
 done <<< "$ids"
 
-passed=0
-failed=()
-start=$(date +%s)
-for unit in "${units[@]}"; do
+JOBS=${JOBS:-1}
+UNITS=${UNITS:-}
+if [ -n "$UNITS" ]; then
+  kept=()
+  for unit in "${units[@]}"; do [[ $unit =~ $UNITS ]] && kept+=("$unit"); done
+  units=("${kept[@]}")
+fi
+results="$LOGS/results"
+: >"$results"
+
+run_unit() {  # run_unit UNIT: one pytest process; appends "PASS|FAIL unit" to $results
+  local unit=$1 log t0 rc dt summary
   log="$LOGS/$(printf '%s' "$unit" | tr -c 'A-Za-z0-9_.-' '_' | cut -c1-200).log"
   t0=$(date +%s.%N)
   # shellcheck disable=SC2086
@@ -71,16 +84,25 @@ for unit in "${units[@]}"; do
   dt=$(printf '%.1f' "$(echo "$(date +%s.%N) - $t0" | bc)")
   summary=$(grep -E '[0-9]+ (passed|failed|errors?|skipped|deselected|warnings?).* in [0-9.]+s' "$log" | tail -1 | tr -d '=')
   if [ $rc -eq 0 ]; then
-    passed=$((passed + 1))
     printf 'PASS %7ss  %s  (%s)\n' "$dt" "$unit" "${summary# }"
     rm -f "$log"
   else
-    failed+=("$unit")
     printf 'FAIL %7ss  %s  (rc %s, %s) log: %s\n' "$dt" "$unit" "$rc" "${summary# }" "$log"
   fi
+  # One short line per unit: appends of it from parallel units do not interleave.
+  printf '%s %s\n' "$([ $rc -eq 0 ] && echo PASS || echo FAIL)" "$unit" >>"$results"
+}
+
+start=$(date +%s)
+for unit in "${units[@]}"; do
+  while [ "$(jobs -rp | wc -l)" -ge "$JOBS" ]; do wait -n; done
+  run_unit "$unit" &
 done
+wait
 total=$(( $(date +%s) - start ))
-echo "each alone: ${#units[@]} units ($(wc -l <<< "$ids") tests), $passed passed," \
-     "${#failed[@]} failed, ${total} s wall"
+passed=$(grep -c '^PASS ' "$results")
+mapfile -t failed < <(sed -n 's/^FAIL //p' "$results")
+echo "each alone: ${#units[@]} units ($(wc -l <<< "$ids") tests collected), $passed passed," \
+     "${#failed[@]} failed, ${total} s wall, JOBS=$JOBS"
 for unit in "${failed[@]}"; do echo "  failed: $unit"; done
-[ ${#failed[@]} -eq 0 ]
+[ ${#failed[@]} -eq 0 ] && [ "$passed" -eq ${#units[@]} ]
