@@ -240,6 +240,31 @@ def wait_progressing(done: Callable[[], bool], progress: Callable[[], Any], *,
     return True
 
 
+def cpu_progress(node: NodeProcess, step: float = 2.0) -> frozenset[tuple[int, int]]:
+    """
+    Return each thread of ``node``'s process with its CPU time in whole ``step`` seconds.
+
+    A progress signal for :func:`wait_progressing` while a node computes between two status
+    messages (an OM_IMGP iteration on a loaded machine can take minutes): it changes whenever
+    a thread has had ``step`` more seconds of CPU, however long that took. A node that is
+    stuck or dead does not change it; idle threads (the executor, DDS) take 2 s of CPU in
+    minutes, so a stuck node still fails the wait within about ``WAIT``. Empty once the
+    process has ended.
+    """
+    tick = os.sysconf('SC_CLK_TCK')
+    found = set()
+    for task in pathlib.Path(f'/proc/{node.process.pid}/task').glob('*'):
+        try:
+            stat = (task / 'stat').read_text()
+        except OSError:
+            continue  # the thread has just ended
+        # The command name may hold spaces and parentheses: fields start after the last ')'.
+        fields = stat[stat.rfind(')') + 2:].split()
+        cpu = (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+        found.add((int(task.name), int(cpu // step)))
+    return frozenset(found)
+
+
 def status_updates(watcher: Watcher, n: int) -> None:
     """Wait until the mapper has published ``n`` more status messages (it sends one per 0.5 s)."""
     key = '/mapper/status'
