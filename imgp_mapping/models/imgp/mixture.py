@@ -150,6 +150,8 @@ class IMGPMap:
         self.sampler: Sampler = make_sampler(config)
         self._fresh_units: list[int] = []
         self.iterations = 0
+        #: experts whose observations changed in the last iteration (before its training)
+        self.changed: set[int] = set()
 
     # -- state -------------------------------------------------------------------------------
 
@@ -246,36 +248,54 @@ class IMGPMap:
         self._fresh_units.extend(range(u_old, self.n_units))
 
     @single_blas
-    def iterate(self) -> IterationStats:
+    def iterate(self, order: NDArray[np.intp] | None = None, *,
+                changed_only: bool | None = None) -> IterationStats:
         """
         Run one sweep over the training indicators and train the experts (lines 6-7).
+
+        Parameters
+        ----------
+        order
+            the units to update, in this order; None: every unit (or a random
+            ``sweep_fraction`` of them, the new ones always), in random order.
+        changed_only
+            train only the experts whose observations changed; None: as ``learn`` says.
 
         Returns
         -------
         stats
-            timings, experts and moves of the iteration.
+            timings, experts and moves of the iteration; :attr:`changed` holds the experts
+            whose observations changed in it (and since the last training).
 
         """
         if self.n_observations == 0:
             msg = f'no observations to iterate over (n={self.n_observations!r})'
             raise IMGPError(msg)
         t0 = time.perf_counter()
-        order = self._sweep_order()
+        if order is None:
+            order = self._sweep_order()
         moves, created, removed = self.sampler.sweep(self, order)
         splits = split_large(self.book)
+        self.changed = set(self.book.dirty) & self.book.experts.keys()
         t1 = time.perf_counter()
-        self.trainer.train(self.config.learn_iters, all_experts=self.iterations == 0)
+        self.trainer.train(self.config.learn_iters, all_experts=self.iterations == 0,
+                           changed_only=changed_only)
         t2 = time.perf_counter()
         self.iterations += 1
         return IterationStats(timings={'clustering': t1 - t0, 'learning': t2 - t1},
                               n_experts=self.n_experts, moves=moves, created=created,
                               removed=removed, splits=splits, updated=int(order.shape[0]))
 
+    def take_fresh_units(self) -> NDArray[np.intp]:
+        """Return the units added since the last sweep (sorted) and forget them."""
+        fresh = np.unique(np.asarray(self._fresh_units, dtype=np.intp))
+        self._fresh_units = []
+        return fresh
+
     def _sweep_order(self) -> NDArray[np.intp]:
         """Return the units this iteration updates, in random order (``sweep_fraction``)."""
         n = self.n_units
-        fresh = np.unique(np.asarray(self._fresh_units, dtype=np.intp))
-        self._fresh_units = []
+        fresh = self.take_fresh_units()
         frac = self.config.sweep_fraction
         if frac >= 1.0 or n == 0:
             return self.rng.permutation(n)

@@ -63,17 +63,21 @@ class Trainer:
             self.plsc[k] = PLSC()
         return self.plsc[k]
 
-    def train(self, max_iter: int, *, all_experts: bool) -> None:
+    def train(self, max_iter: int, *, all_experts: bool, changed_only: bool | None = None
+              ) -> None:
         """
         Learn the experts' hyperparameters and the squashing of Eq. 8 (Alg. 1, lines 4, 7).
 
         ``all_experts``: train every expert, even with ``learn='changed'`` (the initial
-        training and the first iteration).
+        training and the first iteration). ``changed_only``: train only the experts whose
+        observations changed (None: as ``learn`` says; the online session's local steps).
 
         """
         cfg = self.config
         book = self._book
-        changed_only = cfg.learn == 'changed' and not all_experts
+        if changed_only is None:
+            changed_only = cfg.learn == 'changed'
+        changed_only = changed_only and not all_experts
         if cfg.hyper_sharing == 'pooled':
             self._train_pooled(max_iter)
             self._loo_cache.clear()
@@ -84,7 +88,7 @@ class Trainer:
                 if expert.n >= max(cfg.min_expert_size, 2) and max_iter > 0:
                     expert.fit(max_iter=max_iter)
                     self._loo_cache.pop(k, None)
-        self._fit_plsc()
+        self._fit_plsc(changed_only)
         book.dirty.clear()
 
     def _train_pooled(self, max_iter: int) -> None:
@@ -119,27 +123,33 @@ class Trainer:
         for e in book.experts.values():
             e.set_hyper(hyper)
 
-    def _fit_plsc(self) -> None:
+    def _fit_plsc(self, changed_only: bool = False) -> None:
         cfg = self.config
         book = self._book
-        self.plsc = {}
         if cfg.plsc == 'expert':
+            old = self.plsc if changed_only else {}
+            self.plsc = {}
             for k, expert in book.experts.items():
+                if k in old and k not in book.dirty and k in self._loo_cache:
+                    self.plsc[k] = old[k]  # neither its data nor its theta changed
+                    continue
                 big = expert.n >= max(cfg.min_expert_size, 2)
                 self.plsc[k] = plsc_from_expert(expert) if big else PLSC()
+                # Here the cache only marks the experts whose squashing is up to date
+                # (training drops the mark, as it drops the pooled path's moments).
+                self._loo_cache.setdefault(k, ())
             return
-        if cfg.learn == 'changed':
-            for k in book.dirty | (self._loo_cache.keys() - book.experts.keys()):
-                self._loo_cache.pop(k, None)
-            parts = []
-            for k, e in book.experts.items():
-                if e.n < 2:
-                    continue
-                if k not in self._loo_cache:
-                    self._loo_cache[k] = loo_class_moments(e)
-                parts.append(self._loo_cache[k])
-        else:
-            parts = [loo_class_moments(e) for e in book.experts.values() if e.n >= 2]
+        # The leave-one-out moments of an expert whose data and theta did not change since
+        # they were computed are taken from the cache (training drops an expert's entry).
+        for k in book.dirty | (self._loo_cache.keys() - book.experts.keys()):
+            self._loo_cache.pop(k, None)
+        parts = []
+        for k, e in book.experts.items():
+            if e.n < 2:
+                continue
+            if k not in self._loo_cache:
+                self._loo_cache[k] = loo_class_moments(e)
+            parts.append(self._loo_cache[k])
         if parts:
             mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
             self.pooled = fit_plsc(mu, var, cls, init=self.pooled)
