@@ -1,0 +1,77 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""A local step touches only what lies within the gate's reach of what changed."""
+
+from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
+from imgp_mapping.models.imgp import IMGPConfig, IMGPMap
+from imgp_mapping.models.imgp.local import LocalSteps
+import numpy as np
+import pytest
+
+SMALL = {'alpha': 5.0, 'phi': 1.0, 'learn_iters': 2, 'initial_learn_iters': 5,
+         'min_expert_size': 8, 'initial_expert_size': 10, 'max_expert_size': 0}
+
+
+def room(x0, poses, seed):
+    """Beams from ``poses`` x positions in a 6 m x 4 m room whose corner is at ``(x0, 0)``."""
+    rng = np.random.default_rng(seed)
+    origins, ends = [], []
+    for px in poses:
+        o = np.array([x0 + px, 1.0 + 2.0 * rng.random()])
+        ang = np.linspace(-np.pi, np.pi, 24, endpoint=False) + 0.1 * rng.random()
+        d = np.column_stack([np.cos(ang), np.sin(ang)])
+        with np.errstate(divide='ignore'):
+            tx = np.where(d[:, 0] > 0, (x0 + 6.0 - o[0]) / d[:, 0], (x0 - o[0]) / d[:, 0])
+            ty = np.where(d[:, 1] > 0, (4.0 - o[1]) / d[:, 1], -o[1] / d[:, 1])
+        origins.append(np.broadcast_to(o, d.shape))
+        ends.append(o + np.minimum(tx, ty)[:, None] * d)
+    o, e = np.concatenate(origins), np.concatenate(ends)
+    return beams_to_observations(Beams(o, e, np.ones(o.shape[0], dtype=bool)), stop_short=0.1)
+
+
+@pytest.mark.parametrize('sampler', ['metropolis', 'parallel'])
+def test_a_local_step_leaves_what_is_beyond_the_gates_reach_alone(sampler):
+    # Two rooms 40 m apart; then new beams in the first one only.
+    cfg = IMGPConfig(**SMALL, sampler=sampler)
+    model = IMGPMap(cfg, rng=np.random.default_rng(0))
+    model.add(Observations.concat([room(0.0, [1.5, 3.0], 1), room(40.0, [1.5, 3.0, 4.5], 2)]))
+    for _ in range(3):
+        model.iterate()
+    steps = LocalSteps(model, background=0, settle=1)
+    steps.step()  # the units it has not seen are new to it: all of them, swept once
+    far_units = [u for u in range(model.n_units)
+                 if model.book.obs.start[model.book.units[u][0], 0] > 20.0]
+    far_experts = {model.book.expert_of(u) for u in far_units}
+    assert far_experts.isdisjoint({model.book.expert_of(u) for u in range(model.n_units)
+                                   if u not in set(far_units)})
+    hyper = {k: model.book.experts[k].hyper for k in far_experts}
+    probe = np.column_stack([np.linspace(40.5, 45.5, 30), np.linspace(0.5, 3.5, 30)])
+    before = model.predict_latent(probe, mode='mixture')
+    labels = model.labels
+    model.add(room(0.0, [4.5], 3))  # new data near x = 0..6 only
+    done = steps.step()
+    assert done.stats.updated > 0
+    assert done.region.shape[0] > 0 and done.region[:, 0].max() < 6.0 + steps.reach
+    assert done.fresh.shape[0] > 0 and done.fresh[:, 0].max() <= 6.0 + 1e-9
+    after = model.predict_latent(probe, mode='mixture')
+    # the far room's latent predictive distribution did not change (its probability may, by
+    # the pooled squashing of Eq. 8 refitted to every expert: the one global part)
+    assert np.array_equal(before[0], after[0]) and np.array_equal(before[1], after[1])
+    far_obs = np.concatenate([model.book.units[u] for u in far_units])
+    assert np.array_equal(model.labels[far_obs], labels[far_obs])
+    assert all(model.book.experts[k].hyper == hyper[k] for k in far_experts)  # not trained
+    # a background share reaches the far room again
+    mixing = LocalSteps(model, background=10_000)
+    assert mixing.step().stats.updated == model.n_units
