@@ -1,0 +1,115 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Per-tile medians: which tiles are due, when they settle, and how they make the grid."""
+
+import math
+
+from imgp_mapping.geometry.grid import GridSpec
+from imgp_mapping.online.tiles import TiledMaps
+import numpy as np
+
+
+def tiles(**kw):
+    args = {'burn_in': 2, 'tolerance': 1e-3, 'min_samples': 3, 'window': 5, 'max_iterations': 50}
+    args.update(kw)
+    return TiledMaps(0.1, 8, **args)
+
+
+def test_the_tiles_near_points_hold_every_cell_within_the_radius():
+    t = tiles()
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-3, 3, size=(5, 2))
+    keys = t.keys_near(pts, 0.75)
+    for kx in range(-6, 6):
+        for ky in range(-6, 6):
+            c = t.centres((kx, ky))
+            d = np.linalg.norm(c[:, None, :] - pts[None], axis=2).min()
+            if d <= 0.75:
+                assert (kx, ky) in keys
+            if d > 0.75 + 0.8 * math.sqrt(2):
+                assert (kx, ky) not in keys
+
+
+def test_a_restarted_tile_shows_its_latest_map_then_its_median_and_settles():
+    t = tiles()
+    assert t.mark(np.array([[0.05, 0.05]]), 0.01, restart=True) == 1
+    assert t.due() == [(0, 0)]
+    grid = GridSpec(0.0, 0.0, 0.1, 8, 8)
+    for value in (0.9, 0.8):  # the burn-in: each map shown as it is
+        t.update((0, 0), np.full((8, 8), value), np.full((8, 8), 0.1))
+        prob, var, _ = t.compose(grid)
+        assert np.allclose(prob, value)
+    for value in (0.2, 0.3, 0.3):
+        t.update((0, 0), np.full((8, 8), value), np.full((8, 8), 0.1))
+    prob, _, _ = t.compose(grid)
+    assert np.allclose(prob, 0.3)  # median of 0.2, 0.3, 0.3
+    assert not t.settled and t.n_windows == 1
+    t.update((0, 0), np.full((8, 8), 0.3), np.full((8, 8), 0.1))
+    assert t.settled and t.due() == [] and t.n_windows == 0  # only its median is kept
+    prob, _, change = t.compose(grid)
+    assert np.allclose(prob, 0.3) and change == 0.0
+
+
+def test_a_reopened_tile_keeps_its_median_until_its_new_window_is_full():
+    t = tiles(burn_in=0, min_samples=2, window=2)
+    grid = GridSpec(0.0, 0.0, 0.1, 8, 8)
+    t.mark(np.array([[0.05, 0.05]]), 0.01, restart=True)
+    for _ in range(3):
+        t.update((0, 0), np.full((8, 8), 0.7), np.full((8, 8), 0.1))
+    assert t.settled
+    t.mark(np.array([[0.05, 0.05]]), 0.01, restart=False)  # an expert nearby changed
+    assert t.due() == [(0, 0)]
+    t.update((0, 0), np.full((8, 8), 0.1), np.full((8, 8), 0.1))
+    assert np.allclose(t.compose(grid)[0], 0.7)
+    t.update((0, 0), np.full((8, 8), 0.1), np.full((8, 8), 0.1))
+    assert np.allclose(t.compose(grid)[0], 0.1)
+
+
+def test_a_tile_settles_after_max_iterations():
+    t = tiles(burn_in=0, max_iterations=4, tolerance=0.0)
+    t.mark(np.array([[0.05, 0.05]]), 0.01, restart=True)
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        assert not t.settled
+        t.update((0, 0), rng.uniform(size=(8, 8)), np.full((8, 8), 0.1))
+    assert t.settled
+
+
+def test_compose_puts_each_tile_on_its_cells_and_keeps_them_when_the_grid_grows():
+    t = tiles(burn_in=0, min_samples=1, window=1)
+    pts = np.array([[0.35, 0.35], [1.25, -0.45]])
+    t.mark(pts, 0.01, restart=True)
+    values = {}
+    for i, key in enumerate(t.due()):
+        values[key] = 0.1 * (i + 1)
+        t.update(key, np.full((8, 8), values[key]), np.full((8, 8), 0.05))
+    grid = GridSpec.covering(-0.5, -1.0, 2.0, 1.0, 0.1)
+    prob, var, change = t.compose(grid)
+    assert math.isinf(change)
+    for key, v in values.items():
+        c = t.centres(key)
+        inside = ((c[:, 0] > grid.origin_x) & (c[:, 0] < grid.origin_x + grid.width * 0.1)
+                  & (c[:, 1] > grid.origin_y) & (c[:, 1] < grid.origin_y + grid.height * 0.1))
+        cols = np.floor((c[inside, 0] - grid.origin_x) / 0.1).astype(int)
+        rows = np.floor((c[inside, 1] - grid.origin_y) / 0.1).astype(int)
+        assert np.allclose(prob[rows, cols], v) and np.allclose(var[rows, cols], 0.05)
+    assert np.isclose(prob.sum(), 0.5 * (grid.size - 2 * 64) + 64 * sum(values.values()))
+    bigger = grid.grown_to(-3.0, -3.0, 3.0, 3.0)
+    prob2, _, _ = t.compose(bigger)
+    r0 = int(round((grid.origin_y - bigger.origin_y) / 0.1))
+    c0 = int(round((grid.origin_x - bigger.origin_x) / 0.1))
+    assert np.allclose(prob2[r0:r0 + grid.height, c0:c0 + grid.width], prob)
+    # the part of a tile the smaller grid cut off is there now
+    assert np.isclose(prob2.sum(), 0.5 * (bigger.size - 2 * 64) + 64 * sum(values.values()))
