@@ -41,6 +41,20 @@ mapper:
     median_window: 30
     # seconds between the starts of two iterations [0, 3600] (dynamic)
     iteration_period: 0.2
+    # least seconds between two publications of map and map_variance (0: after every step that
+    # changed the map) [0, 3600] (dynamic)
+    publish_period: 0.0
+    # 'imgp' steps: 'local' (sweep, train and predict what changed, per-tile medians) or 'global'
+    # (every unit, expert and cell each step)
+    step: local
+    # side of a tile of the 'local' step's maps [cells] [4, 4096]
+    tile_size: 32
+    # units beyond what changed that a 'local' step sweeps, at random (the whole map keeps mixing)
+    # [0, 10000000]
+    background_units: 200
+    # settled tiles a 'local' step predicts again, the oldest first (the experts' theta drifts
+    # everywhere) [0, 1000000]
+    refresh_tiles: 2
     # -- ExpertOptions --
     # optimiser iterations per expert and iteration (Alg. 1, line 7), warm-started [0, 1000]
     learn_iters: 2

@@ -98,8 +98,11 @@ def case_session() -> dict[str, np.ndarray]:
     from imgp_mapping.online.session import MappingSession, SessionConfig
     sc = _scenario()
     # Recorded when the session's convergence defaults were its own (2e-3, 5); they are the
-    # mixture's now (options declared once), so the case states the old ones.
-    config = SessionConfig.of(sampler='parallel', tolerance=2e-3, min_samples=5)
+    # mixture's now (options declared once), so the case states the old ones; and with the
+    # global step of every unit, expert and cell, the session's default then (the local step,
+    # issue 14, is checked against it in test/online/test_session.py).
+    config = SessionConfig.of(sampler='parallel', tolerance=2e-3, min_samples=5,
+                              step='global')
     session = MappingSession(config, rng=np.random.default_rng(0))
     out: dict[str, np.ndarray] = {}
     thirds = np.array_split(np.arange(len(sc.scans)), 3)

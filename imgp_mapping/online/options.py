@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
+from typing import Literal
 
 from imgp_mapping.options import option, OptionGroup
 
@@ -40,7 +41,9 @@ class OnlineOptions(OptionGroup):
     """
     The online session's grid, batches, median window and pace.
 
-    ``iteration_period`` is read by whatever runs the session's steps (the mapper node).
+    ``iteration_period`` and ``publish_period`` are read by whatever runs the session's steps
+    (the mapper node). ``step='local'``: :mod:`imgp_mapping.models.imgp.local` and
+    :mod:`imgp_mapping.online.tiles`.
 
     """
 
@@ -57,6 +60,20 @@ class OnlineOptions(OptionGroup):
                                 '(Alg. 1 line 10)', low=1, high=1000)
     iteration_period: float = option(0.2, 'seconds between the starts of two iterations',
                                      low=0.0, high=3600.0, dynamic=True)
+    publish_period: float = option(0.0, 'least seconds between two publications of map and '
+                                   'map_variance (0: after every step that changed the map)',
+                                   low=0.0, high=3600.0, dynamic=True)
+    step: Literal['local', 'global'] = option(
+        'local', "'imgp' steps: 'local' (sweep, train and predict what changed, per-tile "
+        "medians) or 'global' (every unit, expert and cell each step)")
+    tile_size: int = option(32, "side of a tile of the 'local' step's maps [cells]", low=4,
+                            high=4096)
+    background_units: int = option(200, "units beyond what changed that a 'local' step "
+                                   'sweeps, at random (the whole map keeps mixing)', low=0,
+                                   high=10_000_000)
+    refresh_tiles: int = option(2, "settled tiles a 'local' step predicts again, the oldest "
+                                "first (the experts' theta drifts everywhere)", low=0,
+                                high=1_000_000)
 
 
 @dataclass(frozen=True)

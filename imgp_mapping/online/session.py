@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 import math
 import threading
 import time
-from typing import Callable, ClassVar, Literal
+from typing import Callable, ClassVar, Literal, TYPE_CHECKING
 
 from imgp_mapping.geometry.admission import Admission, ADMISSION_NAMES, AdmissionOptions
 from imgp_mapping.geometry.coverage import near_observed, observed_cells
@@ -74,9 +74,13 @@ from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, Gate
 from imgp_mapping.models.pipeline import iterate_once
 from imgp_mapping.online.backends import make_backend, UNOBSERVED_VARIANCE
 from imgp_mapping.online.options import OnlineOptions, UNBOUNDED
+from imgp_mapping.online.tiles import TiledMaps
 from imgp_mapping.options import Configurable, group, option, unlimited_as_none, validate
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:  # pragma: no cover
+    from imgp_mapping.models.imgp.local import LocalSteps
 
 __all__ = ['BACKENDS', 'SessionConfig', 'SessionError', 'StepStats', 'Snapshot',
            'MappingSession', 'UNBOUNDED', 'UNOBSERVED_VARIANCE']
@@ -174,6 +178,9 @@ class StepStats:
     n_offered, n_admitted, n_rejected
         beams offered to the admission rule, admitted and rejected so far (since the start or
         the last reset); ``n_beams`` counts the admitted beams integrated.
+    n_swept, n_predicted
+        units the step's sweep visited and cells it predicted (the work that follows what
+        changed with ``step='local'``, the whole map with ``'global'``).
 
     """
 
@@ -190,6 +197,8 @@ class StepStats:
     n_offered: int = 0
     n_admitted: int = 0
     n_rejected: int = 0
+    n_swept: int = 0
+    n_predicted: int = 0
 
 
 @dataclass(frozen=True)
@@ -267,6 +276,8 @@ class MappingSession:
         self._seen: NDArray[np.bool_] | None = None  # cells a beam touched (predict_margin)
         self._seen_grid: GridSpec | None = None
         self._mask: NDArray[np.bool_] | None = None
+        self._local: LocalSteps | None = None  # step='local' on an 'imgp' backend
+        self._tiles: TiledMaps | None = None
 
     # -- buffering (any thread) -----------------------------------------------------------
 
@@ -389,19 +400,36 @@ class MappingSession:
             return None
         self._iteration += 1
         self._since_data += 1
-        done = iterate_once(backend, grid, median=self._median_map(grid),
-                            iteration=self._iteration, mask=self._prediction_mask(),
-                            should_stop=stop)
-        if done is None:
-            return None
-        record, prob, var = done
-        timings.update(record.timings)
-        change = (math.inf if self._last_prob is None or self._last_prob.shape != prob.shape
-                  else float(np.mean(np.abs(prob - self._last_prob))))
-        self._last_prob = prob
+        if self._local is not None:
+            local = self._local_step(grid, stop)
+            if local is None:
+                return None
+            prob, var, change, step_timings, n_swept, n_predicted = local
+            timings.update(step_timings)
+        else:
+            done = iterate_once(backend, grid, median=self._median_map(grid),
+                                iteration=self._iteration, mask=self._prediction_mask(),
+                                should_stop=stop)
+            if done is None:
+                return None
+            record, prob, var = done
+            timings.update(record.timings)
+            n_swept = int(record.stats.get('updated', 0))
+            mask = self._prediction_mask()
+            n_predicted = grid.size if mask is None else int(mask.sum())
+            change = (math.inf if self._last_prob is None
+                      or self._last_prob.shape != prob.shape
+                      else float(np.mean(np.abs(prob - self._last_prob))))
+            self._last_prob = prob
         pending = self.pending_beams
         offered, admitted, rejected = self.admission_counts
-        if backend.deterministic:
+        if self._tiles is not None:  # Alg. 1, line 11 per tile, as the global rule caps it
+            self._converged = pending == 0 and (
+                self._tiles.settled
+                or self._since_data >= self.config.convergence.max_iterations)
+            if self._converged:
+                self._tiles.settle_all()  # the maps shown stay until new data reopens them
+        elif backend.deterministic:
             self._converged = pending == 0
         else:
             kept = 0 if self._median is None else self._median.samples
@@ -415,13 +443,71 @@ class MappingSession:
                           n_observations=self._n_obs, n_experts=int(backend.n_experts),
                           pending_beams=pending, change=change, converged=self._converged,
                           timings=timings, n_offered=offered, n_admitted=admitted,
-                          n_rejected=rejected)
+                          n_rejected=rejected, n_swept=n_swept, n_predicted=n_predicted)
         snap = Snapshot(grid=grid, prob=prob, var=var, stamp_ns=self._stamp_ns,
                         stats=stats)
         with self._lock:
             if not self._reset_requested:
                 self._snapshot = snap
         return snap
+
+    def _local_step(self, grid: GridSpec, stop: Callable[[], bool]
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
+                               dict[str, float], int, int] | None:
+        """
+        Run one local step (``step='local'``) and predict the tiles it made due.
+
+        The units and experts near what changed (:mod:`imgp_mapping.models.imgp.local`), the
+        tiles near them (:mod:`imgp_mapping.online.tiles`).
+
+        """
+        local, tiles = self._local, self._tiles
+        assert local is not None and tiles is not None
+        done = local.step()
+        tiles.mark(done.fresh, local.reach, restart=True)
+        tiles.mark(done.region, local.reach, restart=False)
+        tiles.refresh(self.config.online.refresh_tiles)
+        timings = {k: float(v) for k, v in done.stats.timings.items()}
+        if stop():
+            return None
+        t0 = time.perf_counter()
+        keys = tiles.due()
+        mask = self._prediction_mask()
+        parts: list[NDArray[np.float64]] = []
+        picks: list[NDArray[np.bool_]] = []
+        gx = int(round(grid.origin_x / grid.resolution))
+        gy = int(round(grid.origin_y / grid.resolution))
+        t = tiles.tile
+        for key in keys:
+            pick = np.ones(t * t, dtype=bool)
+            if mask is not None:
+                rows = key[1] * t - gy + np.arange(t)
+                cols = key[0] * t - gx + np.arange(t)
+                rr, cc = np.meshgrid(rows, cols, indexing='ij')
+                inside = (rr >= 0) & (rr < grid.height) & (cc >= 0) & (cc < grid.width)
+                pick = np.zeros((t, t), dtype=bool)
+                pick[inside] = mask[rr[inside], cc[inside]]
+                pick = pick.ravel()
+            parts.append(tiles.centres(key)[pick])
+            picks.append(pick)
+        n_predicted = 0
+        if parts:
+            points = np.concatenate(parts)
+            n_predicted = int(points.shape[0])
+            prob_all, var_all = (local.model.predict(points) if points.shape[0]
+                                 else (np.zeros(0), np.zeros(0)))
+            start = 0
+            for key, pick in zip(keys, picks):
+                n = int(pick.sum())
+                prob_t = np.full(t * t, 0.5)
+                var_t = np.full(t * t, UNOBSERVED_VARIANCE)
+                prob_t[pick] = prob_all[start:start + n]
+                var_t[pick] = var_all[start:start + n]
+                start += n
+                tiles.update(key, prob_t.reshape(t, t), var_t.reshape(t, t))
+        prob, var, change = tiles.compose(grid)
+        timings['prediction'] = time.perf_counter() - t0
+        return prob, var, change, timings, int(done.stats.updated), n_predicted
 
     def _restamp(self, last: Snapshot) -> Snapshot:
         """Return the last map with the counts and stamp of scans that added no beam."""
@@ -447,6 +533,7 @@ class MappingSession:
                                         self.config.observations.max_segment_length))
         if self._backend is None:
             self._backend = make_backend(self.config, self._rng)
+            self._start_local(self._backend)
         if self.config.fixed_bounds is None:
             self._grow(beams)
         if math.isfinite(self.config.grid.predict_margin) and self.config.backend == 'imgp':
@@ -459,6 +546,23 @@ class MappingSession:
         self._since_data = 0
         self._converged = False
         self._median = None
+
+    def _start_local(self, backend: MapModel) -> None:
+        """Set up the local steps of an 'imgp' backend (``step='local'``)."""
+        if self.config.backend != 'imgp' or self.config.online.step != 'local':
+            return
+        # Imported here: an 'ogm' session never loads the mixture.
+        from imgp_mapping.models.imgp.local import LocalSteps
+        from imgp_mapping.models.imgp.mixture import IMGPModel
+
+        assert isinstance(backend, IMGPModel)
+        online, rule = self.config.online, self.config.convergence
+        self._local = LocalSteps(backend.model, background=online.background_units,
+                                 settle=rule.burn_in + rule.min_samples)
+        self._tiles = TiledMaps(self.config.grid.resolution, online.tile_size,
+                                burn_in=rule.burn_in, tolerance=rule.tolerance,
+                                min_samples=rule.min_samples, window=online.median_window,
+                                max_iterations=rule.max_iterations)
 
     def _grow(self, beams: Beams) -> None:
         if len(beams) == 0:

@@ -258,14 +258,29 @@ class MapperNode(Node):
 
     def _work(self) -> None:
         next_start = time.monotonic()
+        # publish_period: a step's map waits until the period since the last publication has
+        # passed (a converged map goes out at once); a newer step's map replaces it.
+        held: Snapshot | None = None
+        last_publication = -math.inf
         while not self._stop.wait(max(0.0, next_start - time.monotonic())):
-            next_start = time.monotonic() + self.config.session.online.iteration_period
+            online = self.config.session.online
+            next_start = time.monotonic() + online.iteration_period
+            if held is not None and (held.stats.converged or time.monotonic()
+                                     - last_publication >= online.publish_period):
+                self._publish(held)
+                held, last_publication = None, time.monotonic()
             if self._paused.is_set() or self.session.idle:
+                if held is not None:  # wake when the held map is due
+                    next_start = min(next_start, last_publication + online.publish_period)
                 continue
             try:
                 snap = self.session.step(should_stop=self._stop.is_set)
                 if snap is not None:
-                    self._publish(snap)
+                    held = snap
+                    if (snap.stats.converged or time.monotonic() - last_publication
+                            >= online.publish_period):
+                        self._publish(snap)
+                        held, last_publication = None, time.monotonic()
             # Keep mapping whatever one iteration raised: the map built so far survives.
             except Exception as e:  # noqa: B902
                 if self._stop.is_set() or not rclpy.ok():
@@ -289,7 +304,8 @@ class MapperNode(Node):
             'observations': stats.n_observations, 'experts': stats.n_experts,
             'change': stats.change if math.isfinite(stats.change) else None,
             'converged': stats.converged, 'stamp_ns': stamp,
-            'timings': stats.timings,
+            'timings': stats.timings, 'units_swept': stats.n_swept,
+            'cells_predicted': stats.n_predicted,
             'grid': {'width': snap.grid.width, 'height': snap.grid.height,
                      'origin': [snap.grid.origin_x, snap.grid.origin_y],
                      'resolution': snap.grid.resolution},

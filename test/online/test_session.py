@@ -257,3 +257,74 @@ def test_predict_margin_predicts_only_near_observed_cells_as_map_log_does():
     far = ~expected
     assert np.all(snap.prob[far] == 0.5) and np.all(snap.var[far] >= 1.0)
     assert np.all(snap.prob[expected] != 0.5)
+
+
+def _scenario_session(step, **kw):
+    """Map the paper's two-robot scenario to convergence with the ``step`` given."""
+    from imgp_mapping.sim import world
+
+    grid = world.TWO_ROBOT_WORLD.grid(0.2)
+    x0, x1, y0, y1 = grid.extent
+    config = SessionConfig.of(bounds=(x0, y0, x1, y1), resolution=0.2, sampler='parallel',
+                              step=step, burn_in=2, min_samples=3, max_iterations=10, **kw)
+    session = MappingSession(config, rng=np.random.default_rng(4))
+    for i, scan in enumerate(world.two_robot_scenario().scans):
+        session.add_scan(scan.pose, scan.angles, scan.ranges, range_min=scan.range_min,
+                         range_max=scan.range_max, stamp_ns=(i + 1) * SEC)
+    snaps = []
+    while not session.idle and len(snaps) < 60:
+        snaps.append(session.step())
+    assert snaps[-1].stats.converged, len(snaps)
+    truth = world.TWO_ROBOT_WORLD.ground_truth(grid)
+    from sklearn.metrics import roc_auc_score
+
+    return session, snaps, roc_auc_score(truth.ravel(), snaps[-1].prob.ravel())
+
+
+def test_the_local_step_maps_the_scenario_as_the_global_one_does():
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    _, _, global_auc = _scenario_session('global')
+    _, snaps, local_auc = _scenario_session('local', tile_size=8, background_units=20)
+    assert local_auc > 0.85 and abs(local_auc - global_auc) <= 0.02, (local_auc, global_auc)
+    assert snaps[-1].stats.n_predicted < snaps[-1].grid.size  # the last steps were local
+
+
+def test_a_local_step_works_near_new_data_and_leaves_the_rest_of_the_map_alone():
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    # Two rooms 40 m apart (the same room, the robot's poses shifted), then one more scan in
+    # the first: the step sweeps and predicts near it, and the second room's map is as it was.
+    config = SessionConfig.of(backend='imgp', resolution=0.4, burn_in=1, min_samples=2,
+                              max_iterations=6, tile_size=8, background_units=5)
+    session = MappingSession(config, rng=np.random.default_rng(3))
+    scans = scans_in_a_box(5)
+    for k, (pose, ranges) in enumerate(scans[:4]):
+        for dx in (0.0, 40.0):
+            session.add_scan((pose[0] + dx, pose[1], pose[2]), ANGLES, ranges, range_min=0.1,
+                             range_max=8.0, stamp_ns=(k + 1) * SEC)
+    while not session.idle:
+        before = session.step()
+    assert before.stats.converged
+    session.add_scan(*scans[4][:1], ANGLES, scans[4][1], range_min=0.1, range_max=8.0,
+                     stamp_ns=9 * SEC)
+    snap = session.step()
+    grid = snap.grid
+    assert grid == before.grid
+    model = session._local.model
+    in_first_room = sum(model.observations.start[model.book.units[u][0], 0] < 20.0
+                        for u in range(model.n_units))
+    # the first room's units (all within the gate's reach of the new scan) and the background
+    assert 0 < snap.stats.n_swept <= in_first_room + 5 < model.n_units, snap.stats
+    # no tile beyond the gate's reach of the first room (its beams sampled every 0.1 m)
+    obs = model.observations
+    first = obs.start[:, 0] < 20.0
+    t = np.linspace(0.0, 1.0, 100)[:, None, None]
+    points = (obs.start[first] + t * (obs.end[first] - obs.start[first])).reshape(-1, 2)
+    near_first = session._tiles.keys_near(points, session._local.reach)
+    assert 0 < snap.stats.n_predicted <= 64 * len(near_first) < 64 * session._tiles.n_tiles
+    xs = grid.origin_x + (np.arange(grid.width) + 0.5) * grid.resolution
+    far = np.broadcast_to(xs > 25.0, grid.shape)
+    assert np.array_equal(snap.prob[far], before.prob[far])
+    assert not np.array_equal(snap.prob[~far], before.prob[~far])
+    while not session.idle:
+        snap = session.step()
+    assert snap.stats.converged and snap.stamp_ns == 9 * SEC
