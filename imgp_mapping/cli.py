@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                   "run the paper's experiments offline and write a report with figures"),
     'map-log': ('imgp_mapping.experiments.maplog',
                 'map a CARMEN laser log offline (plain or gzip)'),
+    'stream': ('imgp_mapping.experiments.stream',
+               'stream a log into the online session on the wall clock: lag, step, memory'),
     'bench': ('imgp_mapping.experiments.bench',
               'benchmarks: methods side by side and a scaling series'),
     'params': ('imgp_mapping.ros.params',

@@ -312,3 +312,20 @@ def test_fed_mapper_ends_cleanly(fed):
     fed.feeder.good(1)
     assert fed.counts.reach(scans_integrated=1)
     assert_clean_exit(fed.mapper)
+
+
+def test_publish_period_holds_maps_back_but_not_the_converged_one(start_fed):
+    # With a period longer than the test, only the first map and the converged one go out.
+    fed = start_fed(backend='imgp', publish_period=1000.0, burn_in=1, min_samples=2,
+                    max_iterations=8)
+    watcher, feeder = fed.watcher, fed.feeder
+    feeder.good(2)
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('converged')
+                            and watcher.mapper_status.get('scans_integrated') == 2, WAIT), \
+        watcher.mapper_status
+    assert watcher.wait_for(lambda: watcher.counts.get('map', 0) >= 1, WAIT)
+    # several steps made a map; the node published two: the first (no map was out yet) and
+    # the converged one
+    assert watcher.mapper_status['iteration'] >= 3, watcher.mapper_status
+    assert watcher.counts['map'] == 2 and watcher.counts['map_variance'] == 2, watcher.counts
+    assert_clean_exit(fed.mapper)

@@ -1,0 +1,203 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Stream a log into the online session on the wall clock and measure whether it keeps up.
+
+The scans of a log (every beam offered, the held-out blocks left out) reach a
+:class:`~imgp_mapping.online.session.MappingSession` when their time comes at ``--speed``
+times real time, as a robot's would reach the mapper node; the session steps as fast as it
+can between them, as the node's worker does with ``iteration_period`` 0, and a step's map
+counts as published when ``--publish-period`` has passed since the last one (a converged map
+at once). Reported per quarter of the stream (by scan): the lag from a scan's arrival to the
+first published map that holds it (p50 / p95 / max), the step time (p50 / p95), the backlog
+(beams buffered, at most), the training set against the beams offered, and the peak memory;
+at the end the held-out AUC (``--heldout-seed``) of the last map and of the log-odds grid on
+the same scans. Single process, no ROS: what the node adds (DDS, messages) is
+``demo --log``'s to measure.
+
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import resource
+import sys
+import time
+from typing import Any, Sequence
+
+from imgp_mapping.eval.heldout import heldout_split, score_map
+from imgp_mapping.files.logs.base import log_beams, select_scans
+from imgp_mapping.models.ogm import OccupancyGridMap
+from imgp_mapping.online.session import MappingSession, SessionConfig
+from imgp_mapping.options import declarations, load_profile, PROFILES, unlimited_as_none
+import numpy as np
+
+__all__ = ['main', 'stream']
+
+
+def _quantiles(values: Sequence[float]) -> dict[str, float | None]:
+    if not values:
+        return {'p50': None, 'p95': None, 'max': None}
+    a = np.asarray(values, dtype=float)
+    return {'p50': float(np.median(a)), 'p95': float(np.percentile(a, 95)),
+            'max': float(a.max())}
+
+
+def session_config(profile: str, overrides: dict[str, Any]) -> SessionConfig:
+    """Return the session settings of a mapper profile (node-only settings left out)."""
+    names = {o.name for o in declarations(SessionConfig)}
+    values = {k: v for k, v in load_profile(profile).items() if k in names}
+    values.update(overrides)
+    return SessionConfig.of(**values)
+
+
+def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int | None,
+           publish_period: float = 0.0, max_seconds: float = math.inf, seed: int = 0,
+           show: bool = True) -> dict[str, Any]:
+    """Stream the log at ``path`` into a session; return the report (see the module)."""
+    from imgp_mapping.experiments.maplog import heldout_scans, MapLogConfig, read_log
+
+    log = read_log(path, MapLogConfig())
+    split = None
+    if heldout_seed is not None:
+        split = heldout_split(heldout_scans(path, log, MapLogConfig()),
+                              rng=np.random.default_rng(heldout_seed))
+    chosen = select_scans(len(log), leave_out=() if split is None else split.heldout)
+    scans = [log.scans[int(i)] for i in chosen]
+    seen = config.observations
+    no_return = unlimited_as_none(seen.no_return_range)  # as the mapper node passes it
+    session = MappingSession(config, rng=np.random.default_rng(seed))
+    t_log0 = scans[0].stamp
+    arrival = np.full(len(scans), math.nan)
+    held = np.full(len(scans), math.nan)  # wall time of the first published map holding it
+    steps: list[tuple[int, float, int]] = []  # (scans arrived, step seconds, backlog)
+    quarter_mem: list[float] = []
+    published_upto = 0
+    last_pub = -math.inf
+    i = 0
+    t0 = time.monotonic()
+    snap = None
+    while True:
+        now = time.monotonic() - t0
+        if now > max_seconds:
+            break
+        while i < len(scans) and (scans[i].stamp - t_log0) / speed <= now:
+            s = scans[i]
+            session.add_scan(s.pose, s.angles, s.ranges, range_min=s.range_min,
+                             range_max=s.range_max, stamp_ns=i + 1,
+                             beam_stride=seen.beam_stride, no_return_range=no_return)
+            arrival[i] = time.monotonic() - t0
+            i += 1
+            if i in {len(scans) * q // 4 for q in (1, 2, 3, 4)}:
+                quarter_mem.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        if session.idle:
+            if i >= len(scans):
+                break
+            time.sleep(max(0.0, min(0.05, (scans[i].stamp - t_log0) / speed - now)))
+            continue
+        backlog = session.pending_beams
+        tic = time.perf_counter()
+        out = session.step()
+        toc = time.perf_counter()
+        steps.append((i, toc - tic, backlog))
+        if out is None:
+            continue
+        snap = out
+        wall = time.monotonic() - t0
+        if out.stats.converged or wall - last_pub >= publish_period:
+            last_pub = wall
+            upto = int(out.stamp_ns)
+            held[published_upto:upto] = np.where(np.isnan(held[published_upto:upto]), wall,
+                                                 held[published_upto:upto])
+            published_upto = max(published_upto, upto)
+        if show:
+            sys.stderr.write(f'\rscan {i}/{len(scans)} step {toc - tic:6.2f} s backlog '
+                             f'{backlog:6d} beams {out.stats.n_beams:7d}   ')
+    if show:
+        sys.stderr.write('\n')
+    quarters = []
+    n = len(scans)
+    offered, admitted, rejected = session.admission_counts
+    for q in range(4):
+        lo, hi = n * q // 4, n * (q + 1) // 4
+        lag = (held[lo:hi] - arrival[lo:hi])
+        lags = [float(v) for v in lag if math.isfinite(v)]
+        in_q = [st for st in steps if lo < st[0] <= hi]
+        quarters.append({
+            'scans': [lo, hi], 'lag_s': _quantiles(lags),
+            'scans_never_published': int(np.sum(~np.isfinite(lag))),
+            'step_s': _quantiles([st[1] for st in in_q]), 'steps': len(in_q),
+            'backlog_beams_max': max((st[2] for st in in_q), default=0),
+            'peak_rss_mb': quarter_mem[q] if q < len(quarter_mem) else None})
+    report: dict[str, Any] = {
+        'log': str(path), 'speed': speed, 'step': config.online.step,
+        'publish_period_s': publish_period, 'scans': n, 'scans_arrived': i,
+        'wall_s': time.monotonic() - t0, 'quarters': quarters,
+        'beams_offered': offered, 'beams_admitted': admitted, 'beams_rejected': rejected,
+        'training_observations': None if snap is None else snap.stats.n_observations,
+        'experts': None if snap is None else snap.stats.n_experts,
+        'converged': None if snap is None else snap.stats.converged,
+        'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    if split is not None and snap is not None:
+        report['heldout_auc'] = score_map(split, snap.grid, snap.prob)
+        # the log-odds grid on every beam of the same scans, on the same grid
+        grid_map = OccupancyGridMap(snap.grid)
+        grid_map.update(log_beams(scans, range_min=0.0, no_return_range=seen.no_return_range))
+        report['grid_heldout_auc'] = score_map(split, snap.grid, grid_map.probability())
+    return report
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='python3 -m imgp_mapping stream',
+                                description=__doc__.split('\n\n')[1] if __doc__ else None)
+    p.add_argument('log', help='CARMEN log file (plain or gzip)')
+    p.add_argument('--speed', type=float, default=1.0, help='times real time (default 1)')
+    p.add_argument('--profile', choices=sorted(PROFILES), default='real_laser',
+                   help='mapper profile in config/ (default: real_laser)')
+    p.add_argument('--step', choices=('local', 'global'), default=None,
+                   help="the session's step (default: the profile's)")
+    p.add_argument('--publish-period', type=float, default=0.0,
+                   help='least seconds between two published maps (default 0)')
+    p.add_argument('--heldout-seed', type=int, default=0,
+                   help='held-out blocks for the AUC (default 0)')
+    p.add_argument('--max-seconds', type=float, default=math.inf,
+                   help='stop after this many seconds of wall clock')
+    p.add_argument('--seed', type=int, default=0, help="the sampler's seed")
+    p.add_argument('--out', type=pathlib.Path, default=None, help='write report.json here')
+    p.add_argument('--quiet', action='store_true', help='no progress line')
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``stream``; return the exit code."""
+    args = _parser().parse_args(argv)
+    overrides = {} if args.step is None else {'step': args.step}
+    try:
+        config = session_config(args.profile, overrides)
+        report = stream(args.log, config, speed=args.speed, heldout_seed=args.heldout_seed,
+                        publish_period=args.publish_period, max_seconds=args.max_seconds,
+                        seed=args.seed, show=not args.quiet)
+    except (ValueError, OSError) as err:
+        sys.stderr.write(f'stream: {err}\n')
+        return 2
+    text = json.dumps(report, indent=2, sort_keys=True)
+    print(text)
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / 'report.json').write_text(text + '\n')
+    return 0

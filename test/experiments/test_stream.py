@@ -1,0 +1,60 @@
+# Copyright 2026 The imgp_mapping Authors
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""``stream`` replays a log on the wall clock and reports lag, steps, memory and AUC."""
+
+import json
+from pathlib import Path
+
+from imgp_mapping.experiments import stream
+from test_maplog import _simulated_log
+
+
+def test_a_streamed_log_is_published_whole(tmp_path: Path) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=60, n_beams=30)
+    # 60 scans 1 s apart at 40x: 1.5 s of stream; the last map holds every scan
+    config = stream.session_config('paper', {'resolution': 0.4, 'sampler': 'parallel',
+                                             'burn_in': 1, 'min_samples': 2,
+                                             'max_iterations': 4, 'tile_size': 8})
+    report = stream.stream(str(log), config, speed=40.0, heldout_seed=None,
+                           publish_period=0.5, show=False)
+    assert report['step'] == 'local' and report['scans'] == report['scans_arrived'] == 60
+    assert report['beams_offered'] == report['beams_admitted'] > 0  # the paper's admission
+    assert report['converged']
+    for q in report['quarters']:
+        assert q['scans_never_published'] == 0, q
+        assert 0.0 <= q['lag_s']['p50'] <= q['lag_s']['p95'] <= q['lag_s']['max']
+        assert q['peak_rss_mb'] > 0
+    assert sum(q['steps'] for q in report['quarters']) >= 1
+    assert 'heldout_auc' not in report  # no held-out blocks asked for
+
+
+def test_the_command_writes_its_report(tmp_path: Path, capsys) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=40, n_beams=10)
+    # no time to stream: the report says nothing arrived, and the command still ends well
+    code = stream.main([str(log), '--speed', '1', '--max-seconds', '0', '--step', 'global',
+                        '--out', str(tmp_path / 'out'), '--quiet'])
+    assert code == 0
+    report = json.loads((tmp_path / 'out' / 'report.json').read_text())
+    assert json.loads(capsys.readouterr().out) == report
+    assert report['step'] == 'global' and report['scans_arrived'] == 0
+    assert all(q['scans_never_published'] == q['scans'][1] - q['scans'][0]
+               for q in report['quarters'])
+
+
+def test_a_bad_log_is_refused(tmp_path: Path, capsys) -> None:
+    assert stream.main([str(tmp_path / 'missing.log'), '--quiet']) == 2
+    assert 'stream:' in capsys.readouterr().err
