@@ -21,7 +21,7 @@ from imgp_mapping.experiments import stream
 from test_maplog import _simulated_log
 
 
-def test_a_streamed_log_is_published_whole(tmp_path: Path) -> None:
+def test_a_streamed_log_is_published_whole(tmp_path: Path, capsys) -> None:
     log = tmp_path / 'sim.log'
     _simulated_log(log, n_scans=60, n_beams=30)
     # 60 scans 1 s apart at 40x: 1.5 s of stream; the last map holds every scan
@@ -29,7 +29,9 @@ def test_a_streamed_log_is_published_whole(tmp_path: Path) -> None:
                                              'burn_in': 1, 'min_samples': 2,
                                              'max_iterations': 4, 'tile_size': 8})
     report = stream.stream(str(log), config, speed=40.0, heldout_seed=None,
-                           publish_period=0.5, show=False)
+                           publish_period=0.5, show=True)
+    progress = capsys.readouterr().err
+    assert 'scan 60/60' in progress and progress.endswith('\n')  # the progress line
     assert report['step'] == 'local' and report['scans'] == report['scans_arrived'] == 60
     assert report['beams_offered'] == report['beams_admitted'] > 0  # the paper's admission
     assert report['converged']
