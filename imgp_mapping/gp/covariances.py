@@ -52,7 +52,7 @@ if TYPE_CHECKING:
 
 __all__ = ['NodeSet', 'cross_covariance', 'expand_observations', 'node_cross_covariance',
            'node_distance_blocks', 'observation_covariance', 'self_covariance',
-           'unit_covariance']
+           'unit_covariance', 'unit_covariance_rows']
 
 # Nodes per row block of node-kernel matrices: bounds memory to about
 # ``_BLOCK_ROWS * n_nodes`` floats per temporary and keeps the work cache-friendly.
@@ -362,6 +362,28 @@ def _reduce_tile(wt: sp.csr_matrix, k: NDArray[np.float64], col_w: NDArray[np.fl
     return np.add.reduceat(red, col_starts, axis=1)
 
 
+def _kernel_tile(kernel: Kernel, r: NDArray[np.float64],
+                 bufs: tuple[NDArray[np.float64], NDArray[np.float64],
+                             NDArray[np.float64] | None],
+                 wt: sp.csr_matrix, col_w: NDArray[np.float64], col_starts: NDArray[np.intp]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """
+    Return the reduced kernel of a tile of node distances, and of its ``d/dlog l``.
+
+    ``bufs`` are flat buffers of at least ``r.size`` floats for the kernel, its scratch and
+    its derivative (``None``: no derivative); the rows are reduced by ``wt``, the columns by
+    ``col_w`` and ``col_starts`` (:func:`_reduce_tile`).
+
+    """
+    a_buf, e_buf, d_buf = bufs
+    shape, cells = r.shape, r.size
+    dk = None if d_buf is None else d_buf[:cells].reshape(shape)
+    k = kernel.evaluate_unit(r, out=a_buf[:cells].reshape(shape),
+                             scratch=e_buf[:cells].reshape(shape), d_length=dk)
+    dk_red = None if dk is None else _reduce_tile(wt, dk, col_w, col_starts)
+    return _reduce_tile(wt, k, col_w, col_starts), dk_red
+
+
 def unit_covariance(kernel: Kernel, ns: NodeSet, *,
                     distances: list[NDArray[np.float64]] | None = None,
                     eval_gradient: bool = False
@@ -418,16 +440,70 @@ def unit_covariance(kernel: Kernel, ns: NodeSet, *,
                 cdist(nodes[c0:c1], nodes[a0:a1], out=r)
             else:
                 r = distances[b][c0 - a0:c1 - a0]
-            cells = r.size
-            dk = None if d_buf is None else d_buf[:cells].reshape(shape)
-            k = kernel.evaluate_unit(r, out=a_buf[:cells].reshape(shape),
-                                     scratch=e_buf[:cells].reshape(shape), d_length=dk)
-            if d_l is not None and dk is not None:
-                d_l[j0:j1, i0:i1] = _reduce_tile(wt, dk, col_w, col_starts)
-            out[j0:j1, i0:i1] = _reduce_tile(wt, k, col_w, col_starts)
+            k_red, dk_red = _kernel_tile(kernel, r, (a_buf, e_buf, d_buf), wt, col_w,
+                                         col_starts)
+            if d_l is not None and dk_red is not None:
+                d_l[j0:j1, i0:i1] = dk_red
+            out[j0:j1, i0:i1] = k_red
     _symmetrise_blocks(out, blocks)
     if d_l is not None:
         _symmetrise_blocks(d_l, blocks)
+    return out, d_l
+
+
+def unit_covariance_rows(kernel: Kernel, ns: NodeSet, first: int, *,
+                         eval_gradient: bool = False
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """
+    Return the rows of the later observations against the earlier ones in :func:`unit_covariance`.
+
+    Every entry equals the one :func:`unit_covariance` computes for the same pair, bit for bit:
+    both sum the later observation's nodes first (by rows of ``W^T``), then the earlier one's
+    (by ``reduceat``), over the same node distances. A cache of the covariance of an expert's
+    first ``first`` observations is thus extended to new ones without recomputing the old
+    pairs (:meth:`imgp_mapping.gp.learning.HyperparameterLearning._unit_covariance`).
+
+    Parameters
+    ----------
+    first
+        observations ``[first, n)`` are the rows, ``[0, first)`` the columns.
+    kernel, ns, eval_gradient
+        as in :func:`unit_covariance`: the point kernel (its ``signal_var`` unused), the
+        observations' nodes in order, and whether to return the derivative too.
+
+    Returns
+    -------
+    B1, dB1
+        ``(n - first, first)`` block at ``sf2 = 1``, and its derivative (``None`` without
+        ``eval_gradient``).
+
+    """
+    n = len(ns)
+    out = np.zeros((n - first, first))
+    d_l = np.zeros((n - first, first)) if eval_gradient else None
+    if first == 0 or first == n:
+        return out, d_l
+    old = ns.subset(np.arange(first))
+    new = ns.subset(np.arange(first, n))
+    col_blocks = list(old.row_blocks(_BLOCK_ROWS))
+    row_blocks = list(new.row_blocks(_BLOCK_ROWS))
+    cols_max = max(a1 - a0 for _, _, a0, a1 in col_blocks)
+    rows_max = max(c1 - c0 for _, _, c0, c1 in row_blocks)
+    size = cols_max * rows_max
+    r_buf, a_buf, e_buf = np.empty(size), np.empty(size), np.empty(size)
+    d_buf = np.empty(size) if eval_gradient else None
+    for i0, i1, a0, a1 in col_blocks:
+        col_w = old.weights[a0:a1]
+        col_starts = old.starts[i0:i1] - a0
+        for j0, j1, c0, c1 in row_blocks:
+            wt = new.range_weight_matrix(j0, j1)
+            r = r_buf[:(c1 - c0) * (a1 - a0)].reshape(c1 - c0, a1 - a0)
+            cdist(new.nodes[c0:c1], old.nodes[a0:a1], out=r)
+            k_red, dk_red = _kernel_tile(kernel, r, (a_buf, e_buf, d_buf), wt, col_w,
+                                         col_starts)
+            if d_l is not None and dk_red is not None:
+                d_l[j0:j1, i0:i1] = dk_red
+            out[j0:j1, i0:i1] = k_red
     return out, d_l
 
 

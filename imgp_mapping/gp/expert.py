@@ -136,6 +136,7 @@ class GPExpert(HyperparameterLearning):
         self._jitter = 0.0
         # (factor, its inverse) of the last prediction that used the inverse.
         self._inverse: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._unit_memo = {}
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -214,7 +215,9 @@ class GPExpert(HyperparameterLearning):
     @single_blas
     def _factorise(self, distances: list[NDArray[np.float64]] | None = None) -> None:
         """Factorise ``K + sn2 I`` at the current hyperparameters (Alg. 2.1, line 2)."""
-        k = observation_covariance(self.kernel, self._nodes, distances=distances)
+        k = self._memo_covariance() if distances is None else None
+        if k is None:
+            k = observation_covariance(self.kernel, self._nodes, distances=distances)
         k[np.diag_indices_from(k)] += self.hyper.noise_var
         try:
             self._factor, self._jitter = cholesky_jitter(k)
@@ -442,6 +445,7 @@ class GPExpert(HyperparameterLearning):
             msg = f'remove index out of range for {self.n} observations: {index!r}'
             raise GPError(msg)
         keep = np.setdiff1d(np.arange(self.n), index)
+        self._forget_rows(index)
         if self._factor is None:
             self.obs = self.obs.subset(keep)
             self._nodes = self._nodes.subset(keep)

@@ -30,7 +30,7 @@ import math
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.covariances import (expand_observations, node_distance_blocks, NodeSet,
-                                         unit_covariance)
+                                         unit_covariance, unit_covariance_rows)
 from imgp_mapping.gp.fitting import (_BAD_NLML, LengthKnots, minimise_in_window,
                                      nlml_from_factor, nlml_from_terms, objective_with_prior,
                                      presolve_scales)
@@ -48,6 +48,12 @@ __all__ = ['HyperparameterLearning']
 _MAX_CACHED_DISTANCES = 64_000_000
 # Times a fit may re-derive the quadrature nodes.
 _MAX_RENODES = 8
+#: Whether an expert keeps its unit covariances between fits and extends them to the
+#: observations that joined (:meth:`HyperparameterLearning._unit_covariance`). The result is
+#: the same bit for bit; False recomputes every pair, only to measure the gain side by side.
+REUSE_COVARIANCES = True
+# Length-scales whose unit covariances an expert keeps (the most recent ones).
+_MEMO_ENTRIES = 2
 
 
 class HyperparameterLearning(ABC):
@@ -65,6 +71,8 @@ class HyperparameterLearning(ABC):
     _nodes: NodeSet
     _factor: NDArray[np.float64] | None
     _jitter: float
+    # length-scale -> (m, K1, dK1) over the first m observations (see _unit_covariance)
+    _unit_memo: dict[float, tuple[int, NDArray[np.float64], NDArray[np.float64]]]
 
     @property
     @abstractmethod
@@ -192,11 +200,57 @@ class HyperparameterLearning(ABC):
 
     def _unit_covariance(self, length_scale: float
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Return the unit-``sf2`` covariance and its ``d/dlog l`` at ``length_scale`` [m]."""
-        k, dk = unit_covariance(self._kernel_of(length_scale, 1.0), self._nodes,
-                                eval_gradient=True)
-        assert dk is not None
+        """
+        Return the unit-``sf2`` covariance and its ``d/dlog l`` at ``length_scale`` [m].
+
+        The expert keeps the last ``_MEMO_ENTRIES`` of them (do not modify them). Observations
+        that left are cut out of the kept matrices (:meth:`_forget_rows`) and those that
+        joined since are added as new rows (:func:`unit_covariance_rows`), so a fit after a
+        sweep that moved a few units costs the node pairs of those units only. The matrices
+        equal a full recomputation bit for bit: the nodes are the same until they are
+        re-derived (which clears the memo) and every entry is summed in the same order.
+
+        """
+        kern = self._kernel_of(length_scale, 1.0)
+        memo = self._unit_memo
+        hit = memo.pop(length_scale, None) if REUSE_COVARIANCES else None
+        n = self.n
+        if hit is not None and 0 < hit[0] <= n:
+            m, k_old, dk_old = hit
+            if m == n:
+                k, dk = k_old, dk_old
+            else:
+                rows, d_rows = unit_covariance_rows(kern, self._nodes, m, eval_gradient=True)
+                tail, d_tail = unit_covariance(kern, self._nodes.subset(np.arange(m, n)),
+                                               eval_gradient=True)
+                assert d_rows is not None and d_tail is not None
+                k = _assemble(k_old, rows, tail)
+                dk = _assemble(dk_old, d_rows, d_tail)
+        else:
+            k_new, dk_new = unit_covariance(kern, self._nodes, eval_gradient=True)
+            assert dk_new is not None
+            k, dk = k_new, dk_new
+        if REUSE_COVARIANCES:
+            memo[length_scale] = (n, k, dk)
+            while len(memo) > _MEMO_ENTRIES:
+                memo.pop(next(iter(memo)))
         return k, dk
+
+    def _memo_covariance(self) -> NDArray[np.float64] | None:
+        """Return ``K`` at the current hyperparameters from the memo, or ``None``."""
+        length_scale = self.hyper.length_scale
+        if not REUSE_COVARIANCES or length_scale not in self._unit_memo:
+            return None
+        return self.hyper.signal_var * self._unit_covariance(length_scale)[0]
+
+    def _forget_rows(self, index: NDArray[np.intp]) -> None:
+        """Cut the sorted observation positions ``index`` out of the kept covariances."""
+        for key, (m, k, dk) in list(self._unit_memo.items()):
+            gone = index[index < m]
+            if gone.size:
+                keep = np.setdiff1d(np.arange(m), gone)
+                cut = np.ix_(keep, keep)
+                self._unit_memo[key] = (int(keep.size), k[cut], dk[cut])
 
     def _factorise_at_knot(self, knots: LengthKnots | None) -> bool:
         """
@@ -243,6 +297,20 @@ class HyperparameterLearning(ABC):
             self._factorise()
 
     def _renode(self) -> None:
+        self._unit_memo.clear()  # new nodes, new covariances
         self._reference_length = self.hyper.length_scale
         self._nodes = expand_observations(self.obs, length_scale=self._reference_length,
                                           quadrature=self.quadrature)
+
+
+def _assemble(old: NDArray[np.float64], rows: NDArray[np.float64],
+              tail: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Return the symmetric ``[[old, rows^T], [rows, tail]]``."""
+    m = old.shape[0]
+    n = m + tail.shape[0]
+    out = np.empty((n, n))
+    out[:m, :m] = old
+    out[m:, :m] = rows
+    out[:m, m:] = rows.T
+    out[m:, m:] = tail
+    return out

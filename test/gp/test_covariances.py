@@ -17,7 +17,9 @@ from gp_reference import brute_covariance, KERNEL_IDS, KERNELS, profile, scan_ob
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.covariances import (cross_covariance, expand_observations,
                                          node_cross_covariance, node_distance_blocks, NodeSet,
-                                         observation_covariance, self_covariance)
+                                         observation_covariance, self_covariance,
+                                         unit_covariance, unit_covariance_rows)
+from imgp_mapping.gp.kernels import Matern32
 import numpy as np
 import pytest
 from scipy import integrate
@@ -133,3 +135,20 @@ def test_integral_kernel_matches_scipy(kern):
     assert k[0, 1] == pytest.approx(ref_ab, rel=1e-3)
     assert k[0, 2] == pytest.approx(ref_ax, rel=1e-3)
     assert k[2, 2] == pytest.approx(kern.signal_var, rel=1e-14)
+
+
+@pytest.mark.parametrize('first', [1, 17, 59])
+def test_rows_of_later_observations_equal_the_full_covariance_bit_for_bit(first):
+    rng = np.random.default_rng(first)
+    counts = rng.integers(1, 40, 60).astype(np.intp)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+    total = int(counts.sum())
+    ns = NodeSet(rng.uniform(0.0, 8.0, (total, 2)), rng.uniform(0.1, 1.0, total), starts,
+                 counts)
+    kern = Matern32(0.3, 1.0)
+    full, d_full = unit_covariance(kern, ns, eval_gradient=True)
+    rows, d_rows = unit_covariance_rows(kern, ns, first, eval_gradient=True)
+    np.testing.assert_array_equal(rows, full[first:, :first])
+    np.testing.assert_array_equal(d_rows, d_full[first:, :first])
+    assert unit_covariance_rows(kern, ns, first)[1] is None
+    assert unit_covariance_rows(kern, ns, 60)[0].shape == (0, 60)

@@ -21,6 +21,8 @@ import re
 
 from gp_reference import SquaredExponential
 from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
+from imgp_mapping.gp import learning
+from imgp_mapping.gp.covariances import unit_covariance
 from imgp_mapping.gp.expert import GPError, GPExpert, HyperBounds, Hyperparameters
 from imgp_mapping.gp.kernels import Kernel, Matern32
 from imgp_mapping.gp.linalg import cholesky_jitter
@@ -557,3 +559,58 @@ def test_append_refuses_another_segment_form():
     empty = GPExpert(Observations.empty())
     empty.append(beam_obs(rng, 'mean'))
     assert empty.obs.segment_form == 'mean'
+
+
+def _edited_twins(rng):
+    """Two experts on the same beams, one reusing its covariances, after fits and edits."""
+    obs = beam_obs(rng, scans=6, per_scan=8)
+    n = len(obs)
+    bounds = HyperBounds(length_scale=(0.05, 0.3))
+    xs = rng.uniform(0.0, 6.0, (30, 2))
+    twins = []
+    for reuse in (False, True):
+        learning.REUSE_COVARIANCES = reuse
+        try:
+            e = GPExpert(obs.subset(np.arange(n - 12)), hyper=Hyperparameters(0.3, 1.0, 0.1),
+                         bounds=bounds)
+            e.fit(max_iter=5)
+            e.remove(np.array([0, 7, 8, 20]))          # with a factor: a downdate
+            e.append(obs.subset(np.arange(n - 12, n - 6)))
+            e.fit(max_iter=5)
+            e.edit(np.array([2, 3, e.n - 1]), obs.subset(np.arange(n - 6, n)))  # no factor
+            e.fit(max_iter=5)
+            twins.append((e, e.predict(xs)))
+        finally:
+            learning.REUSE_COVARIANCES = True
+    return twins
+
+
+def test_reused_covariances_equal_recomputed_ones_bit_for_bit():
+    # The memo is cut where observations left and grown where they joined; every matrix a fit
+    # sees, and so the learned hyperparameters, the factor and the prediction, are the same
+    # numbers as without it.
+    (plain, pred_plain), (reused, pred_reused) = _edited_twins(np.random.default_rng(21))
+    assert reused._unit_memo, 'the expert kept no covariances'
+    for length_scale, (m, k1, dk1) in reused._unit_memo.items():
+        assert m == reused.n
+        fresh, d_fresh = unit_covariance(Matern32(length_scale, 1.0), reused.nodes,
+                                         eval_gradient=True)
+        np.testing.assert_array_equal(k1, fresh)
+        np.testing.assert_array_equal(dk1, d_fresh)
+    np.testing.assert_array_equal(plain.hyper.to_log(), reused.hyper.to_log())
+    np.testing.assert_array_equal(plain.chol, reused.chol)
+    np.testing.assert_array_equal(pred_plain, pred_reused)
+    assert not plain._unit_memo
+
+
+def test_new_nodes_clear_the_kept_covariances():
+    expert = _on_the_upper_length_bound()
+    expert.fit(max_iter=3)
+    assert expert._unit_memo
+    expert.set_hyper(Hyperparameters(0.1, 1.0, 0.1))  # 10x below the nodes' length-scale
+    assert not expert._unit_memo
+    expert.fit(max_iter=3)
+    assert expert._unit_memo
+    for length_scale, (_, k1, _) in expert._unit_memo.items():
+        np.testing.assert_array_equal(
+            k1, unit_covariance(Matern32(length_scale, 1.0), expert.nodes)[0])
