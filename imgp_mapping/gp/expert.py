@@ -40,9 +40,11 @@ and ``QuadratureConfig`` are re-exported here for the modules that import them f
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 from imgp_mapping.geometry.observations import Observations
+from imgp_mapping.gp import learning
 from imgp_mapping.gp.covariances import (cross_covariance, expand_observations,
                                          node_cross_covariance, NodeSet,
                                          observation_covariance, self_covariance)
@@ -64,6 +66,46 @@ KernelFactory = Callable[[float, float], Kernel]
 
 # From this many observations on, predicting many points multiplies by an inverse factor.
 _INVERSE_PREDICT_MIN = 256
+# Entries (observations x points, 8 bytes each) of the cross-covariances an expert keeps for
+# prediction: 16 MB, about 7,000 cells of an expert of 300 observations.
+_PREDICT_MEMO_ENTRIES = 1 << 21
+# A kept point not asked for in this many calls is forgotten before the observations that
+# joined are added to the memo (the median's draw sends a cell to one of its experts a step).
+_MEMO_IDLE_CALLS = 2
+
+
+@dataclass
+class _PredictionMemo:
+    """
+    Unit-``sf2`` cross-covariances of named points and an expert's first observations.
+
+    The online session predicts the same cells (tiles) step after step while the experts near
+    them gain and lose a few observations; the expert keeps ``u`` and adds rows for the
+    observations that joined and columns for new points only. Every entry is computed as
+    :func:`~imgp_mapping.gp.covariances.cross_covariance` computes it (one observation's nodes
+    summed in order), so the prediction is the same bit for bit.
+
+    """
+
+    length_scale: float
+    rows: int                        # leading observations covered
+    keys: NDArray[np.int64]          # (C,) sorted point names
+    points: NDArray[np.float64]      # (C, 2) their locations [m]
+    u: NDArray[np.float64]           # (rows, C)
+    used: NDArray[np.int64]          # (C,) the call that last asked for each point
+    calls: int = 0                   # calls so far
+    idle: int = 0                    # prediction rounds since the expert was last asked
+
+    @classmethod
+    def empty(cls, length_scale: float, rows: int) -> _PredictionMemo:
+        """Return a memo of no points for ``rows`` observations."""
+        return cls(length_scale, rows, np.zeros(0, dtype=np.int64), np.zeros((0, 2)),
+                   np.zeros((rows, 0)), np.zeros(0, dtype=np.int64))
+
+    def keep_columns(self, keep: NDArray[np.bool_]) -> None:
+        """Forget the points where ``keep`` is False."""
+        self.keys, self.points = self.keys[keep], self.points[keep]
+        self.u, self.used = self.u[:, keep], self.used[keep]
 
 
 class GPExpert(HyperparameterLearning):
@@ -137,6 +179,7 @@ class GPExpert(HyperparameterLearning):
         # (factor, its inverse) of the last prediction that used the inverse.
         self._inverse: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._unit_memo = {}
+        self._predict_memo: _PredictionMemo | None = None
 
     # -- state ---------------------------------------------------------------------------------
 
@@ -235,7 +278,8 @@ class GPExpert(HyperparameterLearning):
     # -- prediction ------------------------------------------------------------------------------
 
     @single_blas
-    def predict(self, x: NDArray[np.float64], *, block: int = 4096
+    def predict(self, x: NDArray[np.float64], *, block: int = 4096,
+                keys: NDArray[np.int64] | None = None
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """
         Return the predictive mean and variance of the latent ``f`` at points (Eq. 5).
@@ -246,6 +290,10 @@ class GPExpert(HyperparameterLearning):
             ``(m, 2)`` test points [m].
         block
             points per block (bounds memory to about ``block * N`` floats).
+        keys
+            ``(m,)`` distinct integer names of the points (e.g. world cell indices), so that
+            their cross-covariances are kept for the next call (:class:`_PredictionMemo`);
+            the same point must always have the same key. ``None``: nothing is kept.
 
         Returns
         -------
@@ -260,23 +308,94 @@ class GPExpert(HyperparameterLearning):
             return np.zeros(m), kern.diag(x)
         mean = np.empty(m)
         var = np.empty(m)
+        cols = (self._memo_columns(x, np.asarray(keys, dtype=np.int64))
+                if keys is not None and learning.REUSE_COVARIANCES else None)
+        memo = self._predict_memo
+
+        def cross(j: int, transpose: bool = False) -> NDArray[np.float64]:
+            if cols is None or memo is None:
+                return cross_covariance(kern, x[j:j + block], self._nodes, transpose=transpose)
+            # The kept unit-sf2 entries scaled as cross_covariance scales its own: the same
+            # numbers in the same (n, points) C-order array, so the same prediction.
+            out = np.ascontiguousarray(memo.u[:, cols[j:j + block]])
+            out *= kern.signal_var
+            return out if transpose else out.T
+
         # A large expert and many points: multiply by L^-1 (BLAS trmm, made once per factor)
         # instead of solving with L (trsm) for every block; the same flops, but trmm ran
         # faster (docs/results.md, "Implementation timings").
         if self.n < _INVERSE_PREDICT_MIN or m < self.n // 2:
             for j in range(0, m, max(int(block), 1)):
-                ks = cross_covariance(kern, x[j:j + block], self._nodes)
+                ks = cross(j)
                 mean[j:j + block] = ks @ self._alpha
                 v = solve_triangular(self._chol, ks.T, lower=True, check_finite=False)
                 var[j:j + block] = kern.signal_var - np.einsum('ij,ij->j', v, v)
             return mean, np.maximum(var, 0.0)
         inverse = self._inverse_factor()
         for j in range(0, m, max(int(block), 1)):
-            kt = cross_covariance(kern, x[j:j + block], self._nodes, transpose=True)
+            kt = cross(j, transpose=True)
             mean[j:j + block] = self._alpha @ kt
             v = blas.dtrmm(1.0, inverse, kt, lower=1)
             var[j:j + block] = kern.signal_var - np.einsum('ij,ij->j', v, v)
         return mean, np.maximum(var, 0.0)
+
+    def _memo_columns(self, x: NDArray[np.float64], keys: NDArray[np.int64]
+                      ) -> NDArray[np.intp] | None:
+        """
+        Bring the kept cross-covariances up to date and return the columns of ``keys``.
+
+        The points not asked for in the last ``_MEMO_IDLE_CALLS`` calls are forgotten first,
+        then rows are added for the observations that joined since the last call and
+        columns for the points not kept; ``None`` (compute directly) when this call's points
+        alone exceed ``_PREDICT_MEMO_ENTRIES``.
+
+        """
+        n, length_scale = self.n, self.hyper.length_scale
+        if keys.shape != (x.shape[0],) or n * x.shape[0] > _PREDICT_MEMO_ENTRIES:
+            self._predict_memo = None
+            return None
+        kern1 = self._kernel_of(length_scale, 1.0)
+        memo = self._predict_memo
+        if memo is None or memo.length_scale != length_scale or memo.rows == 0:
+            memo = _PredictionMemo.empty(length_scale, n)
+        keep = memo.used >= memo.calls - _MEMO_IDLE_CALLS
+        if not keep.all():
+            memo.keep_columns(keep)
+        if memo.rows < n:
+            new = cross_covariance(kern1, memo.points,
+                                   self._nodes.subset(np.arange(memo.rows, n)), transpose=True)
+            memo.u = np.concatenate([memo.u, new], axis=0)
+            memo.rows = n
+        pos = np.minimum(np.searchsorted(memo.keys, keys), max(memo.keys.shape[0] - 1, 0))
+        missing = (np.ones(keys.shape[0], dtype=bool) if memo.keys.shape[0] == 0
+                   else memo.keys[pos] != keys)
+        if missing.any():
+            if n * (memo.keys.shape[0] + int(missing.sum())) > _PREDICT_MEMO_ENTRIES:
+                # Over the bound: keep this call's points only.
+                memo = _PredictionMemo.empty(length_scale, n)
+                missing = np.ones(keys.shape[0], dtype=bool)
+            fresh = cross_covariance(kern1, x[missing], self._nodes, transpose=True)
+            all_keys = np.concatenate([memo.keys, keys[missing]])
+            order = np.argsort(all_keys, kind='stable')
+            memo.keys = all_keys[order]
+            memo.points = np.concatenate([memo.points, x[missing]])[order]
+            memo.u = np.concatenate([memo.u, fresh], axis=1)[:, order]
+            memo.used = np.concatenate([memo.used, np.zeros(int(missing.sum()),
+                                                            dtype=np.int64)])[order]
+        cols = np.searchsorted(memo.keys, keys)
+        memo.used[cols] = memo.calls
+        memo.calls += 1
+        memo.idle = 0
+        self._predict_memo = memo
+        return cols
+
+    def idle_prediction(self, limit: int = 3) -> None:
+        """Count a prediction round this expert was not asked; drop its memo after ``limit``."""
+        memo = self._predict_memo
+        if memo is not None:
+            memo.idle += 1
+            if memo.idle >= limit:
+                self._predict_memo = None
 
     def _inverse_factor(self) -> NDArray[np.float64]:
         """Return ``(n, n)`` ``L^-1`` of the current factor (cached while it is current)."""
@@ -446,6 +565,13 @@ class GPExpert(HyperparameterLearning):
             raise GPError(msg)
         keep = np.setdiff1d(np.arange(self.n), index)
         self._forget_rows(index)
+        memo = self._predict_memo
+        if memo is not None:
+            gone = index[index < memo.rows]
+            if gone.size:
+                kept = np.setdiff1d(np.arange(memo.rows), gone)
+                memo.u = memo.u[kept]
+                memo.rows = int(kept.size)
         if self._factor is None:
             self.obs = self.obs.subset(keep)
             self._nodes = self._nodes.subset(keep)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 import math
+from typing import Any
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.covariances import (expand_observations, node_distance_blocks, NodeSet,
@@ -73,6 +74,8 @@ class HyperparameterLearning(ABC):
     _jitter: float
     # length-scale -> (m, K1, dK1) over the first m observations (see _unit_covariance)
     _unit_memo: dict[float, tuple[int, NDArray[np.float64], NDArray[np.float64]]]
+    # the cross-covariances kept for prediction (GPExpert); dropped with the nodes
+    _predict_memo: Any
 
     @property
     @abstractmethod
@@ -298,6 +301,7 @@ class HyperparameterLearning(ABC):
 
     def _renode(self) -> None:
         self._unit_memo.clear()  # new nodes, new covariances
+        self._predict_memo = None
         self._reference_length = self.hyper.length_scale
         self._nodes = expand_observations(self.obs, length_scale=self._reference_length,
                                           quadrature=self.quadrature)

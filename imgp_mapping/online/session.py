@@ -474,6 +474,7 @@ class MappingSession:
         keys = tiles.due()
         mask = self._prediction_mask()
         parts: list[NDArray[np.float64]] = []
+        names: list[NDArray[np.int64]] = []
         picks: list[NDArray[np.bool_]] = []
         gx = int(round(grid.origin_x / grid.resolution))
         gy = int(round(grid.origin_y / grid.resolution))
@@ -489,13 +490,17 @@ class MappingSession:
                 pick[inside] = mask[rr[inside], cc[inside]]
                 pick = pick.ravel()
             parts.append(tiles.centres(key)[pick])
+            names.append(tiles.cell_keys(key)[pick])
             picks.append(pick)
         n_predicted = 0
         if parts:
             points = np.concatenate(parts)
             n_predicted = int(points.shape[0])
-            prob_all, var_all = (local.model.predict(points) if points.shape[0]
-                                 else (np.zeros(0), np.zeros(0)))
+            # The cells' world names let the experts keep their cross-covariances: a tile
+            # is predicted step after step while it restarts, and each time only the
+            # observations that joined its experts cost kernel evaluations.
+            prob_all, var_all = (local.model.predict(points, keys=np.concatenate(names))
+                                 if points.shape[0] else (np.zeros(0), np.zeros(0)))
             start = 0
             for key, pick in zip(keys, picks):
                 n = int(pick.sum())

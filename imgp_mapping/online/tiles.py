@@ -53,6 +53,9 @@ from numpy.typing import NDArray
 __all__ = ['TiledMaps']
 
 Key = tuple[int, int]
+# World cell names (cell_keys): row and column offset into [0, 2^31), row-major.
+_KEY_OFFSET = 1 << 30
+_KEY_SPAN = 1 << 31
 
 
 @dataclass
@@ -185,6 +188,19 @@ class TiledMaps:
         iy = key[1] * t + np.arange(t)
         xs, ys = np.meshgrid((ix + 0.5) * r, (iy + 0.5) * r)
         return np.column_stack([xs.ravel(), ys.ravel()])
+
+    def cell_keys(self, key: Key) -> NDArray[np.int64]:
+        """
+        Return the ``(tile * tile,)`` world names of tile ``key``'s cells, row by row.
+
+        A cell's name does not change as the grid grows (the tiles are anchored in the
+        world), so the experts can keep its cross-covariances from one step to the next.
+
+        """
+        t = self.tile
+        ix = key[0] * t + np.arange(t, dtype=np.int64)
+        iy = key[1] * t + np.arange(t, dtype=np.int64)
+        return ((iy[:, None] + _KEY_OFFSET) * _KEY_SPAN + (ix[None, :] + _KEY_OFFSET)).ravel()
 
     # -- maps -----------------------------------------------------------------------------
 

@@ -614,3 +614,47 @@ def test_new_nodes_clear_the_kept_covariances():
     for length_scale, (_, k1, _) in expert._unit_memo.items():
         np.testing.assert_array_equal(
             k1, unit_covariance(Matern32(length_scale, 1.0), expert.nodes)[0])
+
+
+def test_kept_cross_covariances_give_the_same_prediction_bit_for_bit():
+    # Named points are predicted again after observations left and joined, with new points
+    # among them, in another order, on both prediction paths (triangular solves for few
+    # points, the inverse factor for many); the numbers equal those computed afresh.
+    results = {}
+    for reuse in (False, True):
+        rng = np.random.default_rng(4)
+        obs = beam_obs(rng, scans=40, per_scan=10)
+        n = len(obs)
+        xs = rng.uniform(0.0, 6.0, (900, 2))
+        keys = np.arange(900, dtype=np.int64) * 7 + 3
+        learning.REUSE_COVARIANCES = reuse
+        try:
+            e = GPExpert(obs.subset(np.arange(n - 40)), hyper=Hyperparameters(0.3, 1.0, 0.1))
+            outs = [e.predict(xs[:500], keys=keys[:500])]
+            e.remove(np.array([0, 5, 9, 100]))
+            e.append(obs.subset(np.arange(n - 40, n - 20)))
+            outs.append(e.predict(xs[200:260], keys=keys[200:260]))
+            e.edit(np.array([1, 2, 3]), obs.subset(np.arange(n - 20, n)))
+            perm = rng.permutation(900)
+            outs.append(e.predict(xs[perm], keys=keys[perm]))
+            e.set_hyper(Hyperparameters(0.35, 1.2, 0.1))  # the same nodes, another kernel
+            outs.append(e.predict(xs[::3], keys=keys[::3]))
+        finally:
+            learning.REUSE_COVARIANCES = True
+        results[reuse] = outs
+        if reuse:
+            assert e._predict_memo is not None and e._predict_memo.u.shape == (e.n, 300)
+    for plain, kept in zip(results[False], results[True]):
+        np.testing.assert_array_equal(plain[0], kept[0])
+        np.testing.assert_array_equal(plain[1], kept[1])
+
+
+def test_an_expert_not_asked_drops_its_kept_cross_covariances():
+    rng = np.random.default_rng(6)
+    e = GPExpert(beam_obs(rng, scans=4), hyper=Hyperparameters(0.3, 1.0, 0.1))
+    e.predict(rng.uniform(0.0, 6.0, (10, 2)), keys=np.arange(10, dtype=np.int64))
+    for _ in range(2):
+        e.idle_prediction(limit=3)
+    assert e._predict_memo is not None
+    e.idle_prediction(limit=3)
+    assert e._predict_memo is None

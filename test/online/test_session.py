@@ -328,3 +328,24 @@ def test_a_local_step_works_near_new_data_and_leaves_the_rest_of_the_map_alone()
     while not session.idle:
         snap = session.step()
     assert snap.stats.converged and snap.stamp_ns == 9 * SEC
+
+
+def test_the_covariances_kept_between_steps_leave_the_local_maps_unchanged(monkeypatch):
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    from imgp_mapping.gp import learning
+
+    # The experts' kept unit covariances (training) and cross-covariances of the tiles' cells
+    # (prediction) change the cost of a step, not its numbers: every map of the run is the
+    # same bit for bit as with everything recomputed.
+    runs = {}
+    for reuse in (False, True):
+        monkeypatch.setattr(learning, 'REUSE_COVARIANCES', reuse)
+        session, snaps, _ = _scenario_session('local', tile_size=8, background_units=20)
+        runs[reuse] = snaps
+        kept = [e for e in session._local.model.book.experts.values()
+                if e._predict_memo is not None]
+        assert bool(kept) == reuse
+    assert len(runs[False]) == len(runs[True])
+    for plain, reused in zip(runs[False], runs[True]):
+        np.testing.assert_array_equal(plain.prob, reused.prob)
+        np.testing.assert_array_equal(plain.var, reused.var)

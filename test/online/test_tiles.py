@@ -113,3 +113,15 @@ def test_compose_puts_each_tile_on_its_cells_and_keeps_them_when_the_grid_grows(
     assert np.allclose(prob2[r0:r0 + grid.height, c0:c0 + grid.width], prob)
     # the part of a tile the smaller grid cut off is there now
     assert np.isclose(prob2.sum(), 0.5 * (bigger.size - 2 * 64) + 64 * sum(values.values()))
+
+
+def test_cell_names_are_world_cells_row_by_row_and_distinct():
+    t = tiles()
+    names = {}
+    for key in [(-2, -1), (-1, -1), (0, 0), (3, -5)]:
+        keys, centres = t.cell_keys(key), t.centres(key)
+        assert keys.dtype == np.int64 and keys.shape == (64,)
+        for name, c in zip(keys, centres):
+            cell = (int(math.floor(c[0] / 0.1)), int(math.floor(c[1] / 0.1)))
+            assert names.setdefault(int(name), cell) == cell
+    assert len(names) == 4 * 64

@@ -304,7 +304,8 @@ class IMGPMap:
         return self.rng.permutation(chosen)
 
     @single_blas
-    def predict_latent(self, points: NDArray[np.float64], *, mode: PredictionMode | None = None
+    def predict_latent(self, points: NDArray[np.float64], *, mode: PredictionMode | None = None,
+                       keys: NDArray[np.int64] | None = None
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                   NDArray[np.float64]]:
         """
@@ -318,6 +319,10 @@ class IMGPMap:
             ``'median'``: each point's expert is drawn from the gate (Eq. 16);
             ``'mixture'``: the experts are mixed with the gate's weights. Default: the
             config's ``prediction``.
+        keys
+            ``(m,)`` distinct names of the points (the online session's world cell
+            indices): the experts keep the points' cross-covariances for the next call, so
+            that cells predicted again cost the observations that joined only.
 
         Returns
         -------
@@ -334,10 +339,10 @@ class IMGPMap:
         if self.n_experts == 0:
             msg = f'no experts to predict with ({self.n_observations!r} observations)'
             raise IMGPError(msg)
-        return predict_points(self, points, mode)
+        return predict_points(self, points, mode, keys)
 
-    def predict(self, points: NDArray[np.float64]) -> tuple[NDArray[np.float64],
-                                                            NDArray[np.float64]]:
+    def predict(self, points: NDArray[np.float64], keys: NDArray[np.int64] | None = None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """
         Return one sample of the occupancy map at points (Alg. 1, lines 8-9; Eq. 8).
 
@@ -345,6 +350,8 @@ class IMGPMap:
         ----------
         points
             ``(m, 2)`` test locations [m].
+        keys
+            their names, as :meth:`predict_latent` takes them.
 
         Returns
         -------
@@ -352,7 +359,7 @@ class IMGPMap:
             ``(m,)`` occupancy probability and latent variance.
 
         """
-        _, var, prob = self.predict_latent(points)
+        _, var, prob = self.predict_latent(points, keys=keys)
         return prob, var
 
 

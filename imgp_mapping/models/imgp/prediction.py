@@ -36,9 +36,13 @@ __all__ = ['predict_chosen', 'predict_mixed', 'predict_points']
 Prediction = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
-def predict_points(model: IMGPMap, points: NDArray[np.float64], mode: str) -> Prediction:
+def predict_points(model: IMGPMap, points: NDArray[np.float64], mode: str,
+                   keys: NDArray[np.int64] | None = None) -> Prediction:
     """
     Return one sample of ``model``'s prediction at ``(m, 2)`` points by ``mode``.
+
+    ``keys``: distinct names of the points, so that the experts keep their cross-covariances
+    for the next call (``'median'`` only; :meth:`~imgp_mapping.gp.expert.GPExpert.predict`).
 
     Returns
     -------
@@ -49,23 +53,31 @@ def predict_points(model: IMGPMap, points: NDArray[np.float64], mode: str) -> Pr
     """
     if mode == 'median':
         return predict_chosen(model, points,
-                              model.gating.sample_experts(points, model.book, model.rng))
+                              model.gating.sample_experts(points, model.book, model.rng), keys)
     return predict_mixed(model, points, model.gating.mixing_weights(points, model.book))
 
 
-def predict_chosen(model: IMGPMap, points: NDArray[np.float64], chosen: NDArray[np.intp]
-                   ) -> Prediction:
+def predict_chosen(model: IMGPMap, points: NDArray[np.float64], chosen: NDArray[np.intp],
+                   keys: NDArray[np.int64] | None = None) -> Prediction:
     """Predict every point by its sampled expert ``chosen`` (Alg. 1, line 9; Eq. 8)."""
     experts = model.book.experts
     m = points.shape[0]
     mean, var, prob = np.zeros(m), np.zeros(m), np.zeros(m)
     order = np.argsort(chosen, kind='stable')
     bounds = np.flatnonzero(np.diff(chosen[order])) + 1
+    asked = set()
     for rows in np.split(order, bounds):
+        if rows.size == 0:
+            continue
         k = int(chosen[rows[0]])
-        mu, v = experts[k].predict(points[rows])
+        asked.add(k)
+        mu, v = experts[k].predict(points[rows], keys=None if keys is None else keys[rows])
         mean[rows], var[rows] = mu, v
         prob[rows] = model.trainer.plsc_of(k).probability(mu, v)
+    if keys is not None:
+        for k, expert in experts.items():
+            if k not in asked:
+                expert.idle_prediction()
     return mean, var, prob
 
 
