@@ -281,12 +281,26 @@ def _scenario_session(step, **kw):
     return session, snaps, roc_auc_score(truth.ravel(), snaps[-1].prob.ravel())
 
 
-def test_the_local_step_maps_the_scenario_as_the_global_one_does():
+def test_the_local_step_maps_the_scenario_as_the_global_one_does(monkeypatch):
     pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    from imgp_mapping.gp import learning
+
     _, _, global_auc = _scenario_session('global')
-    _, snaps, local_auc = _scenario_session('local', tile_size=8, background_units=20)
+    session, snaps, local_auc = _scenario_session('local', tile_size=8, background_units=20)
     assert local_auc > 0.85 and abs(local_auc - global_auc) <= 0.02, (local_auc, global_auc)
     assert snaps[-1].stats.n_predicted < snaps[-1].grid.size  # the last steps were local
+    # The experts' kept unit covariances (training) and cross-covariances of the tiles'
+    # cells (prediction) change the cost of a step, not its numbers: every map of the run is
+    # the same bit for bit as with everything recomputed.
+    assert any(e._predict_memo is not None for e in session._local.model.book.experts.values())
+    monkeypatch.setattr(learning, 'REUSE_COVARIANCES', False)
+    plain_session, plain, _ = _scenario_session('local', tile_size=8, background_units=20)
+    assert all(e._predict_memo is None and not e._unit_memo
+               for e in plain_session._local.model.book.experts.values())
+    assert len(plain) == len(snaps)
+    for a, b in zip(plain, snaps):
+        np.testing.assert_array_equal(a.prob, b.prob)
+        np.testing.assert_array_equal(a.var, b.var)
 
 
 def test_a_local_step_works_near_new_data_and_leaves_the_rest_of_the_map_alone():
@@ -329,23 +343,3 @@ def test_a_local_step_works_near_new_data_and_leaves_the_rest_of_the_map_alone()
         snap = session.step()
     assert snap.stats.converged and snap.stamp_ns == 9 * SEC
 
-
-def test_the_covariances_kept_between_steps_leave_the_local_maps_unchanged(monkeypatch):
-    pytest.importorskip('imgp_mapping.models.imgp.mixture')
-    from imgp_mapping.gp import learning
-
-    # The experts' kept unit covariances (training) and cross-covariances of the tiles' cells
-    # (prediction) change the cost of a step, not its numbers: every map of the run is the
-    # same bit for bit as with everything recomputed.
-    runs = {}
-    for reuse in (False, True):
-        monkeypatch.setattr(learning, 'REUSE_COVARIANCES', reuse)
-        session, snaps, _ = _scenario_session('local', tile_size=8, background_units=20)
-        runs[reuse] = snaps
-        kept = [e for e in session._local.model.book.experts.values()
-                if e._predict_memo is not None]
-        assert bool(kept) == reuse
-    assert len(runs[False]) == len(runs[True])
-    for plain, reused in zip(runs[False], runs[True]):
-        np.testing.assert_array_equal(plain.prob, reused.prob)
-        np.testing.assert_array_equal(plain.var, reused.var)
