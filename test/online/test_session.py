@@ -342,4 +342,3 @@ def test_a_local_step_works_near_new_data_and_leaves_the_rest_of_the_map_alone()
     while not session.idle:
         snap = session.step()
     assert snap.stats.converged and snap.stamp_ns == 9 * SEC
-
