@@ -50,7 +50,7 @@ from imgp_mapping.gp.covariances import (cross_covariance, expand_observations,
                                          observation_covariance, self_covariance)
 from imgp_mapping.gp.hyper import cap_length_scale, GPError, HyperBounds, Hyperparameters
 from imgp_mapping.gp.kernels import Kernel, Matern32
-from imgp_mapping.gp.learning import HyperparameterLearning
+from imgp_mapping.gp.learning import HyperparameterLearning, kept_prefix
 from imgp_mapping.gp.linalg import cholesky_jitter, delete_factor_rows, single_blas
 from imgp_mapping.gp.quadrature import QuadratureConfig
 import numpy as np
@@ -106,6 +106,13 @@ class _PredictionMemo:
         """Forget the points where ``keep`` is False."""
         self.keys, self.points = self.keys[keep], self.points[keep]
         self.u, self.used = self.u[:, keep], self.used[keep]
+
+    def forget_rows(self, index: NDArray[np.intp]) -> None:
+        """Cut the sorted observation positions ``index`` out of the kept rows."""
+        keep = kept_prefix(index, self.rows)
+        if keep is not None:
+            self.u = self.u[keep]
+            self.rows = int(keep.size)
 
 
 class GPExpert(HyperparameterLearning):
@@ -397,6 +404,10 @@ class GPExpert(HyperparameterLearning):
             if memo.idle >= limit:
                 self._predict_memo = None
 
+    def _renode(self) -> None:
+        super()._renode()
+        self._predict_memo = None  # new nodes, new cross-covariances
+
     def _inverse_factor(self) -> NDArray[np.float64]:
         """Return ``(n, n)`` ``L^-1`` of the current factor (cached while it is current)."""
         chol = self._chol
@@ -565,13 +576,8 @@ class GPExpert(HyperparameterLearning):
             raise GPError(msg)
         keep = np.setdiff1d(np.arange(self.n), index)
         self._forget_rows(index)
-        memo = self._predict_memo
-        if memo is not None:
-            gone = index[index < memo.rows]
-            if gone.size:
-                kept = np.setdiff1d(np.arange(memo.rows), gone)
-                memo.u = memo.u[kept]
-                memo.rows = int(kept.size)
+        if self._predict_memo is not None:
+            self._predict_memo.forget_rows(index)
         if self._factor is None:
             self.obs = self.obs.subset(keep)
             self._nodes = self._nodes.subset(keep)

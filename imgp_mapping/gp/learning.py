@@ -27,7 +27,6 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 import math
-from typing import Any
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.covariances import (expand_observations, node_distance_blocks, NodeSet,
@@ -74,8 +73,6 @@ class HyperparameterLearning(ABC):
     _jitter: float
     # length-scale -> (m, K1, dK1) over the first m observations (see _unit_covariance)
     _unit_memo: dict[float, tuple[int, NDArray[np.float64], NDArray[np.float64]]]
-    # the cross-covariances kept for prediction (GPExpert); dropped with the nodes
-    _predict_memo: Any
 
     @property
     @abstractmethod
@@ -249,9 +246,8 @@ class HyperparameterLearning(ABC):
     def _forget_rows(self, index: NDArray[np.intp]) -> None:
         """Cut the sorted observation positions ``index`` out of the kept covariances."""
         for key, (m, k, dk) in list(self._unit_memo.items()):
-            gone = index[index < m]
-            if gone.size:
-                keep = np.setdiff1d(np.arange(m), gone)
+            keep = kept_prefix(index, m)
+            if keep is not None:
                 cut = np.ix_(keep, keep)
                 self._unit_memo[key] = (int(keep.size), k[cut], dk[cut])
 
@@ -301,10 +297,21 @@ class HyperparameterLearning(ABC):
 
     def _renode(self) -> None:
         self._unit_memo.clear()  # new nodes, new covariances
-        self._predict_memo = None
         self._reference_length = self.hyper.length_scale
         self._nodes = expand_observations(self.obs, length_scale=self._reference_length,
                                           quadrature=self.quadrature)
+
+
+def kept_prefix(index: NDArray[np.intp], m: int) -> NDArray[np.intp] | None:
+    """
+    Return the positions among the first ``m`` that survive removing ``index``.
+
+    ``None`` when none of ``index`` is below ``m`` (a memo of the first ``m`` observations is
+    then unchanged by the removal).
+
+    """
+    gone = index[index < m]
+    return np.setdiff1d(np.arange(m), gone) if gone.size else None
 
 
 def _assemble(old: NDArray[np.float64], rows: NDArray[np.float64],
