@@ -85,6 +85,11 @@ class _PredictionMemo:
     :func:`~imgp_mapping.gp.covariances.cross_covariance` computes it (one observation's nodes
     summed in order), so the prediction is the same bit for bit.
 
+    It also keeps the predictive ``mean`` and ``var`` of the points predicted with the current
+    factor (``have``): an expert whose observations and hyperparameters did not change since
+    (the same factor object) answers them without solving again. Only the arithmetic's
+    grouping differs (which points share a BLAS call), by rounding at most.
+
     """
 
     length_scale: float
@@ -93,6 +98,10 @@ class _PredictionMemo:
     points: NDArray[np.float64]      # (C, 2) their locations [m]
     u: NDArray[np.float64]           # (rows, C)
     used: NDArray[np.int64]          # (C,) the call that last asked for each point
+    mean: NDArray[np.float64]        # (C,) predictive mean with ``factor``, where ``have``
+    var: NDArray[np.float64]         # (C,) predictive variance with ``factor``
+    have: NDArray[np.bool_]          # (C,) mean and var are current
+    factor: object = None            # the factor they were predicted with
     calls: int = 0                   # calls so far
     idle: int = 0                    # prediction rounds since the expert was last asked
 
@@ -100,12 +109,20 @@ class _PredictionMemo:
     def empty(cls, length_scale: float, rows: int) -> _PredictionMemo:
         """Return a memo of no points for ``rows`` observations."""
         return cls(length_scale, rows, np.zeros(0, dtype=np.int64), np.zeros((0, 2)),
-                   np.zeros((rows, 0)), np.zeros(0, dtype=np.int64))
+                   np.zeros((rows, 0)), np.zeros(0, dtype=np.int64), np.zeros(0),
+                   np.zeros(0), np.zeros(0, dtype=bool))
 
-    def keep_columns(self, keep: NDArray[np.bool_]) -> None:
-        """Forget the points where ``keep`` is False."""
+    def keep_columns(self, keep: NDArray[np.bool_] | NDArray[np.intp]) -> None:
+        """Keep the points ``keep`` selects (a mask or an order), forget the others."""
         self.keys, self.points = self.keys[keep], self.points[keep]
         self.u, self.used = self.u[:, keep], self.used[keep]
+        self.mean, self.var, self.have = self.mean[keep], self.var[keep], self.have[keep]
+
+    def predicted_with(self, factor: object) -> None:
+        """Forget the kept predictions unless they were made with ``factor``."""
+        if self.factor is not factor:
+            self.have[:] = False
+            self.factor = factor
 
     def forget_rows(self, index: NDArray[np.intp]) -> None:
         """Cut the sorted observation positions ``index`` out of the kept rows."""
@@ -313,11 +330,35 @@ class GPExpert(HyperparameterLearning):
         kern = self.kernel
         if self.n == 0:
             return np.zeros(m), kern.diag(x)
-        mean = np.empty(m)
-        var = np.empty(m)
         cols = (self._memo_columns(x, np.asarray(keys, dtype=np.int64))
                 if keys is not None and learning.REUSE_COVARIANCES else None)
         memo = self._predict_memo
+        if cols is not None and memo is not None:
+            # the points predicted with this very factor are answered from the memo
+            memo.predicted_with(self._chol)
+            need = ~memo.have[cols]
+            if need.any():
+                mu, v = self._predict_block(x[need], block, cols[need], memo, m)
+                memo.mean[cols[need]], memo.var[cols[need]] = mu, v
+                memo.have[cols[need]] = True
+            return memo.mean[cols], memo.var[cols]
+        return self._predict_block(x, block, None, None, m)
+
+    def _predict_block(self, x: NDArray[np.float64], block: int,
+                       cols: NDArray[np.intp] | None, memo: _PredictionMemo | None,
+                       size: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Predict points ``x`` in blocks, from the memo's columns ``cols`` when given.
+
+        ``size``: the points of the whole call, which chooses between solving with ``L`` and
+        multiplying by ``L^-1``, so that a point's arithmetic does not depend on how many of
+        the call's points the memo answered.
+
+        """
+        kern = self.kernel
+        m = x.shape[0]
+        mean = np.empty(m)
+        var = np.empty(m)
 
         def cross(j: int, transpose: bool = False) -> NDArray[np.float64]:
             if cols is None or memo is None:
@@ -331,7 +372,7 @@ class GPExpert(HyperparameterLearning):
         # A large expert and many points: multiply by L^-1 (BLAS trmm, made once per factor)
         # instead of solving with L (trsm) for every block; the same flops, but trmm ran
         # faster (docs/results.md, "Implementation timings").
-        if self.n < _INVERSE_PREDICT_MIN or m < self.n // 2:
+        if self.n < _INVERSE_PREDICT_MIN or size < self.n // 2:
             for j in range(0, m, max(int(block), 1)):
                 ks = cross(j)
                 mean[j:j + block] = ks @ self._alpha
@@ -382,13 +423,15 @@ class GPExpert(HyperparameterLearning):
                 memo = _PredictionMemo.empty(length_scale, n)
                 missing = np.ones(keys.shape[0], dtype=bool)
             fresh = cross_covariance(kern1, x[missing], self._nodes, transpose=True)
-            all_keys = np.concatenate([memo.keys, keys[missing]])
-            order = np.argsort(all_keys, kind='stable')
-            memo.keys = all_keys[order]
-            memo.points = np.concatenate([memo.points, x[missing]])[order]
-            memo.u = np.concatenate([memo.u, fresh], axis=1)[:, order]
-            memo.used = np.concatenate([memo.used, np.zeros(int(missing.sum()),
-                                                            dtype=np.int64)])[order]
+            add = int(missing.sum())
+            memo.keys = np.concatenate([memo.keys, keys[missing]])
+            memo.points = np.concatenate([memo.points, x[missing]])
+            memo.u = np.concatenate([memo.u, fresh], axis=1)
+            memo.used = np.concatenate([memo.used, np.zeros(add, dtype=np.int64)])
+            memo.mean = np.concatenate([memo.mean, np.zeros(add)])
+            memo.var = np.concatenate([memo.var, np.zeros(add)])
+            memo.have = np.concatenate([memo.have, np.zeros(add, dtype=bool)])
+            memo.keep_columns(np.argsort(memo.keys, kind='stable'))
         cols = np.searchsorted(memo.keys, keys)
         memo.used[cols] = memo.calls
         memo.calls += 1

@@ -649,6 +649,33 @@ def test_kept_cross_covariances_give_the_same_prediction_bit_for_bit():
         np.testing.assert_array_equal(plain[1], kept[1])
 
 
+def test_points_predicted_with_the_same_factor_are_answered_without_solving_again():
+    rng = np.random.default_rng(5)
+    e = GPExpert(beam_obs(rng, scans=30, per_scan=10), hyper=Hyperparameters(0.3, 1.0, 0.1))
+    xs = rng.uniform(0.0, 6.0, (400, 2))
+    keys = np.arange(400, dtype=np.int64)
+    solved = []
+    block = e._predict_block
+
+    def counting(x, *args):
+        solved.append(x.shape[0])
+        return block(x, *args)
+
+    e._predict_block = counting
+    e.predict(xs[:300], keys=keys[:300])
+    mean, var = e.predict(xs[100:], keys=keys[100:])
+    assert solved == [300, 100]  # the 200 points already predicted with this factor
+    plain = e.predict(xs[100:])
+    np.testing.assert_allclose(mean, plain[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(var, plain[1], rtol=0, atol=1e-12)
+    e.append(beam_obs(rng, scans=1, per_scan=10))  # a new factor: every point again
+    mean, var = e.predict(xs[100:], keys=keys[100:])
+    assert solved[-1] == 300
+    plain = e.predict(xs[100:])
+    np.testing.assert_allclose(mean, plain[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(var, plain[1], rtol=0, atol=1e-12)
+
+
 def test_an_expert_not_asked_drops_its_kept_cross_covariances():
     rng = np.random.default_rng(6)
     e = GPExpert(beam_obs(rng, scans=4), hyper=Hyperparameters(0.3, 1.0, 0.1))
