@@ -31,9 +31,10 @@ when the grid grows. A step predicts only the tiles that are *due*:
   A settled tile keeps only its median, so memory grows with the tiles that changed within the
   window, not with the map times the window.
 
-Every tile that is not settled is due at every step. :meth:`TiledMaps.refresh` reopens the
-settled tiles that were predicted longest ago, a few per step, so that what changes a map
-slowly and everywhere (the trained experts' theta) reaches every tile in time.
+Every tile that is not settled is due at every step, or with a limit the tiles new data
+restarted and then those waiting longest (:meth:`TiledMaps.due`). :meth:`TiledMaps.refresh`
+reopens the settled tiles that were predicted longest ago, a few per step, so that what
+changes a map slowly and everywhere (the trained experts' theta) reaches every tile in time.
 :meth:`TiledMaps.compose` writes the tiles that changed into whole-grid arrays, kept between
 steps and re-placed when the grid grows.
 
@@ -67,6 +68,7 @@ class _Tile:
     updated: int = 0  # the step of the last map
     settled: bool = False
     holding: bool = False  # reopened: shows its settled median until the window is full
+    refreshed: bool = False  # reopened by refresh only (nothing near it changed)
 
 
 class TiledMaps:
@@ -125,6 +127,7 @@ class TiledMaps:
         keys = self.keys_near(points, radius)
         for key in keys:
             tile = self._tiles.setdefault(key, _Tile())
+            tile.refreshed = False
             if restart:
                 tile.median = MedianMap((self.tile, self.tile), burn_in=self.burn_in,
                                         tolerance=self.tolerance,
@@ -154,6 +157,7 @@ class TiledMaps:
         settled.sort()
         for _, key in settled[:count]:
             self._reopen(self._tiles[key])
+            self._tiles[key].refreshed = True
         return min(count, len(settled))
 
     def settle_all(self) -> None:
@@ -162,14 +166,35 @@ class TiledMaps:
             if not tile.settled and tile.prob is not None:
                 tile.settled, tile.median, tile.holding = True, None, False
 
-    def due(self) -> list[Key]:
-        """Return the tiles to predict this step (every tile not settled), sorted."""
-        return sorted(k for k, t in self._tiles.items() if not t.settled)
+    def due(self, limit: int = 0) -> list[Key]:
+        """
+        Return the tiles to predict this step, sorted: every tile not settled, or ``limit``.
+
+        With ``limit`` > 0, every tile that shows no map since new data restarted it (it must
+        be predicted for the map to hold that data), then the other unsettled tiles whose last
+        map is oldest, up to ``limit`` tiles in all; the others wait for a later step.
+
+        """
+        open_ = [(t.prob is not None, t.updated, k) for k, t in self._tiles.items()
+                 if not t.settled]
+        if 0 < limit < len(open_):
+            open_.sort()
+            must = sum(not shown for shown, _, _ in open_)
+            open_ = open_[:max(limit, must)]
+        return sorted(k for _, _, k in open_)
 
     @property
     def settled(self) -> bool:
-        """Return True when every tile has settled."""
-        return all(t.settled for t in self._tiles.values())
+        """
+        Return True when every tile has settled, or was reopened by :meth:`refresh` only.
+
+        A refreshed tile shows its settled median until its new window is full, so it does
+        not hold convergence back: otherwise, with ``refresh`` reopening a few tiles every
+        step, every tile would never be settled at once and only ``max_iterations`` would
+        end the iterations.
+
+        """
+        return all(t.settled or t.refreshed for t in self._tiles.values())
 
     @property
     def n_tiles(self) -> int:
@@ -223,7 +248,7 @@ class TiledMaps:
         else:
             tile_prob, tile_var = median.probability, median.variance
         if (enough and change <= self.tolerance) or tile.since >= self.max_iterations:
-            tile.settled = True
+            tile.settled, tile.refreshed = True, False
             tile.median = None
         tile.prob, tile.var = tile_prob, tile_var
         self._changed.add(key)

@@ -77,6 +77,33 @@ def test_a_reopened_tile_keeps_its_median_until_its_new_window_is_full():
     assert np.allclose(t.compose(grid)[0], 0.1)
 
 
+def test_a_limit_predicts_every_restarted_tile_then_those_waiting_longest():
+    t = tiles(burn_in=0, min_samples=5, window=5)
+    centre = 0.4  # tile side 0.8 m: tile (i, 0) holds x = 0.8 i + centre
+    t.mark(np.array([[0.8 * i + centre, centre] for i in range(4)]), 0.01, restart=True)
+    assert t.due(limit=2) == t.due() == [(i, 0) for i in range(4)]  # none shows a map yet
+    for i, key in enumerate(t.due()):
+        for _ in range(i + 1):  # tile (i, 0) last updated later the larger i
+            t.update(key, np.full((8, 8), 0.5), np.full((8, 8), 0.1))
+    assert t.due(limit=2) == [(0, 0), (1, 0)]
+    t.mark(np.array([[0.8 * 3 + centre, centre]]), 0.01, restart=True)  # new data on (3, 0)
+    assert t.due(limit=2) == [(0, 0), (3, 0)]
+    assert t.due(limit=1) == [(3, 0)]
+    assert t.due(limit=0) == [(i, 0) for i in range(4)]
+
+
+def test_a_tile_reopened_by_refresh_only_does_not_hold_convergence_back():
+    t = tiles(burn_in=0, min_samples=2, window=2)
+    t.mark(np.array([[0.05, 0.05]]), 0.01, restart=True)
+    for _ in range(3):
+        t.update((0, 0), np.full((8, 8), 0.7), np.full((8, 8), 0.1))
+    assert t.settled and t.refresh(5) == 1
+    assert t.due() == [(0, 0)] and t.settled  # predicted again, showing its median
+    t.update((0, 0), np.full((8, 8), 0.7), np.full((8, 8), 0.1))
+    t.mark(np.array([[0.05, 0.05]]), 0.01, restart=False)  # now an expert nearby changed
+    assert not t.settled
+
+
 def test_a_tile_settles_after_max_iterations():
     t = tiles(burn_in=0, max_iterations=4, tolerance=0.0)
     t.mark(np.array([[0.05, 0.05]]), 0.01, restart=True)
