@@ -18,11 +18,15 @@ Local iterations of OM_IMGP: a step's work follows what changed, not the size of
 One :meth:`LocalSteps.step` is Alg. 1's lines 6-7 on a part of the mixture:
 
 - the sweep visits the units within the gate's reach (``gate_cutoff * phi``) of the units
-  added in the last ``settle`` steps (new data needs a few sweeps to settle in, as Alg. 1's
-  burn-in does offline), and a bounded ``background`` of the others drawn at random, so that
-  the whole partition keeps mixing at a constant cost per step. Moves do not spread the
-  sweep: at equilibrium the sampler keeps moving units on the experts' borders everywhere,
-  and following those moves would sweep the whole map again;
+  added recently, each in ``settle`` sweeps (new data needs a few sweeps to settle in, as
+  Alg. 1's burn-in does offline), and a bounded ``background`` of the others drawn at random,
+  so that the whole partition keeps mixing at a constant cost per step. With ``limit``, a step
+  sweeps at most that many of the units near new data, those swept least first (ties at
+  random); the others wait, their sweeps still owed. Without it, while data arrive every step
+  the units of the last ``settle`` batches are all swept, which with large batches is the
+  whole map: slow steps make large batches and large batches make slow steps. Moves do not
+  spread the sweep: at equilibrium the sampler keeps moving units on the experts' borders
+  everywhere, and following those moves would sweep the whole map again;
 - only the experts whose observations changed are trained (``learn='changed'``);
 - the step returns the *changed region*: points on the units added and on the units near
   new data that moved (the background's moves are left to the session's slow refresh: they
@@ -91,14 +95,16 @@ class LocalSteps:
     background
         units of the rest swept per step, drawn at random.
     settle
-        steps during which the units near new data are swept.
+        sweeps owed to a unit near new data.
+    limit
+        most units near new data swept per step (0: all of them).
     changed_region
         ``'units'``: the region is the units added and moved; ``'experts'``: every unit of
         the experts that changed.
 
     """
 
-    def __init__(self, model: IMGPMap, *, background: int, settle: int = 15,
+    def __init__(self, model: IMGPMap, *, background: int, settle: int = 15, limit: int = 0,
                  changed_region: Literal['units', 'experts'] = 'units') -> None:
         self.model = model
         cfg = model.config
@@ -109,8 +115,9 @@ class LocalSteps:
         self._index = SpatialHash(self.reach)
         self._indexed = 0
         self.settle = max(1, int(settle))
+        self.limit = max(0, int(limit))
         self.changed_region = changed_region
-        # units near recent data and the steps left to sweep them
+        # units near recent data and the sweeps they are still owed
         self._active = np.zeros(0, dtype=np.intp)
         self._left = np.zeros(0, dtype=np.intp)
 
@@ -144,6 +151,19 @@ class LocalSteps:
                             count=units.shape[0])
         return book.labels[first]
 
+    def _owed(self) -> NDArray[np.intp] | slice:
+        """Return which of the units near new data this step sweeps (``limit``)."""
+        n = self._active.shape[0]
+        if self.limit == 0 or n <= self.limit:
+            return slice(None)
+        tie = self.model.rng.random(n)
+        return np.lexsort((tie, -self._left))[:self.limit]
+
+    @property
+    def owed(self) -> int:
+        """Units near new data still owed a sweep."""
+        return int(self._active.shape[0])
+
     def step(self) -> LocalStep:
         """Sweep the units near what changed plus a background share; train what changed."""
         model, book = self.model, self.model.book
@@ -158,8 +178,9 @@ class LocalSteps:
             self._active = np.concatenate([self._active[keep], near])
             self._left = np.concatenate([self._left[keep],
                                          np.full(near.shape[0], self.settle, dtype=np.intp)])
-        active = local = np.sort(self._active)
-        self._left -= 1
+        chosen = self._owed()
+        active = local = np.sort(self._active[chosen])
+        self._left[chosen] -= 1
         self._active, self._left = self._active[self._left > 0], self._left[self._left > 0]
         spare = n - local.shape[0]
         if spare > 0 and self.background > 0:

@@ -75,3 +75,23 @@ def test_a_local_step_leaves_what_is_beyond_the_gates_reach_alone(sampler):
     # a background share reaches the far room again
     mixing = LocalSteps(model, background=10_000)
     assert mixing.step().stats.updated == model.n_units
+
+
+def test_a_bounded_step_sweeps_the_least_swept_first_and_pays_every_sweep_owed():
+    # Every unit is new to the steps, so each is owed `settle` sweeps; at most `limit` a step.
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel'), rng=np.random.default_rng(0))
+    model.add(Observations.concat([room(0.0, [1.5, 3.0], 1), room(40.0, [1.5, 3.0, 4.5], 2)]))
+    n = model.n_units
+    steps = LocalSteps(model, background=0, settle=2, limit=7)
+    assert n > 3 * 7
+    swept, owed = [], []
+    while True:
+        swept.append(steps.step().stats.updated)
+        owed.append(steps.owed)
+        if steps.owed == 0 or len(swept) > 100:
+            break
+    assert max(swept) == 7 and swept[-1] >= 1
+    assert sum(swept) == 2 * n  # every sweep owed was paid, none twice
+    # nobody had a second sweep before everybody had a first
+    assert owed[:n // 7] == [n] * (n // 7)
+    assert LocalSteps(model, background=0, settle=2).step().stats.updated == n  # no limit
