@@ -52,6 +52,12 @@ mapper:
     # units beyond what changed that a 'local' step sweeps, at random (the whole map keeps mixing)
     # [0, 10000000]
     background_units: 200
+    # most units near new data that a 'local' step sweeps, those swept least first (0: all of them)
+    # [0, 10000000]
+    settle_units: 0
+    # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
+    # (0: every tile not settled) [0, 10000000]
+    predict_tiles: 0
     # settled tiles a 'local' step predicts again, the oldest first (the experts' theta drifts
     # everywhere) [0, 1000000]
     refresh_tiles: 2

@@ -18,7 +18,7 @@ Map the first N training scans of Intel with the online session, a step every K 
 Issue 14, docs/results.md ("The online session's local step against the global one"); then
 steps until the session converges. Usage, from the repository root:
 
-    PYTHONPATH=. python3 tools/stream_steps.py local|global N K
+    PYTHONPATH=. python3 tools/stream_steps.py local|global N K [SETTLE_UNITS]
 
 """
 
@@ -36,6 +36,7 @@ def main() -> None:
     """Run the measurement and print its figures."""
     step_mode, n_scans = sys.argv[1], int(sys.argv[2])
     every = int(sys.argv[3]) if len(sys.argv) > 3 else 1
+    limit = int(sys.argv[4]) if len(sys.argv) > 4 else 0
     log = read_carmen(data_dir() / 'intel-corrected.log.gz')
     split = heldout_split(log.scans, rng=np.random.default_rng(0))
     held = split.is_heldout(len(log.scans))
@@ -43,7 +44,8 @@ def main() -> None:
     cfg = SessionConfig.of(resolution=0.1, max_length_scale=0.3, sampler='parallel',
                            proposal='lattice', stop_short=0.05, predict_margin=1.0,
                            admission='both', admission_cell=0.1, admission_hits=2,
-                           admission_crossings=1, admission_fresh_cells=3, step=step_mode)
+                           admission_crossings=1, admission_fresh_cells=3, step=step_mode,
+                           settle_units=limit)
     s = MappingSession(cfg, rng=np.random.default_rng(0))
     times = []
     t_all = time.perf_counter()
@@ -55,6 +57,11 @@ def main() -> None:
             t0 = time.perf_counter()
             s.step()
             times.append(time.perf_counter() - t0)
+            st = s.snapshot.stats if s.snapshot is not None else None
+            if st is not None and '-v' in sys.argv:
+                print('  step %d %.2f s swept %d predicted %d' % (
+                    st.iteration, times[-1], st.n_swept, st.n_predicted),
+                    {k: round(v, 2) for k, v in st.timings.items()}, flush=True)
     extra = 0
     while not s.idle and extra < 200:
         s.step()

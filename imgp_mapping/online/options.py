@@ -71,6 +71,12 @@ class OnlineOptions(OptionGroup):
     background_units: int = option(200, "units beyond what changed that a 'local' step "
                                    'sweeps, at random (the whole map keeps mixing)', low=0,
                                    high=10_000_000)
+    settle_units: int = option(0, "most units near new data that a 'local' step sweeps, "
+                               'those swept least first (0: all of them)', low=0,
+                               high=10_000_000)
+    predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
+                                'restarted, then those waiting longest (0: every tile not '
+                                'settled)', low=0, high=10_000_000)
     refresh_tiles: int = option(2, "settled tiles a 'local' step predicts again, the oldest "
                                 "first (the experts' theta drifts everywhere)", low=0,
                                 high=1_000_000)

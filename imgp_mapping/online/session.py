@@ -29,8 +29,11 @@ Backends:
   restarts it, as the offline algorithm would on the larger data set). Line 11: the session is
   *converged* when nothing is buffered, at least ``min_samples`` maps are in the median and it
   changed by less than ``tolerance`` (mean absolute change of the probability), or after
-  ``max_iterations`` iterations without new data. A converged session stops iterating until
-  new data arrives. The defaults follow :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
+  ``max_iterations`` iterations without new data. With ``step='local'`` line 11 is decided per
+  tile (:mod:`imgp_mapping.online.tiles`, each tile settling after at most ``max_iterations``
+  maps of its own): converged when every tile has settled and every unit near new data has
+  had its sweeps. A converged session stops iterating until new data arrives. The defaults
+  follow :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
 - ``'ogm'``: the log-odds occupancy grid, :class:`imgp_mapping.models.ogm.OccupancyGridMap`;
   deterministic, converged as soon as everything buffered is integrated. Its variance is the
   Bernoulli variance ``p (1 - p)`` of observed cells and :data:`UNOBSERVED_VARIANCE` elsewhere.
@@ -257,6 +260,9 @@ class MappingSession:
         self._reset_requested = False
         self._snapshot: Snapshot | None = None
         self._admission = Admission(config.admission)
+        # (lo, hi) corners of every beam buffered since the start or the last reset, with
+        # the growth margin: the door refuses a scan that would grow the grid too far
+        self._extent: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._clear()
 
     def _clear(self) -> None:
@@ -311,6 +317,7 @@ class MappingSession:
             msg = 'beams must have finite origins and endpoints'
             raise SessionError(msg)
         with self._lock:
+            self._check_extent(beams)
             beams = self._admission.admit(beams)
             if not self._pending:
                 self._pending_since = time.monotonic()
@@ -318,9 +325,36 @@ class MappingSession:
             self._pending_scans += 1
             self._pending_stamp = max(self._pending_stamp, int(stamp_ns))
 
+    def _check_extent(self, beams: Beams) -> None:
+        """
+        Refuse a scan that would grow the grid beyond ``max_cells`` (absurd, finite values).
+
+        It is refused here, before it joins a batch, so that it never fails the step that
+        would integrate the good scans buffered beside it. The estimate is at least the cells
+        the grid would have.
+
+        """
+        if self.config.fixed_bounds is not None or len(beams) == 0:
+            return
+        margin = self.config.online.grow_margin
+        xy = np.concatenate([beams.origins, beams.endpoints])
+        lo, hi = xy.min(axis=0) - margin, xy.max(axis=0) + margin
+        if self._extent is not None:
+            lo, hi = np.minimum(lo, self._extent[0]), np.maximum(hi, self._extent[1])
+        with np.errstate(over='ignore', invalid='ignore'):
+            cells = float(np.prod(np.ceil((hi - lo) / self.config.grid.resolution) + 1.0))
+        if not cells <= self.config.online.max_cells:
+            msg = f'the scan reaches ({xy.min(axis=0)[0]:.3g}, {xy.min(axis=0)[1]:.3g}) to ' \
+                  f'({xy.max(axis=0)[0]:.3g}, {xy.max(axis=0)[1]:.3g}) m: the grid would ' \
+                  f'grow to about {cells:.3g} cells, more than max_cells ' \
+                  f'{self.config.online.max_cells!r}'
+            raise SessionError(msg)
+        self._extent = (lo, hi)
+
     def reset(self) -> None:
         """Forget every observation, buffered or integrated, at the next step."""
         with self._lock:
+            self._extent = None
             self._pending.clear()
             self._pending_scans = 0
             self._pending_stamp = 0
@@ -423,10 +457,9 @@ class MappingSession:
             self._last_prob = prob
         pending = self.pending_beams
         offered, admitted, rejected = self.admission_counts
-        if self._tiles is not None:  # Alg. 1, line 11 per tile, as the global rule caps it
-            self._converged = pending == 0 and (
-                self._tiles.settled
-                or self._since_data >= self.config.convergence.max_iterations)
+        if self._tiles is not None:  # Alg. 1, line 11 per tile, each capped by its own maps
+            self._converged = (pending == 0 and self._tiles.settled
+                               and (self._local is None or self._local.owed == 0))
             if self._converged:
                 self._tiles.settle_all()  # the maps shown stay until new data reopens them
         elif backend.deterministic:
@@ -471,7 +504,7 @@ class MappingSession:
         if stop():
             return None
         t0 = time.perf_counter()
-        keys = tiles.due()
+        keys = tiles.due(self.config.online.predict_tiles)
         mask = self._prediction_mask()
         parts: list[NDArray[np.float64]] = []
         names: list[NDArray[np.int64]] = []
@@ -563,7 +596,8 @@ class MappingSession:
         assert isinstance(backend, IMGPModel)
         online, rule = self.config.online, self.config.convergence
         self._local = LocalSteps(backend.model, background=online.background_units,
-                                 settle=rule.burn_in + rule.min_samples)
+                                 settle=rule.burn_in + rule.min_samples,
+                                 limit=online.settle_units)
         self._tiles = TiledMaps(self.config.grid.resolution, online.tile_size,
                                 burn_in=rule.burn_in, tolerance=rule.tolerance,
                                 min_samples=rule.min_samples, window=online.median_window,

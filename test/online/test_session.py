@@ -342,3 +342,58 @@ def test_a_local_step_works_near_new_data_and_leaves_the_rest_of_the_map_alone()
     while not session.idle:
         snap = session.step()
     assert snap.stats.converged and snap.stamp_ns == 9 * SEC
+
+
+def test_bounded_local_steps_sweep_and_predict_at_most_their_limits_and_settle_everything():
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    # A scan a step, then steps without data: with limits, each step sweeps at most
+    # `settle_units` units and predicts the tiles new data restarted plus `predict_tiles`;
+    # the session converges only once every sweep owed is paid, on a map like the unbounded.
+    finals = {}
+    for limits in ({}, {'settle_units': 6, 'predict_tiles': 1}):
+        config = SessionConfig.of(backend='imgp', resolution=0.4, burn_in=1, min_samples=2,
+                                  max_iterations=400, tile_size=8, background_units=0,
+                                  refresh_tiles=1, **limits)
+        session = MappingSession(config, rng=np.random.default_rng(3))
+        snaps = []
+        for k, (pose, ranges) in enumerate(scans_in_a_box(4)):
+            session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=(k + 1) * SEC)
+            snaps.append(session.step())
+        while not session.idle and len(snaps) < 400:
+            snaps.append(session.step())
+        assert snaps[-1].stats.converged and session._local.owed == 0
+        finals[bool(limits)] = snaps[-1]
+        if limits:
+            assert max(s.stats.n_swept for s in snaps) == 6
+            assert all(s.stats.n_predicted <= 64 for s in snaps[4:])  # no new data: one tile
+            assert session._tiles.n_tiles > 1
+    assert finals[True].grid == finals[False].grid
+    assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.05
+
+
+@pytest.mark.parametrize('backend', ['ogm', 'imgp'])
+def test_a_scan_that_would_outgrow_max_cells_is_refused_at_the_door_and_the_rest_is_mapped(
+        backend):
+    # A good scan, then absurd finite poses and a reading far beyond the grid, in one batch:
+    # the absurd ones are refused as they arrive, the good one is integrated at the next step.
+    config = SessionConfig.of(backend=backend, resolution=0.2, max_cells=20_000,
+                              burn_in=0, min_samples=1, max_iterations=2)
+    session = MappingSession(config, rng=np.random.default_rng(0))
+    (pose, ranges), (pose2, ranges2) = scans_in_a_box(2)
+    session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
+    for bad in [(1e308, 0.0, 0.0), (-1e308, 1e308, 0.0), (5e3, 0.0, 0.0)]:
+        with pytest.raises(SessionError, match='max_cells'):
+            session.add_scan(bad, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=2 * SEC)
+    far = np.full(ANGLES.shape, 1e30)
+    with pytest.raises(SessionError, match='max_cells'):
+        session.add_scan(pose, ANGLES, far, range_min=0.1, range_max=1e31, stamp_ns=2 * SEC)
+    assert session.pending_beams == len(ranges)
+    snap = session.step()
+    assert snap is not None and snap.stats.n_scans == 1 and snap.stats.n_beams == len(ranges)
+    session.add_scan(pose2, ANGLES, ranges2, range_min=0.1, range_max=8.0, stamp_ns=3 * SEC)
+    while not session.idle:
+        snap = session.step()
+    assert snap.stats.n_scans == 2 and snap.stamp_ns == 3 * SEC
+    assert snap.grid.size <= 20_000
