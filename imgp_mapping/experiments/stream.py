@@ -21,8 +21,9 @@ times real time, as a robot's would reach the mapper node; the session steps as 
 can between them, as the node's worker does with ``iteration_period`` 0, and a step's map
 counts as published when ``--publish-period`` has passed since the last one (a converged map
 at once). Reported per quarter of the stream (by scan): the lag from a scan's arrival to the
-first published map that holds it (p50 / p95 / max), the step time (p50 / p95), the backlog
-(beams buffered, at most), the training set against the beams offered, and the peak memory;
+first published map that holds it (p50 / p95 / max), the step time (p50 / p95) and each of
+its stages' (``stage_s``: integrate, clustering, learning, prediction), the backlog (beams
+buffered, at most), the training set against the beams offered, and the peak memory;
 at the end the held-out AUC (``--heldout-seed``) of the last map and of the log-odds grid on
 the same scans. Single process, no ROS: what the node adds (DDS, messages) is
 ``demo --log``'s to measure.
@@ -85,7 +86,8 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
     t_log0 = scans[0].stamp
     arrival = np.full(len(scans), math.nan)
     held = np.full(len(scans), math.nan)  # wall time of the first published map holding it
-    steps: list[tuple[int, float, int]] = []  # (scans arrived, step seconds, backlog)
+    # (scans arrived, step seconds, backlog, seconds per stage)
+    steps: list[tuple[int, float, int, dict[str, float]]] = []
     quarter_mem: list[float] = []
     published_upto = 0
     last_pub = -math.inf
@@ -114,9 +116,10 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         tic = time.perf_counter()
         out = session.step()
         toc = time.perf_counter()
-        steps.append((i, toc - tic, backlog))
         if out is None:
+            steps.append((i, toc - tic, backlog, {}))
             continue
+        steps.append((i, toc - tic, backlog, out.stats.timings))
         snap = out
         wall = time.monotonic() - t0
         if out.stats.converged or wall - last_pub >= publish_period:
@@ -142,6 +145,8 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
             'scans': [lo, hi], 'lag_s': _quantiles(lags),
             'scans_never_published': int(np.sum(~np.isfinite(lag))),
             'step_s': _quantiles([st[1] for st in in_q]), 'steps': len(in_q),
+            'stage_s': {name: _quantiles([st[3].get(name, 0.0) for st in in_q])
+                        for name in sorted({k for st in in_q for k in st[3]})},
             'backlog_beams_max': max((st[2] for st in in_q), default=0),
             'peak_rss_mb': quarter_mem[q] if q < len(quarter_mem) else None})
     report: dict[str, Any] = {

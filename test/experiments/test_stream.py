@@ -40,6 +40,10 @@ def test_a_streamed_log_is_published_whole(tmp_path: Path, capsys) -> None:
         assert 0.0 <= q['lag_s']['p50'] <= q['lag_s']['p95'] <= q['lag_s']['max']
         assert q['peak_rss_mb'] > 0
     assert sum(q['steps'] for q in report['quarters']) >= 1
+    stages = [q['stage_s'] for q in report['quarters'] if q['steps']]
+    assert stages and all(set(st) >= {'integrate', 'prediction'} for st in stages)
+    assert all(0.0 <= st['prediction']['p50'] <= q['step_s']['max']
+               for q in report['quarters'] if q['steps'] for st in [q['stage_s']])
     assert 'heldout_auc' not in report  # no held-out blocks asked for
 
 
