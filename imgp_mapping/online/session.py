@@ -31,9 +31,9 @@ Backends:
   changed by less than ``tolerance`` (mean absolute change of the probability), or after
   ``max_iterations`` iterations without new data. With ``step='local'`` line 11 is decided per
   tile (:mod:`imgp_mapping.online.tiles`, each tile settling after at most ``max_iterations``
-  maps of its own): converged when every tile has settled and every unit near new data has
-  had its sweeps. A converged session stops iterating until new data arrives. The defaults
-  follow :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
+  maps of its own): converged when every tile has settled. A converged session stops
+  iterating until new data arrives. The defaults follow
+  :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
 - ``'ogm'``: the log-odds occupancy grid, :class:`imgp_mapping.models.ogm.OccupancyGridMap`;
   deterministic, converged as soon as everything buffered is integrated. Its variance is the
   Bernoulli variance ``p (1 - p)`` of observed cells and :data:`UNOBSERVED_VARIANCE` elsewhere.
@@ -458,8 +458,7 @@ class MappingSession:
         pending = self.pending_beams
         offered, admitted, rejected = self.admission_counts
         if self._tiles is not None:  # Alg. 1, line 11 per tile, each capped by its own maps
-            self._converged = (pending == 0 and self._tiles.settled
-                               and (self._local is None or self._local.owed == 0))
+            self._converged = pending == 0 and self._tiles.settled
             if self._converged:
                 self._tiles.settle_all()  # the maps shown stay until new data reopens them
         elif backend.deterministic:
