@@ -45,7 +45,8 @@ from imgp_mapping.eval.heldout import heldout_split, score_map
 from imgp_mapping.files.logs.base import log_beams, select_scans
 from imgp_mapping.models.ogm import OccupancyGridMap
 from imgp_mapping.online.session import MappingSession, SessionConfig
-from imgp_mapping.options import declarations, load_profile, PROFILES, unlimited_as_none
+from imgp_mapping.options import (declarations, load_profile, option_values, PROFILES,
+                                  unlimited_as_none)
 import numpy as np
 
 __all__ = ['main', 'stream']
@@ -59,8 +60,8 @@ def _quantiles(values: Sequence[float]) -> dict[str, float | None]:
             'max': float(a.max())}
 
 
-def session_config(profile: str, overrides: dict[str, Any]) -> SessionConfig:
-    """Return the session settings of a mapper profile (node-only settings left out)."""
+def session_config(profile: str | pathlib.Path, overrides: dict[str, Any]) -> SessionConfig:
+    """Return the session settings of a mapper profile or params file (node-only left out)."""
     names = {o.name for o in declarations(SessionConfig)}
     values = {k: v for k, v in load_profile(profile).items() if k in names}
     values.update(overrides)
@@ -157,7 +158,8 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         'training_observations': None if snap is None else snap.stats.n_observations,
         'experts': None if snap is None else snap.stats.n_experts,
         'converged': None if snap is None else snap.stats.converged,
-        'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+        'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        'settings': option_values(config)}
     if split is not None and snap is not None:
         report['heldout_auc'] = score_map(split, snap.grid, snap.prob)
         # the log-odds grid on every beam of the same scans, on the same grid
@@ -172,8 +174,12 @@ def _parser() -> argparse.ArgumentParser:
                                 description=__doc__.split('\n\n')[1] if __doc__ else None)
     p.add_argument('log', help='CARMEN log file (plain or gzip)')
     p.add_argument('--speed', type=float, default=1.0, help='times real time (default 1)')
-    p.add_argument('--profile', choices=sorted(PROFILES), default='real_laser',
-                   help='mapper profile in config/ (default: real_laser)')
+    source = p.add_mutually_exclusive_group()
+    source.add_argument('--profile', choices=sorted(PROFILES), default='real_laser',
+                        help='mapper profile in config/ (default: real_laser)')
+    source.add_argument('--params-file', type=pathlib.Path, default=None,
+                        help='a ROS params file (mapper: ros__parameters:) to load instead, '
+                             'as the mapper node loads it')
     p.add_argument('--step', choices=('local', 'global'), default=None,
                    help="the session's step (default: the profile's)")
     p.add_argument('--publish-period', type=float, default=0.0,
@@ -193,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     overrides = {} if args.step is None else {'step': args.step}
     try:
-        config = session_config(args.profile, overrides)
+        config = session_config(args.params_file or args.profile, overrides)
         report = stream(args.log, config, speed=args.speed, heldout_seed=args.heldout_seed,
                         publish_period=args.publish_period, max_seconds=args.max_seconds,
                         seed=args.seed, show=not args.quiet)

@@ -15,6 +15,7 @@
 """``stream`` replays a log on the wall clock and reports lag, steps, memory and AUC."""
 
 import json
+import math
 from pathlib import Path
 
 from imgp_mapping.experiments import stream
@@ -59,6 +60,24 @@ def test_the_command_writes_its_report(tmp_path: Path, capsys) -> None:
     assert report['step'] == 'global' and report['scans_arrived'] == 0
     assert all(q['scans_never_published'] == q['scans'][1] - q['scans'][0]
                for q in report['quarters'])
+
+
+def test_a_params_file_sets_the_session_and_the_report_says(tmp_path: Path, capsys) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=10, n_beams=10)
+    params = tmp_path / 'mine.yaml'
+    params.write_text('mapper:\n  ros__parameters:\n    resolution: 0.4\n'
+                      '    settle_units: 7\n    predict_tiles: 3\n')
+    code = stream.main([str(log), '--params-file', str(params), '--max-seconds', '0',
+                        '--quiet'])
+    assert code == 0
+    settings = json.loads(capsys.readouterr().out)['settings']
+    assert (settings['resolution'], settings['settle_units'], settings['predict_tiles']) == (
+        0.4, 7, 3)
+    assert settings['max_length_scale'] == math.inf  # not the real_laser profile's 0.3
+    params.write_text('mapper:\n  ros__parameters:\n    settle_units: -1\n')
+    assert stream.main([str(log), '--params-file', str(params), '--quiet']) == 2
+    assert 'settle_units' in capsys.readouterr().err
 
 
 def test_a_bad_log_is_refused(tmp_path: Path, capsys) -> None:
