@@ -58,6 +58,10 @@ mapper:
     # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
     # (0: every tile not settled) [0, 10000000]
     predict_tiles: 0
+    # how a later batch's units join the mixture: 'conditional' (drawn from Eq. 17 against the
+    # mixture as it stands) or 'gate' (drawn from the gate of Eq. 16 alone, cheaper; the sweeps
+    # then apply Eq. 17)
+    join: conditional
     # settled tiles a 'local' step predicts again, the oldest first (the experts' theta drifts
     # everywhere) [0, 1000000]
     refresh_tiles: 2

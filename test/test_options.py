@@ -277,8 +277,9 @@ def test_an_option_of_the_same_name_is_the_same_option_everywhere():
 def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     names = [o.name for o in MAPPER_PARAMETERS]
     # 39 before the groups; the session now composes every model group whole (+16)
-    # and the admission group (+5); the local step's and publication's options (+5)
-    assert len(names) == len(set(names)) == 65
+    # and the admission group (+5); the local step's and publication's options (+5);
+    # the local step's bounds and how later batches join (+3)
+    assert len(names) == len(set(names)) == 68
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -345,11 +346,12 @@ def test_the_paper_profile_is_every_default():
                        if o.name not in own | {'max_iterations', 'gate_backend'})
     assert profile_config('paper') == (MapLogConfig(), node_only)
     assert node_only == ['backend', 'background_units', 'bounds', 'grow_margin',
-                         'integration_delay', 'iteration_period', 'map_frame',
+                         'integration_delay', 'iteration_period', 'join', 'map_frame',
                          'map_save_path', 'max_beams', 'max_cells', 'median_window',
-                         'pose_tolerance', 'pose_topic', 'pose_wait', 'publish_period',
-                         'refresh_tiles', 'robots', 'scan_topic', 'step', 'tile_size',
-                         'unknown_variance', 'variance_scale']
+                         'pose_tolerance', 'pose_topic', 'pose_wait', 'predict_tiles',
+                         'publish_period', 'refresh_tiles', 'robots', 'scan_topic',
+                         'settle_units', 'step', 'tile_size', 'unknown_variance',
+                         'variance_scale']
 
 
 # -- command-line flags and the docs --------------------------------------------------------

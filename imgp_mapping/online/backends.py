@@ -44,8 +44,9 @@ def imgp_config(config: SessionConfig) -> IMGPConfig:
     # Imported late: the 'ogm' backend does not need it.
     from imgp_mapping.models.imgp.config import IMGPConfig
 
-    # The session's model groups, as the offline loop carries map-log's.
-    return IMGPConfig.from_options(config)
+    # The session's model groups, as the offline loop carries map-log's; how later batches
+    # join is the online session's own (map-log's mixture takes one batch).
+    return IMGPConfig.from_options(config, join=config.online.join)
 
 
 def make_backend(config: SessionConfig, rng: np.random.Generator) -> MapModel:

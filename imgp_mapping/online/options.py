@@ -77,6 +77,10 @@ class OnlineOptions(OptionGroup):
     predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
                                 'restarted, then those waiting longest (0: every tile not '
                                 'settled)', low=0, high=10_000_000)
+    join: Literal['conditional', 'gate'] = option(
+        'conditional', "how a later batch's units join the mixture: 'conditional' (drawn "
+        "from Eq. 17 against the mixture as it stands) or 'gate' (drawn from the gate of "
+        'Eq. 16 alone, cheaper; the sweeps then apply Eq. 17)')
     refresh_tiles: int = option(2, "settled tiles a 'local' step predicts again, the oldest "
                                 "first (the experts' theta drifts everywhere)", low=0,
                                 high=1_000_000)

@@ -397,3 +397,16 @@ def test_a_scan_that_would_outgrow_max_cells_is_refused_at_the_door_and_the_rest
         snap = session.step()
     assert snap.stats.n_scans == 2 and snap.stamp_ns == 3 * SEC
     assert snap.grid.size <= 20_000
+
+
+def test_the_session_hands_how_later_batches_join_to_the_mixture():
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    from imgp_mapping.models.imgp.config import IMGPError
+    from imgp_mapping.online.backends import imgp_config
+
+    assert imgp_config(SessionConfig()).join == 'conditional'
+    assert imgp_config(SessionConfig.of(join='gate')).join == 'gate'
+    with pytest.raises(SessionError, match='join'):
+        SessionConfig.of(join='nearest')
+    with pytest.raises(IMGPError, match='join'):
+        imgp_config(SessionConfig()).__class__(join='nearest')

@@ -180,6 +180,13 @@ class IMGPConfig:
         density of the data); ``'lattice'``: one ancestral draw through the summed field
         (:meth:`FieldGate.draw_experts`), which reads one lattice point's experts per unit
         and no share at all. Both keep Eq. 17 invariant for a batch of one unit.
+    join
+        how the units of a later batch join the mixture. ``'conditional'``: each is drawn
+        from Eq. 17 against the mixture as it stands (the sampler's ``assign``);
+        ``'gate'``: each is drawn from the gate's Eq. 16 at its end point, with no predictive
+        density (a unit no expert's gate reaches starts a new expert, partitioned as the
+        first batch), and the sweeps that follow apply Eq. 17. The online local step sweeps
+        new units first, so their Eq. 17 step is paid once instead of twice.
     sweep_fraction
         share of the units an iteration updates, drawn at random each time (a random-scan
         sampler, with the same stationary distribution); units added since the last
@@ -228,6 +235,7 @@ class IMGPConfig:
     parallel_batches: int = shared(SamplerOptions, 'parallel_batches')
     proposal: Literal['shares', 'lattice'] = shared(SamplerOptions, 'proposal')
     sweep_fraction: float = shared(SamplerOptions, 'sweep_fraction')
+    join: Literal['conditional', 'gate'] = 'conditional'
     learn: Literal['all', 'changed'] = shared(ExpertOptions, 'learn')
 
     def __post_init__(self) -> None:
@@ -238,6 +246,9 @@ class IMGPConfig:
             raise IMGPError(msg)
         if self.proposal == 'lattice' and self.gate_backend != 'field':
             msg = "proposal 'lattice' draws from the field gate: it needs gate_backend 'field'"
+            raise IMGPError(msg)
+        if self.join not in ('conditional', 'gate'):
+            msg = f"join must be 'conditional' or 'gate', got {self.join!r}"
             raise IMGPError(msg)
         if self.gate_spacing is not None and not (math.isfinite(self.gate_spacing)
                                                   and self.gate_spacing > 0):

@@ -211,7 +211,8 @@ class IMGPMap:
 
         The first batch is partitioned by k-means and its experts are trained. Later batches
         join the existing mixture by the Gibbs conditional (Eq. 17), as the sampler assigns
-        new units, and are swept with the rest by :meth:`iterate`.
+        new units, or by the gate alone (``join='gate'``), and are swept with the rest by
+        :meth:`iterate`.
 
         Parameters
         ----------
@@ -244,8 +245,24 @@ class IMGPMap:
             book.partition(np.arange(self.n_units), self.config.hyper, self.rng)
             self.trainer.train(self.config.initial_learn_iters, all_experts=True)
             return
-        self.sampler.assign(self, np.arange(u_old, self.n_units))
+        new = np.arange(u_old, self.n_units)
+        if self.config.join == 'gate':
+            self._join_by_gate(new)
+        else:
+            self.sampler.assign(self, new)
         self._fresh_units.extend(range(u_old, self.n_units))
+
+    def _join_by_gate(self, units: NDArray[np.intp]) -> None:
+        """Give new ``units`` the experts drawn by the gate at their end points (Eq. 16)."""
+        book = self.book
+        assert book.obs is not None
+        first = np.fromiter((book.units[u][0] for u in units.tolist()), dtype=np.intp,
+                            count=units.shape[0])
+        target = self.gating.sample_experts(book.obs.end[first], book, self.rng)
+        joins = target >= 0
+        book.apply(units[joins], np.full(int(joins.sum()), -1, dtype=np.intp), target[joins])
+        if not joins.all():  # beyond every expert's gate: new experts, as the first batch
+            book.partition(units[~joins], book.new_hyper, self.rng)
 
     @single_blas
     def iterate(self, order: NDArray[np.intp] | None = None, *,

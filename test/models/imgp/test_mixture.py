@@ -14,6 +14,7 @@
 
 """OM_IMGP: Gibbs bookkeeping, Eq. 17 moments against fresh experts, prediction, median."""
 
+import dataclasses
 import math
 
 import eq17_reference
@@ -262,6 +263,41 @@ def test_incremental_add_joins_existing_mixture(sampler):
     assert prob.shape == (2,) and np.all((prob >= 0) & (prob <= 1)) and np.all(var >= 0)
     with pytest.raises(IMGPError, match='segment form'):
         model.add(beams_to_observations(beams, segment_form='mean'))
+
+
+def test_a_batch_joining_by_the_gate_takes_the_experts_the_gate_draws(monkeypatch):
+    # join='gate': no Eq. 17 density for the new units; each gets the expert the gate draws
+    # at its end point, or a new expert where no gate reaches; the sweeps then move them.
+    beams, obs, first, second = two_batches()
+    far = dataclasses.replace(second, start=second.start + 50.0, end=second.end + 50.0)
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel', join='gate'),
+                    rng=np.random.default_rng(5))
+    model.add(first)
+    model.iterate()
+    before = set(model.experts)
+    drawn = []
+    sample = model.gating.sample_experts
+
+    def spying(points, book, rng):
+        drawn.append((points.copy(), sample(points, book, rng)))
+        return drawn[-1][1]
+
+    monkeypatch.setattr(model.gating, 'sample_experts', spying)
+    monkeypatch.setattr(model.sampler, 'assign', None)  # never asked
+    model.add(Observations.concat([second, far]))
+    check_invariants(model)
+    (points, target), = drawn
+    n_near = target.shape[0] - len(beam_units(far))
+    assert 0 < n_near < target.shape[0]
+    assert np.all(target[:n_near] >= 0) and np.all(target[n_near:] == -1)
+    units = np.arange(model.n_units - target.shape[0], model.n_units)
+    labels = np.array([model.book.expert_of(u) for u in units])
+    np.testing.assert_array_equal(labels[:n_near], target[:n_near])
+    assert not set(labels[n_near:]) & before  # the far room: new experts
+    assert np.all(points[n_near:, 0] > 40.0) and np.all(points[:n_near, 0] < 20.0)
+    monkeypatch.undo()
+    model.iterate()
+    check_invariants(model)
 
 
 def test_prediction_modes_and_split_cap(obs):
