@@ -30,10 +30,9 @@ Backends:
   *converged* when nothing is buffered, at least ``min_samples`` maps are in the median and it
   changed by less than ``tolerance`` (mean absolute change of the probability), or after
   ``max_iterations`` iterations without new data. With ``step='local'`` line 11 is decided per
-  tile (:mod:`imgp_mapping.online.tiles`, each tile settling after at most ``max_iterations``
-  maps of its own): converged when every tile has settled. A converged session stops
-  iterating until new data arrives. The defaults follow
-  :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
+  tile (:mod:`imgp_mapping.online.tiles`): converged when every tile has settled, or after
+  ``max_iterations`` iterations without new data. A converged session stops iterating until
+  new data arrives. The defaults follow :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
 - ``'ogm'``: the log-odds occupancy grid, :class:`imgp_mapping.models.ogm.OccupancyGridMap`;
   deterministic, converged as soon as everything buffered is integrated. Its variance is the
   Bernoulli variance ``p (1 - p)`` of observed cells and :data:`UNOBSERVED_VARIANCE` elsewhere.
@@ -457,8 +456,10 @@ class MappingSession:
             self._last_prob = prob
         pending = self.pending_beams
         offered, admitted, rejected = self.admission_counts
-        if self._tiles is not None:  # Alg. 1, line 11 per tile, each capped by its own maps
-            self._converged = pending == 0 and self._tiles.settled
+        if self._tiles is not None:  # Alg. 1, line 11 per tile, as the global rule caps it
+            self._converged = pending == 0 and (
+                self._tiles.settled
+                or self._since_data >= self.config.convergence.max_iterations)
             if self._converged:
                 self._tiles.settle_all()  # the maps shown stay until new data reopens them
         elif backend.deterministic:
