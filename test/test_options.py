@@ -310,14 +310,16 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'proposal': 'lattice', 'beam_stride': 3, 'stop_short': 0.05,
                       'no_return_range': 0.0, 'predict_margin': 1.0, 'admission': 'both',
                       'admission_cell': 0.1, 'admission_hits': 2, 'admission_crossings': 1,
-                      'admission_fresh_cells': 3}
+                      'admission_fresh_cells': 3, 'settle_units': 400, 'join': 'gate'}
     config = MapperConfig.from_values(values)
     assert config.session.grid.resolution == 0.1
     assert config.session.observations.beam_stride == 3
     assert config.session.admission.rule == 'both' and config.session.admission.hits == 2
+    assert (config.session.online.settle_units, config.session.online.join) == (400, 'gate')
     offline, node_only = profile_config('real_laser')
-    assert node_only == []
-    assert {k: option_values(offline)[k] for k in values} == values
+    assert node_only == ['join', 'settle_units']  # the online session's (node, stream)
+    assert {k: option_values(offline)[k] for k in values if k not in node_only} == {
+        k: v for k, v in values.items() if k not in node_only}
 
 
 def test_a_profile_with_unknown_names_is_refused_naming_them(tmp_path):

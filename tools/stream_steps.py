@@ -18,7 +18,7 @@ Map the first N training scans of Intel with the online session, a step every K 
 Issue 14, docs/results.md ("The online session's local step against the global one"); then
 steps until the session converges. Usage, from the repository root:
 
-    PYTHONPATH=. python3 tools/stream_steps.py local|global N K [SETTLE_UNITS]
+    PYTHONPATH=. python3 tools/stream_steps.py local|global N K [SETTLE_UNITS [JOIN]] [-v]
 
 """
 
@@ -37,6 +37,7 @@ def main() -> None:
     step_mode, n_scans = sys.argv[1], int(sys.argv[2])
     every = int(sys.argv[3]) if len(sys.argv) > 3 else 1
     limit = int(sys.argv[4]) if len(sys.argv) > 4 else 0
+    join = sys.argv[5] if len(sys.argv) > 5 and sys.argv[5] != '-v' else 'conditional'
     log = read_carmen(data_dir() / 'intel-corrected.log.gz')
     split = heldout_split(log.scans, rng=np.random.default_rng(0))
     held = split.is_heldout(len(log.scans))
@@ -45,9 +46,10 @@ def main() -> None:
                            proposal='lattice', stop_short=0.05, predict_margin=1.0,
                            admission='both', admission_cell=0.1, admission_hits=2,
                            admission_crossings=1, admission_fresh_cells=3, step=step_mode,
-                           settle_units=limit)
+                           settle_units=limit, join=join)
     s = MappingSession(cfg, rng=np.random.default_rng(0))
     times = []
+    total: dict[str, float] = {}  # seconds per stage over the steps with data
     t_all = time.perf_counter()
     for i, scan in enumerate(keep):
         ranges = np.where(np.isposinf(scan.ranges), np.nan, scan.ranges)
@@ -58,6 +60,8 @@ def main() -> None:
             s.step()
             times.append(time.perf_counter() - t0)
             st = s.snapshot.stats if s.snapshot is not None else None
+            for k, v in ({} if st is None else st.timings).items():
+                total[k] = total.get(k, 0.0) + v
             if st is not None and '-v' in sys.argv:
                 print('  step %d %.2f s swept %d predicted %d' % (
                     st.iteration, times[-1], st.n_swept, st.n_predicted),
@@ -74,6 +78,7 @@ def main() -> None:
     for k in range(4 if q else 0):
         part = np.array(times[k * q:(k + 1) * q])
         print('  quarter', k, 'p50 %.3f p95 %.3f' % (np.median(part), np.percentile(part, 95)))
+    print('  stages over the steps with data', {k: round(v, 1) for k, v in total.items()})
     st = snap.stats
     print('  beams', st.n_beams, 'experts', st.n_experts,
           'timings', {k: round(v, 3) for k, v in st.timings.items()})

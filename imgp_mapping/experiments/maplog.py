@@ -462,7 +462,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         base, node_only = profile_config(args.params_file or args.profile)
-        if node_only:
+        if node_only and args.params_file is not None:  # a profile serves both on purpose
             sys.stderr.write(f'map-log: not used here (mapper node only): {node_only}\n')
         config = replace(from_arguments(MapLogConfig, args, base), exclude=args.exclude,
                          heldout_seed=args.heldout_seed, max_range=args.max_range)
