@@ -40,7 +40,8 @@ mapper:
     admission_fresh_cells: 3
     # the local step sweeps at most 400 of the units near new data a step (those owed most
     # sweeps first): without a bound, data every step sweep the last 15 batches, the whole
-    # map (docs/results.md, "Bounded local steps"); Intel at 10x, lag p95 down from 92-111 s
+    # map (docs/results.md, "Bounded local steps"); with join below, Intel streamed at 10x
+    # lagged 10-18 s at p95 (92-111 s without either), held-out AUC 0.963
     settle_units: 400
     # a later batch joins by the gate's draw, and the sweep that follows applies Eq. 17 once:
     # 5.1x less integration time at the same map (held-out AUC 0.9106 against 0.9117)
