@@ -137,20 +137,23 @@ def test_save_map_reports_an_unwritable_path(fed, tmp_path):
     assert fed.mapper.alive()
 
 
-def test_a_failing_iteration_is_counted_and_mapping_goes_on(start_fed):
-    # A grid that grows past max_cells fails inside the worker's step, not in a callback.
+def test_a_scan_that_would_outgrow_max_cells_is_dropped_at_the_door_and_mapping_goes_on(
+        start_fed):
+    # A scan that would grow the grid past max_cells is refused as it arrives (issue 16):
+    # it used to fail the worker's step, taking the good scans of its batch with it.
     fed = start_fed(bounds=[-math.inf, -math.inf, math.inf, math.inf], grow_margin=1.0,
                     max_cells=200)
     watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
     angles, far = fan_scan(r=6.0)
     feeder.send((5.0, 5.0, 0.0), angles, far)
-    assert counts.reach(iteration_errors=1), (watcher.mapper_status, fed.mapper.output()[-2000:])
-    assert 'iteration failed: SessionError' in fed.mapper.output()
+    # (its warning may be throttled behind the fixture's own malformed probe: the count says)
+    assert counts.reach(dropped_malformed_scan=1), watcher.mapper_status
     assert fed.mapper.alive() and counts('scans_integrated') == 0
     _, near = fan_scan(r=0.5)
     feeder.send((5.0, 5.0, 0.0), angles, near)
-    assert counts.reach(scans_integrated=1, iteration_errors=1), watcher.mapper_status
+    assert counts.reach(scans_integrated=1, dropped_malformed_scan=1), watcher.mapper_status
     assert watcher.map_arrays('map') is not None
+    assert counts('iteration_errors') == 0
 
 
 def test_map_metadata_describes_the_published_map(fed):
