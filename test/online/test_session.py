@@ -291,7 +291,10 @@ def test_the_local_step_maps_the_scenario_as_the_global_one_does(monkeypatch):
     assert snaps[-1].stats.n_predicted < snaps[-1].grid.size  # the last steps were local
     # The experts' kept unit covariances (training) and cross-covariances of the tiles'
     # cells (prediction) change the cost of a step, not its numbers: every map of the run is
-    # the same bit for bit as with everything recomputed.
+    # the same as with everything recomputed, to rounding only (the kept predictive means
+    # answer part of a call, and BLAS may round a point's dot product differently in a
+    # block of another size: 1 ulp in one cell of this run). The prediction never feeds back
+    # into the sampler, so a rounding difference cannot grow.
     assert any(e._predict_memo is not None for e in session._local.model.book.experts.values())
     monkeypatch.setattr(learning, 'REUSE_COVARIANCES', False)
     plain_session, plain, _ = _scenario_session('local', tile_size=8, background_units=20)
@@ -299,8 +302,8 @@ def test_the_local_step_maps_the_scenario_as_the_global_one_does(monkeypatch):
                for e in plain_session._local.model.book.experts.values())
     assert len(plain) == len(snaps)
     for a, b in zip(plain, snaps):
-        np.testing.assert_array_equal(a.prob, b.prob)
-        np.testing.assert_array_equal(a.var, b.var)
+        np.testing.assert_allclose(a.prob, b.prob, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.var, b.var, rtol=0, atol=1e-12)
 
 
 def test_a_local_step_works_near_new_data_and_leaves_the_rest_of_the_map_alone():
