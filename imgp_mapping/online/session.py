@@ -45,6 +45,13 @@ and advances the stamp at the next step, but neither restarts the median nor the
 converged session answers it with its last map (no iteration), so a robot standing still costs
 a counter update per scan.
 
+Failures never take good data with them. A scan that would outgrow ``max_cells`` is refused
+by ``add_beams``. A batch whose integration still raises is integrated again scan by scan:
+the scans that fail are dropped and counted (``n_failed_scans``), the others join; when the
+failure reached the model (its state is then unsure), and after an iteration that failed
+part-way, the model is built again from every beam integrated so far (``n_rebuilds``), so
+nothing mapped is lost and the next step maps as usual.
+
 The grid either covers fixed ``bounds`` or grows with the observations (beam origins and
 endpoints plus ``grow_margin``), its origin always on multiples of the resolution. With
 ``predict_margin`` the GP backend predicts only cells within that distance of a cell a beam
@@ -183,6 +190,9 @@ class StepStats:
     n_swept, n_predicted
         units the step's sweep visited and cells it predicted (the work that follows what
         changed with ``step='local'``, the whole map with ``'global'``).
+    n_failed_scans, n_rebuilds
+        scans dropped because integrating them failed, and times the model was built again
+        from the beams integrated after a failure (see :attr:`MappingSession.failure_counts`).
 
     """
 
@@ -201,6 +211,8 @@ class StepStats:
     n_rejected: int = 0
     n_swept: int = 0
     n_predicted: int = 0
+    n_failed_scans: int = 0
+    n_rebuilds: int = 0
 
 
 @dataclass(frozen=True)
@@ -253,7 +265,6 @@ class MappingSession:
         self._rng = rng
         self._lock = threading.Lock()
         self._pending: list[Beams] = []
-        self._pending_scans = 0
         self._pending_stamp = 0
         self._pending_since = 0.0
         self._reset_requested = False
@@ -283,6 +294,12 @@ class MappingSession:
         self._mask: NDArray[np.bool_] | None = None
         self._local: LocalSteps | None = None  # step='local' on an 'imgp' backend
         self._tiles: TiledMaps | None = None
+        # every beam integrated, to build the model again after a failure
+        self._history: list[Beams] = []
+        self._touched = False  # a failure reached the model's state
+        self._broken = False  # an iteration failed part-way
+        self._n_failed_scans = 0
+        self._n_rebuilds = 0
 
     # -- buffering (any thread) -----------------------------------------------------------
 
@@ -321,7 +338,6 @@ class MappingSession:
             if not self._pending:
                 self._pending_since = time.monotonic()
             self._pending.append(beams)
-            self._pending_scans += 1
             self._pending_stamp = max(self._pending_stamp, int(stamp_ns))
 
     def _check_extent(self, beams: Beams) -> None:
@@ -355,7 +371,6 @@ class MappingSession:
         with self._lock:
             self._extent = None
             self._pending.clear()
-            self._pending_scans = 0
             self._pending_stamp = 0
             self._reset_requested = True
             self._snapshot = None
@@ -373,6 +388,18 @@ class MappingSession:
         with self._lock:
             a = self._admission
             return a.offered, a.admitted, a.rejected
+
+    @property
+    def failure_counts(self) -> tuple[int, int]:
+        """
+        Return ``(failed scans, rebuilds)`` since the start or the last reset.
+
+        A scan whose integration raises is dropped alone (the rest of its batch is
+        integrated); when the failure had reached the model, or an iteration failed part-way,
+        the model is built again from every beam integrated, so nothing mapped is lost.
+
+        """
+        return self._n_failed_scans, self._n_rebuilds
 
     @property
     def snapshot(self) -> Snapshot | None:
@@ -407,13 +434,15 @@ class MappingSession:
 
         """
         stop = should_stop if should_stop is not None else (lambda: False)
+        if self._broken and not self._reset_requested:
+            # the last step failed part-way: build the mixture again before new data joins
+            self._rebuild()
         with self._lock:
             due = time.monotonic() - self._pending_since >= self.config.online.integration_delay
             batch: list[Beams] = []
-            n_scans = stamp = 0
+            stamp = 0
             if due:
                 batch, self._pending = self._pending, []
-                n_scans, self._pending_scans = self._pending_scans, 0
                 stamp, self._pending_stamp = self._pending_stamp, 0
             reset, self._reset_requested = self._reset_requested, False
         if reset:
@@ -421,7 +450,7 @@ class MappingSession:
         timings: dict[str, float] = {}
         tic = time.perf_counter()
         if batch:
-            self._integrate(concat_beams(batch), n_scans, stamp)
+            self._integrate(batch, stamp)
         timings['integrate'] = time.perf_counter() - tic
         backend, grid = self._backend, self._grid
         last = self._snapshot
@@ -433,27 +462,31 @@ class MappingSession:
             return None
         self._iteration += 1
         self._since_data += 1
-        if self._local is not None:
-            local = self._local_step(grid, stop)
-            if local is None:
-                return None
-            prob, var, change, step_timings, n_swept, n_predicted = local
-            timings.update(step_timings)
-        else:
-            done = iterate_once(backend, grid, median=self._median_map(grid),
-                                iteration=self._iteration, mask=self._prediction_mask(),
-                                should_stop=stop)
-            if done is None:
-                return None
-            record, prob, var = done
-            timings.update(record.timings)
-            n_swept = int(record.stats.get('updated', 0))
-            mask = self._prediction_mask()
-            n_predicted = grid.size if mask is None else int(mask.sum())
-            change = (math.inf if self._last_prob is None
-                      or self._last_prob.shape != prob.shape
-                      else float(np.mean(np.abs(prob - self._last_prob))))
-            self._last_prob = prob
+        try:
+            if self._local is not None:
+                local = self._local_step(grid, stop)
+                if local is None:
+                    return None
+                prob, var, change, step_timings, n_swept, n_predicted = local
+                timings.update(step_timings)
+            else:
+                done = iterate_once(backend, grid, median=self._median_map(grid),
+                                    iteration=self._iteration, mask=self._prediction_mask(),
+                                    should_stop=stop)
+                if done is None:
+                    return None
+                record, prob, var = done
+                timings.update(record.timings)
+                n_swept = int(record.stats.get('updated', 0))
+                mask = self._prediction_mask()
+                n_predicted = grid.size if mask is None else int(mask.sum())
+                change = (math.inf if self._last_prob is None
+                          or self._last_prob.shape != prob.shape
+                          else float(np.mean(np.abs(prob - self._last_prob))))
+                self._last_prob = prob
+        except Exception:  # noqa: B902 -- rebuild the mixture at the next step
+            self._broken = True
+            raise
         pending = self.pending_beams
         offered, admitted, rejected = self.admission_counts
         if self._tiles is not None:  # Alg. 1, line 11 per tile, as the global rule caps it
@@ -476,7 +509,8 @@ class MappingSession:
                           n_observations=self._n_obs, n_experts=int(backend.n_experts),
                           pending_beams=pending, change=change, converged=self._converged,
                           timings=timings, n_offered=offered, n_admitted=admitted,
-                          n_rejected=rejected, n_swept=n_swept, n_predicted=n_predicted)
+                          n_rejected=rejected, n_swept=n_swept, n_predicted=n_predicted,
+                          n_failed_scans=self._n_failed_scans, n_rebuilds=self._n_rebuilds)
         snap = Snapshot(grid=grid, prob=prob, var=var, stamp_ns=self._stamp_ns,
                         stats=stats)
         with self._lock:
@@ -559,31 +593,112 @@ class MappingSession:
                 self._snapshot = snap
         return snap
 
-    def _integrate(self, beams: Beams, n_scans: int, stamp: int) -> None:
+    def _integrate(self, batch: list[Beams], stamp: int) -> None:
+        """
+        Integrate a batch of scans; a scan that fails is dropped, never the rest with it.
+
+        The batch joins as one (what the batch algorithm sees). When that raises, the model
+        is rebuilt from the scans integrated before (if the failure had reached it) and the
+        batch's scans join one by one: each that fails is dropped and counted
+        (:attr:`failure_counts`), the others are integrated.
+
+        """
+        self._stamp_ns = max(self._stamp_ns, stamp)
+        try:
+            self._commit(concat_beams(batch))
+        except Exception:  # noqa: B902 -- any failure: isolate the scans that cause it
+            self._isolate(batch)
+        else:
+            self._n_scans += len(batch)
+
+    def _isolate(self, batch: list[Beams]) -> None:
+        """Integrate ``batch`` scan by scan after a failure, dropping those that fail."""
+        for i, beams in enumerate(batch):
+            try:
+                if self._touched:
+                    self._rebuild()
+            except Exception:  # noqa: B902 -- keep what is left for the next step
+                self._requeue(batch[i:])
+                raise
+            try:
+                self._commit(beams)
+            except Exception:  # noqa: B902 -- this scan is the one that fails
+                self._n_failed_scans += 1
+            else:
+                self._n_scans += 1
+        if self._touched:
+            self._rebuild()
+
+    def _requeue(self, batch: list[Beams]) -> None:
+        """Put scans back in front of the buffer (a step that could not take them)."""
+        with self._lock:
+            if not self._pending:
+                self._pending_since = time.monotonic()
+            self._pending = list(batch) + self._pending
+
+    def _commit(self, beams: Beams) -> None:
+        """
+        Integrate beams (all or nothing, as far as the session's own state goes).
+
+        Everything that can be checked is done before the model is changed; ``_touched``
+        tells whether a failure reached the model (whose state is then not to be trusted).
+
+        """
         if len(beams) == 0:
             # scans whose every beam was refused: counted, nothing to learn from
-            self._n_scans += n_scans
-            self._stamp_ns = max(self._stamp_ns, stamp)
             return
         obs = beams_to_observations(beams, stop_short=self.config.observations.stop_short,
                                     segment_form=self.config.observations.segment_form,
                                     max_segment_length=unlimited_as_none(
                                         self.config.observations.max_segment_length))
+        grid = self._grown(beams) if self.config.fixed_bounds is None else self._grid
+        backend = self._backend
+        if backend is None:
+            backend = make_backend(self.config, self._rng)
+        self._touched = True
+        backend.add(beams, obs)
+        self._touched = False
         if self._backend is None:
-            self._backend = make_backend(self.config, self._rng)
-            self._start_local(self._backend)
-        if self.config.fixed_bounds is None:
-            self._grow(beams)
+            self._backend = backend
+            self._start_local(backend)
+        self._grid = grid
         if math.isfinite(self.config.grid.predict_margin) and self.config.backend == 'imgp':
             self._mark_seen(beams)
-        self._backend.add(beams, obs)
-        self._n_scans += n_scans
+        self._history.append(beams)
         self._n_beams += len(beams)
         self._n_obs += len(obs)
-        self._stamp_ns = max(self._stamp_ns, stamp)
         self._since_data = 0
         self._converged = False
         self._median = None
+
+    def _rebuild(self) -> None:
+        """
+        Build the model again from every beam integrated (after a failure left it unsure).
+
+        Nothing mapped is lost: the data join a new mixture as one first batch (Alg. 1,
+        lines 3-4), and the steps go on from there; the last map stays published until then.
+
+        """
+        self._touched = False
+        self._broken = True  # until the rebuild is done
+        self._n_rebuilds += 1
+        self._backend, self._local, self._tiles = None, None, None
+        self._median, self._last_prob = None, None
+        self._since_data, self._converged = 0, False
+        if not self._history:
+            self._broken = False
+            return
+        beams = concat_beams(self._history)
+        obs = beams_to_observations(beams, stop_short=self.config.observations.stop_short,
+                                    segment_form=self.config.observations.segment_form,
+                                    max_segment_length=unlimited_as_none(
+                                        self.config.observations.max_segment_length))
+        backend = make_backend(self.config, self._rng)
+        backend.add(beams, obs)
+        self._backend = backend
+        self._start_local(backend)
+        self._n_obs = len(obs)
+        self._broken = False
 
     def _start_local(self, backend: MapModel) -> None:
         """Set up the local steps of an 'imgp' backend (``step='local'``)."""
@@ -603,9 +718,10 @@ class MappingSession:
                                 min_samples=rule.min_samples, window=online.median_window,
                                 max_iterations=rule.max_iterations)
 
-    def _grow(self, beams: Beams) -> None:
+    def _grown(self, beams: Beams) -> GridSpec | None:
+        """Return the grid grown to hold ``beams`` (the session's is left as it is)."""
         if len(beams) == 0:
-            return
+            return self._grid
         xy = np.concatenate([beams.origins, beams.endpoints])
         m = self.config.online.grow_margin
         lo, hi = xy.min(axis=0) - m, xy.max(axis=0) + m
@@ -617,7 +733,7 @@ class MappingSession:
             msg = f'the grid would grow to {grid.width} x {grid.height} cells, more than ' \
                   f'max_cells {self.config.online.max_cells!r}'
             raise SessionError(msg)
-        self._grid = grid
+        return grid
 
     def _mark_seen(self, beams: Beams) -> None:
         """Add the cells the new beams touch to the observed mask (re-placed if the grid grew)."""

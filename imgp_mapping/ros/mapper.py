@@ -262,6 +262,7 @@ class MapperNode(Node):
         # passed (a converged map goes out at once); a newer step's map replaces it.
         held: Snapshot | None = None
         last_publication = -math.inf
+        failures = self.session.failure_counts
         while not self._stop.wait(max(0.0, next_start - time.monotonic())):
             online = self.config.session.online
             next_start = time.monotonic() + online.iteration_period
@@ -286,7 +287,14 @@ class MapperNode(Node):
                 if self._stop.is_set() or not rclpy.ok():
                     return
                 self._count('iteration_errors')
-                self.get_logger().error(f'iteration failed: {type(e).__name__}: {e}')
+                self.get_logger().error(f'iteration failed: {type(e).__name__}: {e}; the '
+                                        'model is built again from the data at the next step')
+            now_failures = self.session.failure_counts
+            if now_failures[0] > failures[0]:
+                self.get_logger().error(
+                    f'dropped {now_failures[0] - failures[0]} scan(s) whose integration failed; '
+                    'the rest of their batch is mapped')
+            failures = now_failures
 
     def _publish(self, snap: Snapshot) -> None:
         config = self.config
@@ -334,7 +342,10 @@ class MapperNode(Node):
         (out['beams_offered'], out['beams_admitted'],
          out['beams_rejected']) = self.session.admission_counts
         out['waiting_for_pose'] = self._pairer.waiting
+        # scans whose integration failed (dropped alone) and models built again after one
+        out['dropped_failed_scan'], out['rebuilds'] = self.session.failure_counts
         out['backend'] = self.config.session.backend
+        out['clock_ns'] = self.get_clock().now().nanoseconds  # /clock with use_sim_time
         return out
 
     def _publish_status(self) -> None:

@@ -413,3 +413,120 @@ def test_the_session_hands_how_later_batches_join_to_the_mixture():
         SessionConfig.of(join='nearest')
     with pytest.raises(IMGPError, match='join'):
         imgp_config(SessionConfig()).__class__(join='nearest')
+
+
+# -- failures: a scan that fails is dropped alone, nothing mapped is lost ---------------------
+
+MARK = 7.77  # x of the pose of the scan whose integration fails
+
+
+def _fail_on_the_mark(monkeypatch, where):
+    """Make integrating beams from the MARK pose raise, in the model or before it."""
+    def bad(beams):
+        return bool(np.any(np.isclose(beams.origins[:, 0], MARK)))
+
+    if where == 'observations':  # fails before the model is touched
+        convert = session_module.beams_to_observations
+
+        def failing_convert(beams, **kw):
+            if bad(beams):
+                raise RuntimeError('an unforeseen failure')
+            return convert(beams, **kw)
+
+        monkeypatch.setattr(session_module, 'beams_to_observations', failing_convert)
+        return
+    make = session_module.make_backend
+
+    def make_failing(config, rng):
+        backend = make(config, rng)
+        add = backend.add
+
+        def failing_add(beams, obs):
+            add(beams, obs)
+            if bad(beams):  # the model has taken the beams when it fails: its state is unsure
+                raise RuntimeError('an unforeseen failure')
+
+        backend.add = failing_add
+        return backend
+
+    monkeypatch.setattr(session_module, 'make_backend', make_failing)
+
+
+@pytest.mark.parametrize('backend, where', [('ogm', 'model'), ('imgp', 'model'),
+                                            ('imgp', 'observations')])
+def test_a_scan_whose_integration_fails_is_dropped_alone_and_nothing_mapped_is_lost(
+        monkeypatch, backend, where):
+    _fail_on_the_mark(monkeypatch, where)
+    config = SessionConfig.of(backend=backend, resolution=0.4, burn_in=0, min_samples=1,
+                              max_iterations=3)
+    session = MappingSession(config, rng=np.random.default_rng(0))
+    scans = scans_in_a_box(5)
+
+    def add(k, pose=None):
+        p, r = scans[k]
+        return session.add_scan(p if pose is None else pose, ANGLES, r, range_min=0.1,
+                                range_max=8.0, stamp_ns=(k + 1) * SEC)
+
+    n_good = add(0) + add(1)
+    snap = session.step()
+    assert snap is not None and snap.stats.n_scans == 2
+    # One batch: a good scan, the failing one, another good scan.
+    n_good += add(2)
+    add(3, pose=(MARK, 4.0, 0.0))
+    n_good += add(4)
+    snap = session.step()
+    assert snap is not None
+    assert session.failure_counts[0] == 1
+    # a failure in the model: built again before the next scan joins, and after the batch
+    assert session.failure_counts[1] == (2 if where == 'model' else 0)
+    assert snap.stats.n_scans == 4 and snap.stats.n_beams == n_good
+    assert snap.stats.n_failed_scans == 1
+    if backend == 'imgp':  # the mixture holds exactly the good scans' observations
+        assert session._backend.model.n_observations == snap.stats.n_observations
+    while not session.idle:
+        snap = session.step()
+    # every good scan is mapped, the first two (mapped before the failure) too
+    hits = hit_points(5)
+    per_scan = np.cumsum([int(np.isfinite(r).sum()) for _, r in scans])
+    good = np.concatenate([hits[:per_scan[2]], hits[per_scan[3]:]])
+    r, c = snap.grid.world_to_index(good)
+    assert snap.prob[r, c].mean() > 0.6
+    # and the next scan maps as usual
+    add(1)
+    snap = session.step()
+    assert snap is not None and snap.stats.n_scans == 5
+    assert session.failure_counts[0] == 1
+
+
+def test_an_iteration_that_fails_part_way_is_rebuilt_from_the_data_at_the_next_step(
+        monkeypatch):
+    from imgp_mapping.models.imgp import local as local_module
+
+    config = SessionConfig.of(resolution=0.4, burn_in=0, min_samples=1, max_iterations=3)
+    session = MappingSession(config, rng=np.random.default_rng(0))
+    for k, (pose, r) in enumerate(scans_in_a_box(3)):
+        session.add_scan(pose, ANGLES, r, range_min=0.1, range_max=8.0, stamp_ns=(k + 1) * SEC)
+    first = session.step()
+    assert first is not None
+    real = local_module.LocalSteps.step
+    calls = []
+
+    def fails_once(self):
+        calls.append(1)
+        if len(calls) == 1:
+            self.model.book.labels[:] = -7  # a sweep cut short: the partition is broken
+            raise RuntimeError('an unforeseen failure')
+        return real(self)
+
+    monkeypatch.setattr(local_module.LocalSteps, 'step', fails_once)
+    with pytest.raises(RuntimeError, match='unforeseen'):
+        session.step()
+    assert session.snapshot is first  # the map shown so far stays
+    snap = session.step()
+    assert snap is not None and session.failure_counts == (0, 1)
+    assert snap.stats.n_beams == first.stats.n_beams and snap.stats.n_scans == 3
+    assert (session._backend.model.book.labels >= 0).all()
+    while not session.idle:
+        snap = session.step()
+    r, c = snap.grid.world_to_index(hit_points(3))
+    assert snap.prob[r, c].mean() > 0.6
