@@ -167,6 +167,12 @@ mapper:
     pose_tolerance: 0.05
     # how long a scan waits for its pose before it is dropped [s] [0, 600] (dynamic)
     pose_wait: 2.0
+    # a robot's pose or scan stamped this much before its newest one clears its poses and waiting
+    # scans, as tf does (a bag in a loop, a restarted simulator) [s]; 0: never [0, 1e+09] (dynamic)
+    time_jump: 1.0
+    # scans and poses stamped further than this from the node's clock, before or after, are dropped
+    # [s]; 0: never [0, 1e+12] (dynamic)
+    max_stamp_skew: 86400.0
     # -- the mapper node --
     # scans with more beams are dropped as malformed [1, 10000000] (dynamic)
     max_beams: 20000

@@ -278,8 +278,9 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     names = [o.name for o in MAPPER_PARAMETERS]
     # 39 before the groups; the session now composes every model group whole (+16)
     # and the admission group (+5); the local step's and publication's options (+5);
-    # the local step's bounds and how later batches join (+3)
-    assert len(names) == len(set(names)) == 68
+    # the local step's bounds and how later batches join (+3); stamps that jump back or
+    # lie far from the clock (+2)
+    assert len(names) == len(set(names)) == 70
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -349,10 +350,12 @@ def test_the_paper_profile_is_every_default():
     assert profile_config('paper') == (MapLogConfig(), node_only)
     assert node_only == ['backend', 'background_units', 'bounds', 'grow_margin',
                          'integration_delay', 'iteration_period', 'join', 'map_frame',
-                         'map_save_path', 'max_beams', 'max_cells', 'median_window',
+                         'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
+                         'median_window',
                          'pose_tolerance', 'pose_topic', 'pose_wait', 'predict_tiles',
                          'publish_period', 'refresh_tiles', 'robots', 'scan_topic',
-                         'settle_units', 'step', 'tile_size', 'unknown_variance',
+                         'settle_units', 'step', 'tile_size', 'time_jump',
+                         'unknown_variance',
                          'variance_scale']
 
 

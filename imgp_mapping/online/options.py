@@ -94,3 +94,10 @@ class PairingOptions(OptionGroup):
                                    'interpolated from [s]', low=0.0, high=60.0, dynamic=True)
     pose_wait: float = option(2.0, 'how long a scan waits for its pose before it is dropped '
                               '[s]', low=0.0, high=600.0, dynamic=True)
+    time_jump: float = option(1.0, "a robot's pose or scan stamped this much before its "
+                              'newest one clears its poses and waiting scans, as tf does '
+                              '(a bag in a loop, a restarted simulator) [s]; 0: never',
+                              low=0.0, high=1e9, dynamic=True)
+    max_stamp_skew: float = option(86400.0, 'scans and poses stamped further than this from '
+                                   "the node's clock, before or after, are dropped [s]; "
+                                   '0: never', low=0.0, high=1e12, dynamic=True)

@@ -17,7 +17,9 @@ Pairing scans with poses: exact stamps, or interpolation between the two poses a
 
 A scan may arrive before its pose. :class:`ScanPairer` holds it until the poses on both sides
 of its stamp are known, each within a tolerance, and never extrapolates; :class:`PoseBuffer`
-keeps the recent poses of one robot by stamp.
+keeps the recent poses of one robot by stamp. A robot's time that jumps back (a bag played in a
+loop, a simulator restarted) clears its poses and waiting scans, as tf clears its buffer, so
+that the new stream's scans are not paired with the old one's poses, nor refused for them.
 
 """
 
@@ -125,28 +127,55 @@ class ScanPairer(Generic[K, P]):
         how long a scan waits for its pose before it is dropped [s] (wall time).
     max_waiting
         scans held per robot; the oldest is dropped beyond it.
+    time_jump
+        a pose stamped more than this before the robot's newest pose, or a scan more than
+        this before its newest scan [s], is a jump back in time: the robot's poses and
+        waiting scans are forgotten (the waiting scans counted as dropped) and
+        :attr:`jumps` counts it; 0: never.
 
     """
 
-    def __init__(self, *, tolerance: float, wait: float, max_waiting: int = 100) -> None:
+    def __init__(self, *, tolerance: float, wait: float, max_waiting: int = 100,
+                 time_jump: float = 0.0) -> None:
         self.tolerance = tolerance
         self.wait = wait
+        self.time_jump = time_jump
         self._max_waiting = max_waiting
         self._poses: dict[K, PoseBuffer] = {}
         self._waiting: dict[K, collections.deque[tuple[float, int, P]]] = {}
+        self._newest: dict[tuple[K, str], int] = {}
+        #: jumps back in time seen so far
+        self.jumps = 0
+
+    def _jumped(self, robot: K, kind: str, stamp_ns: int) -> int:
+        """Clear ``robot`` if ``stamp_ns`` jumps back; return the waiting scans dropped."""
+        newest = self._newest.get((robot, kind))
+        self._newest[robot, kind] = stamp_ns if newest is None else max(newest, stamp_ns)
+        if newest is None or self.time_jump <= 0 or \
+                newest - stamp_ns <= int(round(self.time_jump * 1e9)):
+            return 0
+        self.jumps += 1
+        dropped = len(self._waiting.pop(robot, ()))
+        self._poses.pop(robot, None)
+        for key in ((robot, 'pose'), (robot, 'scan')):
+            self._newest.pop(key, None)
+        self._newest[robot, kind] = stamp_ns
+        return dropped
 
     def add_pose(self, robot: K, stamp_ns: int, pose: tuple[float, float, float],
                  now: float) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
         """Store a pose; return the waiting scans it completes and how many were dropped."""
+        jumped = self._jumped(robot, 'pose', stamp_ns)
         self._poses.setdefault(robot, PoseBuffer()).add(stamp_ns, pose)
-        return self._retry(robot, now)
+        ready, dropped = self._retry(robot, now)
+        return ready, dropped + jumped
 
     def add_scan(self, robot: K, stamp_ns: int, payload: P, now: float
                  ) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
         """Queue a scan; return the scans now paired (payload, pose) and how many were dropped."""
+        dropped = self._jumped(robot, 'scan', stamp_ns)
         queue = self._waiting.setdefault(robot, collections.deque())
         queue.append((now, stamp_ns, payload))
-        dropped = 0
         while len(queue) > self._max_waiting:
             queue.popleft()
             dropped += 1

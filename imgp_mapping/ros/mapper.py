@@ -20,7 +20,10 @@ Subscriptions (relative names, so namespaces and remapping work), per robot name
 (``geometry_msgs/PoseStamped``, the laser's pose in the map frame), both with sensor-data QoS
 (best effort, volatile) but depth 50. A scan is paired with the pose of the same stamp, or
 interpolated between the poses around it within ``pose_tolerance`` (never extrapolated);
-unpaired scans wait ``pose_wait`` seconds, then are dropped and counted.
+unpaired scans wait ``pose_wait`` seconds, then are dropped and counted. Messages stamped zero
+or further than ``max_stamp_skew`` from the node's clock (``/clock`` with ``use_sim_time``)
+are dropped and counted; a robot whose stamps jump back by more than ``time_jump`` has its
+poses and waiting scans cleared (:class:`~imgp_mapping.online.pairing.ScanPairer`).
 
 Publications (reliable, transient local, depth 1): ``map`` (``nav_msgs/OccupancyGrid``,
 ``round(100 p)``, -1 where the variance is at least ``unknown_variance``), ``map_variance``
@@ -63,6 +66,8 @@ from nav_msgs.msg import MapMetaData, OccupancyGrid
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy.clock import Clock
+from rclpy.clock_type import ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -96,7 +101,8 @@ class MapperNode(Node):
         self.session = MappingSession(self.config.session,
                                       rng=np.random.default_rng(self.config.seed))
         self._pairer: ScanPairer[str, convert.ScanArrays] = ScanPairer(
-            tolerance=self.config.pairing.pose_tolerance, wait=self.config.pairing.pose_wait)
+            tolerance=self.config.pairing.pose_tolerance, wait=self.config.pairing.pose_wait,
+            time_jump=self.config.pairing.time_jump)
         self._lock = threading.Lock()  # counters and the last step's statistics
         self._publish_lock = threading.Lock()  # map publication vs reset
         self._counts: collections.Counter[str] = collections.Counter()
@@ -117,8 +123,11 @@ class MapperNode(Node):
         self.create_service(Trigger, '~/save_map', self._on_save_map)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/pause', self._on_pause)
-        self.create_timer(0.1, self._on_expire_timer)
-        self.create_timer(STATUS_PERIOD, self._publish_status)
+        # Steady timers: on sim time (use_sim_time) a ROS timer would wait for /clock, and
+        # pose_wait and ~/status are wall-clock matters.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.1, self._on_expire_timer, clock=steady)
+        self.create_timer(STATUS_PERIOD, self._publish_status, clock=steady)
         self._worker = threading.Thread(target=self._work, name='mapper-worker', daemon=True)
         self._worker.start()
         self.get_logger().info(
@@ -136,6 +145,7 @@ class MapperNode(Node):
         self.config = config
         pairing = config.pairing
         self._pairer.tolerance, self._pairer.wait = pairing.pose_tolerance, pairing.pose_wait
+        self._pairer.time_jump = pairing.time_jump
         return SetParametersResult(successful=True)
 
     # -- input callbacks (executor thread): convert and buffer ----------------------------
@@ -154,6 +164,34 @@ class MapperNode(Node):
             self._last_warn[reason] = now
             self.get_logger().warning(f'dropped {n} message(s) ({reason}): {text}')
 
+    def _bad_stamp(self, topic: str, stamp_ns: int) -> bool:
+        """Drop a message stamped zero or too far from the node's clock; True if dropped."""
+        if stamp_ns <= 0:
+            self._drop('zero_stamp', f'{topic} stamped {stamp_ns} ns (not set)')
+            return True
+        skew = self.config.pairing.max_stamp_skew
+        now = self.get_clock().now().nanoseconds
+        # a node on sim time reads 0 until the first /clock: nothing to compare with yet
+        if skew > 0 and now > 0 and abs(stamp_ns - now) > skew * 1e9:
+            ahead = (stamp_ns - now) / 1e9
+            self._drop('stamp_out_of_range',
+                       f'{topic} stamped {ahead:+.6g} s from the node clock, more than '
+                       f'max_stamp_skew {skew:g} s (bags: play with --clock and set '
+                       'use_sim_time)')
+            return True
+        return False
+
+    def _paired(self, robot: str, ready: list[tuple[convert.ScanArrays,
+                                                    tuple[float, float, float]]],
+                dropped: int, jumps: int) -> None:
+        if self._pairer.jumps > jumps:
+            self._count('time_jumps', self._pairer.jumps - jumps)
+            self.get_logger().warning(
+                f'{robot}: time jumped back by more than time_jump '
+                f'{self._pairer.time_jump:g} s; cleared its poses and waiting scans')
+        self._drop('no_pose', f'{robot}/scan without a pose to pair with', dropped)
+        self._buffer(robot, ready)
+
     def _on_scan(self, robot: str, msg: LaserScan) -> None:
         self._count('scans_received')
         try:
@@ -161,9 +199,11 @@ class MapperNode(Node):
         except convert.ConversionError as e:
             self._drop('malformed_scan', f'{robot}/scan: {e}')
             return
+        if self._bad_stamp(f'{robot}/scan', scan.stamp_ns):
+            return
+        jumps = self._pairer.jumps
         ready, dropped = self._pairer.add_scan(robot, scan.stamp_ns, scan, time.monotonic())
-        self._drop('no_pose', f'{robot}/scan without a pose to pair with', dropped)
-        self._buffer(robot, ready)
+        self._paired(robot, ready, dropped, jumps)
 
     def _on_pose(self, robot: str, msg: PoseStamped) -> None:
         self._count('poses_received')
@@ -172,9 +212,11 @@ class MapperNode(Node):
         except convert.ConversionError as e:
             self._drop('malformed_pose', f'{robot}/pose: {e}')
             return
+        if self._bad_stamp(f'{robot}/pose', stamp):
+            return
+        jumps = self._pairer.jumps
         ready, dropped = self._pairer.add_pose(robot, stamp, pose, time.monotonic())
-        self._drop('no_pose', f'{robot}/scan without a pose to pair with', dropped)
-        self._buffer(robot, ready)
+        self._paired(robot, ready, dropped, jumps)
 
     def _on_expire_timer(self) -> None:
         wait = self.config.pairing.pose_wait

@@ -80,3 +80,38 @@ def test_scan_pairer_drops_scans_that_wait_too_long_or_cannot_pair():
 def test_pose_buffer_needs_room_for_two_poses():
     with pytest.raises(PairingError, match='capacity must be >= 2, got 1'):
         PoseBuffer(capacity=1)
+
+
+@pytest.mark.parametrize('first', ['pose', 'scan'])
+def test_a_jump_back_in_time_clears_the_robot_and_the_new_lap_pairs(first):
+    # A bag played in a loop: the second lap's stamps are 100 s earlier than the first's.
+    # Without the jump rule its scans would be paired with the first lap's poses or dropped.
+    pairer = ScanPairer(tolerance=1.0, wait=60.0, time_jump=1.0)
+    for t in (100, 101, 102):
+        pairer.add_pose('r1', t * SEC, (float(t), 0.0, 0.0), now=0.0)
+    pairer.add_pose('r2', 102 * SEC, (9.0, 0.0, 0.0), now=0.0)
+    ready, _ = pairer.add_scan('r1', int(101.5 * SEC), 'lap-1', now=0.0)
+    assert [p for p, _ in ready] == ['lap-1']
+    pairer.add_scan('r1', int(102.5 * SEC), 'waiting', now=0.0)  # its pose never comes
+    assert pairer.jumps == 0 and pairer.waiting == 1
+    if first == 'pose':
+        ready, dropped = pairer.add_pose('r1', 2 * SEC, (-2.0, 0.0, 0.0), now=1.0)
+        assert pairer.jumps == 1 and dropped == 1 and ready == []
+        ready, dropped = pairer.add_scan('r1', int(2.05 * SEC), 'lap-2', now=1.0)
+    else:
+        ready, dropped = pairer.add_scan('r1', int(2.05 * SEC), 'lap-2', now=1.0)
+        assert pairer.jumps == 1 and dropped == 1 and ready == []
+        ready, dropped = pairer.add_pose('r1', 2 * SEC, (-2.0, 0.0, 0.0), now=1.0)
+    assert ready == [] and dropped == 0 and pairer.jumps == 1  # no second jump
+    ready, _ = pairer.add_pose('r1', int(2.1 * SEC), (-1.0, 0.0, 0.0), now=1.0)
+    assert [p for p, _ in ready] == ['lap-2'] and ready[0][1][0] == pytest.approx(-1.5)
+    # the other robot kept its poses; a small step back is no jump
+    ready, _ = pairer.add_scan('r2', 102 * SEC, 'r2', now=1.0)
+    assert [p for p, _ in ready] == ['r2']
+    pairer.add_pose('r1', int(1.5 * SEC), (0.0, 0.0, 0.0), now=1.0)
+    assert pairer.jumps == 1
+    # 0: never a jump
+    never = ScanPairer(tolerance=0.1, wait=60.0)
+    never.add_pose('r1', 100 * SEC, (0.0, 0.0, 0.0), now=0.0)
+    never.add_pose('r1', 1 * SEC, (0.0, 0.0, 0.0), now=0.0)
+    assert never.jumps == 0

@@ -332,3 +332,52 @@ def test_publish_period_holds_maps_back_but_not_the_converged_one(start_fed):
     assert watcher.mapper_status['iteration'] >= 3, watcher.mapper_status
     assert watcher.counts['map'] == 2 and watcher.counts['map_variance'] == 2, watcher.counts
     assert_clean_exit(fed.mapper)
+
+
+def test_sim_time_bad_stamps_and_a_jump_back_in_time(start_fed):
+    # use_sim_time: the node's clock is /clock, so scans stamped on the simulated clock are
+    # mapped and scans stamped on the wall clock, 56 years away from it, are refused
+    # (max_stamp_skew). Zero stamps are refused. A robot whose time jumps back (a bag played
+    # in a loop) starts pairing afresh instead of losing every later scan (issue 16).
+    from rosgraph_msgs.msg import Clock
+
+    fed = start_fed(use_sim_time=True)
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    clock = watcher.publisher(Clock, '/clock', 10)
+    sim = 1_000 * 1_000_000_000
+
+    def tick(ns):
+        clock.publish(Clock(clock=convert.ns_to_stamp(ns)))
+
+    angles, ranges = fan_scan(r=3.0)
+    assert watcher.wait_for(lambda: clock.get_subscription_count() > 0, WAIT)
+    # ~/status shows the node's clock: wait until the simulated one has reached it
+    assert watcher.wait_for(lambda: tick(sim) or watcher.mapper_status.get('clock_ns') == sim,
+                            WAIT, period=0.5), watcher.mapper_status
+    feeder.send((5.0, 5.0, 0.0), angles, ranges, stamp_ns=sim)
+    assert counts.reach(scans_integrated=1), watcher.mapper_status
+    feeder.send((5.0, 5.0, 0.0), angles, ranges)  # the wall clock
+    assert counts.reach(dropped_stamp_out_of_range=2), watcher.mapper_status
+    feeder.send((5.0, 5.0, 0.0), angles, ranges, stamp_ns=0)
+    assert counts.reach(dropped_zero_stamp=2), watcher.mapper_status
+    for k in range(1, 21):  # the first lap runs on for 2 s ...
+        tick(sim + k * 100 * MS)
+        feeder.send((5.0, 5.0, 0.0), angles, ranges, stamp_ns=sim + k * 100 * MS)
+    assert counts.reach(scans_integrated=21), watcher.mapper_status
+    assert watcher.call('reset').success
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('scans_integrated') == 0, WAIT)
+    # ... and a second lap (a restarted simulator) starts at its beginning, 2 m further on.
+    # Its scan must not be interpolated between its own first pose and the first lap's next
+    # one (which would put it at x = 6.6 m): the jump clears the first lap's poses, so the
+    # scan waits for the second lap's next pose.
+    lap = sim + 50 * MS
+    tick(lap)
+    feeder.pose((7.0, 5.0, 0.0), lap)
+    feeder.scan_pub.publish(feeder.scan_msg(angles, ranges, lap + 10 * MS))
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('waiting_for_pose') == 1
+                            and counts('time_jumps') == 1, WAIT), watcher.mapper_status
+    feeder.pose((7.0, 5.0, 0.0), lap + 20 * MS)
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('scans_integrated') == 1, WAIT)
+    assert counts('dropped_no_pose') == 0 and counts('iteration_errors') == 0
+    x, y = occupied_centroid(watcher)
+    assert isclose(x, 10.0, 0.25) and isclose(y, 5.0, 0.25), (x, y)  # 7 m + the 3 m beams
