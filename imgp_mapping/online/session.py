@@ -344,12 +344,29 @@ class MappingSession:
         """
         Refuse a scan that would grow the grid beyond ``max_cells`` (absurd, finite values).
 
+        On fixed ``bounds``, a scan reaching farther outside them than ``max_cells`` cells.
+
         It is refused here, before it joins a batch, so that it never fails the step that
         would integrate the good scans buffered beside it. The estimate is at least the cells
         the grid would have.
 
         """
-        if self.config.fixed_bounds is not None or len(beams) == 0:
+        if len(beams) == 0:
+            return
+        bounds = self.config.fixed_bounds
+        if bounds is not None:
+            # A fixed grid does not grow, but no beam of a real laser reaches farther from
+            # it than the longest side a map of max_cells could have.
+            reach = self.config.online.max_cells * self.config.grid.resolution
+            xy = np.concatenate([beams.origins, beams.endpoints])
+            lo = np.array(bounds[:2]) - reach
+            hi = np.array(bounds[2:]) + reach
+            if not ((xy >= lo).all() and (xy <= hi).all()):
+                far = xy[np.argmax(np.max(np.maximum(lo - xy, xy - hi), axis=1))]
+                msg = f'the scan reaches ({far[0]:.3g}, {far[1]:.3g}) m, more than ' \
+                      f'{reach:.3g} m (max_cells x resolution) outside the bounds ' \
+                      f'{tuple(bounds)!r}'
+                raise SessionError(msg)
             return
         margin = self.config.online.grow_margin
         xy = np.concatenate([beams.origins, beams.endpoints])

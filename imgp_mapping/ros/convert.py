@@ -173,7 +173,7 @@ def pose_to_xyyaw(msg: PoseStamped) -> tuple[int, tuple[float, float, float]]:
     if not all(map(math.isfinite, xyz)):
         msg_ = f'position must be finite, got {xyz!r}'
         raise ConversionError(msg_)
-    norm = float(np.linalg.norm(quat))
+    norm = math.hypot(*quat)  # no overflow in the squares
     if not (math.isfinite(norm) and norm > 1e-6):
         msg_ = f'orientation must be a finite non-zero quaternion, got {tuple(quat)!r}'
         raise ConversionError(msg_)

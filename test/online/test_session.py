@@ -530,3 +530,21 @@ def test_an_iteration_that_fails_part_way_is_rebuilt_from_the_data_at_the_next_s
         snap = session.step()
     r, c = snap.grid.world_to_index(hit_points(3))
     assert snap.prob[r, c].mean() > 0.6
+
+
+def test_on_fixed_bounds_a_scan_reaching_absurdly_far_outside_them_is_refused():
+    config = SessionConfig.of(backend='ogm', bounds=(0.0, 0.0, 10.0, 8.0), resolution=0.2,
+                              max_cells=10_000)  # 2 km: no laser reaches farther out
+    session = MappingSession(config, rng=np.random.default_rng(0))
+    (pose, ranges), = scans_in_a_box(1)
+    for bad_pose, bad_ranges in [((1e15, 3.0, 0.0), ranges), ((-2.1e3, 3.0, 0.0), ranges),
+                                 (pose, np.full(ANGLES.shape, 1e30))]:
+        with pytest.raises(SessionError, match='outside the bounds'):
+            session.add_scan(bad_pose, ANGLES, bad_ranges, range_min=0.1, range_max=1e31,
+                             stamp_ns=SEC)
+    # beams beyond the bounds by what lasers see are kept
+    session.add_scan((5.0, 4.0, 0.0), ANGLES, np.full(ANGLES.shape, 25.0), range_min=0.1,
+                     range_max=30.0, stamp_ns=SEC)
+    session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=2 * SEC)
+    snap = session.step()
+    assert snap.stats.n_scans == 2 and snap.grid == GridSpec.covering(0.0, 0.0, 10.0, 8.0, 0.2)
