@@ -70,12 +70,29 @@ def test_malformed_messages_do_not_stop_mapping(fed):
         feeder.scan_pub.publish(msg)
     for msg in bad_poses:
         feeder.pose_pub.publish(msg)
+    # Finite but absurd, paired (issue 16): a pose 1e308 m away, beams reaching 1e30 m, a
+    # zero stamp and one a year ahead; each is refused alone at the door.
+    feeder.send((1e308, 1.0, 0.0), s.angles, s.ranges)
+    feeder.send(s.pose, s.angles, np.full(s.angles.shape, 1e30), range_max=1e31)
+    year = 365 * 86400 * 1_000_000_000
+    for stamp in (0, time.time_ns() + year):
+        feeder.send(s.pose, s.angles, s.ranges, stamp_ns=stamp)
     feeder.good(3)
-    assert counts.reach(scans_integrated=6, dropped_malformed_scan=len(bad_scans),
-                        dropped_malformed_pose=len(bad_poses)), watcher.mapper_status
+    assert counts.reach(scans_integrated=6, dropped_malformed_scan=len(bad_scans) + 2,
+                        dropped_malformed_pose=len(bad_poses), dropped_zero_stamp=2,
+                        dropped_stamp_out_of_range=2), watcher.mapper_status
     assert fed.mapper.alive()
+    assert counts('iteration_errors') == 0 and counts('dropped_failed_scan') == 0
     grid, values = watcher.map_arrays('map')
     assert (values >= 0).sum() > 1000  # the map built so far survived
+    # and the second half is in it: the walls its scans hit are occupied
+    second = feeder.scans[3:6]
+    hits = np.concatenate([
+        np.column_stack([sc.pose[0] + sc.ranges * np.cos(sc.pose[2] + sc.angles),
+                         sc.pose[1] + sc.ranges * np.sin(sc.pose[2] + sc.angles)])
+        [np.isfinite(sc.ranges) & (sc.ranges <= sc.range_max)] for sc in second])
+    rows, cols = grid.world_to_index(hits)
+    assert np.mean(values[rows, cols] > 50) > 0.9
 
 
 def test_pause_holds_integration_and_resume_catches_up(fed):
