@@ -180,5 +180,8 @@ mapper:
     unknown_variance: 0.9
     # variance shown as 100 in map_variance and white in the variance PGM [1e-09, 1e+06] (dynamic)
     variance_scale: 1.0
-    # path stem of ~/save_map (.yaml, .pgm, _variance.pgm, .npz) (dynamic)
+    # folder every file the node writes goes under, fixed at start-up (empty: the working
+    # directory)
+    output_dir: ''
+    # path stem of ~/save_map (.yaml, .pgm, _variance.pgm, .npz), relative to output_dir (dynamic)
     map_save_path: map

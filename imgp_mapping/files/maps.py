@@ -67,6 +67,14 @@ class SavedMap:
     variance_pgm: pathlib.Path
     npz: pathlib.Path
 
+    @classmethod
+    def of(cls, stem: os.PathLike[str] | str) -> SavedMap:
+        """Return the paths :func:`save_map` writes for ``stem``."""
+        stem = pathlib.Path(stem)
+        return cls(yaml=stem.with_suffix('.yaml'), pgm=stem.with_suffix('.pgm'),
+                   variance_pgm=stem.with_name(stem.name + '_variance.pgm'),
+                   npz=stem.with_suffix('.npz'))
+
 
 @dataclass(frozen=True)
 class NavMap:
@@ -215,9 +223,7 @@ def save_map(stem: os.PathLike[str] | str, grid: GridSpec, prob: NDArray[np.floa
     image = np.full(grid.shape, UNKNOWN_PIXEL, dtype=np.uint8)
     image[(values >= 0) & (values <= free_int)] = FREE_PIXEL
     image[values >= occ_int] = OCCUPIED_PIXEL
-    paths = SavedMap(yaml=stem.with_suffix('.yaml'), pgm=stem.with_suffix('.pgm'),
-                     variance_pgm=stem.with_name(stem.name + '_variance.pgm'),
-                     npz=stem.with_suffix('.npz'))
+    paths = SavedMap.of(stem)
     write_pgm(paths.pgm, image[::-1])
     scaled = np.clip(np.nan_to_num(var, nan=var_max) / var_max, 0.0, 1.0)
     write_pgm(paths.variance_pgm, np.rint(255.0 * scaled).astype(np.uint8)[::-1])

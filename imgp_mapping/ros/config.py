@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 import os
+import pathlib
 from typing import Any, Mapping
 
 from imgp_mapping.files.logs.options import LogOptions
@@ -62,8 +63,10 @@ class MapperConfig(Configurable):
                                      'as -1', low=0.0, high=1e6, dynamic=True)
     variance_scale: float = option(1.0, 'variance shown as 100 in map_variance and white in '
                                    'the variance PGM', low=1e-9, high=1e6, dynamic=True)
+    output_dir: str = option('', 'folder every file the node writes goes under, fixed at '
+                             'start-up (empty: the working directory)')
     map_save_path: str = option('map', 'path stem of ~/save_map (.yaml, .pgm, _variance.pgm, '
-                                '.npz)', dynamic=True)
+                                '.npz), relative to output_dir', dynamic=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -76,13 +79,18 @@ class MapperConfig(Configurable):
             if not getattr(self, name):
                 msg = f'{name} must not be empty'
                 raise ValueError(msg)
+        save = pathlib.PurePath(self.map_save_path)
+        if save.is_absolute() or save.anchor or '..' in save.parts \
+                or self.map_save_path.startswith('~'):
+            msg = f'map_save_path must be a relative path under output_dir without ' \
+                  f"'..', got {self.map_save_path!r}"
+            raise ValueError(msg)
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> MapperConfig:
         """Build and validate the configuration; raise ``ValueError`` with a reason."""
         config = build(cls, values)
-        return dataclasses.replace(config,
-                                   map_save_path=os.path.expanduser(config.map_save_path))
+        return dataclasses.replace(config, output_dir=os.path.expanduser(config.output_dir))
 
 
 #: Every parameter of the mapper node, declared once on the groups :class:`MapperConfig`

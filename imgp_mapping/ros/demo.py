@@ -221,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     x0, x1, y0, y1 = grid.extent
     mapper_params: dict[str, Any] = {
         'backend': args.backend, 'resolution': args.resolution, 'bounds': [x0, y0, x1, y1],
-        'iteration_period': 0.0, 'seed': args.seed, 'map_save_path': str(out / 'map'),
+        'iteration_period': 0.0, 'seed': args.seed, 'output_dir': str(out), 'map_save_path': 'map',
         'integration_delay': args.integration_delay,
     }
     mapper_params.update(_extra_params(args.param))
@@ -421,7 +421,7 @@ def run_log(args: argparse.Namespace) -> int:
     mapper_params: dict[str, Any] = {
         'backend': args.backend, 'robots': ['robot1'], 'resolution': resolution,
         'bounds': [x0 + inset, y0 + inset, x1 - inset, y1 - inset],
-        'iteration_period': 0.0, 'seed': args.seed, 'map_save_path': str(out / 'map'),
+        'iteration_period': 0.0, 'seed': args.seed, 'output_dir': str(out), 'map_save_path': 'map',
         'integration_delay': 0.0, 'beam_stride': args.beam_stride,
         'max_cells': max(grid.size, 4_000_000), 'max_iterations': args.iterations,
         'pose_wait': 10.0, 'median_window': max(30, args.iterations),

@@ -31,9 +31,11 @@ Publications (reliable, transient local, depth 1): ``map`` (``nav_msgs/Occupancy
 (``std_msgs/String``, JSON counters: scans received and integrated, drops by reason, backlog,
 iteration, convergence, timings).
 
-Services: ``~/save_map`` (``std_srvs/Trigger``, nav2 map + variance PGM + ``.npz`` under
-``map_save_path``), ``~/reset`` (``std_srvs/Trigger``), ``~/pause`` (``std_srvs/SetBool``;
-while paused scans are still buffered, nothing is integrated or iterated).
+Services: ``~/save_map`` (``std_srvs/Trigger``, nav2 map + variance PGM + ``.npz`` at
+``map_save_path``, relative to ``output_dir``, which every file the node writes stays under),
+``~/reset`` (``std_srvs/Trigger``), ``~/pause`` (``std_srvs/SetBool``; while paused scans are
+still buffered, nothing is integrated or iterated). Ctrl-C ends the node within about a second,
+abandoning a step in progress.
 
 Callbacks only convert and buffer; a worker thread (not an executor callback) runs
 :meth:`imgp_mapping.online.session.MappingSession.step` every ``iteration_period`` seconds and
@@ -48,13 +50,15 @@ import dataclasses
 import functools
 import json
 import math
+import os
+import pathlib
 import sys
 import threading
 import time
 from typing import Any, Sequence
 
 from geometry_msgs.msg import PoseStamped
-from imgp_mapping.files import maps
+from imgp_mapping.files import maps, paths
 from imgp_mapping.geometry.observations import ObservationError
 from imgp_mapping.online.pairing import ScanPairer
 from imgp_mapping.online.session import MappingSession, SessionError, Snapshot
@@ -88,6 +92,7 @@ SENSOR_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
                         durability=DurabilityPolicy.VOLATILE)
 WARN_PERIOD = 5.0  # [s] between repeated warnings of one kind
 STATUS_PERIOD = 0.5  # [s] between ~/status messages (also sent after every map)
+SHUTDOWN_WAIT = 1.0  # [s] a shutdown waits for the step in progress, then abandons it
 
 
 class MapperNode(Node):
@@ -98,6 +103,8 @@ class MapperNode(Node):
         parameters.declare(self, PARAMETERS)
         self.config = MapperConfig.from_values(parameters.values(self, PARAMETERS))
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        # every file the node writes goes under this folder, fixed now (issue 16)
+        self._output_dir = pathlib.Path(self.config.output_dir or os.getcwd()).resolve()
         self.session = MappingSession(self.config.session,
                                       rng=np.random.default_rng(self.config.seed))
         self._pairer: ScanPairer[str, convert.ScanArrays] = ScanPairer(
@@ -251,7 +258,14 @@ class MapperNode(Node):
             return response
         config = self.config
         try:
-            saved = maps.save_map(config.map_save_path, snap.grid, snap.prob, snap.var,
+            stem = paths.inside(self._output_dir, config.map_save_path)
+            for path in dataclasses.astuple(maps.SavedMap.of(stem)):
+                paths.inside(self._output_dir, path.relative_to(self._output_dir))
+        except paths.PathError as e:
+            response.success, response.message = False, f'refused: {e}'
+            return response
+        try:
+            saved = maps.save_map(stem, snap.grid, snap.prob, snap.var,
                                   unknown=snap.var >= config.unknown_variance,
                                   var_max=config.variance_scale)
         except (OSError, maps.MapIOError) as e:
@@ -394,11 +408,21 @@ class MapperNode(Node):
         if rclpy.ok(context=self.context):
             self._status_pub.publish(String(data=json.dumps(self.status(), sort_keys=True)))
 
-    def close(self) -> None:
-        """Stop and join the worker thread."""
+    def close(self, timeout: float = SHUTDOWN_WAIT) -> None:
+        """
+        Stop the worker thread; wait at most ``timeout`` [s] for the step it is in.
+
+        A step may run for minutes inside one phase (a large batch joining, experts training)
+        where it cannot poll the stop: the node does not wait for it. The worker is a daemon
+        thread, so the process ends with it; what the step was doing is lost, what was mapped
+        before is not touched (no file is written by a step).
+        """
         self._stop.set()
         if self._worker.is_alive():
-            self._worker.join()
+            self._worker.join(timeout)
+            if self._worker.is_alive():
+                self.get_logger().warning('shutting down in the middle of a step: it is '
+                                          'abandoned')
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+import pathlib
 from typing import Any, Callable, Iterator
 
 from imgp_mapping.ros.harness import NodeProcess
@@ -32,11 +33,16 @@ class Fed:
     watcher: Watcher
     feeder: Feeder
     counts: Counts
+    out: pathlib.Path  # the mapper's output_dir
 
 
 @pytest.fixture
-def start_fed() -> Iterator[Callable[..., Fed]]:
-    """Return ``start(**params)``: run an OGM mapper with ``params`` over the defaults."""
+def start_fed(tmp_path: pathlib.Path) -> Iterator[Callable[..., Fed]]:
+    """
+    Return ``start(**params)``: run an OGM mapper with ``params`` over the defaults.
+
+    Its ``output_dir`` is the test's ``tmp_path`` unless ``params`` say otherwise.
+    """
     stack: list[Any] = []
 
     def start(extra_args: tuple[str, ...] = (), feed_scan: str = 'robot1/scan',
@@ -44,6 +50,7 @@ def start_fed() -> Iterator[Callable[..., Fed]]:
         reservation = reserved_domain()
         domain = reservation.__enter__()
         stack.append(reservation)
+        params = {'output_dir': str(tmp_path), **params}
         ctx = running('mapper', {**OGM_PARAMS, **params}, domain_id=domain,
                       extra_args=extra_args)
         mapper = ctx.__enter__()
@@ -52,7 +59,7 @@ def start_fed() -> Iterator[Callable[..., Fed]]:
         stack.append(watcher)
         feeder = Feeder(watcher, scan_topic=feed_scan, pose_topic=feed_pose)
         feeder.connect()
-        return Fed(mapper, watcher, feeder, Counts(watcher))
+        return Fed(mapper, watcher, feeder, Counts(watcher), pathlib.Path(params['output_dir']))
 
     yield start
     while stack:

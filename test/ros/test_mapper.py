@@ -136,21 +136,36 @@ def test_parameters_are_validated(fed):
         assert not refused.successful and name in refused.reason
 
 
-def test_save_map_reports_an_unwritable_path(fed, tmp_path):
+def test_save_map_writes_only_under_output_dir_and_reports_what_it_refuses(fed, tmp_path):
+    # output_dir is fixed at start-up; any node on the domain may set map_save_path, but
+    # only to a name under it (issue 16): absolute paths, '..' and symlinks out are refused.
     watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
     feeder.good(2)
     assert counts.reach(scans_integrated=2), watcher.mapper_status
-    blocker = tmp_path / 'a_file'
-    blocker.write_text('not a folder')
-    assert watcher.set_parameter('map_save_path', str(blocker / 'map')).successful
+    assert not watcher.set_parameter('output_dir', str(tmp_path / 'elsewhere')).successful
+    outside = tmp_path.parent / f'{tmp_path.name}_outside'
+    outside.mkdir()
+    for name in (str(outside / 'map'), '../outside/map', 'maps/../../map', '~/map'):
+        refused = watcher.set_parameter('map_save_path', name)
+        assert not refused.successful and 'map_save_path' in refused.reason, name
+    (fed.out / 'link').symlink_to(outside, target_is_directory=True)
+    (fed.out / 'trap.yaml').symlink_to(outside / 'trap.yaml')
+    for name in ('link/map', 'trap'):
+        assert watcher.set_parameter('map_save_path', name).successful
+        response = watcher.call('save_map')
+        assert not response.success and 'leaves' in response.message, response.message
+    assert list(outside.iterdir()) == []
+    # A failed write (a file in the way of the folder) answers with the reason ...
+    (fed.out / 'a_file').write_text('not a folder')
+    assert watcher.set_parameter('map_save_path', 'a_file/map').successful
     response = watcher.call('save_map')
     assert not response.success and 'saving failed' in response.message, response.message
-    assert not (blocker / 'map.yaml').exists()
-    # The node answered and goes on: the next save to a good path works.
-    assert watcher.set_parameter('map_save_path', str(tmp_path / 'ok')).successful
+    # ... and the node goes on: the next save to a good name works, in a new folder too.
+    assert watcher.set_parameter('map_save_path', 'maps/ok').successful
     response = watcher.call('save_map')
     assert response.success, response.message
-    assert pathlib.Path(json.loads(response.message)['yaml']).exists()
+    saved = pathlib.Path(json.loads(response.message)['yaml'])
+    assert saved == fed.out / 'maps' / 'ok.yaml' and saved.exists()
     assert fed.mapper.alive()
 
 
@@ -267,11 +282,11 @@ def test_beam_stride_and_max_beams_apply_to_the_next_scans(fed):
     assert counts.reach(scans_integrated=3, beams_integrated=17 + 5 + 5), watcher.mapper_status
 
 
-def saved_arrays(watcher, stem):
-    assert watcher.set_parameter('map_save_path', str(stem)).successful
-    response = watcher.call('save_map')
+def saved_arrays(fed, name):
+    assert fed.watcher.set_parameter('map_save_path', name).successful
+    response = fed.watcher.call('save_map')
     assert response.success, response.message
-    return maps.load_arrays(stem.with_suffix('.npz'))
+    return maps.load_arrays((fed.out / name).with_suffix('.npz'))
 
 
 def assert_published_as(watcher, prob, var, *, unknown_variance, variance_scale):
@@ -295,11 +310,11 @@ def assert_published_as(watcher, prob, var, *, unknown_variance, variance_scale)
     np.testing.assert_array_equal(var_values, want_var)
 
 
-def test_unknown_cells_and_variance_follow_their_parameters(fed, tmp_path):
+def test_unknown_cells_and_variance_follow_their_parameters(fed):
     watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
     feeder.good(3)
     assert counts.reach(scans_integrated=3), watcher.mapper_status
-    _, prob, var = saved_arrays(watcher, tmp_path / 'first')
+    _, prob, var = saved_arrays(fed, 'first')
     assert watcher.wait_for(lambda: watcher.mapper_status.get('converged'), WAIT)
     assert_published_as(watcher, prob, var, unknown_variance=0.9, variance_scale=1.0)
     # Observed cells have p (1 - p) <= 0.25, the rest 1: a threshold between the observed
@@ -314,7 +329,7 @@ def test_unknown_cells_and_variance_follow_their_parameters(fed, tmp_path):
     assert counts.reach(scans_integrated=4)
     assert watcher.wait_for(lambda: stamp_of(watcher) > stamp
                             and stamp_of(watcher, 'map_variance') > stamp, WAIT)
-    _, prob, var = saved_arrays(watcher, tmp_path / 'second')
+    _, prob, var = saved_arrays(fed, 'second')
     assert_published_as(watcher, prob, var, unknown_variance=threshold, variance_scale=0.125)
     _, values = watcher.map_arrays('map')
     assert ((values == -1) & (var < 1.0)).sum() > 0  # observed cells now shown unknown
@@ -398,3 +413,29 @@ def test_sim_time_bad_stamps_and_a_jump_back_in_time(start_fed):
     assert counts('dropped_no_pose') == 0 and counts('iteration_errors') == 0
     x, y = occupied_centroid(watcher)
     assert isclose(x, 10.0, 0.25) and isclose(y, 5.0, 0.25), (x, y)  # 7 m + the 3 m beams
+
+
+def test_ctrl_c_ends_the_mapper_quickly_in_the_middle_of_a_long_step(start_fed):
+    # One 360-degree scan of 10,000 beams joins the mixture as its first batch: 5 s of
+    # integration where calibrate.py prints 1, then k-means and the first sweep, 30 s more.
+    # Ctrl-C in the middle of the integration must not wait for it (issue 16 point 5: the
+    # node ends within 2 s). Before, it waited for the phase to end (5.6 s with a
+    # 6,000-beam scan at calibrate 2.8); the time is printed, the bound asserted is loose.
+    fed = start_fed(backend='imgp', step='global', integration_delay=0.0, max_beams=20_000)
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    angles = np.linspace(-math.pi, math.pi, 10_000, endpoint=False)
+    ranges = 4.0 + 0.5 * np.sin(7 * angles)
+    feeder.send((11.0, 9.0, 0.0), angles, ranges)
+    # the step has taken the scan and not finished: nothing buffered, nothing integrated
+    assert watcher.wait_for(lambda: counts('scans_buffered') == 1
+                            and watcher.mapper_status.get('pending_beams') == 0, WAIT)
+    time.sleep(1.0)
+    assert watcher.mapper_status.get('scans_integrated', 0) == 0, watcher.mapper_status
+    tic = time.monotonic()
+    code = fed.mapper.stop(timeout=WAIT)
+    took = time.monotonic() - tic
+    print(f'Ctrl-C to exit in the middle of a step: {took:.2f} s')
+    out = fed.mapper.output()
+    assert code == 0 and 'Traceback' not in out, out[-3000:]
+    assert 'in the middle of a step' in out, out[-3000:]  # it did not wait for the step
+    assert took < 10.0, (took, out[-3000:])

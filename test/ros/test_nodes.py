@@ -59,11 +59,13 @@ def mapped(tmp_path_factory):
 
 
 def _mapped(domain, tmp_path_factory):
-    save = tmp_path_factory.mktemp('saved') / 'office'
+    out = tmp_path_factory.mktemp('saved')
+    save = out / 'office'
     grid = world.TWO_ROBOT_WORLD.grid(RESOLUTION)
     x0, x1, y0, y1 = grid.extent
     params = {'backend': 'imgp', 'resolution': RESOLUTION, 'bounds': [x0, y0, x1, y1],
-              'iteration_period': 0.0, 'map_save_path': str(save), **IMGP}
+              'iteration_period': 0.0, 'output_dir': str(out), 'map_save_path': 'office',
+              **IMGP}
     with running('mapper', params, domain_id=domain) as mapper, \
             Watcher(domain_id=domain) as watcher:
         assert watcher.pause(True).success
@@ -87,10 +89,10 @@ def _mapped(domain, tmp_path_factory):
             assert done, (watcher.mapper_status, mapper.output()[-3000:])
             # The converged status and the last map travel on two topics: wait until the map
             # the watcher holds is the final one (as saved), so that no test reads an older.
-            final = tmp_path_factory.mktemp('final') / 'final'
-            assert watcher.set_parameter('map_save_path', str(final)).successful
+            final = out / 'final' / 'final'
+            assert watcher.set_parameter('map_save_path', 'final/final').successful
             assert watcher.call('save_map').success
-            assert watcher.set_parameter('map_save_path', str(save)).successful
+            assert watcher.set_parameter('map_save_path', 'office').successful
             _, prob, var = maps.load_arrays(final.with_suffix('.npz'))
             unknown = next(p.default for p in PARAMETERS if p.name == 'unknown_variance')
             values = maps.occupancy_values(prob, var >= unknown)
