@@ -185,3 +185,11 @@ mapper:
     output_dir: ''
     # path stem of ~/save_map (.yaml, .pgm, _variance.pgm, .npz), relative to output_dir (dynamic)
     map_save_path: map
+    # whole-state file of ~/save_state, the checkpoints, the save at shutdown and resume, relative
+    # to output_dir (dynamic)
+    state_file: mapper_state.imgp
+    # start from state_file when it exists (empty, saying so, when it does not)
+    resume: false
+    # write state_file every this many seconds while the map changes [s]; 0: never [0, 1e+06]
+    # (dynamic)
+    checkpoint_period: 0.0

@@ -279,8 +279,9 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # 39 before the groups; the session now composes every model group whole (+16)
     # and the admission group (+5); the local step's and publication's options (+5);
     # the local step's bounds and how later batches join (+3); stamps that jump back or
-    # lie far from the clock (+2); the folder the node writes in (+1)
-    assert len(names) == len(set(names)) == 71
+    # lie far from the clock (+2); the folder the node writes in (+1); the state file,
+    # resume and checkpoints (+3)
+    assert len(names) == len(set(names)) == 74
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -348,13 +349,15 @@ def test_the_paper_profile_is_every_default():
     node_only = sorted(o.name for o in MAPPER_PARAMETERS
                        if o.name not in own | {'max_iterations', 'gate_backend'})
     assert profile_config('paper') == (MapLogConfig(), node_only)
-    assert node_only == ['backend', 'background_units', 'bounds', 'grow_margin',
+    assert node_only == ['backend', 'background_units', 'bounds', 'checkpoint_period',
+                         'grow_margin',
                          'integration_delay', 'iteration_period', 'join', 'map_frame',
                          'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
                          'median_window', 'output_dir',
                          'pose_tolerance', 'pose_topic', 'pose_wait', 'predict_tiles',
-                         'publish_period', 'refresh_tiles', 'robots', 'scan_topic',
-                         'settle_units', 'step', 'tile_size', 'time_jump',
+                         'publish_period', 'refresh_tiles', 'resume', 'robots',
+                         'scan_topic', 'settle_units', 'state_file', 'step', 'tile_size',
+                         'time_jump',
                          'unknown_variance',
                          'variance_scale']
 

@@ -207,6 +207,17 @@ class GPExpert(HyperparameterLearning):
 
     # -- state ---------------------------------------------------------------------------------
 
+    def __getstate__(self) -> dict[str, object]:
+        """
+        Return the expert's state without its caches (for a state file).
+
+        The kept covariances and predictions are rebuilt when next needed; they change the
+        cost of the next steps, not their numbers (beyond rounding, see :class:`_PredictionMemo`).
+        """
+        state = dict(vars(self))
+        state.update(_inverse=None, _unit_memo={}, _predict_memo=None)
+        return state
+
     def __len__(self) -> int:
         return len(self.obs)
 

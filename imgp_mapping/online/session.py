@@ -65,6 +65,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 import math
+import pickle
 import threading
 import time
 from typing import Callable, ClassVar, Literal, TYPE_CHECKING
@@ -264,6 +265,7 @@ class MappingSession:
         self.config = config
         self._rng = rng
         self._lock = threading.Lock()
+        self._step_lock = threading.Lock()  # held by a step; the state is taken between steps
         self._pending: list[Beams] = []
         self._pending_stamp = 0
         self._pending_since = 0.0
@@ -433,9 +435,36 @@ class MappingSession:
 
     # -- the worker -----------------------------------------------------------------------
 
+    # -- the whole state (imgp_mapping.online.state) ---------------------------------------
+
+    #: attributes that are not state: the locks and the buffer's wall-clock start
+    _NOT_STATE = frozenset({'_lock', '_step_lock', '_pending_since'})
+
+    def dump_state(self) -> bytes:
+        """
+        Return everything the session knows as a pickle, taken between two steps.
+
+        Waits for the step in progress; buffering goes on meanwhile. See
+        :func:`imgp_mapping.online.state.write_state`.
+        """
+        with self._step_lock, self._lock:
+            state = {k: v for k, v in vars(self).items() if k not in self._NOT_STATE}
+            return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def from_state(cls, state: dict[str, object], config: SessionConfig) -> MappingSession:
+        """Return a session continuing ``state`` (unpickled :meth:`dump_state`)."""
+        session = cls.__new__(cls)
+        vars(session).update(state)
+        session.config = config
+        session._lock = threading.Lock()
+        session._step_lock = threading.Lock()
+        session._pending_since = time.monotonic()
+        return session
+
     def step(self, *, should_stop: Callable[[], bool] | None = None) -> Snapshot | None:
         """
-        Integrate buffered scans, iterate once and predict the grid.
+        Integrate buffered scans, iterate once and predict the grid (one thread at a time).
 
         Parameters
         ----------
@@ -450,6 +479,10 @@ class MappingSession:
             with nothing buffered) or the step was stopped.
 
         """
+        with self._step_lock:
+            return self._step(should_stop)
+
+    def _step(self, should_stop: Callable[[], bool] | None) -> Snapshot | None:
         stop = should_stop if should_stop is not None else (lambda: False)
         if self._broken and not self._reset_requested:
             # the last step failed part-way: build the mixture again before new data joins

@@ -67,6 +67,14 @@ class MapperConfig(Configurable):
                              'start-up (empty: the working directory)')
     map_save_path: str = option('map', 'path stem of ~/save_map (.yaml, .pgm, _variance.pgm, '
                                 '.npz), relative to output_dir', dynamic=True)
+    state_file: str = option('mapper_state.imgp', 'whole-state file of ~/save_state, the '
+                             'checkpoints, the save at shutdown and resume, relative to '
+                             'output_dir', dynamic=True)
+    resume: bool = option(False, 'start from state_file when it exists (empty, saying so, '
+                          'when it does not)')
+    checkpoint_period: float = option(0.0, 'write state_file every this many seconds while '
+                                      'the map changes [s]; 0: never', low=0.0, high=1e6,
+                                      dynamic=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -75,16 +83,17 @@ class MapperConfig(Configurable):
                 or len(set(robots)) != len(robots):
             msg = f'robots must be distinct non-empty relative namespaces, got {robots!r}'
             raise ValueError(msg)
-        for name in ('scan_topic', 'pose_topic', 'map_frame', 'map_save_path'):
+        for name in ('scan_topic', 'pose_topic', 'map_frame', 'map_save_path', 'state_file'):
             if not getattr(self, name):
                 msg = f'{name} must not be empty'
                 raise ValueError(msg)
-        save = pathlib.PurePath(self.map_save_path)
-        if save.is_absolute() or save.anchor or '..' in save.parts \
-                or self.map_save_path.startswith('~'):
-            msg = f'map_save_path must be a relative path under output_dir without ' \
-                  f"'..', got {self.map_save_path!r}"
-            raise ValueError(msg)
+        for name in ('map_save_path', 'state_file'):
+            value = getattr(self, name)
+            rel = pathlib.PurePath(value)
+            if rel.is_absolute() or rel.anchor or '..' in rel.parts or value.startswith('~'):
+                msg = f"{name} must be a relative path under output_dir without '..', " \
+                      f'got {value!r}'
+                raise ValueError(msg)
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> MapperConfig:

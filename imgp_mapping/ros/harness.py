@@ -210,6 +210,7 @@ class Watcher:
         self._mapper, self._simulator = mapper, simulator
         self._clients = {
             'save_map': self.node.create_client(Trigger, f'{mapper}/save_map'),
+            'save_state': self.node.create_client(Trigger, f'{mapper}/save_state'),
             'reset': self.node.create_client(Trigger, f'{mapper}/reset'),
             'pause': self.node.create_client(SetBool, f'{mapper}/pause'),
         }
@@ -272,7 +273,7 @@ class Watcher:
         return bool(predicate())
 
     def call(self, service: str, request: Any = None, *, timeout: float = 20.0) -> Any:
-        """Call ``save_map``, ``reset`` or ``pause`` on the mapper; return the response."""
+        """Call ``save_map``, ``save_state``, ``reset`` or ``pause``; return the response."""
         client = self._clients[service]
         if not client.wait_for_service(timeout_sec=timeout):
             msg = f'service {service!r} not available after {timeout} s'

@@ -33,8 +33,11 @@ iteration, convergence, timings).
 
 Services: ``~/save_map`` (``std_srvs/Trigger``, nav2 map + variance PGM + ``.npz`` at
 ``map_save_path``, relative to ``output_dir``, which every file the node writes stays under),
-``~/reset`` (``std_srvs/Trigger``), ``~/pause`` (``std_srvs/SetBool``; while paused scans are
-still buffered, nothing is integrated or iterated). Ctrl-C ends the node within about a second,
+``~/save_state`` (``std_srvs/Trigger``, the whole session to ``state_file``, see
+:mod:`imgp_mapping.online.state`; also every ``checkpoint_period`` and at a clean shutdown;
+``resume`` starts from it), ``~/reset`` (``std_srvs/Trigger``), ``~/pause``
+(``std_srvs/SetBool``; while paused scans are still buffered, nothing is integrated or
+iterated). Ctrl-C ends the node within about a second,
 abandoning a step in progress.
 
 Callbacks only convert and buffer; a worker thread (not an executor callback) runs
@@ -60,6 +63,7 @@ from typing import Any, Sequence
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.files import maps, paths
 from imgp_mapping.geometry.observations import ObservationError
+from imgp_mapping.online import state
 from imgp_mapping.online.pairing import ScanPairer
 from imgp_mapping.online.session import MappingSession, SessionError, Snapshot
 from imgp_mapping.options import unlimited_as_none
@@ -70,6 +74,7 @@ from nav_msgs.msg import MapMetaData, OccupancyGrid
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock
 from rclpy.clock_type import ClockType
 from rclpy.node import Node
@@ -105,8 +110,8 @@ class MapperNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # every file the node writes goes under this folder, fixed now (issue 16)
         self._output_dir = pathlib.Path(self.config.output_dir or os.getcwd()).resolve()
-        self.session = MappingSession(self.config.session,
-                                      rng=np.random.default_rng(self.config.seed))
+        self.session = self._resumed() or MappingSession(
+            self.config.session, rng=np.random.default_rng(self.config.seed))
         self._pairer: ScanPairer[str, convert.ScanArrays] = ScanPairer(
             tolerance=self.config.pairing.pose_tolerance, wait=self.config.pairing.pose_wait,
             time_jump=self.config.pairing.time_jump)
@@ -115,6 +120,7 @@ class MapperNode(Node):
         self._counts: collections.Counter[str] = collections.Counter()
         self._last_step: dict[str, Any] = {}
         self._last_warn: dict[str, float] = {}
+        self._state_info: dict[str, Any] = {}  # the last state file written
         self._stop = threading.Event()
         self._paused = threading.Event()
 
@@ -128,6 +134,9 @@ class MapperNode(Node):
             self.create_subscription(PoseStamped, f'{robot}/{self.config.pose_topic}',
                                      functools.partial(self._on_pose, robot), SENSOR_QOS)
         self.create_service(Trigger, '~/save_map', self._on_save_map)
+        # its own group: it waits for the step in progress while scans are still taken
+        self.create_service(Trigger, '~/save_state', self._on_save_state,
+                            callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/pause', self._on_pause)
         # Steady timers: on sim time (use_sim_time) a ROS timer would wait for /clock, and
@@ -135,6 +144,8 @@ class MapperNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.1, self._on_expire_timer, clock=steady)
         self.create_timer(STATUS_PERIOD, self._publish_status, clock=steady)
+        if self.session.snapshot is not None:  # resumed: the saved map, before any new data
+            self._publish(self.session.snapshot)
         self._worker = threading.Thread(target=self._work, name='mapper-worker', daemon=True)
         self._worker.start()
         self.get_logger().info(
@@ -170,6 +181,13 @@ class MapperNode(Node):
         if now - self._last_warn.get(reason, -math.inf) >= WARN_PERIOD:
             self._last_warn[reason] = now
             self.get_logger().warning(f'dropped {n} message(s) ({reason}): {text}')
+
+    def _warn(self, kind: str, text: str) -> None:
+        """Log a warning, at most one of ``kind`` per ``WARN_PERIOD``."""
+        now = time.monotonic()
+        if now - self._last_warn.get(kind, -math.inf) >= WARN_PERIOD:
+            self._last_warn[kind] = now
+            self.get_logger().warning(text)
 
     def _bad_stamp(self, topic: str, stamp_ns: int) -> bool:
         """Drop a message stamped zero or too far from the node's clock; True if dropped."""
@@ -248,6 +266,55 @@ class MapperNode(Node):
             self._count('scans_buffered')
             self._count('beams_buffered', n)
 
+    # -- whole state (save, checkpoints, resume) ------------------------------------------
+
+    def _state_path(self) -> pathlib.Path:
+        return paths.inside(self._output_dir, self.config.state_file)
+
+    def _resumed(self) -> MappingSession | None:
+        """Return the session saved in ``state_file`` with ``resume``, or None."""
+        if not self.config.resume:
+            return None
+        path = self._state_path()
+        if not path.exists():
+            self.get_logger().info(f'resume: no state file {path}; starting empty')
+            return None
+        try:
+            session = state.read_state(path, self.config.session)
+        except OSError as e:
+            msg = f'resume: cannot read {path}: {e}'
+            raise ValueError(msg) from None
+        snap = session.snapshot
+        self.get_logger().info(
+            f'resumed from {path}: {0 if snap is None else snap.stats.n_scans} scans, '
+            f'{session.pending_beams} beams buffered')
+        return session
+
+    def _save_state(self, why: str) -> tuple[bool, str]:
+        """Write the whole state to ``state_file``; return (success, message)."""
+        try:
+            path = self._state_path()
+        except paths.PathError as e:
+            return False, f'refused: {e}'
+        try:
+            size = state.write_state(path, self.session)
+        except OSError as e:
+            self._count('state_save_errors')
+            return False, f'saving failed: {e}'
+        snap = self.session.snapshot
+        with self._lock:
+            self._counts['states_saved'] += 1
+            self._state_info = {'path': str(path), 'bytes': size, 'why': why,
+                                'scans': 0 if snap is None else snap.stats.n_scans}
+        return True, json.dumps(self._state_info)
+
+    def _on_save_state(self, request: Trigger.Request, response: Trigger.Response
+                       ) -> Trigger.Response:
+        response.success, response.message = self._save_state('service')
+        if response.success:
+            self.get_logger().info(f'saved the state: {response.message}')
+        return response
+
     # -- services -------------------------------------------------------------------------
 
     def _on_save_map(self, request: Trigger.Request, response: Trigger.Response
@@ -319,9 +386,20 @@ class MapperNode(Node):
         held: Snapshot | None = None
         last_publication = -math.inf
         failures = self.session.failure_counts
+        checkpoint_at, checkpointed = time.monotonic(), self.session.snapshot
         while not self._stop.wait(max(0.0, next_start - time.monotonic())):
             online = self.config.session.online
             next_start = time.monotonic() + online.iteration_period
+            period = self.config.checkpoint_period
+            if period > 0 and time.monotonic() - checkpoint_at >= period:
+                snap = self.session.snapshot
+                if snap is not None and snap is not checkpointed:
+                    ok, message = self._save_state('checkpoint')
+                    if not ok:
+                        self._warn('checkpoint', f'checkpoint failed: {message}')
+                    checkpointed = snap
+                checkpoint_at = time.monotonic()
+                next_start = min(next_start, checkpoint_at + period)
             if held is not None and (held.stats.converged or time.monotonic()
                                      - last_publication >= online.publish_period):
                 self._publish(held)
@@ -329,6 +407,8 @@ class MapperNode(Node):
             if self._paused.is_set() or self.session.idle:
                 if held is not None:  # wake when the held map is due
                     next_start = min(next_start, last_publication + online.publish_period)
+                if period > 0:
+                    next_start = min(next_start, checkpoint_at + period)
                 continue
             try:
                 snap = self.session.step(should_stop=self._stop.is_set)
@@ -402,6 +482,8 @@ class MapperNode(Node):
         out['dropped_failed_scan'], out['rebuilds'] = self.session.failure_counts
         out['backend'] = self.config.session.backend
         out['clock_ns'] = self.get_clock().now().nanoseconds  # /clock with use_sim_time
+        with self._lock:
+            out['state'] = dict(self._state_info)
         return out
 
     def _publish_status(self) -> None:
@@ -422,12 +504,19 @@ class MapperNode(Node):
             self._worker.join(timeout)
             if self._worker.is_alive():
                 self.get_logger().warning('shutting down in the middle of a step: it is '
-                                          'abandoned')
+                                          'abandoned; the state is not saved (the last '
+                                          'checkpoint stands)')
+                return
+        if self.session.snapshot is not None:  # the state saves on a clean shutdown
+            ok, message = self._save_state('shutdown')
+            log = self.get_logger().info if ok else self.get_logger().error
+            log(f'state at shutdown: {message}')
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the mapper node until Ctrl-C; ROS arguments (``--ros-args ...``) pass through."""
-    return spin_node(MapperNode, name='mapper', argv=argv,
+    # two executor threads: ~/save_state waits for the step in progress beside the callbacks
+    return spin_node(MapperNode, name='mapper', argv=argv, threads=2,
                      config_errors=(ValueError,), error_prefix='invalid configuration: ')
 
 

@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
 __all__ = ['spin_node']
@@ -29,7 +29,7 @@ __all__ = ['spin_node']
 
 def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | None,
               config_errors: tuple[type[BaseException], ...] = (ValueError,),
-              error_prefix: str = '') -> int:
+              error_prefix: str = '', threads: int = 1) -> int:
     """
     Run a node until Ctrl-C or shutdown and return the process exit code.
 
@@ -47,6 +47,9 @@ def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | N
         exit code 2, no traceback.
     error_prefix
         text between ``name:`` and the reason of a configuration error.
+    threads
+        executor threads: more than 1 lets callbacks in their own callback group (a service
+        that waits) run beside the others.
 
     Returns
     -------
@@ -59,7 +62,12 @@ def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | N
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        if threads > 1:
+            executor = MultiThreadedExecutor(num_threads=threads)
+            executor.add_node(node)
+            executor.spin()
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:

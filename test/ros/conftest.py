@@ -34,6 +34,7 @@ class Fed:
     feeder: Feeder
     counts: Counts
     out: pathlib.Path  # the mapper's output_dir
+    domain: int  # its ROS_DOMAIN_ID
 
 
 @pytest.fixture
@@ -59,7 +60,8 @@ def start_fed(tmp_path: pathlib.Path) -> Iterator[Callable[..., Fed]]:
         stack.append(watcher)
         feeder = Feeder(watcher, scan_topic=feed_scan, pose_topic=feed_pose)
         feeder.connect()
-        return Fed(mapper, watcher, feeder, Counts(watcher), pathlib.Path(params['output_dir']))
+        return Fed(mapper, watcher, feeder, Counts(watcher), pathlib.Path(params['output_dir']),
+                   domain)
 
     yield start
     while stack:

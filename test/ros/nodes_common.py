@@ -29,6 +29,7 @@ import math
 import os
 import pathlib
 import random
+import shutil
 import tempfile
 import time
 from typing import Any, Callable, Iterator
@@ -119,12 +120,23 @@ def assert_clean_exit(process: NodeProcess) -> None:
 @contextlib.contextmanager
 def running(node: str, params: dict[str, Any], *, domain_id: int,
             extra_args: tuple[str, ...] = ()) -> Iterator[NodeProcess]:
-    """Run a node for the block and always stop it (a kill after 30 s), whatever failed."""
+    """
+    Run a node for the block and always stop it (a kill after 30 s), whatever failed.
+
+    A mapper given no ``output_dir`` writes in a folder of its own, removed afterwards (it
+    saves its state at shutdown): never in the working directory.
+    """
+    own = None
+    if node == 'mapper' and 'output_dir' not in params:
+        own = tempfile.mkdtemp(prefix='mapper_out_')
+        params = {**params, 'output_dir': own}
     process = NodeProcess(node, params, domain_id=domain_id, extra_args=extra_args)
     try:
         yield process
     finally:
         process.stop()
+        if own is not None:
+            shutil.rmtree(own, ignore_errors=True)
 
 
 def fan_scan(n: int = 17, *, r: float = 3.0, half_width: float = 0.2) -> tuple[Any, Any]:

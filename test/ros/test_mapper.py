@@ -439,3 +439,61 @@ def test_ctrl_c_ends_the_mapper_quickly_in_the_middle_of_a_long_step(start_fed):
     assert code == 0 and 'Traceback' not in out, out[-3000:]
     assert 'in the middle of a step' in out, out[-3000:]  # it did not wait for the step
     assert took < 10.0, (took, out[-3000:])
+
+
+def test_a_mapper_killed_mid_run_resumes_from_its_checkpoint_and_loses_nothing(start_fed):
+    # Issue 16 point 2: checkpoints on, half of the world streamed, SIGKILL, a restart with
+    # resume, the rest streamed: the restarted mapper's first map is the first half's, with
+    # no new data; the final map holds both halves, as an uninterrupted run's does.
+    from imgp_mapping.online.session import MappingSession, SessionConfig
+    from imgp_mapping.sim import world
+    from nodes_common import OGM_PARAMS, running
+    from sklearn.metrics import roc_auc_score
+
+    fed = start_fed(checkpoint_period=0.3)
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    half = len(feeder.scans) // 2
+    feeder.good(half)
+    assert counts.reach(scans_integrated=half), watcher.mapper_status
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('state', {}).get('scans') == half,
+                            WAIT), watcher.mapper_status
+    _, before = watcher.map_arrays('map')
+    fed.mapper.process.kill()  # SIGKILL: no shutdown, no save
+    assert fed.mapper.process.wait(WAIT) == -9
+    maps_before = watcher.counts.get('map', 0)
+    params = {**OGM_PARAMS, 'output_dir': str(fed.out), 'resume': True}
+    with running('mapper', params, domain_id=fed.domain) as mapper:
+        # the new mapper's first status and map: the checkpoint, before any new data
+        assert watcher.wait_for(lambda: watcher.counts.get('map', 0) > maps_before
+                                and watcher.mapper_status.get('scans_received', 0) == 0, WAIT), \
+            (maps_before, watcher.counts, watcher.mapper_status)
+        assert watcher.mapper_status['scans_integrated'] == half
+        np.testing.assert_array_equal(watcher.map_arrays('map')[1], before)
+        feeder.connect()
+        counts = type(counts)(watcher)
+        feeder.good(len(feeder.scans) - half)
+        assert counts.reach(scans_integrated=len(feeder.scans) - half), watcher.mapper_status
+        assert watcher.wait_for(lambda: watcher.mapper_status.get('converged'), WAIT)
+        grid, final = watcher.map_arrays('map')
+        response = watcher.call('save_state')
+        assert response.success, response.message
+        assert json.loads(response.message)['scans'] == len(feeder.scans)
+        assert_clean_exit(mapper)  # and it saves once more at shutdown
+        assert 'state at shutdown' in mapper.output()
+    # an uninterrupted session on the same scans
+    config = SessionConfig.of(backend='ogm', bounds=tuple(OGM_PARAMS['bounds']))
+    session = MappingSession(config, rng=np.random.default_rng(0))
+    for k, s in enumerate(feeder.scans):
+        session.add_scan(s.pose, s.angles, s.ranges, range_min=s.range_min,
+                         range_max=s.range_max, stamp_ns=k + 1)
+    whole = session.step()
+    assert whole.grid.shape == grid.shape  # (the message holds the resolution in float32)
+    truth = world.TWO_ROBOT_WORLD.ground_truth(grid).ravel()
+    seen = final.ravel() >= 0
+    resumed_auc = roc_auc_score(truth[seen], final.ravel()[seen])
+    whole_auc = roc_auc_score(truth[seen], whole.prob.ravel()[seen])
+    assert abs(resumed_auc - whole_auc) <= 0.005, (resumed_auc, whole_auc)
+    # a state saved with other settings is refused at start-up, with what differs
+    with running('mapper', {**params, 'resolution': 0.4}, domain_id=fed.domain) as other:
+        assert other.wait(WAIT) == 2
+        assert 'resolution: saved 0.2, now 0.4' in other.output(), other.output()[-2000:]
