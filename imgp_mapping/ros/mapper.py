@@ -412,6 +412,8 @@ class MapperNode(Node):
                 continue
             try:
                 snap = self.session.step(should_stop=self._stop.is_set)
+                if self._stop.is_set():  # shutting down: the node may be gone already
+                    return
                 if snap is not None:
                     held = snap
                     if (snap.stats.converged or time.monotonic() - last_publication
@@ -490,14 +492,15 @@ class MapperNode(Node):
         if rclpy.ok(context=self.context):
             self._status_pub.publish(String(data=json.dumps(self.status(), sort_keys=True)))
 
-    def close(self, timeout: float = SHUTDOWN_WAIT) -> None:
+    def close(self, timeout: float = SHUTDOWN_WAIT) -> bool:
         """
         Stop the worker thread; wait at most ``timeout`` [s] for the step it is in.
 
         A step may run for minutes inside one phase (a large batch joining, experts training)
         where it cannot poll the stop: the node does not wait for it. The worker is a daemon
         thread, so the process ends with it; what the step was doing is lost, what was mapped
-        before is not touched (no file is written by a step).
+        before is not touched (no file is written by a step). Returns False when the step was
+        abandoned (:func:`~imgp_mapping.ros.spin.spin_node` then ends the process at once).
         """
         self._stop.set()
         if self._worker.is_alive():
@@ -506,11 +509,12 @@ class MapperNode(Node):
                 self.get_logger().warning('shutting down in the middle of a step: it is '
                                           'abandoned; the state is not saved (the last '
                                           'checkpoint stands)')
-                return
+                return False
         if self.session.snapshot is not None:  # the state saves on a clean shutdown
             ok, message = self._save_state('shutdown')
             log = self.get_logger().info if ok else self.get_logger().error
             log(f'state at shutdown: {message}')
+        return True
 
 
 def main(argv: Sequence[str] | None = None) -> int:

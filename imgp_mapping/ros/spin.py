@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Callable, Sequence
 
@@ -51,6 +52,10 @@ def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | N
         executor threads: more than 1 lets callbacks in their own callback group (a service
         that waits) run beside the others.
 
+    A node may have a ``close()``, called at shutdown before it is destroyed; when it returns
+    False (a thread of its own could not be stopped in time), the process ends with
+    ``os._exit`` once everything is shut down.
+
     Returns
     -------
     code
@@ -60,6 +65,7 @@ def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | N
     rclpy.init(args=[sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
     node = None
     code = 0
+    abandoned = False
     try:
         node = factory()
         if threads > 1:
@@ -82,7 +88,14 @@ def spin_node(factory: Callable[[], Node], *, name: str, argv: Sequence[str] | N
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
-                close()
+                abandoned = close() is False
             node.destroy_node()
         rclpy.try_shutdown()
+    if abandoned:
+        # A thread is still in the middle of its work (a node's close() said so): the
+        # interpreter's finalization would stop it wherever it is, and one stopped inside
+        # rclpy's C++ aborts the process. Everything is closed: end here.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
     return code
