@@ -440,16 +440,23 @@ class MappingSession:
     #: attributes that are not state: the locks and the buffer's wall-clock start
     _NOT_STATE = frozenset({'_lock', '_step_lock', '_pending_since'})
 
-    def dump_state(self) -> bytes:
+    def dump_state(self, timeout: float | None = None) -> bytes:
         """
         Return everything the session knows as a pickle, taken between two steps.
 
-        Waits for the step in progress; buffering goes on meanwhile. See
+        Waits for the step in progress, at most ``timeout`` [s] (None: as long as it takes;
+        then ``TimeoutError``); buffering goes on meanwhile. See
         :func:`imgp_mapping.online.state.write_state`.
         """
-        with self._step_lock, self._lock:
-            state = {k: v for k, v in vars(self).items() if k not in self._NOT_STATE}
-            return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        if not self._step_lock.acquire(timeout=-1 if timeout is None else timeout):
+            msg = f'a step is in progress (waited {timeout} s)'
+            raise TimeoutError(msg)
+        try:
+            with self._lock:
+                state = {k: v for k, v in vars(self).items() if k not in self._NOT_STATE}
+                return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+        finally:
+            self._step_lock.release()
 
     @classmethod
     def from_state(cls, state: dict[str, object], config: SessionConfig) -> MappingSession:

@@ -74,13 +74,15 @@ def _jsonable(values: dict[str, Any]) -> dict[str, Any]:
     return {k: one(v) for k, v in values.items()}
 
 
-def write_state(path: os.PathLike[str] | str, session: MappingSession) -> int:
+def write_state(path: os.PathLike[str] | str, session: MappingSession, *,
+                timeout: float | None = None) -> int:
     """
     Write the whole state of ``session`` to ``path``, atomically; return the bytes written.
 
-    Safe to call from any thread: the state is taken between two steps.
+    Safe to call from any thread: the state is taken between two steps, waiting at most
+    ``timeout`` [s] for the step in progress (``TimeoutError`` after it; None: no limit).
     """
-    payload = session.dump_state()
+    payload = session.dump_state(timeout)
     header = {'format': FORMAT, 'package': __version__,
               'config': _jsonable(option_values(session.config)),
               'payload_bytes': len(payload), 'sha256': hashlib.sha256(payload).hexdigest()}

@@ -74,7 +74,6 @@ from nav_msgs.msg import MapMetaData, OccupancyGrid
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.clock import Clock
 from rclpy.clock_type import ClockType
 from rclpy.node import Node
@@ -98,6 +97,7 @@ SENSOR_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
 WARN_PERIOD = 5.0  # [s] between repeated warnings of one kind
 STATUS_PERIOD = 0.5  # [s] between ~/status messages (also sent after every map)
 SHUTDOWN_WAIT = 1.0  # [s] a shutdown waits for the step in progress, then abandons it
+SAVE_WAIT = 2.0  # [s] ~/save_state waits for the step in progress, then answers busy
 
 
 class MapperNode(Node):
@@ -134,9 +134,7 @@ class MapperNode(Node):
             self.create_subscription(PoseStamped, f'{robot}/{self.config.pose_topic}',
                                      functools.partial(self._on_pose, robot), SENSOR_QOS)
         self.create_service(Trigger, '~/save_map', self._on_save_map)
-        # its own group: it waits for the step in progress while scans are still taken
-        self.create_service(Trigger, '~/save_state', self._on_save_state,
-                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(Trigger, '~/save_state', self._on_save_state)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(SetBool, '~/pause', self._on_pause)
         # Steady timers: on sim time (use_sim_time) a ROS timer would wait for /clock, and
@@ -290,14 +288,16 @@ class MapperNode(Node):
             f'{session.pending_beams} beams buffered')
         return session
 
-    def _save_state(self, why: str) -> tuple[bool, str]:
+    def _save_state(self, why: str, wait: float | None = None) -> tuple[bool, str]:
         """Write the whole state to ``state_file``; return (success, message)."""
         try:
             path = self._state_path()
         except paths.PathError as e:
             return False, f'refused: {e}'
         try:
-            size = state.write_state(path, self.session)
+            size = state.write_state(path, self.session, timeout=wait)
+        except TimeoutError as e:
+            return False, f'busy: {e}; try again (checkpoints and the shutdown wait for it)'
         except OSError as e:
             self._count('state_save_errors')
             return False, f'saving failed: {e}'
@@ -310,7 +310,8 @@ class MapperNode(Node):
 
     def _on_save_state(self, request: Trigger.Request, response: Trigger.Response
                        ) -> Trigger.Response:
-        response.success, response.message = self._save_state('service')
+        # The executor's thread: waiting longer for a step would hold the scans back.
+        response.success, response.message = self._save_state('service', SAVE_WAIT)
         if response.success:
             self.get_logger().info(f'saved the state: {response.message}')
         return response
@@ -519,8 +520,7 @@ class MapperNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the mapper node until Ctrl-C; ROS arguments (``--ros-args ...``) pass through."""
-    # two executor threads: ~/save_state waits for the step in progress beside the callbacks
-    return spin_node(MapperNode, name='mapper', argv=argv, threads=2,
+    return spin_node(MapperNode, name='mapper', argv=argv,
                      config_errors=(ValueError,), error_prefix='invalid configuration: ')
 
 

@@ -137,3 +137,14 @@ def test_a_write_that_fails_leaves_the_previous_state_file_intact(saved, monkeyp
     monkeypatch.undo()
     write_state(saved, session)
     assert read_state(saved, CONFIG).snapshot.stats.n_scans == 3
+
+
+def test_a_save_waits_for_the_step_in_progress_at_most_as_long_as_it_is_told(saved):
+    session = MappingSession(CONFIG, rng=np.random.default_rng(2))
+    before = saved.read_bytes()
+    with session._step_lock:  # a step in progress
+        with pytest.raises(TimeoutError, match='a step is in progress'):
+            write_state(saved, session, timeout=0.1)
+    assert saved.read_bytes() == before
+    write_state(saved, session, timeout=0.1)
+    assert read_state(saved, CONFIG).snapshot is None
