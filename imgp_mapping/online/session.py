@@ -74,7 +74,7 @@ from imgp_mapping.geometry.admission import Admission, ADMISSION_NAMES, Admissio
 from imgp_mapping.geometry.coverage import near_observed, observed_cells
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
-                                                scan_to_beams)
+                                                Observations, scan_to_beams)
 from imgp_mapping.geometry.options import GridOptions, ObservationOptions
 from imgp_mapping.models.base import MapModel
 from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError
@@ -704,10 +704,7 @@ class MappingSession:
         if len(beams) == 0:
             # scans whose every beam was refused: counted, nothing to learn from
             return
-        obs = beams_to_observations(beams, stop_short=self.config.observations.stop_short,
-                                    segment_form=self.config.observations.segment_form,
-                                    max_segment_length=unlimited_as_none(
-                                        self.config.observations.max_segment_length))
+        obs = self._observations(beams)
         grid = self._grown(beams) if self.config.fixed_bounds is None else self._grid
         backend = self._backend
         if backend is None:
@@ -728,6 +725,14 @@ class MappingSession:
         self._converged = False
         self._median = None
 
+    def _observations(self, beams: Beams) -> Observations:
+        """Return the training observations of ``beams`` (the ``observations`` options)."""
+        seen = self.config.observations
+        return beams_to_observations(beams, stop_short=seen.stop_short,
+                                     segment_form=seen.segment_form,
+                                     max_segment_length=unlimited_as_none(
+                                         seen.max_segment_length))
+
     def _rebuild(self) -> None:
         """
         Build the model again from every beam integrated (after a failure left it unsure).
@@ -746,10 +751,7 @@ class MappingSession:
             self._broken = False
             return
         beams = concat_beams(self._history)
-        obs = beams_to_observations(beams, stop_short=self.config.observations.stop_short,
-                                    segment_form=self.config.observations.segment_form,
-                                    max_segment_length=unlimited_as_none(
-                                        self.config.observations.max_segment_length))
+        obs = self._observations(beams)
         backend = make_backend(self.config, self._rng)
         backend.add(beams, obs)
         self._backend = backend

@@ -175,10 +175,7 @@ class MapperNode(Node):
         if n <= 0:
             return
         self._count(f'dropped_{reason}', n)
-        now = time.monotonic()
-        if now - self._last_warn.get(reason, -math.inf) >= WARN_PERIOD:
-            self._last_warn[reason] = now
-            self.get_logger().warning(f'dropped {n} message(s) ({reason}): {text}')
+        self._warn(reason, f'dropped {n} message(s) ({reason}): {text}')
 
     def _warn(self, kind: str, text: str) -> None:
         """Log a warning, at most one of ``kind`` per ``WARN_PERIOD``."""
