@@ -37,6 +37,10 @@ Readings at the site's cap are no returns (``+inf``); a no-return beam becomes a
 of ``--no-return-range`` metres (0 drops them). The grid covers the training beams and the
 held-out test points with a margin of ``--margin`` metres.
 
+``--engine session`` (implied by ``--save-state FILE`` and ``--resume FILE``) maps with the
+mapper node's own session instead of the batch pipeline, and saves or continues its whole state
+(:func:`map_log_session`).
+
 Outputs in ``DIR``: ``map.npz`` (``probability``, ``variance`` float ``(H, W)``, row 0 at the
 origin's y; ``origin`` ``(x, y)`` [m]; ``resolution`` [m]), nav2 ``map.yaml`` + ``map.pgm``,
 ``variance.pgm``, ``probability.png``, ``variance.png`` and ``report.json``.
@@ -48,6 +52,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field, replace
 import json
+import math
 import os
 import pathlib
 import resource
@@ -70,6 +75,9 @@ from imgp_mapping.geometry.options import GridOptions, ObservationOptions
 from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError
 from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, GateOptions,
                                          SamplerOptions)
+from imgp_mapping.online.session import (MappingSession, SessionConfig, SessionError, Snapshot,
+                                         UNOBSERVED_VARIANCE)
+from imgp_mapping.online.state import read_state, write_state
 from imgp_mapping.options import (add_arguments, build, Configurable, declarations,
                                   from_arguments, group, load_profile, option, option_values,
                                   PROFILES,
@@ -79,7 +87,7 @@ from numpy.typing import NDArray
 
 __all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'heldout_scans', 'main',
            'map_log', 'parse_ranges', 'peak_memory_mb', 'profile_config', 'read_log',
-           'run_method', 'write_outputs']
+           'run_method', 'write_outputs', 'ENGINES', 'map_log_session', 'session_settings']
 
 METHODS: tuple[str, ...] = ('ogm', 'gp', 'imgp')
 
@@ -328,21 +336,25 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     report.update(extra)
     if split is not None:
         t0 = time.perf_counter()
-        n_occ = int(split.occupied.sum())
-        aucs: dict[str, float | None] = dict.fromkeys(LOOKUPS)
-        if 0 < n_occ < split.n_points:
-            aucs = {m: score_map(split, grid, prob, method=m)  # type: ignore[arg-type]
-                    for m in LOOKUPS}
+        report['heldout'] = _heldout_report(split, grid, prob, config)
         time_s['evaluation'] = time.perf_counter() - t0
-        report['heldout'] = {'seed': config.heldout_seed,
-                             'blocks': [list(b) for b in split.blocks],
-                             'test_points': split.n_points, 'occupied_points': n_occ,
-                             'auc': aucs[config.lookup], 'lookup': config.lookup,
-                             'auc_by_lookup': aucs}
     time_s['total'] = time.perf_counter() - t_start
     report['time_s'] = time_s
     report['peak_memory_mb'] = peak_memory_mb()
     return MapLogResult(grid, prob, var, observed, report, split)
+
+
+def _heldout_report(split: HeldoutSplit, grid: GridSpec, prob: NDArray[np.float64],
+                    config: MapLogConfig) -> dict[str, Any]:
+    """Return the report's ``heldout`` block: the AUC of ``prob`` on the held-out points."""
+    n_occ = int(split.occupied.sum())
+    aucs: dict[str, float | None] = dict.fromkeys(LOOKUPS)
+    if 0 < n_occ < split.n_points:
+        aucs = {m: score_map(split, grid, prob, method=m)  # type: ignore[arg-type]
+                for m in LOOKUPS}
+    return {'seed': config.heldout_seed, 'blocks': [list(b) for b in split.blocks],
+            'test_points': split.n_points, 'occupied_points': n_occ,
+            'auc': aucs[config.lookup], 'lookup': config.lookup, 'auc_by_lookup': aucs}
 
 
 def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:
@@ -397,6 +409,167 @@ def _write_figures(result: MapLogResult, out: pathlib.Path) -> None:
         plt.close(fig)
 
 
+#: map-log's engines: the batch pipeline, or the mapper node's session
+ENGINES: tuple[str, ...] = ('batch', 'session')
+
+
+def session_settings(config: MapLogConfig, profile: str | os.PathLike[str]) -> SessionConfig:
+    """
+    Return the session's settings for map-log ``config``.
+
+    The options the session shares with map-log come from ``config`` (the profile with the
+    flags on top; ``iterations`` is the session's ``max_iterations``, ``gate`` its
+    ``gate_backend``); the session's own (``step``, ``median_window``, the growth and pace of
+    the grid) from the ``profile``, as the node would load it, except ``integration_delay``,
+    which is 0 offline (a pace option: a resumed node may use its own).
+    """
+    if config.method == 'gp':
+        msg = "the session engine maps with 'imgp' or 'ogm', not 'gp'"
+        raise MapLogError(msg)
+    own = {o.name: o for o in declarations(SessionConfig)}
+    values = {k: v for k, v in load_profile(profile).items() if k in own}
+    # the groups both compose (grid, observations, experts, gate, sampler, convergence,
+    # admission) hold the same fields: map-log's values, the profile's with the flags on top
+    for o in own.values():
+        try:
+            values[o.name] = _value(config, o.path)
+        except AttributeError:  # the session's own group (online): the profile's
+            pass
+    values.update(backend=config.method, integration_delay=0.0)
+    try:
+        return SessionConfig.of(**values)
+    except SessionError as e:
+        raise MapLogError(str(e)) from None
+
+
+def _value(config: Any, path: tuple[str, ...]) -> Any:
+    for part in path:
+        config = getattr(config, part)
+    return config
+
+
+def _stamp_ns(stamp: float, fallback: int) -> int:
+    return int(stamp * 1e9) if math.isfinite(stamp) and 0 < stamp < 1e10 else fallback
+
+
+def map_log_session(path: str | os.PathLike[str], config: MapLogConfig, settings: SessionConfig, *,
+                    resume: pathlib.Path | None = None, batch_scans: int = 0,
+                    show_progress: bool = False) -> tuple[MapLogResult, MappingSession]:
+    """
+    Map a log with the mapper node's session, offline; return the result and the session.
+
+    The training scans (after ``--exclude``, the held-out blocks and the strides) are offered
+    in log order to a :class:`~imgp_mapping.online.session.MappingSession`, ``batch_scans`` at
+    a time (0: all as one batch, what the batch algorithm sees), and the session steps until
+    it converges (Alg. 1, line 11) or ``--iterations`` steps pass without new data; no wall
+    clock is involved. ``settings`` are the session's (:func:`session_settings`); ``config``
+    says which scans, the held-out evaluation and the seed.
+
+    This is the engine that saves and resumes (issue 16, point 1): the session returned is
+    what ``--save-state`` writes (:func:`~imgp_mapping.online.state.write_state`, the format
+    of the node's ``state_file``), and with ``resume`` the session saved there (by map-log or a
+    mapper node's checkpoint) continues with this log's scans;
+    :func:`~imgp_mapping.online.state.read_state` refuses a file it cannot continue
+    (:class:`~imgp_mapping.online.state.StateError`, what differs). A mapper started with
+    ``resume: true``, the same profile and that file continues where map-log stopped.
+
+    """
+    t_start = time.perf_counter()
+    log = read_log(path, config)
+    t_read = time.perf_counter() - t_start
+    n = len(log)
+    split: HeldoutSplit | None = None
+    if config.heldout_seed is not None:
+        split = heldout_split(heldout_scans(path, log, config),
+                              rng=np.random.default_rng(config.heldout_seed))
+    chosen = _training_scans(n, config, split)
+    if resume is not None:
+        session = read_state(resume, settings)
+        before = session.snapshot
+    else:
+        session = MappingSession(settings, rng=np.random.default_rng(config.seed))
+        before = None
+    seen = config.observations
+    offered_before = session.admission_counts[0]
+    refused: dict[str, int] = {}
+    step = len(chosen) if batch_scans <= 0 else batch_scans
+    snap: Snapshot | None = before
+    steps = 0
+    t_map = time.perf_counter()
+    for start in range(0, max(len(chosen), 1), max(step, 1)):
+        for i in chosen[start:start + step]:
+            scan = log.scans[int(i)]
+            beams = log_beams([scan], range_min=config.log.range_min,
+                              max_range=config.max_range,
+                              no_return_range=seen.no_return_range,
+                              beam_stride=seen.beam_stride)
+            try:
+                session.add_beams(beams, stamp_ns=_stamp_ns(scan.stamp, int(i) + 1))
+            except SessionError as e:  # absurd values: refused alone, as the node does
+                reason = str(e).split(':', 1)[0]
+                refused[reason] = refused.get(reason, 0) + 1
+        # one step integrates what is buffered; the next ones iterate to convergence when
+        # nothing more is coming, else until the next batch is due
+        last_batch = start + step >= len(chosen)
+        while True:
+            out = session.step()
+            steps += 1
+            snap = out or snap
+            if show_progress and out is not None:
+                st = out.stats
+                sys.stderr.write(f'\rscans {st.n_scans} beams {st.n_beams} experts '
+                                 f'{st.n_experts} step {st.iteration} change {st.change:.2g}  ')
+            if session.idle or (not last_batch and out is not None):
+                break
+    if show_progress:
+        sys.stderr.write('\n')
+    t_map = time.perf_counter() - t_map
+    if snap is None:
+        msg = 'no beams left to map (check --exclude and the strides)'
+        raise MapLogError(msg)
+    offered, admitted, rejected = session.admission_counts
+    stats = snap.stats
+    grid = snap.grid
+    report: dict[str, Any] = {
+        'log': os.path.abspath(os.fspath(path)), 'method': config.method,
+        'engine': 'session',
+        'config': {'exclude': [list(r) for r in config.exclude],
+                   'heldout_seed': config.heldout_seed, 'max_range': config.max_range,
+                   **option_values(config)},
+        'session': option_values(settings),
+        'scans': {'total': n, 'heldout': 0 if split is None else int(split.heldout.shape[0]),
+                  'used': len(chosen), 'refused': refused},
+        **log.notes,
+        'beams_offered': offered, 'beams_admitted': admitted, 'beams_rejected': rejected,
+        'beams_offered_here': offered - offered_before,
+        'admission': option_values(settings.admission),
+        'beams': {'used': stats.n_beams,
+                  'thinning': {'scan_stride': config.log.scan_stride,
+                               'beam_stride': seen.beam_stride}},
+        'observations': {'total': stats.n_observations},
+        'grid': {'origin': [grid.origin_x, grid.origin_y], 'resolution': grid.resolution,
+                 'width': grid.width, 'height': grid.height},
+        'experts': stats.n_experts, 'iterations': stats.iteration, 'steps': steps,
+        'converged': stats.converged,
+        'failed_scans': stats.n_failed_scans, 'rebuilds': stats.n_rebuilds,
+    }
+    if resume is not None:
+        report['resumed'] = {'file': os.path.abspath(resume),
+                             'scans': 0 if before is None else before.stats.n_scans,
+                             'beams': 0 if before is None else before.stats.n_beams}
+    time_s: dict[str, float] = {'read': t_read, 'mapping': t_map}
+    if split is not None:
+        t0 = time.perf_counter()
+        report['heldout'] = _heldout_report(split, grid, snap.prob, config)
+        time_s['evaluation'] = time.perf_counter() - t0
+    time_s['total'] = time.perf_counter() - t_start
+    report['time_s'] = time_s
+    report['peak_memory_mb'] = peak_memory_mb()
+    # cells the session never predicted read 0.5 with the unobserved variance
+    observed = snap.var < UNOBSERVED_VARIANCE
+    return MapLogResult(grid, snap.prob, snap.var, observed, report, split), session
+
+
 def profile_config(name: str | os.PathLike[str]) -> tuple[MapLogConfig, list[str]]:
     """
     Return the config of profile ``name`` (:data:`~imgp_mapping.options.PROFILES` or a file).
@@ -449,6 +622,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--max-range', type=float, default=None,
                    help='longest reading used as a return [m] (default: all below the cap)')
     add_arguments(p, MapLogConfig)
+    engine = p.add_argument_group("engine, save and resume (the mapper node's session)")
+    engine.add_argument('--engine', choices=ENGINES, default=None,
+                        help="'batch' (the pipeline, the default) or 'session' (the mapper "
+                             "node's own session, offline; the default with --save-state or "
+                             '--resume)')
+    engine.add_argument('--batch-scans', type=int, default=0,
+                        help='session: scans offered before each step (default 0: all at once)')
+    engine.add_argument('--save-state', type=pathlib.Path, default=None, metavar='FILE',
+                        help="session: write the session's whole state here at the end (the "
+                             "node's state_file format: a mapper started with resume: true "
+                             'continues from it)')
+    engine.add_argument('--resume', type=pathlib.Path, default=None, metavar='FILE',
+                        help='session: continue the session saved in FILE (by map-log or a '
+                             "mapper node's checkpoint) with this log's scans")
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 
@@ -460,13 +647,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if refuse_output_folder('map-log', args.out):
         return 2
+    if args.save_state is not None and not os.access(args.save_state.parent or '.', os.W_OK):
+        sys.stderr.write(f'map-log: cannot write the state to {args.save_state}: its folder '
+                         'is missing or not writable\n')
+        return 2
     try:
         base, node_only = profile_config(args.params_file or args.profile)
         if node_only and args.params_file is not None:  # a profile serves both on purpose
             sys.stderr.write(f'map-log: not used here (mapper node only): {node_only}\n')
         config = replace(from_arguments(MapLogConfig, args, base), exclude=args.exclude,
                          heldout_seed=args.heldout_seed, max_range=args.max_range)
-        result = map_log(args.log, config, show_progress=not args.quiet)
+        engine = args.engine or ('session' if args.save_state or args.resume else 'batch')
+        session = None
+        if engine == 'session':
+            settings = session_settings(config, args.params_file or args.profile)
+            result, session = map_log_session(args.log, config, settings, resume=args.resume,
+                                              batch_scans=args.batch_scans,
+                                              show_progress=not args.quiet)
+        elif args.save_state or args.resume:
+            raise MapLogError('--save-state and --resume need --engine session')
+        else:
+            result = map_log(args.log, config, show_progress=not args.quiet)
     except (MapLogError, ValueError, OSError) as err:
         sys.stderr.write(f'map-log: {err}\n')
         return 2
@@ -484,4 +685,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         line += f", held-out AUC {r['heldout']['auc']:.4f} ({r['heldout']['test_points']} points)"
     print(line)
     print(f'wrote {args.out}')
+    if session is not None and args.save_state is not None:
+        try:
+            size = write_state(args.save_state, session)
+        except OSError as err:
+            sys.stderr.write(f'map-log: mapped, but could not save the state to '
+                             f'{args.save_state}: {err}\n')
+            return 2
+        print(f'saved the state to {args.save_state} ({size} bytes)')
     return 0

@@ -28,8 +28,9 @@ option values, the payload's length and SHA-256), then the payload, the session'
 pickle. The checksum is checked before anything is unpickled, so a damaged file is refused
 without being interpreted. Read only state files you wrote: a pickle can run code.
 
-Options that only pace the steps (:data:`PACE_OPTIONS`) may differ on resume; the new values
-apply. Any other difference is refused: the saved mixture was built with the old values.
+Options that only pace the steps or say when to stop iterating (:data:`PACE_OPTIONS`) may
+differ on resume; the new values apply (``map-log --resume --iterations 8`` of a node's
+checkpoint). Any other difference is refused: the saved mixture was built with the old values.
 
 """
 
@@ -55,7 +56,8 @@ __all__ = ['FORMAT', 'PACE_OPTIONS', 'StateError', 'read_state', 'write_state']
 FORMAT = 1
 MAGIC = b'imgp_mapping session state\n'
 #: options that may differ between the saved session and the resumed one
-PACE_OPTIONS = frozenset({'iteration_period', 'publish_period', 'integration_delay'})
+PACE_OPTIONS = frozenset({'iteration_period', 'publish_period', 'integration_delay',
+                          'max_iterations', 'tolerance', 'min_samples'})
 
 
 class StateError(ValueError):

@@ -371,8 +371,17 @@ MAPLOG_RUNS: dict[str, list[str]] = {
                                 '--admission-fresh-cells', '30', '{big}'],
 }
 
+_SESSION = 'test/experiments/test_maplog_session.py::{}'
+_TWO_RUNS = _SESSION.format('test_a_log_mapped_in_two_runs_continues_the_saved_session')
+_NODE_STATE = _SESSION.format(
+    'test_map_log_resumes_a_node_state_and_refuses_what_it_cannot_continue')
+
 MAPLOG: dict[str, Row] = {
     '--help': Row('--help', _help),
+    '--engine': Row(elsewhere=_TWO_RUNS),
+    '--batch-scans': Row(elsewhere=_NODE_STATE),
+    '--save-state': Row(elsewhere=_TWO_RUNS),
+    '--resume': Row(elsewhere=_TWO_RUNS),
     '--out': Row('base', _ml_out),
     '--profile': Row('--profile', _ml_profile),
     '--params-file': Row('--params-file', _ml_params_file),
