@@ -130,8 +130,8 @@ class ScanPairer(Generic[K, P]):
     time_jump
         a pose stamped more than this before the robot's newest pose, or a scan more than
         this before its newest scan [s], is a jump back in time: the robot's poses and
-        waiting scans are forgotten (the waiting scans counted as dropped) and
-        :attr:`jumps` counts it; 0: never.
+        waiting scans are forgotten, :attr:`jumps` counts it and :attr:`jump_drops` the
+        waiting scans it dropped (not in the ``dropped`` that ``add_*`` return); 0: never.
 
     """
 
@@ -144,36 +144,36 @@ class ScanPairer(Generic[K, P]):
         self._poses: dict[K, PoseBuffer] = {}
         self._waiting: dict[K, collections.deque[tuple[float, int, P]]] = {}
         self._newest: dict[tuple[K, str], int] = {}
-        #: jumps back in time seen so far
+        #: jumps back in time seen so far, and the waiting scans they dropped
         self.jumps = 0
+        self.jump_drops = 0
 
-    def _jumped(self, robot: K, kind: str, stamp_ns: int) -> int:
-        """Clear ``robot`` if ``stamp_ns`` jumps back; return the waiting scans dropped."""
+    def _jumped(self, robot: K, kind: str, stamp_ns: int) -> None:
+        """Clear ``robot`` if ``stamp_ns`` jumps back (:attr:`jumps`, :attr:`jump_drops`)."""
         newest = self._newest.get((robot, kind))
         self._newest[robot, kind] = stamp_ns if newest is None else max(newest, stamp_ns)
         if newest is None or self.time_jump <= 0 or \
                 newest - stamp_ns <= int(round(self.time_jump * 1e9)):
-            return 0
+            return
         self.jumps += 1
-        dropped = len(self._waiting.pop(robot, ()))
+        self.jump_drops += len(self._waiting.pop(robot, ()))
         self._poses.pop(robot, None)
         for key in ((robot, 'pose'), (robot, 'scan')):
             self._newest.pop(key, None)
         self._newest[robot, kind] = stamp_ns
-        return dropped
 
     def add_pose(self, robot: K, stamp_ns: int, pose: tuple[float, float, float],
                  now: float) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
         """Store a pose; return the waiting scans it completes and how many were dropped."""
-        jumped = self._jumped(robot, 'pose', stamp_ns)
+        self._jumped(robot, 'pose', stamp_ns)
         self._poses.setdefault(robot, PoseBuffer()).add(stamp_ns, pose)
-        ready, dropped = self._retry(robot, now)
-        return ready, dropped + jumped
+        return self._retry(robot, now)
 
     def add_scan(self, robot: K, stamp_ns: int, payload: P, now: float
                  ) -> tuple[list[tuple[P, tuple[float, float, float]]], int]:
         """Queue a scan; return the scans now paired (payload, pose) and how many were dropped."""
-        dropped = self._jumped(robot, 'scan', stamp_ns)
+        self._jumped(robot, 'scan', stamp_ns)
+        dropped = 0
         queue = self._waiting.setdefault(robot, collections.deque())
         queue.append((now, stamp_ns, payload))
         while len(queue) > self._max_waiting:

@@ -275,6 +275,8 @@ class MappingSession:
         # (lo, hi) corners of every beam buffered since the start or the last reset, with
         # the growth margin: the door refuses a scan that would grow the grid too far
         self._extent: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        #: what the owner keeps with the state (the node: its counters); saved, never read
+        self.notes: dict[str, object] = {}
         self._clear()
 
     def _clear(self) -> None:
@@ -462,6 +464,7 @@ class MappingSession:
     def from_state(cls, state: dict[str, object], config: SessionConfig) -> MappingSession:
         """Return a session continuing ``state`` (unpickled :meth:`dump_state`)."""
         session = cls.__new__(cls)
+        session.notes = {}  # a state saved before notes existed
         vars(session).update(state)
         session.config = config
         session._lock = threading.Lock()

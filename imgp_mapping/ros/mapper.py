@@ -110,14 +110,15 @@ class MapperNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         # every file the node writes goes under this folder, fixed now (issue 16)
         self._output_dir = pathlib.Path(self.config.output_dir or os.getcwd()).resolve()
+        self._lock = threading.Lock()  # counters and the last step's statistics
+        self._counts: collections.Counter[str] = collections.Counter()
+        self._resumed_from: dict[str, Any] = {}
         self.session = self._resumed() or MappingSession(
             self.config.session, rng=np.random.default_rng(self.config.seed))
         self._pairer: ScanPairer[str, convert.ScanArrays] = ScanPairer(
             tolerance=self.config.pairing.pose_tolerance, wait=self.config.pairing.pose_wait,
             time_jump=self.config.pairing.time_jump)
-        self._lock = threading.Lock()  # counters and the last step's statistics
         self._publish_lock = threading.Lock()  # map publication vs reset
-        self._counts: collections.Counter[str] = collections.Counter()
         self._last_step: dict[str, Any] = {}
         self._last_warn: dict[str, float] = {}
         self._state_info: dict[str, Any] = {}  # the last state file written
@@ -203,12 +204,14 @@ class MapperNode(Node):
 
     def _paired(self, robot: str, ready: list[tuple[convert.ScanArrays,
                                                     tuple[float, float, float]]],
-                dropped: int, jumps: int) -> None:
-        if self._pairer.jumps > jumps:
-            self._count('time_jumps', self._pairer.jumps - jumps)
+                dropped: int, jumps: tuple[int, int]) -> None:
+        if self._pairer.jumps > jumps[0]:
+            self._count('time_jumps', self._pairer.jumps - jumps[0])
             self.get_logger().warning(
                 f'{robot}: time jumped back by more than time_jump '
                 f'{self._pairer.time_jump:g} s; cleared its poses and waiting scans')
+            self._drop('time_jump', f'{robot}/scan waiting for a pose when time jumped back',
+                       self._pairer.jump_drops - jumps[1])
         self._drop('no_pose', f'{robot}/scan without a pose to pair with', dropped)
         self._buffer(robot, ready)
 
@@ -221,7 +224,7 @@ class MapperNode(Node):
             return
         if self._bad_stamp(f'{robot}/scan', scan.stamp_ns):
             return
-        jumps = self._pairer.jumps
+        jumps = self._pairer.jumps, self._pairer.jump_drops
         ready, dropped = self._pairer.add_scan(robot, scan.stamp_ns, scan, time.monotonic())
         self._paired(robot, ready, dropped, jumps)
 
@@ -234,7 +237,7 @@ class MapperNode(Node):
             return
         if self._bad_stamp(f'{robot}/pose', stamp):
             return
-        jumps = self._pairer.jumps
+        jumps = self._pairer.jumps, self._pairer.jump_drops
         ready, dropped = self._pairer.add_pose(robot, stamp, pose, time.monotonic())
         self._paired(robot, ready, dropped, jumps)
 
@@ -280,8 +283,14 @@ class MapperNode(Node):
             msg = f'resume: cannot read {path}: {e}'
             raise ValueError(msg) from None
         snap = session.snapshot
+        # the counters go on from the saved ones: drops before the stop are not forgotten
+        counts = session.notes.get('node_counts')
+        if isinstance(counts, dict):
+            self._counts.update({str(k): int(v) for k, v in counts.items()})
+        self._resumed_from = {'path': str(path),
+                              'scans': 0 if snap is None else snap.stats.n_scans}
         self.get_logger().info(
-            f'resumed from {path}: {0 if snap is None else snap.stats.n_scans} scans, '
+            f'resumed from {path}: {self._resumed_from["scans"]} scans, '
             f'{session.pending_beams} beams buffered')
         return session
 
@@ -291,6 +300,8 @@ class MapperNode(Node):
             path = self._state_path()
         except paths.PathError as e:
             return False, f'refused: {e}'
+        with self._lock:
+            self.session.notes['node_counts'] = dict(self._counts)
         try:
             size = state.write_state(path, self.session, timeout=wait)
         except TimeoutError as e:
@@ -484,6 +495,7 @@ class MapperNode(Node):
         out['clock_ns'] = self.get_clock().now().nanoseconds  # /clock with use_sim_time
         with self._lock:
             out['state'] = dict(self._state_info)
+        out['resumed'] = self._resumed_from  # {} when the session started empty
         return out
 
     def _publish_status(self) -> None:

@@ -96,13 +96,14 @@ def test_a_jump_back_in_time_clears_the_robot_and_the_new_lap_pairs(first):
     assert pairer.jumps == 0 and pairer.waiting == 1
     if first == 'pose':
         ready, dropped = pairer.add_pose('r1', 2 * SEC, (-2.0, 0.0, 0.0), now=1.0)
-        assert pairer.jumps == 1 and dropped == 1 and ready == []
+        assert (pairer.jumps, pairer.jump_drops, dropped, ready) == (1, 1, 0, [])
         ready, dropped = pairer.add_scan('r1', int(2.05 * SEC), 'lap-2', now=1.0)
     else:
         ready, dropped = pairer.add_scan('r1', int(2.05 * SEC), 'lap-2', now=1.0)
-        assert pairer.jumps == 1 and dropped == 1 and ready == []
+        assert (pairer.jumps, pairer.jump_drops, dropped, ready) == (1, 1, 0, [])
         ready, dropped = pairer.add_pose('r1', 2 * SEC, (-2.0, 0.0, 0.0), now=1.0)
     assert ready == [] and dropped == 0 and pairer.jumps == 1  # no second jump
+    assert pairer.jump_drops == 1
     ready, _ = pairer.add_pose('r1', int(2.1 * SEC), (-1.0, 0.0, 0.0), now=1.0)
     assert [p for p, _ in ready] == ['lap-2'] and ready[0][1][0] == pytest.approx(-1.5)
     # the other robot kept its poses; a small step back is no jump

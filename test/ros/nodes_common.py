@@ -231,22 +231,32 @@ class Counts:
                                      timeout)
 
 
+#: the longest any one wait_progressing waits in all [s]
+PROGRESS_CAP = 900.0
+
+
 def wait_progressing(done: Callable[[], bool], progress: Callable[[], Any], *,
-                     timeout: float = WAIT, period: float = 0.2) -> bool:
+                     timeout: float = WAIT, period: float = 0.2,
+                     cap: float = PROGRESS_CAP) -> bool:
     """
     Wait until ``done()`` holds for as long as ``progress()`` keeps changing.
 
     For work whose length scales with the machine's speed (a mixture iterating to convergence,
     a log being mapped): the test fails when nothing moved for ``timeout`` [s], a node stuck or
-    dead, not when a loaded machine took longer than some total.
+    dead, not when a loaded machine took longer than some total. ``cap`` [s] bounds the
+    whole wait all the same: a node whose idle threads keep ``progress`` moving while the
+    awaited message never comes (one lost) fails the test instead of hanging the suite.
     """
     last = progress()
-    deadline = time.monotonic() + timeout
+    start = time.monotonic()
+    deadline = start + timeout
     while not done():
         now = progress()
         if now != last:
             last, deadline = now, time.monotonic() + timeout
         elif time.monotonic() > deadline:
+            return bool(done())
+        if time.monotonic() - start > cap:
             return bool(done())
         time.sleep(period)
     return True

@@ -463,11 +463,14 @@ def test_a_mapper_killed_mid_run_resumes_from_its_checkpoint_and_loses_nothing(s
     maps_before = watcher.counts.get('map', 0)
     params = {**OGM_PARAMS, 'output_dir': str(fed.out), 'resume': True}
     with running('mapper', params, domain_id=fed.domain) as mapper:
-        # the new mapper's first status and map: the checkpoint, before any new data
+        # the new mapper's first status and map: the checkpoint, before any new data; its
+        # counters go on from the checkpoint's
         assert watcher.wait_for(lambda: watcher.counts.get('map', 0) > maps_before
-                                and watcher.mapper_status.get('scans_received', 0) == 0, WAIT), \
+                                and watcher.mapper_status.get('resumed'), WAIT), \
             (maps_before, watcher.counts, watcher.mapper_status)
+        assert watcher.mapper_status['resumed']['scans'] == half
         assert watcher.mapper_status['scans_integrated'] == half
+        assert watcher.mapper_status['scans_received'] >= half  # not 0: restored
         np.testing.assert_array_equal(watcher.map_arrays('map')[1], before)
         feeder.connect()
         counts = type(counts)(watcher)
