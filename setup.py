@@ -31,7 +31,9 @@ setup(
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'PyYAML', 'threadpoolctl'],
-    extras_require={'test': ['pytest', 'scikit-learn', 'flake8', 'pydocstyle']},
+    # bags: map-bag and log-to-bag (rosbag2 sqlite3 and MCAP without a ROS install)
+    extras_require={'test': ['pytest', 'scikit-learn', 'flake8', 'pydocstyle'],
+                    'bags': ['rosbags']},
     zip_safe=True,
     maintainer='imgp_mapping maintainers',
     maintainer_email='maintainers@imgp-mapping.invalid',

@@ -58,7 +58,7 @@ import pathlib
 import resource
 import sys
 import time
-from typing import Any, ClassVar, Literal, Sequence
+from typing import Any, ClassVar, Literal, Mapping, Sequence
 
 from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, LOOKUPS, PROTOCOL_ANGLES,
                                        score_map)
@@ -181,18 +181,44 @@ class MapLogResult:
     split: HeldoutSplit | None = None
 
 
+#: reader options by format (:func:`~imgp_mapping.files.logs.registry.open_log`)
+Formats = Mapping[str, Mapping[str, Any]]
+
+
 def read_log(path: str | os.PathLike[str], config: MapLogConfig,
-             angles: str | None = None) -> ScanLog:
-    """Read a log with the training beam angles of ``config`` (or ``angles``) for CARMEN."""
-    return open_log(path, options={'carmen': {'convention': angles or config.log.angles}})
+             angles: str | None = None, formats: Formats | None = None) -> ScanLog:
+    """
+    Read a log with the training beam angles of ``config`` (or ``angles``) for CARMEN.
+
+    ``formats``: the options of the other formats' readers (``{'rosbag2': {...}}``, map-bag's).
+    """
+    options = {**(formats or {}), 'carmen': {'convention': angles or config.log.angles}}
+    return open_log(path, options=options)
 
 
-def heldout_scans(path: str | os.PathLike[str], log: ScanLog,
-                  config: MapLogConfig) -> Sequence[LogScan]:
+def heldout_scans(path: str | os.PathLike[str], log: ScanLog, config: MapLogConfig,
+                  formats: Formats | None = None) -> Sequence[LogScan]:
     """Return the scans of ``log`` with the held-out protocol's beam angles (step 1)."""
     if config.log.angles == PROTOCOL_ANGLES:
         return log.scans
-    return read_log(path, config, PROTOCOL_ANGLES).scans
+    return read_log(path, config, PROTOCOL_ANGLES, formats).scans
+
+
+def _read(path: str | os.PathLike[str], config: MapLogConfig, formats: Formats | None
+          ) -> tuple[ScanLog, HeldoutSplit | None, float]:
+    """Return the log, its held-out split (``--heldout-seed``) and the seconds it took."""
+    t0 = time.perf_counter()
+    log = read_log(path, config, formats=formats)
+    n = len(log)
+    for a, b in config.exclude:
+        if a >= n:
+            msg = f'excluded range {a}-{b} lies past the last scan ({n - 1})'
+            raise MapLogError(msg)
+    split = None
+    if config.heldout_seed is not None:
+        split = heldout_split(heldout_scans(path, log, config, formats),
+                              rng=np.random.default_rng(config.heldout_seed))
+    return log, split, time.perf_counter() - t0
 
 
 def _training_scans(n: int, config: MapLogConfig,
@@ -253,7 +279,7 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
 
 
 def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(), *,
-            show_progress: bool = False) -> MapLogResult:
+            show_progress: bool = False, formats: Formats | None = None) -> MapLogResult:
     """
     Map a scan log and score it on held-out scans (module docstring).
 
@@ -265,6 +291,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         the options.
     show_progress
         draw progress bars on stderr.
+    formats
+        the options of the readers of other formats than CARMEN (map-bag's).
 
     Returns
     -------
@@ -273,18 +301,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
 
     """
     t_start = time.perf_counter()
-    t0 = time.perf_counter()
-    log = read_log(path, config)
-    t_read = time.perf_counter() - t0
+    log, split, t_read = _read(path, config, formats)
     n = len(log)
-    for a, b in config.exclude:
-        if a >= n:
-            msg = f'excluded range {a}-{b} lies past the last scan ({n - 1})'
-            raise MapLogError(msg)
-    split = None
-    if config.heldout_seed is not None:
-        split = heldout_split(heldout_scans(path, log, config),
-                              rng=np.random.default_rng(config.heldout_seed))
     t0 = time.perf_counter()
     chosen = _training_scans(n, config, split)
     admission = Admission(config.admission)
@@ -452,9 +470,10 @@ def _stamp_ns(stamp: float, fallback: int) -> int:
     return int(stamp * 1e9) if math.isfinite(stamp) and 0 < stamp < 1e10 else fallback
 
 
-def map_log_session(path: str | os.PathLike[str], config: MapLogConfig, settings: SessionConfig, *,
-                    resume: pathlib.Path | None = None, batch_scans: int = 0,
-                    show_progress: bool = False) -> tuple[MapLogResult, MappingSession]:
+def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
+                    settings: SessionConfig, *, resume: pathlib.Path | None = None,
+                    batch_scans: int = 0, show_progress: bool = False,
+                    formats: Formats | None = None) -> tuple[MapLogResult, MappingSession]:
     """
     Map a log with the mapper node's session, offline; return the result and the session.
 
@@ -475,13 +494,8 @@ def map_log_session(path: str | os.PathLike[str], config: MapLogConfig, settings
 
     """
     t_start = time.perf_counter()
-    log = read_log(path, config)
-    t_read = time.perf_counter() - t_start
+    log, split, t_read = _read(path, config, formats)
     n = len(log)
-    split: HeldoutSplit | None = None
-    if config.heldout_seed is not None:
-        split = heldout_split(heldout_scans(path, log, config),
-                              rng=np.random.default_rng(config.heldout_seed))
     chosen = _training_scans(n, config, split)
     if resume is not None:
         session = read_state(resume, settings)
@@ -596,10 +610,11 @@ def profile_config(name: str | os.PathLike[str]) -> tuple[MapLogConfig, list[str
     return config, node_only
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(command: str = 'map-log', description: str | None = None,
+            log_help: str = 'CARMEN log file (plain or gzip)') -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog='python3 -m imgp_mapping map-log',
-        description=__doc__.split('\n\n')[1] if __doc__ else None,
+        prog=f'python3 -m imgp_mapping {command}',
+        description=description or (__doc__.split('\n\n')[1] if __doc__ else None),
         epilog="Settings: the declared defaults (the paper's, docs/parameters.md) with the "
                'real_laser profile (config/real_laser.yaml: 0.1 m cells, length-scale at '
                'most 0.3 m, parallel sampler with the lattice proposal, every third beam '
@@ -607,7 +622,7 @@ def _parser() -> argparse.ArgumentParser:
                'free segments 5 cm short, no-return beams dropped, prediction within 1 m) '
                'loaded on top; --profile paper maps with the defaults alone. Flags override '
                'the profile.')
-    p.add_argument('log', help='CARMEN log file (plain or gzip)')
+    p.add_argument('log', help=log_help)
     p.add_argument('--out', required=True, type=pathlib.Path, help='output folder')
     source = p.add_mutually_exclusive_group()
     source.add_argument('--profile', choices=sorted(PROFILES), default='real_laser',
@@ -642,19 +657,24 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``map-log``; return the exit code."""
+    return run(_parser().parse_args(argv))
+
+
+def run(args: argparse.Namespace, command: str = 'map-log',
+        formats: Formats | None = None) -> int:
+    """Map ``args.log`` as the parsed flags say (map-log, map-bag); return the exit code."""
     from imgp_mapping.experiments.common import refuse_output_folder
 
-    args = _parser().parse_args(argv)
-    if refuse_output_folder('map-log', args.out):
+    if refuse_output_folder(command, args.out):
         return 2
     if args.save_state is not None and not os.access(args.save_state.parent or '.', os.W_OK):
-        sys.stderr.write(f'map-log: cannot write the state to {args.save_state}: its folder '
+        sys.stderr.write(f'{command}: cannot write the state to {args.save_state}: its folder '
                          'is missing or not writable\n')
         return 2
     try:
         base, node_only = profile_config(args.params_file or args.profile)
         if node_only and args.params_file is not None:  # a profile serves both on purpose
-            sys.stderr.write(f'map-log: not used here (mapper node only): {node_only}\n')
+            sys.stderr.write(f'{command}: not used here (mapper node only): {node_only}\n')
         config = replace(from_arguments(MapLogConfig, args, base), exclude=args.exclude,
                          heldout_seed=args.heldout_seed, max_range=args.max_range)
         engine = args.engine or ('session' if args.save_state or args.resume else 'batch')
@@ -663,18 +683,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             settings = session_settings(config, args.params_file or args.profile)
             result, session = map_log_session(args.log, config, settings, resume=args.resume,
                                               batch_scans=args.batch_scans,
-                                              show_progress=not args.quiet)
+                                              show_progress=not args.quiet, formats=formats)
         elif args.save_state or args.resume:
             raise MapLogError('--save-state and --resume need --engine session')
         else:
-            result = map_log(args.log, config, show_progress=not args.quiet)
+            result = map_log(args.log, config, show_progress=not args.quiet, formats=formats)
     except (MapLogError, ValueError, OSError) as err:
-        sys.stderr.write(f'map-log: {err}\n')
+        sys.stderr.write(f'{command}: {err}\n')
         return 2
     try:
         write_outputs(result, args.out)
     except OSError as err:
-        sys.stderr.write(f'map-log: mapped, but could not write {args.out}: {err}\n')
+        sys.stderr.write(f'{command}: mapped, but could not write {args.out}: {err}\n')
         return 2
     r = result.report
     line = (f"{r['method']}: {r['beams']['used']} beams ({r['beams_offered']} offered, "
@@ -689,7 +709,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             size = write_state(args.save_state, session)
         except OSError as err:
-            sys.stderr.write(f'map-log: mapped, but could not save the state to '
+            sys.stderr.write(f'{command}: mapped, but could not save the state to '
                              f'{args.save_state}: {err}\n')
             return 2
         print(f'saved the state to {args.save_state} ({size} bytes)')

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import os
 from typing import Any, Callable, Mapping
 
-from imgp_mapping.files.logs import carmen
+from imgp_mapping.files.logs import carmen, rosbag
 from imgp_mapping.files.logs.base import LogError, ScanLog
 
 __all__ = ['FORMATS', 'LogFormat', 'detect_format', 'open_log']
@@ -60,6 +60,7 @@ class LogFormat:
 
 FORMATS: dict[str, LogFormat] = {
     'carmen': LogFormat('carmen', carmen.SUFFIXES, carmen.sniff, carmen.read_carmen),
+    'rosbag2': LogFormat('rosbag2', rosbag.SUFFIXES, rosbag.sniff, rosbag.read_bag),
 }
 
 
@@ -93,7 +94,7 @@ def open_log(path: str | os.PathLike[str], *, log_format: str | None = None,
 
     """
     if not os.path.exists(path):
-        msg = f'no such log file: {os.fspath(path)!r}'
+        msg = f'no such log file or bag: {os.fspath(path)!r}'
         raise LogError(msg)
     name = detect_format(path) if log_format is None else log_format
     if name not in FORMATS:
