@@ -156,8 +156,15 @@ mapper:
     robots: [robot1, robot2]
     # scan topic name relative to each robot namespace
     scan_topic: scan
-    # laser pose topic name relative to each robot namespace
+    # pose topic name relative to each robot namespace
     pose_topic: pose
+    # message type of the pose topic, one for every robot or one per robot: 'PoseStamped' (the
+    # laser's pose), 'PoseWithCovarianceStamped' or 'Odometry' (the base's, as AMCL, slam_toolbox
+    # or odometry publish it; composed with laser_offset); each in map_frame
+    pose_types: [PoseStamped]
+    # the laser in the base frame [x m, y m, yaw rad], for the base pose types (the static base-to-
+    # laser transform)
+    laser_offset: [0.0, 0.0, 0.0]
     # frame_id of the published grids (dynamic)
     map_frame: map
     # seed of the Gibbs sampler [0, 2147483647]

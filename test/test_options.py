@@ -281,7 +281,7 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # the local step's bounds and how later batches join (+3); stamps that jump back or
     # lie far from the clock (+2); the folder the node writes in (+1); the state file,
     # resume and checkpoints (+3)
-    assert len(names) == len(set(names)) == 74
+    assert len(names) == len(set(names)) == 76
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -351,10 +351,11 @@ def test_the_paper_profile_is_every_default():
     assert profile_config('paper') == (MapLogConfig(), node_only)
     assert node_only == ['backend', 'background_units', 'bounds', 'checkpoint_period',
                          'grow_margin',
-                         'integration_delay', 'iteration_period', 'join', 'map_frame',
-                         'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
+                         'integration_delay', 'iteration_period', 'join', 'laser_offset',
+                         'map_frame', 'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
                          'median_window', 'output_dir',
-                         'pose_tolerance', 'pose_topic', 'pose_wait', 'predict_tiles',
+                         'pose_tolerance', 'pose_topic', 'pose_types', 'pose_wait',
+                         'predict_tiles',
                          'publish_period', 'refresh_tiles', 'resume', 'robots',
                          'scan_topic', 'settle_units', 'state_file', 'step', 'tile_size',
                          'time_jump',

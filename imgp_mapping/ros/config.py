@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+import math
 import os
 import pathlib
 from typing import Any, Mapping
@@ -53,7 +54,15 @@ class MapperConfig(Configurable):
     robots: tuple[str, ...] = option(('robot1', 'robot2'), 'robot namespaces; each has '
                                      '<ns>/scan and <ns>/pose')
     scan_topic: str = option('scan', 'scan topic name relative to each robot namespace')
-    pose_topic: str = option('pose', 'laser pose topic name relative to each robot namespace')
+    pose_topic: str = option('pose', 'pose topic name relative to each robot namespace')
+    pose_types: tuple[str, ...] = option(
+        ('PoseStamped',), 'message type of the pose topic, one for every robot or one per '
+        "robot: 'PoseStamped' (the laser's pose), 'PoseWithCovarianceStamped' or 'Odometry' "
+        "(the base's, as AMCL, slam_toolbox or odometry publish it; composed with "
+        'laser_offset); each in map_frame')
+    laser_offset: tuple[float, float, float] = option(
+        (0.0, 0.0, 0.0), 'the laser in the base frame [x m, y m, yaw rad], for the base pose '
+        'types (the static base-to-laser transform)')
     map_frame: str = option('map', 'frame_id of the published grids', dynamic=True)
     seed: int = option(0, 'seed of the Gibbs sampler', low=0, high=2**31 - 1)
     pairing: PairingOptions = group(PairingOptions)
@@ -83,6 +92,16 @@ class MapperConfig(Configurable):
                 or len(set(robots)) != len(robots):
             msg = f'robots must be distinct non-empty relative namespaces, got {robots!r}'
             raise ValueError(msg)
+        kinds = ('PoseStamped', 'PoseWithCovarianceStamped', 'Odometry')
+        if len(self.pose_types) not in (1, len(robots)) or \
+                any(t not in kinds for t in self.pose_types):
+            msg = f'pose_types must hold one of {kinds} for every robot, or one per robot ' \
+                  f'({len(robots)}), got {self.pose_types!r}'
+            raise ValueError(msg)
+        if len(self.laser_offset) != 3 or not all(map(math.isfinite, self.laser_offset)):
+            msg = f'laser_offset must be three finite numbers [x, y, yaw], got ' \
+                  f'{self.laser_offset!r}'
+            raise ValueError(msg)
         for name in ('scan_topic', 'pose_topic', 'map_frame', 'map_save_path', 'state_file'):
             if not getattr(self, name):
                 msg = f'{name} must not be empty'
@@ -94,6 +113,11 @@ class MapperConfig(Configurable):
                 msg = f"{name} must be a relative path under output_dir without '..', " \
                       f'got {value!r}'
                 raise ValueError(msg)
+
+    def pose_type(self, robot: str) -> str:
+        """Return the message type of ``robot``'s pose topic."""
+        types = self.pose_types
+        return types[0] if len(types) == 1 else types[self.robots.index(robot)]
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> MapperConfig:

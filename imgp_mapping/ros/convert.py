@@ -28,15 +28,16 @@ from dataclasses import dataclass
 import math
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from imgp_mapping.geometry.grid import GridError, GridSpec
-from nav_msgs.msg import MapMetaData, OccupancyGrid
+from nav_msgs.msg import MapMetaData, OccupancyGrid, Odometry
 import numpy as np
 from numpy.typing import NDArray
 from sensor_msgs.msg import LaserScan
 
-__all__ = ['ConversionError', 'ScanArrays', 'stamp_to_ns', 'ns_to_stamp', 'laserscan_to_arrays',
-           'arrays_to_laserscan', 'pose_to_xyyaw', 'xyyaw_to_pose', 'yaw_to_quaternion',
+__all__ = ['ConversionError', 'POSE_MESSAGES', 'ScanArrays', 'stamp_to_ns', 'ns_to_stamp',
+           'laserscan_to_arrays', 'arrays_to_laserscan', 'pose_to_xyyaw', 'xyyaw_to_pose',
+           'yaw_to_quaternion',
            'grid_to_metadata', 'grid_to_occupancy', 'occupancy_to_grid', 'variance_values']
 
 #: Largest grid accepted from a message (cells).
@@ -157,9 +158,19 @@ def arrays_to_laserscan(angles: NDArray[np.float64], ranges: NDArray[np.float64]
     return out
 
 
-def pose_to_xyyaw(msg: PoseStamped) -> tuple[int, tuple[float, float, float]]:
+#: the pose messages the mapper takes, by the name its ``pose_types`` parameter gives them
+POSE_MESSAGES: dict[str, type] = {'PoseStamped': PoseStamped,
+                                  'PoseWithCovarianceStamped': PoseWithCovarianceStamped,
+                                  'Odometry': Odometry}
+
+
+def pose_to_xyyaw(msg: PoseStamped | PoseWithCovarianceStamped | Odometry
+                  ) -> tuple[int, tuple[float, float, float]]:
     """
-    Read a ``PoseStamped`` as ``(stamp [ns], (x [m], y [m], yaw [rad]))``.
+    Read a pose message as ``(stamp [ns], (x [m], y [m], yaw [rad]))``.
+
+    A ``PoseStamped`` holds a ``Pose``; a ``PoseWithCovarianceStamped`` and an ``Odometry``
+    a ``PoseWithCovariance`` (the covariance and the twist are not used).
 
     Raises
     ------
@@ -167,7 +178,8 @@ def pose_to_xyyaw(msg: PoseStamped) -> tuple[int, tuple[float, float, float]]:
         for a non-finite position or a zero or non-finite quaternion.
 
     """
-    p, q = msg.pose.position, msg.pose.orientation
+    pose = msg.pose if isinstance(msg, PoseStamped) else msg.pose.pose
+    p, q = pose.position, pose.orientation
     xyz = (float(p.x), float(p.y), float(p.z))
     quat = np.array([q.x, q.y, q.z, q.w], dtype=float)
     if not all(map(math.isfinite, xyz)):

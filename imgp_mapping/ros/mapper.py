@@ -16,9 +16,12 @@
 The mapper node: laser scans and poses in, occupancy and variance grids out.
 
 Subscriptions (relative names, so namespaces and remapping work), per robot namespace in
-``robots``: ``<ns>/scan`` (``sensor_msgs/LaserScan``) and ``<ns>/pose``
-(``geometry_msgs/PoseStamped``, the laser's pose in the map frame), both with sensor-data QoS
-(best effort, volatile) but depth 50. A scan is paired with the pose of the same stamp, or
+``robots``: ``<ns>/scan`` (``sensor_msgs/LaserScan``) and ``<ns>/pose`` of the type
+``pose_types`` gives the robot (``geometry_msgs/PoseStamped``, the laser's pose, or
+``geometry_msgs/PoseWithCovarianceStamped`` or ``nav_msgs/Odometry``, the base's, composed with
+``laser_offset``; a pose whose ``frame_id`` is not ``map_frame`` is dropped and counted as
+``dropped_pose_frame``, with one warning per robot), both with sensor-data QoS (best effort,
+volatile) but depth 50. A scan is paired with the pose of the same stamp, or
 interpolated between the poses around it within ``pose_tolerance`` (never extrapolated);
 unpaired scans wait ``pose_wait`` seconds, then are dropped and counted. Messages stamped zero
 or further than ``max_stamp_skew`` from the node's clock (``/clock`` with ``use_sim_time``)
@@ -60,8 +63,8 @@ import threading
 import time
 from typing import Any, Sequence
 
-from geometry_msgs.msg import PoseStamped
 from imgp_mapping.files import maps, paths
+from imgp_mapping.geometry import se2
 from imgp_mapping.geometry.observations import ObservationError
 from imgp_mapping.online import state
 from imgp_mapping.online.pairing import ScanPairer
@@ -121,6 +124,7 @@ class MapperNode(Node):
         self._publish_lock = threading.Lock()  # map publication vs reset
         self._last_step: dict[str, Any] = {}
         self._last_warn: dict[str, float] = {}
+        self._frame_warned: set[str] = set()
         self._state_info: dict[str, Any] = {}  # the last state file written
         self._stop = threading.Event()
         self._paused = threading.Event()
@@ -132,7 +136,8 @@ class MapperNode(Node):
         for robot in self.config.robots:
             self.create_subscription(LaserScan, f'{robot}/{self.config.scan_topic}',
                                      functools.partial(self._on_scan, robot), SENSOR_QOS)
-            self.create_subscription(PoseStamped, f'{robot}/{self.config.pose_topic}',
+            kind = convert.POSE_MESSAGES[self.config.pose_type(robot)]
+            self.create_subscription(kind, f'{robot}/{self.config.pose_topic}',
                                      functools.partial(self._on_pose, robot), SENSOR_QOS)
         self.create_service(Trigger, '~/save_map', self._on_save_map)
         self.create_service(Trigger, '~/save_state', self._on_save_state)
@@ -228,13 +233,24 @@ class MapperNode(Node):
         ready, dropped = self._pairer.add_scan(robot, scan.stamp_ns, scan, time.monotonic())
         self._paired(robot, ready, dropped, jumps)
 
-    def _on_pose(self, robot: str, msg: PoseStamped) -> None:
+    def _on_pose(self, robot: str, msg: Any) -> None:
         self._count('poses_received')
         try:
             stamp, pose = convert.pose_to_xyyaw(msg)
         except convert.ConversionError as e:
             self._drop('malformed_pose', f'{robot}/pose: {e}')
             return
+        frame = msg.header.frame_id.lstrip('/')
+        if frame != self.config.map_frame:
+            self._count('dropped_pose_frame')
+            if robot not in self._frame_warned:  # once per robot: a setting, not a glitch
+                self._frame_warned.add(robot)
+                self.get_logger().warning(
+                    f'{robot}/{self.config.pose_topic}: poses in frame {frame!r}, not the map '
+                    f'frame {self.config.map_frame!r}: dropped (counted as dropped_pose_frame)')
+            return
+        if self.config.pose_type(robot) != 'PoseStamped':  # the base's: the laser on it
+            pose = se2.compose(pose, self.config.laser_offset)
         if self._bad_stamp(f'{robot}/pose', stamp):
             return
         jumps = self._pairer.jumps, self._pairer.jump_drops

@@ -58,7 +58,10 @@ def start_fed(tmp_path: pathlib.Path) -> Iterator[Callable[..., Fed]]:
         stack.append(ctx)
         watcher = Watcher(domain_id=domain)
         stack.append(watcher)
-        feeder = Feeder(watcher, scan_topic=feed_scan, pose_topic=feed_pose)
+        types = params.get('pose_types', ['PoseStamped'])
+        feeder = Feeder(watcher, scan_topic=feed_scan, pose_topic=feed_pose,
+                        pose_type=types[0],
+                        laser_offset=params.get('laser_offset', (0.0, 0.0, 0.0)))
         feeder.connect()
         return Fed(mapper, watcher, feeder, Counts(watcher), pathlib.Path(params['output_dir']),
                    domain)

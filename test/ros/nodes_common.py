@@ -34,7 +34,7 @@ import tempfile
 import time
 from typing import Any, Callable, Iterator
 
-from geometry_msgs.msg import PoseStamped
+from imgp_mapping.geometry import se2
 from imgp_mapping.ros import convert, harness
 from imgp_mapping.ros.harness import NodeProcess
 from imgp_mapping.sim import world
@@ -139,6 +139,22 @@ def running(node: str, params: dict[str, Any], *, domain_id: int,
             shutil.rmtree(own, ignore_errors=True)
 
 
+def offline_ogm(scans: Any, pose: Callable[[Any], Any] = lambda s: s.pose) -> Any:
+    """
+    Return the map an OGM session on ``OGM_PARAMS``' bounds makes of ``scans`` in one step.
+
+    What a mapper fed those scans (each at ``pose(scan)``) publishes, without DDS.
+    """
+    from imgp_mapping.online.session import MappingSession, SessionConfig
+
+    config = SessionConfig.of(backend='ogm', bounds=tuple(OGM_PARAMS['bounds']))
+    session = MappingSession(config, rng=np.random.default_rng(0))
+    for k, s in enumerate(scans):
+        session.add_scan(pose(s), s.angles, s.ranges, range_min=s.range_min,
+                         range_max=s.range_max, stamp_ns=k + 1)
+    return session.step()
+
+
 def fan_scan(n: int = 17, *, r: float = 3.0, half_width: float = 0.2) -> tuple[Any, Any]:
     """Return ``(angles, ranges)`` of ``n`` beams over +-``half_width`` [rad], hits at ``r``."""
     return np.linspace(-half_width, half_width, n), np.full(n, r)
@@ -148,11 +164,16 @@ class Feeder:
     """Publish scans and poses of ``robot1`` at a mapper, from the test's own node."""
 
     def __init__(self, watcher: Watcher, *, scan_topic: str = 'robot1/scan',
-                 pose_topic: str = 'robot1/pose') -> None:
+                 pose_topic: str = 'robot1/pose', pose_type: str = 'PoseStamped',
+                 laser_offset: Any = (0.0, 0.0, 0.0)) -> None:
         self.watcher = watcher
         self.scans = [s for s in world.two_robot_scenario().scans if s.robot == 0]
         self.scan_pub = watcher.publisher(LaserScan, scan_topic, INJECT_QOS)
-        self.pose_pub = watcher.publisher(PoseStamped, pose_topic, INJECT_QOS)
+        self.pose_type = pose_type
+        self.pose_pub = watcher.publisher(convert.POSE_MESSAGES[pose_type], pose_topic,
+                                          INJECT_QOS)
+        self.laser_offset = tuple(float(v) for v in laser_offset)
+        self.frame = 'map'
         self.k = 0
 
     def connect(self) -> None:
@@ -174,8 +195,7 @@ class Feeder:
                 probe.angle_increment = 0.0
                 self.scan_pub.publish(probe)
             if status.get('poses_received', 0) == 0:
-                self.pose_pub.publish(convert.xyyaw_to_pose((1.0, 1.0, 0.0), stamp_ns=1,
-                                                            frame_id='map'))
+                self.pose_pub.publish(self.pose_msg((1.0, 1.0, 0.0), 1))
             return status.get('scans_received', 0) > 0 and status.get('poses_received', 0) > 0
 
         assert w.wait_for(probed, WAIT, period=1.0), w.mapper_status
@@ -200,9 +220,27 @@ class Feeder:
         return stamp
 
     def pose(self, pose: Any, stamp_ns: int) -> None:
-        """Publish a pose ``(x, y, yaw)`` in the map frame."""
-        self.pose_pub.publish(convert.xyyaw_to_pose(tuple(pose), stamp_ns=stamp_ns,
-                                                    frame_id='map'))
+        """Publish the laser's pose ``(x, y, yaw)`` in the map frame, as ``pose_type`` says."""
+        self.pose_pub.publish(self.pose_msg(pose, stamp_ns))
+
+    def pose_msg(self, laser: Any, stamp_ns: int) -> Any:
+        """
+        Return the pose message of the laser at ``laser`` in ``self.frame``.
+
+        ``PoseStamped``: the laser's pose; ``PoseWithCovarianceStamped`` and ``Odometry``:
+        the pose of the base the laser sits on at ``laser_offset``, as a robot sends them.
+        """
+        stamped = convert.xyyaw_to_pose(tuple(laser), stamp_ns=stamp_ns, frame_id=self.frame)
+        if self.pose_type == 'PoseStamped':
+            return stamped
+        base = se2.compose(tuple(laser), se2.inverse(self.laser_offset))
+        stamped = convert.xyyaw_to_pose(base, stamp_ns=stamp_ns, frame_id=self.frame)
+        msg = convert.POSE_MESSAGES[self.pose_type]()
+        msg.header = stamped.header
+        msg.pose.pose = stamped.pose
+        if self.pose_type == 'Odometry':
+            msg.child_frame_id = 'base_link'
+        return msg
 
     @staticmethod
     def scan_msg(angles: Any, ranges: Any, stamp_ns: int, *, range_min: float = 0.1,

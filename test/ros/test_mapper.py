@@ -208,6 +208,9 @@ def test_map_frame_change_reaches_the_next_map(fed):
     assert watcher.wait_for(lambda: watcher.get('map') is not None, WAIT)
     assert watcher.get('map').header.frame_id == 'map'
     assert watcher.set_parameter('map_frame', 'world').successful
+    feeder.good(1)  # poses still in 'map': dropped, not mapped in the wrong frame
+    assert counts.reach(dropped_pose_frame=1)
+    feeder.frame = 'world'
     feeder.good(1)
     assert counts.reach(scans_integrated=2)
     assert watcher.wait_for(lambda: watcher.get('map').header.frame_id == 'world'
@@ -445,9 +448,8 @@ def test_a_mapper_killed_mid_run_resumes_from_its_checkpoint_and_loses_nothing(s
     # Issue 16 point 2: checkpoints on, half of the world streamed, SIGKILL, a restart with
     # resume, the rest streamed: the restarted mapper's first map is the first half's, with
     # no new data; the final map holds both halves, as an uninterrupted run's does.
-    from imgp_mapping.online.session import MappingSession, SessionConfig
     from imgp_mapping.sim import world
-    from nodes_common import OGM_PARAMS, running
+    from nodes_common import OGM_PARAMS, offline_ogm, running
     from sklearn.metrics import roc_auc_score
 
     fed = start_fed(checkpoint_period=0.3)
@@ -484,12 +486,7 @@ def test_a_mapper_killed_mid_run_resumes_from_its_checkpoint_and_loses_nothing(s
         assert_clean_exit(mapper)  # and it saves once more at shutdown
         assert 'state at shutdown' in mapper.output()
     # an uninterrupted session on the same scans
-    config = SessionConfig.of(backend='ogm', bounds=tuple(OGM_PARAMS['bounds']))
-    session = MappingSession(config, rng=np.random.default_rng(0))
-    for k, s in enumerate(feeder.scans):
-        session.add_scan(s.pose, s.angles, s.ranges, range_min=s.range_min,
-                         range_max=s.range_max, stamp_ns=k + 1)
-    whole = session.step()
+    whole = offline_ogm(feeder.scans)
     assert whole.grid.shape == grid.shape  # (the message holds the resolution in float32)
     truth = world.TWO_ROBOT_WORLD.ground_truth(grid).ravel()
     seen = final.ravel() >= 0

@@ -62,11 +62,12 @@ import pathlib
 from typing import Any, Iterable, Mapping, Sequence
 
 from imgp_mapping.files.logs.base import LogError, LogScan
+from imgp_mapping.geometry.se2 import compose, inverse, Pose2, yaw_of
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['BagError', 'BagLog', 'LASERSCAN', 'POSE_TYPES', 'SUFFIXES', 'TFMESSAGE',
-           'Transforms', 'read_bag', 'sniff', 'write_bag']
+           'Transforms', 'compose', 'inverse', 'read_bag', 'sniff', 'write_bag']
 
 SUFFIXES: tuple[str, ...] = ('.mcap', '.db3')
 LASERSCAN = 'sensor_msgs/msg/LaserScan'
@@ -75,8 +76,6 @@ POSE_TYPES: tuple[str, ...] = ('geometry_msgs/msg/PoseStamped',
                                'geometry_msgs/msg/PoseWithCovarianceStamped',
                                'nav_msgs/msg/Odometry')
 STORAGES: tuple[str, ...] = ('mcap', 'sqlite3')
-
-Pose2 = tuple[float, float, float]
 
 
 class BagError(LogError):
@@ -88,26 +87,6 @@ def sniff(path: str | os.PathLike[str]) -> bool:
     p = pathlib.Path(path)
     return (p.is_dir() and (p / 'metadata.yaml').is_file()) or \
         (p.is_file() and p.suffix == '.mcap')
-
-
-# -- poses in the plane -------------------------------------------------------------------
-
-def compose(a: Pose2, b: Pose2) -> Pose2:
-    """Return ``a * b``: pose ``b`` given in the frame of pose ``a``."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1],
-            math.remainder(a[2] + b[2], 2 * math.pi))
-
-
-def inverse(a: Pose2) -> Pose2:
-    """Return the inverse of pose ``a``."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
-
-
-def yaw_of(x: float, y: float, z: float, w: float) -> float:
-    """Return the rotation about z of a quaternion (its projection on the plane)."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def _stamp_ns(stamp: Any) -> int:
