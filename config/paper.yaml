@@ -197,6 +197,9 @@ mapper:
     state_file: mapper_state.imgp
     # start from state_file when it exists (empty, saying so, when it does not)
     resume: false
+    # write every map and map_variance published to this rosbag2 bag folder (MCAP), relative to
+    # output_dir; it must not exist (empty: off)
+    record_bag: ''
     # write state_file every this many seconds while the map changes [s]; 0: never [0, 1e+06]
     # (dynamic)
     checkpoint_period: 0.0

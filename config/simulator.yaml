@@ -36,5 +36,8 @@ simulator:
     wait_for_subscribers: true
     # seconds between the subscribers matching and the first scan [0, 3600]
     start_delay: 1.0
+    # write every scan and pose published to this rosbag2 bag folder (MCAP; must not exist; empty:
+    # off)
+    record_bag: ''
     # with wait_for_subscribers, the subscribers each scan and pose topic needs first [1, 1000]
     min_subscribers: 1

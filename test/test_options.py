@@ -256,6 +256,8 @@ def test_the_session_and_map_log_carry_every_model_option_to_the_mixture():
 SAME_NAME_DIFFERENT_OPTION = {
     'seed': 'the sampler seed of the mapper and map-log, the range-noise seed of the simulator',
     'map_frame': "the mapper's published grids, the simulator's poses and ground truth",
+    'record_bag': "the bag of the mapper's maps (under output_dir), of the simulator's scans "
+                  'and poses',
 }
 
 
@@ -280,8 +282,9 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # and the admission group (+5); the local step's and publication's options (+5);
     # the local step's bounds and how later batches join (+3); stamps that jump back or
     # lie far from the clock (+2); the folder the node writes in (+1); the state file,
-    # resume and checkpoints (+3)
-    assert len(names) == len(set(names)) == 76
+    # resume and checkpoints (+3); the pose types robots publish and the laser's mount, and
+    # the bag of the maps published (+3)
+    assert len(names) == len(set(names)) == 77
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -289,7 +292,8 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     assert [o.name for o in SIMULATOR_PARAMETERS] == [
         'rate', 'time_scale', 'loop', 'log_path', 'noise_std', 'seed',
         'ground_truth_resolution', 'map_frame', 'exclude', 'scan_stride', 'angles',
-        'range_min', 'max_scans', 'wait_for_subscribers', 'start_delay', 'min_subscribers']
+        'range_min', 'max_scans', 'wait_for_subscribers', 'start_delay', 'record_bag',
+        'min_subscribers']
 
 
 # -- profiles -------------------------------------------------------------------------------
@@ -356,7 +360,7 @@ def test_the_paper_profile_is_every_default():
                          'median_window', 'output_dir',
                          'pose_tolerance', 'pose_topic', 'pose_types', 'pose_wait',
                          'predict_tiles',
-                         'publish_period', 'refresh_tiles', 'resume', 'robots',
+                         'publish_period', 'record_bag', 'refresh_tiles', 'resume', 'robots',
                          'scan_topic', 'settle_units', 'state_file', 'step', 'tile_size',
                          'time_jump',
                          'unknown_variance',

@@ -60,9 +60,10 @@ def _parser() -> argparse.ArgumentParser:
                           'every LaserScan topic)')
     bag.add_argument('--map-frame', default='map',
                      help='the frame the map is in: the root of the poses (default map)')
-    bag.add_argument('--pose-topic', default='', metavar='TOPIC',
+    bag.add_argument('--pose-topic', action='append', default=[], metavar='TOPIC',
                      help='poses of the base from this topic (PoseStamped, '
-                          'PoseWithCovarianceStamped or Odometry in --map-frame) instead of tf')
+                          'PoseWithCovarianceStamped or Odometry in --map-frame) instead of '
+                          'tf; again for several robots, one per --scan-topic in order')
     bag.add_argument('--base-frame', default='base_link',
                      help="the pose topic's frame, for the base-to-laser transform in "
                           "/tf_static (default base_link; an Odometry's child_frame_id wins)")
@@ -87,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                          f'metadata.yaml or a .mcap file); map-log reads logs\n')
         return 2
     formats = {'rosbag2': {'scan_topics': tuple(args.scan_topic), 'map_frame': args.map_frame,
-                           'pose_topic': args.pose_topic, 'base_frame': args.base_frame,
+                           'pose_topics': tuple(args.pose_topic),
+                           'base_frame': args.base_frame,
                            'laser_offset': args.laser_offset, 'tolerance': args.tf_tolerance}}
     return maplog.run(args, 'map-bag', formats)

@@ -81,6 +81,9 @@ class MapperConfig(Configurable):
                              'output_dir', dynamic=True)
     resume: bool = option(False, 'start from state_file when it exists (empty, saying so, '
                           'when it does not)')
+    record_bag: str = option('', 'write every map and map_variance published to this rosbag2 '
+                             'bag folder (MCAP), relative to output_dir; it must not exist '
+                             '(empty: off)')
     checkpoint_period: float = option(0.0, 'write state_file every this many seconds while '
                                       'the map changes [s]; 0: never', low=0.0, high=1e6,
                                       dynamic=True)
@@ -106,8 +109,10 @@ class MapperConfig(Configurable):
             if not getattr(self, name):
                 msg = f'{name} must not be empty'
                 raise ValueError(msg)
-        for name in ('map_save_path', 'state_file'):
+        for name in ('map_save_path', 'state_file', 'record_bag'):
             value = getattr(self, name)
+            if not value:
+                continue
             rel = pathlib.PurePath(value)
             if rel.is_absolute() or rel.anchor or '..' in rel.parts or value.startswith('~'):
                 msg = f"{name} must be a relative path under output_dir without '..', " \
@@ -157,6 +162,8 @@ class SimulatorConfig(Configurable):
                                         'min_subscribers subscribers')
     start_delay: float = option(1.0, 'seconds between the subscribers matching and the first '
                                 'scan', low=0.0, high=3600.0)
+    record_bag: str = option('', 'write every scan and pose published to this rosbag2 bag '
+                             'folder (MCAP; must not exist; empty: off)')
     min_subscribers: int = option(1, 'with wait_for_subscribers, the subscribers each scan and '
                                   'pose topic needs first', low=1, high=1000)
 

@@ -70,7 +70,7 @@ from imgp_mapping.online import state
 from imgp_mapping.online.pairing import ScanPairer
 from imgp_mapping.online.session import MappingSession, SessionError, Snapshot
 from imgp_mapping.options import unlimited_as_none
-from imgp_mapping.ros import convert, parameters
+from imgp_mapping.ros import convert, parameters, record
 from imgp_mapping.ros.config import MAPPER_PARAMETERS as PARAMETERS, MapperConfig
 from imgp_mapping.ros.spin import spin_node
 from nav_msgs.msg import MapMetaData, OccupancyGrid
@@ -128,6 +128,13 @@ class MapperNode(Node):
         self._state_info: dict[str, Any] = {}  # the last state file written
         self._stop = threading.Event()
         self._paused = threading.Event()
+        self._recorder: record.BagRecorder | None = None
+        if self.config.record_bag:
+            where = paths.inside(self._output_dir, self.config.record_bag)
+            if where.exists():
+                msg = f'record_bag {str(where)!r} exists; name a new folder'
+                raise ValueError(msg)
+            self._recorder = record.BagRecorder(where)
 
         self._map_pub = self.create_publisher(OccupancyGrid, 'map', LATCHED_QOS)
         self._var_pub = self.create_publisher(OccupancyGrid, 'map_variance', LATCHED_QOS)
@@ -490,7 +497,22 @@ class MapperNode(Node):
             self._map_pub.publish(grid_msg)
             self._var_pub.publish(var_msg)
             self._meta_pub.publish(grid_msg.info)
+            self._record(stamp, (self._map_pub, grid_msg), (self._var_pub, var_msg))
         self._publish_status()
+
+    def _record(self, stamp: int, *published: tuple[Any, Any]) -> None:
+        """Write published messages to ``record_bag``; a failed write stops the recording."""
+        recorder = self._recorder
+        if recorder is None:
+            return
+        try:
+            for pub, msg in published:
+                recorder.write(pub.topic_name, msg, stamp)
+        except Exception as e:  # noqa: B902 -- a full disk must not stop the mapping
+            self._recorder = None
+            self._count('record_errors')
+            self.get_logger().error(f'record_bag: writing failed, recording stopped: {e}')
+            recorder.close()
 
     def status(self) -> dict[str, Any]:
         """Return the counters published on ``~/status``."""
@@ -531,11 +553,13 @@ class MapperNode(Node):
         self._stop.set()
         if self._worker.is_alive():
             self._worker.join(timeout)
-            if self._worker.is_alive():
-                self.get_logger().warning('shutting down in the middle of a step: it is '
-                                          'abandoned; the state is not saved (the last '
-                                          'checkpoint stands)')
-                return False
+        if self._recorder is not None:  # the bag is finished even after an abandoned step
+            self._recorder.close()
+        if self._worker.is_alive():
+            self.get_logger().warning('shutting down in the middle of a step: it is '
+                                      'abandoned; the state is not saved (the last '
+                                      'checkpoint stands)')
+            return False
         if self.session.snapshot is not None:  # the state saves on a clean shutdown
             ok, message = self._save_state('shutdown')
             log = self.get_logger().info if ok else self.get_logger().error

@@ -48,6 +48,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import json
 import math
+import os
 import sys
 import time
 from typing import Any, Sequence
@@ -55,7 +56,7 @@ from typing import Any, Sequence
 from geometry_msgs.msg import PoseStamped
 from imgp_mapping.files.logs.base import parse_ranges as parse_exclude
 from imgp_mapping.options import build
-from imgp_mapping.ros import convert, parameters
+from imgp_mapping.ros import convert, parameters, record
 from imgp_mapping.ros.config import SIMULATOR_PARAMETERS, SimulatorConfig
 from imgp_mapping.ros.spin import spin_node
 from nav_msgs.msg import OccupancyGrid
@@ -208,6 +209,12 @@ class SimulatorNode(Node):
                            for r in robots}
         self._pose_pubs = {r: self.create_publisher(PoseStamped, f'{r}/pose', STREAM_QOS)
                            for r in robots}
+        self._recorder: record.BagRecorder | None = None
+        if cfg.record_bag:
+            if os.path.exists(cfg.record_bag):
+                msg = f'record_bag {cfg.record_bag!r} exists; name a new folder'
+                raise ValueError(msg)
+            self._recorder = record.BagRecorder(os.path.expanduser(cfg.record_bag))
         self._truth_pub = self.create_publisher(OccupancyGrid, 'ground_truth_map', LATCHED_QOS)
         self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
         if truth_msg is not None:
@@ -255,11 +262,15 @@ class SimulatorNode(Node):
     def _publish_next(self) -> None:
         scan = self._scans[self._next]
         stamp = self.get_clock().now().nanoseconds
-        self._pose_pubs[scan.robot].publish(
-            convert.xyyaw_to_pose(scan.pose, stamp_ns=stamp, frame_id=self._frame))
-        self._scan_pubs[scan.robot].publish(convert.arrays_to_laserscan(
+        pose = convert.xyyaw_to_pose(scan.pose, stamp_ns=stamp, frame_id=self._frame)
+        laser = convert.arrays_to_laserscan(
             scan.angles, scan.ranges, range_min=scan.range_min, range_max=scan.range_max,
-            stamp_ns=stamp, frame_id=f'{scan.robot}/laser'))
+            stamp_ns=stamp, frame_id=f'{scan.robot}/laser')
+        for pub, msg in ((self._pose_pubs[scan.robot], pose),
+                         (self._scan_pubs[scan.robot], laser)):
+            pub.publish(msg)
+            if self._recorder is not None:
+                self._recorder.write(pub.topic_name, msg, stamp)
         self._published += 1
         self._last_index = scan.index
         self._next += 1
@@ -269,6 +280,13 @@ class SimulatorNode(Node):
                 self._done = True
                 self.get_logger().info(f'all {len(self._scans)} scans published')
         self._publish_status()
+
+    def close(self) -> None:
+        """Finish the bag of ``record_bag`` (at shutdown)."""
+        if self._recorder is not None:
+            self._recorder.close()
+            self.get_logger().info(f'wrote {self._recorder.written} messages to '
+                                   f'{self._recorder.path}')
 
     def _publish_status(self) -> None:
         status = {'published': self._published, 'total_scans': len(self._scans),

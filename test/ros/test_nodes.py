@@ -22,6 +22,7 @@ them, so the tests run alone and in any order.
 
 """
 
+import json
 import math
 import pathlib
 
@@ -173,16 +174,52 @@ def test_save_map_writes_a_nav2_map(mapped):
     assert prob.shape == grid.shape and np.all((prob >= 0) & (prob <= 1)) and np.all(var >= 0)
 
 
-def test_nodes_end_cleanly_on_sigint(domain):
-    """Both nodes, mid-run, end with 0 and no traceback on Ctrl-C."""
-    with running('mapper', {'backend': 'ogm', 'iteration_period': 0.05}, domain_id=domain) \
-            as mapper, running('simulator', {'rate': 20.0, 'loop': True},
-                               domain_id=domain) as simulator, \
+def test_nodes_end_cleanly_on_sigint_and_finish_their_bags(domain, tmp_path):
+    """
+    Both nodes, mid-run, end with 0 and no traceback on Ctrl-C.
+
+    Each records what it publishes (``record_bag``, issue 15 point 4): the simulator's bag
+    holds every scan and pose it sent, which map-bag maps; the mapper's every map.
+    """
+    from imgp_mapping.experiments.mapbag import main as map_bag
+    from rosbags.highlevel import AnyReader
+
+    sim_bag = tmp_path / 'simulated'
+    with running('mapper', {'backend': 'ogm', 'iteration_period': 0.05,
+                            'output_dir': str(tmp_path), 'record_bag': 'maps'},
+                 domain_id=domain) as mapper, \
+            running('simulator', {'rate': 20.0, 'loop': True, 'record_bag': str(sim_bag)},
+                    domain_id=domain) as simulator, \
             Watcher(domain_id=domain) as watcher:
         assert watcher.wait_for(lambda: watcher.mapper_status.get('scans_integrated', 0) > 0,
                                 WAIT), (watcher.mapper_status, mapper.output()[-3000:])
         assert_clean_exit(simulator)
         assert_clean_exit(mapper)
+        published = watcher.simulator_status['published']
+    with AnyReader([sim_bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        types = {c.topic: c.msgtype for c in reader.connections}
+    assert set(counts) == {'/robot1/scan', '/robot1/pose', '/robot2/scan', '/robot2/pose'}
+    assert sum(counts[t] for t in counts if t.endswith('/scan')) >= published
+    assert counts['/robot1/scan'] == counts['/robot1/pose'], counts
+    assert types['/robot1/pose'] == 'geometry_msgs/msg/PoseStamped'
+    # the laser's own poses, one pose topic per scan topic: map-bag maps both robots
+    assert map_bag([str(sim_bag), '--out', str(tmp_path / 'out'), '--method', 'ogm',
+                    '--resolution', '0.2', '--scan-topic', '/robot1/scan', '--scan-topic',
+                    '/robot2/scan', '--pose-topic', '/robot1/pose', '--pose-topic',
+                    '/robot2/pose', '--laser-offset', '0,0,0', '--quiet']) == 0
+    report = json.loads((tmp_path / 'out' / 'report.json').read_text())
+    assert report['bag']['dropped'] == {} and report['scans']['used'] == \
+        counts['/robot1/scan'] + counts['/robot2/scan']
+    with AnyReader([tmp_path / 'maps']) as reader:
+        maps_seen = {c.topic: c.msgcount for c in reader.connections}
+        last = None
+        for conn, _, data in reader.messages([c for c in reader.connections
+                                              if c.topic == '/map']):
+            last = reader.deserialize(data, conn.msgtype)
+    assert maps_seen['/map'] == maps_seen['/map_variance'] >= 1
+    assert last.info.width * last.info.height == len(last.data) > 0
+    assert set(np.unique(last.data)) <= set(range(-1, 101))
 
 
 def test_grid_spec_of_the_world():

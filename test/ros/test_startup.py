@@ -29,6 +29,10 @@ CASES = {
     'mapper-map-frame': ('mapper', {'map_frame': "''"}, 'map_frame'),
     'mapper-three-bounds': ('mapper', {'bounds': [0.0, 0.0, 5.0]}, 'bounds'),
     'mapper-out-of-range': ('mapper', {'resolution': 0.0}, 'resolution'),
+    'mapper-pose-types': ('mapper', {'pose_types': ['Pose', 'Odometry']}, 'pose_types'),
+    'mapper-laser-offset': ('mapper', {'laser_offset': [0.1, 0.0]}, 'laser_offset'),
+    'mapper-record-bag-outside': ('mapper', {'record_bag': '../maps'}, 'record_bag'),
+    'mapper-record-bag-exists': ('mapper', {'record_bag': '.'}, 'exists'),
     # simulator
     'simulator-angles': ('simulator', {'angles': 'sideways'}, 'angles'),
     'simulator-time-scale-without-log': ('simulator', {'time_scale': 10.0}, 'time_scale'),
@@ -36,6 +40,7 @@ CASES = {
     'simulator-max-scans': ('simulator', {'max_scans': -1}, 'max_scans'),
     'simulator-exclude': ('simulator', {'exclude': '5-3'}, 'bad scan range'),
     'simulator-missing-log': ('simulator', {'log_path': '/nonexistent/intel.log'}, 'intel.log'),
+    'simulator-record-bag-exists': ('simulator', {'record_bag': '/'}, 'exists'),
 }
 
 

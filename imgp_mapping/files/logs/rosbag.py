@@ -31,7 +31,7 @@ the order of their stamps. Each scan's pose is the laser's in ``map_frame``, at 
   position linearly, the heading along the shorter arc), as ``tf2`` does; a stamp before the
   first or after the last transform of an edge takes that transform when it is within
   ``tolerance``;
-- or from ``pose_topic`` (``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped`` or
+- or from ``pose_topics`` (``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped`` or
   ``nav_msgs/Odometry``: the base's pose in ``map_frame``, as AMCL's ``amcl_pose`` or
   slam_toolbox's ``pose``), interpolated the same way and composed with the base-to-laser
   transform: ``laser_offset`` ``(x, y, yaw)`` when given, else the chain from ``base_frame``
@@ -41,7 +41,7 @@ The mapping is 2-D: every transform is taken as its projection on the plane (x, 
 rotation about z). Scans whose pose cannot be found are dropped and counted by reason in the
 log's ``notes`` (``no_transform``: the frames are not connected; ``tf_out_of_range``: the
 stamp lies outside the transforms by more than ``tolerance``; ``no_pose``: likewise for
-``pose_topic``; ``malformed_scan``: fields no laser sends). A topic or frame that is not in
+``pose_topics``; ``malformed_scan``: fields no laser sends). A topic or frame that is not in
 the bag at all is a :class:`BagError` that lists the bag's topics and frames.
 
 Writing (:func:`write_bag`, ``log-to-bag``): a log's scans as ``LaserScan`` on ``/scan`` in
@@ -249,7 +249,8 @@ def _listing(topics: Mapping[str, str], frames: Iterable[str]) -> str:
 
 
 def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
-             map_frame: str = 'map', pose_topic: str = '', base_frame: str = 'base_link',
+             map_frame: str = 'map', pose_topics: Sequence[str] = (),
+             base_frame: str = 'base_link',
              laser_offset: Sequence[float] | None = None, tolerance: float = 0.1) -> BagLog:
     """
     Read the scans of a bag with the laser's pose of each (module docstring).
@@ -262,8 +263,9 @@ def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
         the ``LaserScan`` topics; empty: every topic of that type.
     map_frame
         the frame the poses are in.
-    pose_topic
-        a pose topic of a type in :data:`POSE_TYPES` (the base's pose); empty: tf.
+    pose_topics
+        pose topics of a type in :data:`POSE_TYPES` (the base's pose): one for every scan
+        topic, or one per scan topic in their order (several robots); empty: tf.
     base_frame
         the frame the pose topic's poses are of, for the base-to-laser chain in tf.
     laser_offset
@@ -283,10 +285,10 @@ def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
 
     tol = int(round(tolerance * 1e9))
     tf = Transforms()
-    track = _Track()
+    tracks: dict[str, _Track] = collections.defaultdict(_Track)
     raw: list[_RawScan] = []
     dropped: collections.Counter[str] = collections.Counter()
-    pose_child = ''
+    children: dict[str, str] = {}  # an Odometry's child_frame_id, by pose topic
     try:
         reader = AnyReader([pathlib.Path(path)], default_typestore=_typestore())
         reader.open()
@@ -304,26 +306,34 @@ def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
                 msg = f'scan topic {topic!r} is not a LaserScan topic of the bag: ' \
                       f'{_listing(topics, ())}'
                 raise BagError(msg)
-        if pose_topic and topics.get(pose_topic) not in POSE_TYPES:
-            msg = f"pose topic {pose_topic!r} is not one of the bag's topics of a type in " \
-                  f'{list(POSE_TYPES)}: {_listing(topics, ())}'
+        if len(pose_topics) not in (0, 1, len(wanted)):
+            msg = f'give one pose topic for every scan topic, or one per scan topic ' \
+                  f'({len(wanted)}: {wanted}), not {len(pose_topics)}'
             raise BagError(msg)
+        for pose_topic in pose_topics:
+            if topics.get(pose_topic) not in POSE_TYPES:
+                msg = f"pose topic {pose_topic!r} is not one of the bag's topics of a type " \
+                      f'in {list(POSE_TYPES)}: {_listing(topics, ())}'
+                raise BagError(msg)
+        pose_of = {scan: pose_topics[0] if len(pose_topics) == 1 else pose_topics[k]
+                   for k, scan in enumerate(wanted)} if pose_topics else {}
         tf_topics = {t for t, ty in topics.items()
                      if ty == TFMESSAGE and t in ('/tf', '/tf_static')}
         conns = [c for c in reader.connections
-                 if c.topic in wanted or c.topic in tf_topics or c.topic == pose_topic]
+                 if c.topic in wanted or c.topic in tf_topics or c.topic in pose_topics]
         for conn, _, data in reader.messages(connections=conns):
             m: Any = reader.deserialize(data, conn.msgtype)
             if conn.topic in tf_topics:
                 for t in m.transforms:
                     tf.add(t.header.frame_id, t.child_frame_id, _stamp_ns(t.header.stamp),
                            _transform_pose(t.transform), static=conn.topic == '/tf_static')
-            elif conn.topic == pose_topic:
+            elif conn.topic in pose_topics:
                 if _frame(m.header.frame_id) != _frame(map_frame):
                     dropped['pose_frame_mismatch'] += 1
                     continue
-                pose_child = getattr(m, 'child_frame_id', '') or pose_child
-                track.add(_stamp_ns(m.header.stamp), _pose_of(m, conn.msgtype))
+                if getattr(m, 'child_frame_id', ''):
+                    children[conn.topic] = _frame(m.child_frame_id)
+                tracks[conn.topic].add(_stamp_ns(m.header.stamp), _pose_of(m, conn.msgtype))
             else:
                 raw.append(_RawScan(_stamp_ns(m.header.stamp), _frame(m.header.frame_id),
                                     conn.topic, float(m.angle_min),
@@ -333,21 +343,24 @@ def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
     finally:
         reader.close()
     tf.finish()
-    track.finish()
+    for track in tracks.values():
+        track.finish()
     offset: Pose2 | None = None
     if laser_offset is not None:
         if len(laser_offset) != 3 or not all(math.isfinite(v) for v in laser_offset):
             msg = f'laser_offset must be three finite numbers x,y,yaw, got {laser_offset!r}'
             raise BagError(msg)
         offset = (float(laser_offset[0]), float(laser_offset[1]), float(laser_offset[2]))
-    base = _frame(pose_child or base_frame)
+    base = {topic: children.get(topic, _frame(base_frame)) for topic in pose_topics}
     frames_seen = {s.frame for s in raw}
-    if pose_topic:
+    if pose_topics:
         if offset is None:
-            missing = [f for f in sorted(frames_seen) if tf.chain(base, f) is None]
+            missing = sorted({(base[pose_of[s.topic]], s.frame) for s in raw
+                              if tf.chain(base[pose_of[s.topic]], s.frame) is None})
             if missing:
-                msg = f'no transform from {base!r} to the scan frame(s) {missing} in ' \
-                      f'/tf_static and no --laser-offset: {_listing(topics, tf.frames)}'
+                msg = f'no transform from {missing[0][0]!r} to the scan frame(s) ' \
+                      f'{sorted({f for _, f in missing})} in /tf_static and no ' \
+                      f'--laser-offset: {_listing(topics, tf.frames)}'
                 raise BagError(msg)
     else:
         if _frame(map_frame) not in tf.frames:
@@ -368,12 +381,13 @@ def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
             dropped['malformed_scan'] += 1
             continue
         pose: Pose2 | str | None
-        if pose_topic:
-            at = track.at(s.stamp_ns, tol)
+        if pose_topics:
+            at = tracks[pose_of[s.topic]].at(s.stamp_ns, tol)
             if at is None:
                 dropped['no_pose'] += 1
                 continue
-            mount = offset if offset is not None else tf.lookup(base, s.frame, s.stamp_ns, tol)
+            mount = offset if offset is not None else \
+                tf.lookup(base[pose_of[s.topic]], s.frame, s.stamp_ns, tol)
             if isinstance(mount, str):
                 dropped[mount] += 1
                 continue
@@ -390,7 +404,7 @@ def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
                              angles=angles, ranges=s.ranges, range_min=s.range_min,
                              range_max=s.range_max))
     notes = {'bag': {'scan_topics': wanted, 'scans_read': len(raw),
-                     'pose_source': pose_topic or 'tf', 'map_frame': map_frame,
+                     'pose_source': pose_of or 'tf', 'map_frame': map_frame,
                      'dropped': dict(sorted(dropped.items())),
                      'frames': tf.frames}}
     return BagLog(os.fspath(path), scans, notes)

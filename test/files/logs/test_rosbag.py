@@ -179,17 +179,17 @@ def test_a_pose_topic_of_the_base_with_the_static_laser_transform_gives_the_lase
             w.write(scans, ns, TS.serialize_cdr(_scan_message(s, ns, 'laser'), LASERSCAN))
         w.write(scans, 100 * 10**9, TS.serialize_cdr(
             _scan_message(log.scans[0], 100 * 10**9, 'laser'), LASERSCAN))  # no pose near
-    got = read_bag(bag, pose_topic='/robot_pose')
+    got = read_bag(bag, pose_topics=['/robot_pose'])
     assert len(got) == len(log)
     assert_same_poses(got.scans, log.scans)
     assert got.notes['bag']['dropped'] == {'no_pose': 1, 'pose_frame_mismatch': 1}
     # the mount given instead of tf: the same poses
-    given = read_bag(bag, pose_topic='/robot_pose', laser_offset=OFFSET,
+    given = read_bag(bag, pose_topics=['/robot_pose'], laser_offset=OFFSET,
                      base_frame='not_in_tf')
     assert_same_poses(given.scans, log.scans)
     if not kind.endswith('Odometry'):  # an Odometry names its frame: base_frame is unused
         with pytest.raises(BagError, match=r"no transform from 'nowhere'.*frames \['"):
-            read_bag(bag, pose_topic='/robot_pose', base_frame='nowhere')
+            read_bag(bag, pose_topics=['/robot_pose'], base_frame='nowhere')
 
 
 def test_two_robots_two_scan_topics_each_through_its_own_tf_chain(tmp_path: Path,
