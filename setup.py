@@ -33,7 +33,9 @@ setup(
     install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'PyYAML', 'threadpoolctl'],
     # bags: map-bag and log-to-bag (rosbag2 sqlite3 and MCAP without a ROS install)
     extras_require={'test': ['pytest', 'scikit-learn', 'flake8', 'pydocstyle'],
-                    'bags': ['rosbags']},
+                    'bags': ['rosbags'],
+                    # view: the Foxglove live view (foxglove_port) and map-log --mcap
+                    'view': ['foxglove-sdk', 'rosbags']},
     zip_safe=True,
     maintainer='imgp_mapping maintainers',
     maintainer_email='maintainers@imgp-mapping.invalid',

@@ -197,6 +197,11 @@ mapper:
     state_file: mapper_state.imgp
     # start from state_file when it exists (empty, saying so, when it does not)
     resume: false
+    # serve a Foxglove WebSocket live view (maps, poses, scans, status) on this port; 0: off (needs
+    # foxglove-sdk) [0, 65535]
+    foxglove_port: 0
+    # address the Foxglove view listens on (0.0.0.0: every interface)
+    foxglove_host: 127.0.0.1
     # write every map and map_variance published to this rosbag2 bag folder (MCAP), relative to
     # output_dir; it must not exist (empty: off)
     record_bag: ''

@@ -283,8 +283,8 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # the local step's bounds and how later batches join (+3); stamps that jump back or
     # lie far from the clock (+2); the folder the node writes in (+1); the state file,
     # resume and checkpoints (+3); the pose types robots publish and the laser's mount, and
-    # the bag of the maps published (+3)
-    assert len(names) == len(set(names)) == 77
+    # the bag of the maps published (+3); the Foxglove live view's port and address (+2)
+    assert len(names) == len(set(names)) == 79
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -354,7 +354,7 @@ def test_the_paper_profile_is_every_default():
                        if o.name not in own | {'max_iterations', 'gate_backend'})
     assert profile_config('paper') == (MapLogConfig(), node_only)
     assert node_only == ['backend', 'background_units', 'bounds', 'checkpoint_period',
-                         'grow_margin',
+                         'foxglove_host', 'foxglove_port', 'grow_margin',
                          'integration_delay', 'iteration_period', 'join', 'laser_offset',
                          'map_frame', 'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
                          'median_window', 'output_dir',

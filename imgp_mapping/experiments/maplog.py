@@ -62,11 +62,15 @@ from typing import Any, ClassVar, Literal, Mapping, Sequence
 
 from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, LOOKUPS, PROTOCOL_ANGLES,
                                        score_map)
-from imgp_mapping.experiments.methods import MethodOutput, Progress, run_gp, run_imgp, run_ogm
+from imgp_mapping.experiments.methods import (MethodOutput, OnMap, Progress, run_gp, run_imgp,
+                                              run_ogm)
+from imgp_mapping.files import live_view
+from imgp_mapping.files.live_view import LiveView, ViewError
 from imgp_mapping.files.logs import base
 from imgp_mapping.files.logs.base import log_beams, LogError, LogScan, ScanLog, select_scans
 from imgp_mapping.files.logs.options import LogOptions
 from imgp_mapping.files.logs.registry import open_log
+from imgp_mapping.files.maps import occupancy_values, variance_values
 from imgp_mapping.geometry.admission import Admission, ADMISSION_NAMES, AdmissionOptions
 from imgp_mapping.geometry.coverage import prediction_mask
 from imgp_mapping.geometry.grid import GridSpec
@@ -249,10 +253,13 @@ def _grid(beams: Beams, split: HeldoutSplit | None, config: MapLogConfig) -> Gri
 
 
 def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
-               config: MapLogConfig | None = None, show: bool = False
-               ) -> MethodOutput:
+               config: MapLogConfig | None = None, show: bool = False,
+               on_map: OnMap | None = None) -> MethodOutput:
     """
     Map beams (``ogm``) or their observations (``gp``, ``imgp``) on a grid.
+
+    ``on_map(iteration, probability, variance, observed)`` is handed OM_IMGP's median map
+    after each iteration (the other methods have one map, the result).
 
     Returns
     -------
@@ -269,8 +276,10 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
     mask = prediction_mask(grid, beams, unlimited_as_none(margin))
     mask_s = time.perf_counter() - t0
     if method in ('gp', 'imgp'):
-        run = run_gp if method == 'gp' else run_imgp
-        prob, var, _, extra = run(grid, obs, mask, config, show)
+        if method == 'gp':
+            prob, var, _, extra = run_gp(grid, obs, mask, config, show)
+        else:
+            prob, var, _, extra = run_imgp(grid, obs, mask, config, show, on_map)
         extra['time_s']['prediction_mask'] = mask_s
         extra['predicted_cells'] = int(mask.sum())
         return prob, var, mask, extra
@@ -279,7 +288,8 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
 
 
 def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(), *,
-            show_progress: bool = False, formats: Formats | None = None) -> MapLogResult:
+            show_progress: bool = False, formats: Formats | None = None,
+            view: LiveView | None = None) -> MapLogResult:
     """
     Map a scan log and score it on held-out scans (module docstring).
 
@@ -293,6 +303,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         draw progress bars on stderr.
     formats
         the options of the readers of other formats than CARMEN (map-bag's).
+    view
+        where the training scans and the map of every iteration are logged (``--mcap``).
 
     Returns
     -------
@@ -317,8 +329,20 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         sys.stderr.write(f'{os.path.basename(os.fspath(path))}: {n} scans, {len(chosen)} '
                          f'for training, {len(beams)} beams, grid {grid.width}x{grid.height} '
                          f'at {grid.resolution} m\n')
+    maps_logged: list[int] = []
+    end = 0 if view is None else _log_scans(view, log, chosen)
+
+    def log_map(k: int, p: NDArray[np.float64], v: NDArray[np.float64],
+                seen_cells: NDArray[np.bool_]) -> None:
+        assert view is not None
+        maps_logged.append(k)
+        _log_map(view, grid, p, v, seen_cells, end + k * 1_000_000)
+
     prob, var, observed, extra = run_method(config.method, grid, beams, obs, config=config,
-                                            show=show_progress)
+                                            show=show_progress,
+                                            on_map=None if view is None else log_map)
+    if view is not None and not maps_logged:  # one map, the result
+        _log_map(view, grid, prob, var, observed, end + 1_000_000)
     time_s = {'read': t_read, 'observations': t_obs, 'admission': admission.seconds}
     time_s.update(extra.pop('time_s'))
     report: dict[str, Any] = {
@@ -360,6 +384,31 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     report['time_s'] = time_s
     report['peak_memory_mb'] = peak_memory_mb()
     return MapLogResult(grid, prob, var, observed, report, split)
+
+
+def _log_scans(view: LiveView, log: ScanLog, chosen: NDArray[np.intp]) -> int:
+    """Log the training scans and their poses to ``view``; return the last stamp [ns]."""
+    stamp = 0
+    for k, i in enumerate(chosen):
+        scan = log.scans[int(i)]
+        stamp = max(stamp + 1, int(scan.stamp * 1e9) if math.isfinite(scan.stamp) else k + 1)
+        view.log_cdr('/pose', live_view.POSE, live_view.pose_cdr(scan.pose, stamp), stamp)
+        view.log_cdr('/scan', live_view.LASERSCAN, live_view.scan_cdr(
+            scan.angles, scan.ranges, range_min=scan.range_min, range_max=scan.range_max,
+            stamp_ns=stamp, frame='laser'), stamp)
+    return stamp
+
+
+def _log_map(view: LiveView, grid: GridSpec, prob: NDArray[np.float64],
+             var: NDArray[np.float64], observed: NDArray[np.bool_] | None, stamp: int) -> None:
+    """Log a map and its variance to ``view``, as the mapper publishes them."""
+    unknown = None if observed is None else ~observed
+    finite = var[np.isfinite(var)]
+    top = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
+    view.log_cdr('/map', live_view.OCCUPANCY, live_view.occupancy_cdr(
+        grid, occupancy_values(prob, unknown), stamp), stamp)
+    view.log_cdr('/map_variance', live_view.OCCUPANCY, live_view.occupancy_cdr(
+        grid, variance_values(var, var_max=top), stamp), stamp)
 
 
 def _heldout_report(split: HeldoutSplit, grid: GridSpec, prob: NDArray[np.float64],
@@ -473,7 +522,8 @@ def _stamp_ns(stamp: float, fallback: int) -> int:
 def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
                     settings: SessionConfig, *, resume: pathlib.Path | None = None,
                     batch_scans: int = 0, show_progress: bool = False,
-                    formats: Formats | None = None) -> tuple[MapLogResult, MappingSession]:
+                    formats: Formats | None = None, view: LiveView | None = None
+                    ) -> tuple[MapLogResult, MappingSession]:
     """
     Map a log with the mapper node's session, offline; return the result and the session.
 
@@ -482,7 +532,8 @@ def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
     a time (0: all as one batch, what the batch algorithm sees), and the session steps until
     it converges (Alg. 1, line 11) or ``--iterations`` steps pass without new data; no wall
     clock is involved. ``settings`` are the session's (:func:`session_settings`); ``config``
-    says which scans, the held-out evaluation and the seed.
+    says which scans, the held-out evaluation and the seed; ``view`` is where the training
+    scans and the map of every step are logged (``--mcap``).
 
     This is the engine that saves and resumes (issue 16, point 1): the session returned is
     what ``--save-state`` writes (:func:`~imgp_mapping.online.state.write_state`, the format
@@ -507,6 +558,7 @@ def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
     offered_before = session.admission_counts[0]
     refused: dict[str, int] = {}
     step = len(chosen) if batch_scans <= 0 else batch_scans
+    end = 0 if view is None else _log_scans(view, log, chosen)
     snap: Snapshot | None = before
     steps = 0
     t_map = time.perf_counter()
@@ -529,6 +581,9 @@ def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
             out = session.step()
             steps += 1
             snap = out or snap
+            if view is not None and out is not None:
+                _log_map(view, out.grid, out.prob, out.var, out.var < UNOBSERVED_VARIANCE,
+                         end + steps * 1_000_000)
             if show_progress and out is not None:
                 st = out.stats
                 sys.stderr.write(f'\rscans {st.n_scans} beams {st.n_beams} experts '
@@ -651,6 +706,9 @@ def _parser(command: str = 'map-log', description: str | None = None,
     engine.add_argument('--resume', type=pathlib.Path, default=None, metavar='FILE',
                         help='session: continue the session saved in FILE (by map-log or a '
                              "mapper node's checkpoint) with this log's scans")
+    p.add_argument('--mcap', type=pathlib.Path, default=None, metavar='FILE',
+                   help='record the training scans and the map of every iteration (step) to '
+                        'this MCAP file, which Foxglove replays (needs foxglove-sdk)')
     p.add_argument('--quiet', action='store_true', help='no progress bars')
     return p
 
@@ -667,6 +725,9 @@ def run(args: argparse.Namespace, command: str = 'map-log',
 
     if refuse_output_folder(command, args.out):
         return 2
+    if args.mcap is not None and args.mcap.exists():
+        sys.stderr.write(f'{command}: {args.mcap} exists; name a new MCAP file\n')
+        return 2
     if args.save_state is not None and not os.access(args.save_state.parent or '.', os.W_OK):
         sys.stderr.write(f'{command}: cannot write the state to {args.save_state}: its folder '
                          'is missing or not writable\n')
@@ -678,17 +739,24 @@ def run(args: argparse.Namespace, command: str = 'map-log',
         config = replace(from_arguments(MapLogConfig, args, base), exclude=args.exclude,
                          heldout_seed=args.heldout_seed, max_range=args.max_range)
         engine = args.engine or ('session' if args.save_state or args.resume else 'batch')
-        session = None
-        if engine == 'session':
-            settings = session_settings(config, args.params_file or args.profile)
-            result, session = map_log_session(args.log, config, settings, resume=args.resume,
-                                              batch_scans=args.batch_scans,
-                                              show_progress=not args.quiet, formats=formats)
-        elif args.save_state or args.resume:
+        if engine != 'session' and (args.save_state or args.resume):
             raise MapLogError('--save-state and --resume need --engine session')
-        else:
-            result = map_log(args.log, config, show_progress=not args.quiet, formats=formats)
-    except (MapLogError, ValueError, OSError) as err:
+        view = None if args.mcap is None else LiveView.mcap(args.mcap)
+        session = None
+        try:
+            if engine == 'session':
+                settings = session_settings(config, args.params_file or args.profile)
+                result, session = map_log_session(
+                    args.log, config, settings, resume=args.resume,
+                    batch_scans=args.batch_scans, show_progress=not args.quiet,
+                    formats=formats, view=view)
+            else:
+                result = map_log(args.log, config, show_progress=not args.quiet,
+                                 formats=formats, view=view)
+        finally:
+            if view is not None:
+                view.close()
+    except (MapLogError, ValueError, OSError, ViewError) as err:
         sys.stderr.write(f'{command}: {err}\n')
         return 2
     try:

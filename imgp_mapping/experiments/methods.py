@@ -31,7 +31,7 @@ from dataclasses import asdict, replace
 import math
 import sys
 import time
-from typing import Any, Dict, Optional, TextIO, Tuple, TYPE_CHECKING
+from typing import Any, Callable, Dict, Optional, TextIO, Tuple, TYPE_CHECKING
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, Observations
@@ -147,9 +147,18 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
         'hyperparameters': asdict(fitted) if fitted is not None else None}
 
 
+#: ``on_map(iteration, probability, variance, observed)``: the median map after an iteration
+OnMap = Callable[[int, NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]], None]
+
+
 def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
-             config: MapLogConfig, show: bool) -> MethodOutput:
-    """Map observations with OM_IMGP (Alg. 1) until the median map converges."""
+             config: MapLogConfig, show: bool, on_map: OnMap | None = None) -> MethodOutput:
+    """
+    Map observations with OM_IMGP (Alg. 1) until the median map converges.
+
+    ``on_map`` is handed the median map after each iteration that has one (map-log's
+    ``--mcap``).
+    """
     from imgp_mapping.models.imgp import mixture
 
     rng = np.random.default_rng(config.seed)
@@ -174,6 +183,8 @@ def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
                         'learning_s': t.get('learning', 0.0),
                         'prediction_s': t['prediction']})
         bars[0].update(note=f'experts {record.n_experts} moves {record.stats["moves"]}')
+        if on_map is not None and median.samples > 0:
+            on_map(record.iteration, median.probability, median.variance, mask)
 
     run = run_pipeline(model, grid, obs, median=median, max_iterations=imgp_config.max_iterations,
                        mask=mask, block=config.block, variance_floor=_NO_FLOOR,

@@ -45,7 +45,8 @@ from numpy.typing import NDArray
 import yaml
 
 __all__ = ['MapIOError', 'SavedMap', 'NavMap', 'FREE_PIXEL', 'OCCUPIED_PIXEL', 'UNKNOWN_PIXEL',
-           'occupancy_values', 'save_map', 'load_map', 'write_pgm', 'read_pgm', 'load_arrays']
+           'occupancy_values', 'variance_values', 'save_map', 'load_map', 'write_pgm',
+           'read_pgm', 'load_arrays']
 
 OCCUPIED_PIXEL = 0
 FREE_PIXEL = 254
@@ -117,6 +118,16 @@ def occupancy_values(prob: NDArray[np.float64],
         mask |= np.asarray(unknown, dtype=bool)
     values[mask] = -1
     return values
+
+
+def variance_values(var: NDArray[np.float64], *, var_max: float) -> NDArray[np.int8]:
+    """
+    Return the ``map_variance`` scale ``round(100 * min(var / var_max, 1))`` as int8.
+
+    NaN maps to 100 (as uncertain as the scale shows).
+    """
+    scaled = np.clip(np.nan_to_num(np.asarray(var, dtype=float) / var_max, nan=1.0), 0.0, 1.0)
+    return np.rint(100.0 * scaled).astype(np.int8)
 
 
 def write_pgm(path: os.PathLike[str] | str, image: NDArray[np.uint8]) -> None:

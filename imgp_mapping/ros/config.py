@@ -81,6 +81,11 @@ class MapperConfig(Configurable):
                              'output_dir', dynamic=True)
     resume: bool = option(False, 'start from state_file when it exists (empty, saying so, '
                           'when it does not)')
+    foxglove_port: int = option(0, 'serve a Foxglove WebSocket live view (maps, poses, scans, '
+                                'status) on this port; 0: off (needs foxglove-sdk)', low=0,
+                                high=65535)
+    foxglove_host: str = option('127.0.0.1', 'address the Foxglove view listens on (0.0.0.0: '
+                                'every interface)')
     record_bag: str = option('', 'write every map and map_variance published to this rosbag2 '
                              'bag folder (MCAP), relative to output_dir; it must not exist '
                              '(empty: off)')

@@ -29,6 +29,7 @@ import math
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from imgp_mapping.files.maps import variance_values
 from imgp_mapping.geometry.grid import GridError, GridSpec
 from nav_msgs.msg import MapMetaData, OccupancyGrid, Odometry
 import numpy as np
@@ -262,13 +263,3 @@ def occupancy_to_grid(msg: OccupancyGrid) -> tuple[GridSpec, NDArray[np.int8]]:
         msg_ = f'data has {data.shape[0]} cells, info says {width} x {height}'
         raise ConversionError(msg_)
     return grid, data.reshape(grid.shape)
-
-
-def variance_values(var: NDArray[np.float64], *, var_max: float) -> NDArray[np.int8]:
-    """
-    Return the ``map_variance`` scale ``round(100 * min(var / var_max, 1))`` as int8.
-
-    NaN maps to 100 (as uncertain as the scale shows).
-    """
-    scaled = np.clip(np.nan_to_num(np.asarray(var, dtype=float) / var_max, nan=1.0), 0.0, 1.0)
-    return np.rint(100.0 * scaled).astype(np.int8)

@@ -58,13 +58,22 @@ import pathlib
 import random
 import sys
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from imgp_mapping.geometry.grid import GridSpec
 import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['main', 'run_log', 'score_map', 'resample_to', 'scan_lags']
+
+
+def _exited_early(log: Callable[[str], None], *nodes: Any) -> None:
+    """Say which node ended before the demo did, with its exit code and last output."""
+    for node in nodes:
+        if not node.alive():
+            tail = '\n'.join(node.output().splitlines()[-15:])
+            log(f'a node exited early: {node.args[3]} (exit code {node.process.poll()}); its '
+                f'last output:\n{tail}')
 
 
 def _fmt(value: Any) -> str:
@@ -244,7 +253,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         deadline = t0 + args.timeout
         while time.monotonic() < deadline:
             if not (mapper.alive() and simulator.alive()):
-                log('a node exited early')
+                _exited_early(log, mapper, simulator)
                 break
             st, sim = watcher.mapper_status, watcher.simulator_status
             total = sim.get('total_scans')
@@ -477,7 +486,7 @@ def run_log(args: argparse.Namespace) -> int:
         last_print = -math.inf
         while time.monotonic() < deadline:
             if not (mapper.alive() and simulator.alive()):
-                log('a node exited early')
+                _exited_early(log, mapper, simulator)
                 break
             st, sim = watcher.mapper_status, watcher.simulator_status
             published = int(sim.get('published', 0))

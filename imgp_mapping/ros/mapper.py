@@ -64,6 +64,7 @@ import time
 from typing import Any, Sequence
 
 from imgp_mapping.files import maps, paths
+from imgp_mapping.files.live_view import LiveView, ViewError
 from imgp_mapping.geometry import se2
 from imgp_mapping.geometry.observations import ObservationError
 from imgp_mapping.online import state
@@ -82,6 +83,7 @@ from rclpy.clock_type import ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 from std_srvs.srv import SetBool, Trigger
@@ -135,6 +137,14 @@ class MapperNode(Node):
                 msg = f'record_bag {str(where)!r} exists; name a new folder'
                 raise ValueError(msg)
             self._recorder = record.BagRecorder(where)
+        self._view: LiveView | None = None
+        if self.config.foxglove_port:
+            try:
+                self._view = LiveView.server(self.config.foxglove_port,
+                                             self.config.foxglove_host)
+            except ViewError as e:
+                raise ValueError(str(e)) from None
+            self.get_logger().info(f'Foxglove live view on {self._view.where}')
 
         self._map_pub = self.create_publisher(OccupancyGrid, 'map', LATCHED_QOS)
         self._var_pub = self.create_publisher(OccupancyGrid, 'map_variance', LATCHED_QOS)
@@ -229,6 +239,7 @@ class MapperNode(Node):
 
     def _on_scan(self, robot: str, msg: LaserScan) -> None:
         self._count('scans_received')
+        self._show(f'/{robot}/{self.config.scan_topic}', msg, time.time_ns())
         try:
             scan = convert.laserscan_to_arrays(msg, max_beams=self.config.max_beams)
         except convert.ConversionError as e:
@@ -242,6 +253,7 @@ class MapperNode(Node):
 
     def _on_pose(self, robot: str, msg: Any) -> None:
         self._count('poses_received')
+        self._show(f'/{robot}/{self.config.pose_topic}', msg, time.time_ns())
         try:
             stamp, pose = convert.pose_to_xyyaw(msg)
         except convert.ConversionError as e:
@@ -500,8 +512,17 @@ class MapperNode(Node):
             self._record(stamp, (self._map_pub, grid_msg), (self._var_pub, var_msg))
         self._publish_status()
 
+    def _show(self, topic: str, msg: Any, stamp: int) -> None:
+        """Log a message to the Foxglove view (``foxglove_port``), when it is on."""
+        view = self._view
+        if view is not None:
+            view.log_cdr(topic, record.message_type(msg), serialize_message(msg), stamp)
+
     def _record(self, stamp: int, *published: tuple[Any, Any]) -> None:
         """Write published messages to ``record_bag``; a failed write stops the recording."""
+        if self._view is not None:
+            for pub, msg in published:
+                self._show(pub.topic_name, msg, stamp)
         recorder = self._recorder
         if recorder is None:
             return
@@ -538,7 +559,9 @@ class MapperNode(Node):
 
     def _publish_status(self) -> None:
         if rclpy.ok(context=self.context):
-            self._status_pub.publish(String(data=json.dumps(self.status(), sort_keys=True)))
+            msg = String(data=json.dumps(self.status(), sort_keys=True))
+            self._status_pub.publish(msg)
+            self._show(self._status_pub.topic_name, msg, time.time_ns())
 
     def close(self, timeout: float = SHUTDOWN_WAIT) -> bool:
         """
@@ -555,6 +578,8 @@ class MapperNode(Node):
             self._worker.join(timeout)
         if self._recorder is not None:  # the bag is finished even after an abandoned step
             self._recorder.close()
+        if self._view is not None:
+            self._view.close()
         if self._worker.is_alive():
             self.get_logger().warning('shutting down in the middle of a step: it is '
                                       'abandoned; the state is not saved (the last '

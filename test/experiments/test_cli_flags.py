@@ -382,6 +382,8 @@ MAPLOG: dict[str, Row] = {
     '--batch-scans': Row(elsewhere=_NODE_STATE),
     '--save-state': Row(elsewhere=_TWO_RUNS),
     '--resume': Row(elsewhere=_TWO_RUNS),
+    '--mcap': Row(elsewhere='test/files/test_live_view.py::'
+                            'test_map_log_records_its_scans_and_every_map_to_an_mcap_file'),
     '--out': Row('base', _ml_out),
     '--profile': Row('--profile', _ml_profile),
     '--params-file': Row('--params-file', _ml_params_file),

@@ -188,15 +188,21 @@ class Feeder:
         assert w.wait_for(lambda: self.scan_pub.get_subscription_count() > 0
                           and self.pose_pub.get_subscription_count() > 0, WAIT)
 
+        # Counted as growth from now: a resumed mapper's counters start where it stopped, and
+        # another feeder may have sent before.
+        start = dict(w.mapper_status)
+
+        def grew(key: str) -> bool:
+            return w.mapper_status.get(key, 0) > start.get(key, 0)
+
         def probed() -> bool:
-            status = w.mapper_status
-            if status.get('scans_received', 0) == 0:
+            if not grew('scans_received'):
                 probe = self.scan_msg([0.0, 0.1], [1.0, 1.0], 1)
                 probe.angle_increment = 0.0
                 self.scan_pub.publish(probe)
-            if status.get('poses_received', 0) == 0:
+            if not grew('poses_received'):
                 self.pose_pub.publish(self.pose_msg((1.0, 1.0, 0.0), 1))
-            return status.get('scans_received', 0) > 0 and status.get('poses_received', 0) > 0
+            return grew('scans_received') and grew('poses_received')
 
         assert w.wait_for(probed, WAIT, period=1.0), w.mapper_status
         # A probe sent while the status was on its way counts in a later status: tests read

@@ -445,48 +445,60 @@ def test_ctrl_c_ends_the_mapper_quickly_in_the_middle_of_a_long_step(start_fed):
 
 
 def test_a_mapper_killed_mid_run_resumes_from_its_checkpoint_and_loses_nothing(start_fed):
-    # Issue 16 point 2: checkpoints on, half of the world streamed, SIGKILL, a restart with
-    # resume, the rest streamed: the restarted mapper's first map is the first half's, with
-    # no new data; the final map holds both halves, as an uninterrupted run's does.
+    # Issue 16 point 2: checkpoints on, half of the world streamed by each of two robots,
+    # SIGKILL, a restart with resume, the rest streamed: the restarted mapper's first map is
+    # the first halves', with no new data; the final map holds everything, as an
+    # uninterrupted run's does.
     from imgp_mapping.sim import world
-    from nodes_common import OGM_PARAMS, offline_ogm, running
+    from nodes_common import Feeder, OGM_PARAMS, offline_ogm, running
     from sklearn.metrics import roc_auc_score
 
-    fed = start_fed(checkpoint_period=0.3)
-    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
-    half = len(feeder.scans) // 2
-    feeder.good(half)
-    assert counts.reach(scans_integrated=half), watcher.mapper_status
-    assert watcher.wait_for(lambda: watcher.mapper_status.get('state', {}).get('scans') == half,
-                            WAIT), watcher.mapper_status
+    robots = ['robot1', 'robot2']
+    fed = start_fed(checkpoint_period=0.3, robots=robots)
+    watcher, counts = fed.watcher, fed.counts
+    second = Feeder(watcher, scan_topic='robot2/scan', pose_topic='robot2/pose')
+    second.scans = [s for s in world.two_robot_scenario().scans if s.robot == 1]
+    second.connect()
+    feeders = [fed.feeder, second]
+    counts = type(counts)(watcher)
+    halves = [len(f.scans) // 2 for f in feeders]
+    for f, half in zip(feeders, halves):
+        f.good(half)
+    first = sum(halves)
+    assert counts.reach(scans_integrated=first), watcher.mapper_status
+    assert watcher.wait_for(lambda: watcher.mapper_status.get('state', {}).get('scans')
+                            == first, WAIT), watcher.mapper_status
     _, before = watcher.map_arrays('map')
     fed.mapper.process.kill()  # SIGKILL: no shutdown, no save
     assert fed.mapper.process.wait(WAIT) == -9
     maps_before = watcher.counts.get('map', 0)
-    params = {**OGM_PARAMS, 'output_dir': str(fed.out), 'resume': True}
+    params = {**OGM_PARAMS, 'output_dir': str(fed.out), 'resume': True, 'robots': robots}
     with running('mapper', params, domain_id=fed.domain) as mapper:
         # the new mapper's first status and map: the checkpoint, before any new data; its
         # counters go on from the checkpoint's
         assert watcher.wait_for(lambda: watcher.counts.get('map', 0) > maps_before
                                 and watcher.mapper_status.get('resumed'), WAIT), \
             (maps_before, watcher.counts, watcher.mapper_status)
-        assert watcher.mapper_status['resumed']['scans'] == half
-        assert watcher.mapper_status['scans_integrated'] == half
-        assert watcher.mapper_status['scans_received'] >= half  # not 0: restored
+        assert watcher.mapper_status['resumed']['scans'] == first
+        assert watcher.mapper_status['scans_integrated'] == first
+        assert watcher.mapper_status['scans_received'] >= first  # not 0: restored
         np.testing.assert_array_equal(watcher.map_arrays('map')[1], before)
-        feeder.connect()
+        for f in feeders:
+            f.connect()
         counts = type(counts)(watcher)
-        feeder.good(len(feeder.scans) - half)
-        assert counts.reach(scans_integrated=len(feeder.scans) - half), watcher.mapper_status
+        total = sum(len(f.scans) for f in feeders)
+        for f, half in zip(feeders, halves):
+            f.good(len(f.scans) - half)
+        assert counts.reach(scans_integrated=total - first), watcher.mapper_status
         assert watcher.wait_for(lambda: watcher.mapper_status.get('converged'), WAIT)
         grid, final = watcher.map_arrays('map')
         response = watcher.call('save_state')
         assert response.success, response.message
-        assert json.loads(response.message)['scans'] == len(feeder.scans)
+        assert json.loads(response.message)['scans'] == total
         assert_clean_exit(mapper)  # and it saves once more at shutdown
         assert 'state at shutdown' in mapper.output()
     # an uninterrupted session on the same scans
-    whole = offline_ogm(feeder.scans)
+    whole = offline_ogm([s for f in feeders for s in f.scans])
     assert whole.grid.shape == grid.shape  # (the message holds the resolution in float32)
     truth = world.TWO_ROBOT_WORLD.ground_truth(grid).ravel()
     seen = final.ravel() >= 0

@@ -56,6 +56,7 @@ from __future__ import annotations
 import bisect
 import collections
 from dataclasses import dataclass, field
+import functools
 import math
 import os
 import pathlib
@@ -67,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['BagError', 'BagLog', 'LASERSCAN', 'POSE_TYPES', 'SUFFIXES', 'TFMESSAGE',
-           'Transforms', 'compose', 'inverse', 'read_bag', 'sniff', 'write_bag']
+           'Transforms', 'compose', 'inverse', 'read_bag', 'sniff', 'typestore', 'write_bag']
 
 SUFFIXES: tuple[str, ...] = ('.mcap', '.db3')
 LASERSCAN = 'sensor_msgs/msg/LaserScan'
@@ -213,7 +214,9 @@ class BagLog:
         return len(self.scans)
 
 
-def _typestore() -> Any:
+@functools.lru_cache(maxsize=1)
+def typestore() -> Any:
+    """Return rosbags' typestore of the ROS 2 Jazzy messages (built once)."""
     from rosbags.typesys import get_typestore, Stores
 
     return get_typestore(Stores.ROS2_JAZZY)
@@ -290,7 +293,7 @@ def read_bag(path: str | os.PathLike[str], *, scan_topics: Sequence[str] = (),
     dropped: collections.Counter[str] = collections.Counter()
     children: dict[str, str] = {}  # an Odometry's child_frame_id, by pose topic
     try:
-        reader = AnyReader([pathlib.Path(path)], default_typestore=_typestore())
+        reader = AnyReader([pathlib.Path(path)], default_typestore=typestore())
         reader.open()
     except (ReaderError, OSError, ValueError) as e:
         msg = f'cannot read {os.fspath(path)!r} as a rosbag2 bag: {e}'
@@ -425,7 +428,7 @@ def write_bag(scans: Sequence[LogScan], path: str | os.PathLike[str], *,
     if storage not in STORAGES:
         msg = f'storage must be one of {STORAGES}, got {storage!r}'
         raise BagError(msg)
-    ts = _typestore()
+    ts = typestore()
     T = ts.types  # noqa: N806 -- the message classes
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
 
