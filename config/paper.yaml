@@ -162,6 +162,9 @@ mapper:
     # laser's pose), 'PoseWithCovarianceStamped' or 'Odometry' (the base's, as AMCL, slam_toolbox
     # or odometry publish it; composed with laser_offset); each in map_frame
     pose_types: [PoseStamped]
+    # look each scan's laser pose up in tf (map_frame to the scan's frame_id at its stamp) instead
+    # of a pose topic; needs tf2_ros, which comes with a full ROS 2 install
+    use_tf: false
     # the laser in the base frame [x m, y m, yaw rad], for the base pose types (the static base-to-
     # laser transform)
     laser_offset: [0.0, 0.0, 0.0]

@@ -283,8 +283,9 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # the local step's bounds and how later batches join (+3); stamps that jump back or
     # lie far from the clock (+2); the folder the node writes in (+1); the state file,
     # resume and checkpoints (+3); the pose types robots publish and the laser's mount, and
-    # the bag of the maps published (+3); the Foxglove live view's port and address (+2)
-    assert len(names) == len(set(names)) == 79
+    # the bag of the maps published (+3); the Foxglove live view's port and address (+2);
+    # poses from tf (+1)
+    assert len(names) == len(set(names)) == 80
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -363,7 +364,7 @@ def test_the_paper_profile_is_every_default():
                          'publish_period', 'record_bag', 'refresh_tiles', 'resume', 'robots',
                          'scan_topic', 'settle_units', 'state_file', 'step', 'tile_size',
                          'time_jump',
-                         'unknown_variance',
+                         'unknown_variance', 'use_tf',
                          'variance_scale']
 
 

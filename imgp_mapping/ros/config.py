@@ -60,6 +60,9 @@ class MapperConfig(Configurable):
         "robot: 'PoseStamped' (the laser's pose), 'PoseWithCovarianceStamped' or 'Odometry' "
         "(the base's, as AMCL, slam_toolbox or odometry publish it; composed with "
         'laser_offset); each in map_frame')
+    use_tf: bool = option(False, "look each scan's laser pose up in tf (map_frame to the scan's "
+                          'frame_id at its stamp) instead of a pose topic; needs tf2_ros, '
+                          'which comes with a full ROS 2 install')
     laser_offset: tuple[float, float, float] = option(
         (0.0, 0.0, 0.0), 'the laser in the base frame [x m, y m, yaw rad], for the base pose '
         'types (the static base-to-laser transform)')

@@ -150,9 +150,16 @@ class MapperNode(Node):
         self._var_pub = self.create_publisher(OccupancyGrid, 'map_variance', LATCHED_QOS)
         self._meta_pub = self.create_publisher(MapMetaData, 'map_metadata', LATCHED_QOS)
         self._status_pub = self.create_publisher(String, '~/status', LATCHED_QOS)
+        self._tf: Any = None  # use_tf: tf2_ros' buffer, and the scans waiting for it
+        self._tf_waiting: collections.deque[tuple[str, convert.ScanArrays, float]] = \
+            collections.deque()
+        if self.config.use_tf:
+            self._tf = self._tf_buffer()
         for robot in self.config.robots:
             self.create_subscription(LaserScan, f'{robot}/{self.config.scan_topic}',
                                      functools.partial(self._on_scan, robot), SENSOR_QOS)
+            if self._tf is not None:
+                continue
             kind = convert.POSE_MESSAGES[self.config.pose_type(robot)]
             self.create_subscription(kind, f'{robot}/{self.config.pose_topic}',
                                      functools.partial(self._on_pose, robot), SENSOR_QOS)
@@ -247,6 +254,10 @@ class MapperNode(Node):
             return
         if self._bad_stamp(f'{robot}/scan', scan.stamp_ns):
             return
+        if self._tf is not None:
+            self._tf_waiting.append((robot, scan, time.monotonic()))
+            self._tf_retry()
+            return
         jumps = self._pairer.jumps, self._pairer.jump_drops
         ready, dropped = self._pairer.add_scan(robot, scan.stamp_ns, scan, time.monotonic())
         self._paired(robot, ready, dropped, jumps)
@@ -276,7 +287,51 @@ class MapperNode(Node):
         ready, dropped = self._pairer.add_pose(robot, stamp, pose, time.monotonic())
         self._paired(robot, ready, dropped, jumps)
 
+    # -- use_tf: poses from tf2_ros (a full ROS 2 install) -------------------------------
+
+    def _tf_buffer(self) -> Any:
+        """Return a tf2_ros buffer with its listener; refuse use_tf where tf2_ros is missing."""
+        try:
+            import tf2_ros  # type: ignore[import-not-found]  # a full ROS 2 install only
+        except ImportError:
+            msg = 'use_tf: true needs tf2_ros, which comes with a full ROS 2 install (it is ' \
+                  'not on PyPI); without one, publish a pose topic (pose_types)'
+            raise ValueError(msg) from None
+        buffer = tf2_ros.Buffer()
+        self._tf_listener = tf2_ros.TransformListener(buffer, self)
+        self._tf_errors = (tf2_ros.LookupException, tf2_ros.ConnectivityException,
+                           tf2_ros.ExtrapolationException)
+        return buffer
+
+    def _tf_retry(self) -> None:
+        """Pair the scans waiting for tf with their transform; drop those that waited too long."""
+        from rclpy.time import Time
+
+        wait = self.config.pairing.pose_wait
+        now = time.monotonic()
+        keep: collections.deque[tuple[str, convert.ScanArrays, float]] = collections.deque()
+        while self._tf_waiting:
+            robot, scan, since = self._tf_waiting.popleft()
+            try:
+                t = self._tf.lookup_transform(self.config.map_frame, scan.frame_id,
+                                              Time(nanoseconds=scan.stamp_ns))
+            except self._tf_errors:
+                if now - since > wait:
+                    self._drop('no_transform', f'{robot}/scan: no transform from '
+                               f'{self.config.map_frame!r} to {scan.frame_id!r} within {wait} s')
+                else:
+                    keep.append((robot, scan, since))
+                continue
+            q = t.transform.rotation
+            pose = (float(t.transform.translation.x), float(t.transform.translation.y),
+                    se2.yaw_of(q.x, q.y, q.z, q.w))
+            self._buffer(robot, [(scan, pose)])
+        self._tf_waiting = keep
+
     def _on_expire_timer(self) -> None:
+        if self._tf is not None:
+            self._tf_retry()
+            return
         wait = self.config.pairing.pose_wait
         self._drop('no_pose', f'scan waited more than {wait} s for a pose',
                    self._pairer.expire(time.monotonic()))

@@ -33,6 +33,8 @@ CASES = {
     'mapper-laser-offset': ('mapper', {'laser_offset': [0.1, 0.0]}, 'laser_offset'),
     'mapper-record-bag-outside': ('mapper', {'record_bag': '../maps'}, 'record_bag'),
     'mapper-record-bag-exists': ('mapper', {'record_bag': '.'}, 'exists'),
+    # tf2_ros is not on PyPI: use_tf is refused here with what to do instead
+    'mapper-use-tf-without-tf2': ('mapper', {'use_tf': True}, 'needs tf2_ros'),
     # simulator
     'simulator-angles': ('simulator', {'angles': 'sideways'}, 'angles'),
     'simulator-time-scale-without-log': ('simulator', {'time_scale': 10.0}, 'time_scale'),
