@@ -120,8 +120,10 @@ def test_imgp_options_reach_the_mixture(tmp_path: Path) -> None:
     assert hyper['length_scale_bounds'][1] == 0.3
     assert hyper['length_scale'][2] <= 0.3 + 1e-12
     assert report['iterations'] == 3
-    gp = map_log(log, MapLogConfig.of(method='gp', resolution=0.2, angles='closed',
-                                      scan_stride=3, max_length_scale=0.3,
+    # OM_GP on a sixth of the scans at 0.4 m: the bound on its length-scale is what is
+    # checked, and one GP over every observation costs most of this test otherwise
+    gp = map_log(log, MapLogConfig.of(method='gp', resolution=0.4, angles='closed',
+                                      scan_stride=6, max_length_scale=0.3,
                                       predict_margin=0.5))
     assert gp.report['hyperparameters']['length_scale'] <= 0.3 + 1e-12
     lattice = map_log(log, MapLogConfig.of(method='imgp', resolution=0.2, angles='closed',

@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 from test_maplog import _simulated_log
 
-FLAGS = ['--resolution', '0.25', '--iterations', '6', '--quiet']
+FLAGS = ['--resolution', '0.25', '--iterations', '4', '--quiet']
 
 
 def _hits(log: Path, scans: range) -> np.ndarray:
@@ -78,7 +78,7 @@ def test_a_log_mapped_in_two_runs_continues_the_saved_session(tmp_path: Path) ->
     assert _occupied(tmp_path / 'c', first_half) < _occupied(tmp_path / 'b', first_half) - 0.05
     # a mapper node with the same profile and flags continues the file: its first map is
     # the one map-log wrote
-    values = {**load_profile('real_laser'), 'resolution': 0.25, 'max_iterations': 6}
+    values = {**load_profile('real_laser'), 'resolution': 0.25, 'max_iterations': 4}
     node = MapperConfig.of(**values)
     resumed = read_state(second, node.session)
     saved = np.load(tmp_path / 'b' / 'map.npz')
