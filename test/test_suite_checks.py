@@ -105,3 +105,13 @@ def test_the_suite_checks_fail_the_run(tmp_path: pathlib.Path, workers: list[str
                for line in out.splitlines()), out
     assert '1 real-log tests (marker "data") skipped' in out, out
     assert 'PASSED' in out and 'test_clean' in out, out
+
+
+def test_no_two_test_modules_share_a_name() -> None:
+    # The test folders have no __init__.py (pytest's rootdir import mode): two modules of the
+    # same name in two folders fail collection with "import file mismatch", which only shows
+    # when both are collected in one process (a clean-clone run found test_live_view twice).
+    names: dict[str, list[str]] = {}
+    for path in sorted(_TEST_DIR.rglob('test_*.py')):
+        names.setdefault(path.name, []).append(str(path.relative_to(_TEST_DIR)))
+    assert {n: p for n, p in names.items() if len(p) > 1} == {}
