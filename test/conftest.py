@@ -75,6 +75,11 @@ def _command(pid: int) -> str:
     return raw.replace(b'\0', b' ').decode(errors='replace').strip()
 
 
+#: how long [s] a test's children may take to end after it; the suite's own checks
+#: (test_suite_checks.py) run their small suite with less, to spend less time sleeping
+CHILD_GRACE = float(os.environ.get('IMGP_TEST_CHILD_GRACE', '5.0'))
+
+
 @pytest.fixture(autouse=True)
 def no_leftover_processes(request: pytest.FixtureRequest) -> Iterator[None]:
     """Fail a test after which a child process is still running that was not there before."""
@@ -82,7 +87,7 @@ def no_leftover_processes(request: pytest.FixtureRequest) -> Iterator[None]:
     yield
     # Module-scoped fixtures own their processes until the module ends: their children were
     # there before the test started, so only what the test itself started counts here.
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + CHILD_GRACE
     left = _children(os.getpid()) - before
     while left and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -103,7 +108,7 @@ def no_leftover_processes_at_the_end() -> Iterator[None]:
 
     """
     yield
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + CHILD_GRACE
     left = _children(os.getpid())
     while left and time.monotonic() < deadline:
         time.sleep(0.1)

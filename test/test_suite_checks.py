@@ -89,7 +89,8 @@ def test_the_suite_checks_fail_the_run(tmp_path: pathlib.Path, workers: list[str
     (tmp_path / 'pytest.ini').write_text('[pytest]\nmarkers =\n    data: needs the logs\n')
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(_TEST_DIR), os.environ.get('PYTHONPATH', '')]),
-        IMGP_DATA_DIR=str(tmp_path / 'no-logs-here'), COLUMNS='400')  # summaries whole
+        IMGP_DATA_DIR=str(tmp_path / 'no-logs-here'), COLUMNS='400',  # summaries whole
+        IMGP_TEST_CHILD_GRACE='0.5')  # the leaks here never end: no need to wait 5 s
     try:
         run = subprocess.run([sys.executable, '-m', 'pytest', '-p', 'conftest', '-p',
                               'no:cacheprovider', '-p', 'no:randomly', '-rA', *workers,

@@ -104,8 +104,9 @@ def test_simulator_streams_the_map_log_training_set():
     assert scans[1].timestamp == first.timestamp and scans[1].range_min == 0.05
 
 
-@pytest.mark.parametrize('sampler, proposal', [('metropolis', 'shares'), ('parallel', 'shares'),
-                                               ('parallel', 'lattice')])
+# The parallel sampler with the lattice proposal streams in the next test, through the
+# real_laser profile that sets them.
+@pytest.mark.parametrize('sampler, proposal', [('metropolis', 'shares'), ('parallel', 'shares')])
 def test_streaming_a_log_maps_every_scan_into_ever_newer_maps(sampler, proposal,
                                                               domain):
     """Stream the first scans of Intel at 10x real time through simulator + OM_IMGP mapper."""
