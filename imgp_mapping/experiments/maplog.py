@@ -391,7 +391,7 @@ def _log_scans(view: LiveView, log: ScanLog, chosen: NDArray[np.intp]) -> int:
     stamp = 0
     for k, i in enumerate(chosen):
         scan = log.scans[int(i)]
-        stamp = max(stamp + 1, int(scan.stamp * 1e9) if math.isfinite(scan.stamp) else k + 1)
+        stamp = max(stamp + 1, _stamp_ns(scan.stamp, k + 1))  # the session's stamps, rising
         view.log_cdr('/pose', live_view.POSE, live_view.pose_cdr(scan.pose, stamp), stamp)
         view.log_cdr('/scan', live_view.LASERSCAN, live_view.scan_cdr(
             scan.angles, scan.ranges, range_min=scan.range_min, range_max=scan.range_max,
