@@ -55,6 +55,12 @@ mapper:
     # most units near new data that a 'local' step sweeps, those swept least first (0: all of them)
     # [0, 10000000]
     settle_units: 0
+    # sweeps a 'local' step owes a new unit (0: burn_in + min_samples, as the offline burn-in and
+    # median) [0, 1000]
+    new_sweeps: 0
+    # sweeps a 'local' step owes a unit within the gate's reach of new data that is not new itself
+    # (0: as many as a new unit) [0, 1000]
+    nearby_sweeps: 0
     # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
     # (0: every tile not settled) [0, 10000000]
     predict_tiles: 0

@@ -284,8 +284,8 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # lie far from the clock (+2); the folder the node writes in (+1); the state file,
     # resume and checkpoints (+3); the pose types robots publish and the laser's mount, and
     # the bag of the maps published (+3); the Foxglove live view's port and address (+2);
-    # poses from tf (+1)
-    assert len(names) == len(set(names)) == 80
+    # poses from tf (+1); the sweeps owed to new units and to the units near them (+2)
+    assert len(names) == len(set(names)) == 82
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -358,7 +358,7 @@ def test_the_paper_profile_is_every_default():
                          'foxglove_host', 'foxglove_port', 'grow_margin',
                          'integration_delay', 'iteration_period', 'join', 'laser_offset',
                          'map_frame', 'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
-                         'median_window', 'output_dir',
+                         'median_window', 'nearby_sweeps', 'new_sweeps', 'output_dir',
                          'pose_tolerance', 'pose_topic', 'pose_types', 'pose_wait',
                          'predict_tiles',
                          'publish_period', 'record_bag', 'refresh_tiles', 'resume', 'robots',

@@ -74,6 +74,16 @@ class OnlineOptions(OptionGroup):
     settle_units: int = option(0, "most units near new data that a 'local' step sweeps, "
                                'those swept least first (0: all of them)', low=0,
                                high=10_000_000)
+    new_sweeps: int = option(0, "sweeps a 'local' step owes a new unit (0: burn_in + "
+                             'min_samples, as the offline burn-in and median)', low=0,
+                             high=1000)
+    nearby_sweeps: int = option(0, "sweeps a 'local' step owes a unit within the gate's "
+                                'reach of new data that is not new itself (0: as many as a '
+                                'new unit)', low=0, high=1000)
+    train_experts: int = option(0, "most experts a 'local' step trains, those whose data "
+                                'changed longest ago first; the others keep their theta '
+                                'until a later step (0: every expert whose data changed)',
+                                low=0, high=1_000_000)
     predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
                                 'restarted, then those waiting longest (0: every tile not '
                                 'settled)', low=0, high=10_000_000)

@@ -31,7 +31,9 @@ Backends:
   changed by less than ``tolerance`` (mean absolute change of the probability), or after
   ``max_iterations`` iterations without new data. With ``step='local'`` line 11 is decided per
   tile (:mod:`imgp_mapping.online.tiles`): converged when every tile has settled, or after
-  ``max_iterations`` iterations without new data. A converged session stops iterating until
+  ``max_iterations`` iterations without new data unless ``predict_tiles`` limits the tiles a
+  step predicts (a tile then waits its turn, and settles after ``max_iterations`` maps of its
+  own at most, not frozen in its burn-in). A converged session stops iterating until
   new data arrives. The defaults follow :class:`imgp_mapping.models.imgp.config.IMGPConfig`.
 - ``'ogm'``: the log-odds occupancy grid, :class:`imgp_mapping.models.ogm.OccupancyGridMap`;
   deterministic, converged as soon as everything buffered is integrated. Its variance is the
@@ -550,9 +552,12 @@ class MappingSession:
         pending = self.pending_beams
         offered, admitted, rejected = self.admission_counts
         if self._tiles is not None:  # Alg. 1, line 11 per tile, as the global rule caps it
-            self._converged = pending == 0 and (
-                self._tiles.settled
-                or self._since_data >= self.config.convergence.max_iterations)
+            # With a limit on the tiles predicted, a tile may wait several steps for its
+            # next map: the cap is then the tiles' own (max_iterations maps each), or the
+            # global one would freeze the waiting tiles in their burn-in.
+            capped = (self.config.online.predict_tiles == 0
+                      and self._since_data >= self.config.convergence.max_iterations)
+            self._converged = pending == 0 and (self._tiles.settled or capped)
             if self._converged:
                 self._tiles.settle_all()  # the maps shown stay until new data reopens them
         elif backend.deterministic:
@@ -773,8 +778,9 @@ class MappingSession:
         assert isinstance(backend, IMGPModel)
         online, rule = self.config.online, self.config.convergence
         self._local = LocalSteps(backend.model, background=online.background_units,
-                                 settle=rule.burn_in + rule.min_samples,
-                                 limit=online.settle_units)
+                                 settle=online.new_sweeps or rule.burn_in + rule.min_samples,
+                                 limit=online.settle_units, nearby=online.nearby_sweeps,
+                                 train_limit=online.train_experts)
         self._tiles = TiledMaps(self.config.grid.resolution, online.tile_size,
                                 burn_in=rule.burn_in, tolerance=rule.tolerance,
                                 min_samples=rule.min_samples, window=online.median_window,

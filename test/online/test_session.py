@@ -375,6 +375,27 @@ def test_bounded_local_steps_sweep_and_predict_at_most_their_limits_and_converge
     assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.05
 
 
+def test_with_a_tile_limit_no_tile_is_frozen_before_it_had_its_maps():
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    # One tile predicted a step and a cap of 3 iterations: the tiles waiting their turn are
+    # not settled by the session's cap after 3 steps without data, each has its own 3 maps.
+    config = SessionConfig.of(backend='imgp', resolution=0.4, burn_in=1, min_samples=3,
+                              max_iterations=3, tile_size=8, background_units=0,
+                              refresh_tiles=0, predict_tiles=1)
+    session = MappingSession(config, rng=np.random.default_rng(3))
+    for k, (pose, ranges) in enumerate(scans_in_a_box(2)):
+        session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                         stamp_ns=(k + 1) * SEC)
+    snaps = [session.step()]
+    while not session.idle and len(snaps) < 200:
+        snaps.append(session.step())
+    assert snaps[-1].stats.converged
+    tiles = session._tiles._tiles.values()
+    assert len(tiles) > 3
+    assert len(snaps) > 3 + 1  # more steps than the cap: the tiles took turns
+    assert all(t.settled and t.since >= 3 for t in tiles)
+
+
 @pytest.mark.parametrize('backend', ['ogm', 'imgp'])
 def test_a_scan_that_would_outgrow_max_cells_is_refused_at_the_door_and_the_rest_is_mapped(
         backend):

@@ -27,7 +27,9 @@ One :meth:`LocalSteps.step` is Alg. 1's lines 6-7 on a part of the mixture:
   whole map: slow steps make large batches and large batches make slow steps. Moves do not
   spread the sweep: at equilibrium the sampler keeps moving units on the experts' borders
   everywhere, and following those moves would sweep the whole map again;
-- only the experts whose observations changed are trained (``learn='changed'``);
+- only the experts whose observations changed are trained (``learn='changed'``), with
+  ``train_limit`` at most that many a step, those waiting longest first (the others keep
+  their theta a little longer: their factors hold their new data already);
 - the step returns the *changed region*: points on the units added and on the units near
   new data that moved (the background's moves are left to the session's slow refresh: they
   are few per step, anywhere, and each would reopen a gate's reach of map). A cell's
@@ -98,6 +100,12 @@ class LocalSteps:
         sweeps owed to a unit near new data.
     limit
         most units near new data swept per step (0: all of them).
+    nearby
+        sweeps owed to a unit within reach of new data that is not new itself (0: ``settle``,
+        as the new ones).
+    train_limit
+        most experts trained per step, those whose data changed longest ago first (0: every
+        expert whose data changed).
     changed_region
         ``'units'``: the region is the units added and moved; ``'experts'``: every unit of
         the experts that changed.
@@ -105,6 +113,7 @@ class LocalSteps:
     """
 
     def __init__(self, model: IMGPMap, *, background: int, settle: int = 15, limit: int = 0,
+                 nearby: int = 0, train_limit: int = 0,
                  changed_region: Literal['units', 'experts'] = 'units') -> None:
         self.model = model
         cfg = model.config
@@ -116,6 +125,8 @@ class LocalSteps:
         self._indexed = 0
         self.settle = max(1, int(settle))
         self.limit = max(0, int(limit))
+        self.nearby = self.settle if nearby <= 0 else min(int(nearby), self.settle)
+        self.train_limit = max(0, int(train_limit))
         self.changed_region = changed_region
         # units near recent data and the sweeps they are still owed
         self._active = np.zeros(0, dtype=np.intp)
@@ -174,10 +185,14 @@ class LocalSteps:
         fresh_points, _ = self._points(self._unit_obs(fresh))
         if fresh.shape[0]:
             near = np.union1d(self._index.query(fresh_points, self.reach), fresh)
-            keep = ~np.isin(self._active, near)
-            self._active = np.concatenate([self._active[keep], near])
-            self._left = np.concatenate([self._left[keep],
-                                         np.full(near.shape[0], self.settle, dtype=np.intp)])
+            owed = np.where(np.isin(near, fresh), self.settle, self.nearby)
+            # a unit already owed more sweeps keeps them
+            had = np.isin(self._active, near)
+            if had.any():
+                pos = np.searchsorted(near, self._active[had])
+                owed[pos] = np.maximum(owed[pos], self._left[had])
+            self._active = np.concatenate([self._active[~had], near])
+            self._left = np.concatenate([self._left[~had], owed.astype(np.intp)])
         chosen = self._owed()
         active = local = np.sort(self._active[chosen])
         self._left[chosen] -= 1
@@ -190,7 +205,7 @@ class LocalSteps:
             local = np.union1d(local, others)
         order = model.rng.permutation(local)
         before = self._experts_of(order)
-        stats = model.iterate(order, changed_only=True)
+        stats = model.iterate(order, changed_only=True, train_limit=self.train_limit)
         moved = order[self._experts_of(order) != before]
         changed_obs = [self._unit_obs(moved[np.isin(moved, active)]), self._unit_obs(fresh)]
         if self.changed_region == 'experts':

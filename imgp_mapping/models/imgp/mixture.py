@@ -266,7 +266,7 @@ class IMGPMap:
 
     @single_blas
     def iterate(self, order: NDArray[np.intp] | None = None, *,
-                changed_only: bool | None = None) -> IterationStats:
+                changed_only: bool | None = None, train_limit: int = 0) -> IterationStats:
         """
         Run one sweep over the training indicators and train the experts (lines 6-7).
 
@@ -277,6 +277,10 @@ class IMGPMap:
             ``sweep_fraction`` of them, the new ones always), in random order.
         changed_only
             train only the experts whose observations changed; None: as ``learn`` says.
+        train_limit
+            with ``changed_only``, train at most this many of them, those waiting longest
+            first (:meth:`Trainer.train <imgp_mapping.models.imgp.training.Trainer.train>`;
+            0: all).
 
         Returns
         -------
@@ -296,7 +300,7 @@ class IMGPMap:
         self.changed = set(self.book.dirty) & self.book.experts.keys()
         t1 = time.perf_counter()
         self.trainer.train(self.config.learn_iters, all_experts=self.iterations == 0,
-                           changed_only=changed_only)
+                           changed_only=changed_only, limit=train_limit)
         t2 = time.perf_counter()
         self.iterations += 1
         return IterationStats(timings={'clustering': t1 - t0, 'learning': t2 - t1},

@@ -54,6 +54,10 @@ class Trainer:
         self.pooled = PLSC()
         # The leave-one-out moments of the experts unchanged since they were computed.
         self._loo_cache: dict[int, tuple[NDArray[np.float64], ...]] = {}
+        # Experts whose data changed and that a limited training left for later: the
+        # training round in which each first waited.
+        self._owed: dict[int, int] = {}
+        self._round = 0
 
     def plsc_of(self, k: int) -> PLSC:
         """Return the squashing of expert ``k``'s predictions (Eq. 8)."""
@@ -63,14 +67,17 @@ class Trainer:
             self.plsc[k] = PLSC()
         return self.plsc[k]
 
-    def train(self, max_iter: int, *, all_experts: bool, changed_only: bool | None = None
-              ) -> None:
+    def train(self, max_iter: int, *, all_experts: bool, changed_only: bool | None = None,
+              limit: int = 0) -> None:
         """
         Learn the experts' hyperparameters and the squashing of Eq. 8 (Alg. 1, lines 4, 7).
 
         ``all_experts``: train every expert, even with ``learn='changed'`` (the initial
         training and the first iteration). ``changed_only``: train only the experts whose
         observations changed (None: as ``learn`` says; the online session's local steps).
+        ``limit`` (with ``changed_only``): train at most that many of them, those waiting
+        longest first; the others keep their theta (their factors already hold their data)
+        and wait for a later call (0: no limit).
 
         """
         cfg = self.config
@@ -78,16 +85,29 @@ class Trainer:
         if changed_only is None:
             changed_only = cfg.learn == 'changed'
         changed_only = changed_only and not all_experts
+        self._round += 1
         if cfg.hyper_sharing == 'pooled':
             self._train_pooled(max_iter)
             self._loo_cache.clear()
+            self._owed.clear()
         else:
+            for k in book.dirty:
+                self._owed.setdefault(k, self._round)
+            chosen: set[int] | None = None
+            if changed_only and limit > 0:
+                alive = sorted((r, k) for k, r in self._owed.items() if k in book.experts)
+                chosen = {k for _, k in alive[:limit]}
             for k, expert in book.experts.items():
-                if changed_only and k not in book.dirty:
+                if changed_only and k not in (book.dirty if chosen is None else chosen):
                     continue
                 if expert.n >= max(cfg.min_expert_size, 2) and max_iter > 0:
                     expert.fit(max_iter=max_iter)
                     self._loo_cache.pop(k, None)
+            if chosen is None:
+                self._owed.clear()
+            else:
+                self._owed = {k: r for k, r in self._owed.items()
+                              if k not in chosen and k in book.experts}
         self._fit_plsc(changed_only)
         book.dirty.clear()
 

@@ -95,3 +95,63 @@ def test_a_bounded_step_sweeps_the_least_swept_first_and_pays_every_sweep_owed()
     # nobody had a second sweep before everybody had a first
     assert owed[:n // 7] == [n] * (n // 7)
     assert LocalSteps(model, background=0, settle=2).step().stats.updated == n  # no limit
+
+
+def test_units_near_new_data_owe_nearby_sweeps_and_new_units_settle_sweeps():
+    # Two rooms 40 m apart, known to the steps; then new beams in the first room.
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel'), rng=np.random.default_rng(0))
+    model.add(Observations.concat([room(0.0, [1.5, 3.0], 1), room(40.0, [1.5, 3.0, 4.5], 2)]))
+    steps = LocalSteps(model, background=0, settle=4, nearby=1)
+    steps.step()  # every unit is new to it
+    while steps.owed:
+        steps.step()
+    old = model.n_units
+    model.add(room(0.0, [4.5], 3))
+    new = model.n_units - old
+    swept = []
+    while True:
+        swept.append(steps.step().stats.updated)
+        if steps.owed == 0 or len(swept) > 20:
+            break
+    # the first step sweeps the new units and the old ones of the first room, once each;
+    # after it only the new ones are owed sweeps, three more each
+    near = swept[0] - new
+    assert 0 < near < old
+    assert swept[1:] == [new] * 3
+    # nearby 0: the old units near new data are owed as many sweeps as the new ones
+    model.add(room(0.0, [2.0], 4))
+    same = LocalSteps(model, background=0, settle=4)
+    same.step()
+    assert same.owed == model.n_units  # all of them were new to it: 3 sweeps still owed
+    assert LocalSteps(model, background=0, settle=4, nearby=9).nearby == 4  # at most settle
+
+
+def test_a_training_limit_trains_the_experts_waiting_longest_and_keeps_the_rest_owed():
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel'), rng=np.random.default_rng(0))
+    model.add(Observations.concat([room(0.0, [1.5, 3.0], 1), room(40.0, [1.5, 3.0, 4.5], 2)]))
+    model.iterate()
+    trainer = model.trainer
+    fitted = []
+    keys = sorted(k for k, e in model.book.experts.items() if e.n >= SMALL['min_expert_size'])
+    assert len(keys) >= 4
+    for k in keys:
+        model.book.experts[k].fit = (lambda k: lambda max_iter: fitted.append(k))(k)
+    model.book.dirty.update(keys)
+    trainer.train(2, all_experts=False, changed_only=True, limit=3)
+    assert len(fitted) == 3 and set(fitted) <= set(keys)
+    waiting = set(keys) - set(fitted)
+    again = fitted[0]
+    fitted.clear()
+    model.book.dirty.add(again)  # its data changed again
+    trainer.train(2, all_experts=False, changed_only=True, limit=len(waiting))
+    assert set(fitted) == waiting  # those that waited come first
+    fitted.clear()
+    trainer.train(2, all_experts=False, changed_only=True, limit=10)
+    assert fitted == [again]  # then the one changed since; then nothing is owed
+    fitted.clear()
+    trainer.train(2, all_experts=False, changed_only=True, limit=10)
+    assert fitted == []
+    # no limit: every expert whose data changed, and none owed from before
+    model.book.dirty.update(keys[:2])
+    trainer.train(2, all_experts=False, changed_only=True)
+    assert sorted(fitted) == keys[:2]
