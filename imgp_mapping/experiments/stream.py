@@ -25,8 +25,11 @@ first published map that holds it (p50 / p95 / max), the step time (p50 / p95) a
 its stages' (``stage_s``: integrate, clustering, learning, prediction), the backlog (beams
 buffered, at most), the training set against the beams offered, and the peak memory;
 at the end the held-out AUC (``--heldout-seed``) of the last map and of the log-odds grid on
-the same scans. Single process, no ROS: what the node adds (DDS, messages) is
-``demo --log``'s to measure.
+the same scans. ``--robots N`` replays the log as N robots at once: its scans in N
+consecutive parts, each starting at time 0, interleaved (robots in different parts of the
+building, as several robots feed one mapper). Single process, no ROS: what the node adds (DDS,
+messages) is ``demo --log``'s to measure; :func:`per_quarter` computes the per-quarter figures
+for both.
 
 """
 
@@ -48,8 +51,12 @@ from imgp_mapping.online.session import MappingSession, SessionConfig
 from imgp_mapping.options import (declarations, load_profile, option_values, PROFILES,
                                   unlimited_as_none)
 import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ['main', 'stream']
+__all__ = ['main', 'per_quarter', 'stream']
+
+#: (scans arrived, step seconds, backlog beams, seconds per stage) of one step
+Step = tuple[int, float, int, dict[str, float]]
 
 
 def _quantiles(values: Sequence[float]) -> dict[str, float | None]:
@@ -58,6 +65,39 @@ def _quantiles(values: Sequence[float]) -> dict[str, float | None]:
     a = np.asarray(values, dtype=float)
     return {'p50': float(np.median(a)), 'p95': float(np.percentile(a, 95)),
             'max': float(a.max())}
+
+
+def per_quarter(lag: NDArray[np.float64], steps: Sequence[Step],
+                memory_mb: Sequence[float] = ()) -> list[dict[str, Any]]:
+    """
+    Return the figures of each quarter of a stream, by scan.
+
+    Parameters
+    ----------
+    lag
+        ``(n,)`` each scan's lag [s] (NaN: no published map held it).
+    steps
+        ``(scans arrived, step seconds, backlog beams, seconds per stage)`` of every step; a
+        step counts in the quarter of the newest scan that had arrived when it began.
+    memory_mb
+        peak memory when each quarter's last scan arrived [MB].
+
+    """
+    n = int(lag.shape[0])
+    quarters = []
+    for q in range(4):
+        lo, hi = n * q // 4, n * (q + 1) // 4
+        lags = [float(v) for v in lag[lo:hi] if math.isfinite(v)]
+        in_q = [st for st in steps if lo < st[0] <= hi]
+        quarters.append({
+            'scans': [lo, hi], 'lag_s': _quantiles(lags),
+            'scans_never_published': int(np.sum(~np.isfinite(lag[lo:hi]))),
+            'step_s': _quantiles([st[1] for st in in_q]), 'steps': len(in_q),
+            'stage_s': {name: _quantiles([st[3].get(name, 0.0) for st in in_q])
+                        for name in sorted({k for st in in_q for k in st[3]})},
+            'backlog_beams_max': max((st[2] for st in in_q), default=0),
+            'peak_rss_mb': memory_mb[q] if q < len(memory_mb) else None})
+    return quarters
 
 
 def session_config(profile: str | pathlib.Path, overrides: dict[str, Any]) -> SessionConfig:
@@ -70,7 +110,7 @@ def session_config(profile: str | pathlib.Path, overrides: dict[str, Any]) -> Se
 
 def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int | None,
            publish_period: float = 0.0, max_seconds: float = math.inf, seed: int = 0,
-           show: bool = True) -> dict[str, Any]:
+           robots: int = 1, show: bool = True) -> dict[str, Any]:
     """Stream the log at ``path`` into a session; return the report (see the module)."""
     from imgp_mapping.experiments.maplog import heldout_scans, MapLogConfig, read_log
 
@@ -81,14 +121,24 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
                               rng=np.random.default_rng(heldout_seed))
     chosen = select_scans(len(log), leave_out=() if split is None else split.heldout)
     scans = [log.scans[int(i)] for i in chosen]
+    if not 1 <= robots <= max(len(scans), 1):
+        msg = f'robots must be between 1 and the {len(scans)} scans, got {robots!r}'
+        raise ValueError(msg)
+    # Several robots: the log's scans in ``robots`` consecutive parts, each a robot that
+    # starts at time 0, their scans interleaved by time (robots in different parts of the
+    # building at once).
+    bounds = [len(scans) * r // robots for r in range(robots + 1)]
+    times = np.concatenate([np.array([s.stamp for s in scans[a:b]]) - scans[a].stamp
+                            for a, b in zip(bounds[:-1], bounds[1:]) if b > a])
+    order = np.argsort(times, kind='stable')
+    scans, times = [scans[int(k)] for k in order], times[order]
     seen = config.observations
     no_return = unlimited_as_none(seen.no_return_range)  # as the mapper node passes it
     session = MappingSession(config, rng=np.random.default_rng(seed))
-    t_log0 = scans[0].stamp
     arrival = np.full(len(scans), math.nan)
     held = np.full(len(scans), math.nan)  # wall time of the first published map holding it
     # (scans arrived, step seconds, backlog, seconds per stage)
-    steps: list[tuple[int, float, int, dict[str, float]]] = []
+    steps: list[Step] = []
     quarter_mem: list[float] = []
     published_upto = 0
     last_pub = -math.inf
@@ -99,7 +149,7 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         now = time.monotonic() - t0
         if now > max_seconds:
             break
-        while i < len(scans) and (scans[i].stamp - t_log0) / speed <= now:
+        while i < len(scans) and times[i] / speed <= now:
             s = scans[i]
             session.add_scan(s.pose, s.angles, s.ranges, range_min=s.range_min,
                              range_max=s.range_max, stamp_ns=i + 1,
@@ -111,7 +161,7 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         if session.idle:
             if i >= len(scans):
                 break
-            time.sleep(max(0.0, min(0.05, (scans[i].stamp - t_log0) / speed - now)))
+            time.sleep(max(0.0, min(0.05, times[i] / speed - now)))
             continue
         backlog = session.pending_beams
         tic = time.perf_counter()
@@ -134,24 +184,12 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
                              f'{backlog:6d} beams {out.stats.n_beams:7d}   ')
     if show:
         sys.stderr.write('\n')
-    quarters = []
-    n = len(scans)
     offered, admitted, rejected = session.admission_counts
-    for q in range(4):
-        lo, hi = n * q // 4, n * (q + 1) // 4
-        lag = (held[lo:hi] - arrival[lo:hi])
-        lags = [float(v) for v in lag if math.isfinite(v)]
-        in_q = [st for st in steps if lo < st[0] <= hi]
-        quarters.append({
-            'scans': [lo, hi], 'lag_s': _quantiles(lags),
-            'scans_never_published': int(np.sum(~np.isfinite(lag))),
-            'step_s': _quantiles([st[1] for st in in_q]), 'steps': len(in_q),
-            'stage_s': {name: _quantiles([st[3].get(name, 0.0) for st in in_q])
-                        for name in sorted({k for st in in_q for k in st[3]})},
-            'backlog_beams_max': max((st[2] for st in in_q), default=0),
-            'peak_rss_mb': quarter_mem[q] if q < len(quarter_mem) else None})
+    n = len(scans)
+    quarters = per_quarter(held - arrival, steps, quarter_mem)
     report: dict[str, Any] = {
-        'log': str(path), 'speed': speed, 'step': config.online.step,
+        'log': str(path), 'speed': speed, 'robots': robots, 'step': config.online.step,
+        'stream_s': float(times[-1] / speed) if len(times) else 0.0,
         'publish_period_s': publish_period, 'scans': n, 'scans_arrived': i,
         'wall_s': time.monotonic() - t0, 'quarters': quarters,
         'beams_offered': offered, 'beams_admitted': admitted, 'beams_rejected': rejected,
@@ -189,6 +227,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--max-seconds', type=float, default=math.inf,
                    help='stop after this many seconds of wall clock')
     p.add_argument('--seed', type=int, default=0, help="the sampler's seed")
+    p.add_argument('--robots', type=int, default=1,
+                   help="replay the log's scans as this many robots at once: consecutive "
+                        'parts, each from time 0, interleaved (default 1)')
     p.add_argument('--out', type=pathlib.Path, default=None, help='write report.json here')
     p.add_argument('--quiet', action='store_true', help='no progress line')
     return p
@@ -202,7 +243,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = session_config(args.params_file or args.profile, overrides)
         report = stream(args.log, config, speed=args.speed, heldout_seed=args.heldout_seed,
                         publish_period=args.publish_period, max_seconds=args.max_seconds,
-                        seed=args.seed, show=not args.quiet)
+                        seed=args.seed, robots=args.robots, show=not args.quiet)
     except (ValueError, OSError) as err:
         sys.stderr.write(f'stream: {err}\n')
         return 2

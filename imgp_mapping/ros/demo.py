@@ -393,6 +393,7 @@ def run_log(args: argparse.Namespace) -> int:
     from imgp_mapping.eval.heldout import heldout_split, score_map as heldout_auc
     from imgp_mapping.experiments.maplog import (heldout_scans, MapLogConfig, parse_ranges,
                                                  profile_config, read_log)
+    from imgp_mapping.experiments.stream import per_quarter
     from imgp_mapping.files.logs.base import select_scans
     from imgp_mapping.options import declarations, option_values
     from imgp_mapping.ros.config import MAPPER_PARAMETERS
@@ -518,9 +519,13 @@ def run_log(args: argparse.Namespace) -> int:
         maps = watcher.recorded('map')
         scans = watcher.recorded('robot1/scan')
         steps: dict[int, dict[str, float]] = {}
+        by_step: dict[int, tuple[int, float, int, dict[str, float]]] = {}
         for _, stat in statuses:
             if stat.get('iteration') and stat.get('timings'):
                 steps[int(stat['iteration'])] = stat['timings']
+                by_step[int(stat['iteration'])] = (
+                    int(stat.get('scans_integrated', 0)), float(sum(stat['timings'].values())),
+                    int(stat.get('pending_beams', 0)), stat['timings'])
         totals = [sum(v.values()) for v in steps.values()]
         lags = scan_lags([s for _, s in scans], maps)
         backlog = [s['backlog'] for s in samples]
@@ -533,6 +538,10 @@ def run_log(args: argparse.Namespace) -> int:
                                            if stream_end is not None and s['t'] <= stream_end),
                                           None),
             'lag_s': _summary(lags),
+            # as the stream command reports them (a step in the quarter of the scans it had
+            # integrated when it ended; its seconds are its stages' sum)
+            'quarters': per_quarter(np.asarray(lags, dtype=float),
+                                    [by_step[k] for k in sorted(by_step)]),
             'scans_never_mapped': int(np.isnan(lags).sum()),
             'lags_s': [None if not math.isfinite(v) else round(float(v), 3) for v in lags],
             'iterations_s': {**_summary(totals),
@@ -595,6 +604,11 @@ def run_log(args: argparse.Namespace) -> int:
     (out / 'report.json').write_text(json.dumps(report, indent=2, sort_keys=True, default=str))
     s = report.get('stream', {})
     lag = s.get('lag_s', {})
+    for q in s.get('quarters', []):
+        ql, qs = q['lag_s'], q['step_s']
+        print(f"[demo] scans {q['scans'][0]}-{q['scans'][1]}: lag p50 / p95 / max "
+              f"{_fmt(ql['p50'])} / {_fmt(ql['p95'])} / {_fmt(ql['max'])} s, step p50 / p95 "
+              f"{_fmt(qs['p50'])} / {_fmt(qs['p95'])} s over {q['steps']} steps", flush=True)
     print(f"[demo] {'OK' if converged and clean else 'FAILED'}: {args.log.name} at "
           f"{args.time_scale}x, {report['scans']['streamed']} scans streamed, backlog max "
           f"{s.get('backlog_max')}, lag median {_fmt(lag.get('median'))} s max "

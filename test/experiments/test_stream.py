@@ -83,3 +83,20 @@ def test_a_params_file_sets_the_session_and_the_report_says(tmp_path: Path, caps
 def test_a_bad_log_is_refused(tmp_path: Path, capsys) -> None:
     assert stream.main([str(tmp_path / 'missing.log'), '--quiet']) == 2
     assert 'stream:' in capsys.readouterr().err
+
+
+def test_three_robots_stream_their_parts_of_the_log_at_once(tmp_path: Path, capsys) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=30, n_beams=10)  # 30 scans 1 s apart
+    config = stream.session_config('paper', {'resolution': 0.4, 'sampler': 'parallel',
+                                             'burn_in': 1, 'min_samples': 2,
+                                             'max_iterations': 4, 'tile_size': 8})
+    three = stream.stream(str(log), config, speed=20.0, heldout_seed=None, robots=3,
+                          show=False)
+    # three parts of 10 scans, each from time 0: a third of the stream's length
+    assert three['robots'] == 3 and three['scans'] == three['scans_arrived'] == 30
+    assert math.isclose(three['stream_s'], 9.0 / 20.0, rel_tol=1e-6)
+    assert three['beams_offered'] == three['beams_admitted'] > 0
+    assert all(q['scans_never_published'] == 0 for q in three['quarters'])
+    assert stream.main([str(log), '--robots', '0', '--quiet']) == 2
+    assert 'robots must be' in capsys.readouterr().err
