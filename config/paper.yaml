@@ -61,6 +61,9 @@ mapper:
     # sweeps a 'local' step owes a unit within the gate's reach of new data that is not new itself
     # (0: as many as a new unit) [0, 1000]
     nearby_sweeps: 0
+    # most experts a 'local' step trains, those whose data changed longest ago first; the others
+    # keep their theta until a later step (0: every expert whose data changed) [0, 1000000]
+    train_experts: 0
     # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
     # (0: every tile not settled) [0, 10000000]
     predict_tiles: 0

@@ -284,8 +284,9 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # lie far from the clock (+2); the folder the node writes in (+1); the state file,
     # resume and checkpoints (+3); the pose types robots publish and the laser's mount, and
     # the bag of the maps published (+3); the Foxglove live view's port and address (+2);
-    # poses from tf (+1); the sweeps owed to new units and to the units near them (+2)
-    assert len(names) == len(set(names)) == 82
+    # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
+    # experts a step trains (+3)
+    assert len(names) == len(set(names)) == 83
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -317,14 +318,19 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'proposal': 'lattice', 'beam_stride': 3, 'stop_short': 0.05,
                       'no_return_range': 0.0, 'predict_margin': 1.0, 'admission': 'both',
                       'admission_cell': 0.1, 'admission_hits': 2, 'admission_crossings': 1,
-                      'admission_fresh_cells': 3, 'settle_units': 400, 'join': 'gate'}
+                      'admission_fresh_cells': 3, 'settle_units': 200,
+                      'background_units': 100, 'new_sweeps': 5, 'nearby_sweeps': 2,
+                      'train_experts': 4, 'predict_tiles': 24, 'quadrature_panel_length': 3.0,
+                      'join': 'gate'}
     config = MapperConfig.from_values(values)
     assert config.session.grid.resolution == 0.1
     assert config.session.observations.beam_stride == 3
     assert config.session.admission.rule == 'both' and config.session.admission.hits == 2
-    assert (config.session.online.settle_units, config.session.online.join) == (400, 'gate')
+    assert (config.session.online.settle_units, config.session.online.join) == (200, 'gate')
     offline, node_only = profile_config('real_laser')
-    assert node_only == ['join', 'settle_units']  # the online session's (node, stream)
+    # the online session's (node, stream)
+    assert node_only == ['background_units', 'join', 'nearby_sweeps', 'new_sweeps',
+                         'predict_tiles', 'settle_units', 'train_experts']
     assert {k: option_values(offline)[k] for k in values if k not in node_only} == {
         k: v for k, v in values.items() if k not in node_only}
 
@@ -363,7 +369,7 @@ def test_the_paper_profile_is_every_default():
                          'predict_tiles',
                          'publish_period', 'record_bag', 'refresh_tiles', 'resume', 'robots',
                          'scan_topic', 'settle_units', 'state_file', 'step', 'tile_size',
-                         'time_jump',
+                         'time_jump', 'train_experts',
                          'unknown_variance', 'use_tf',
                          'variance_scale']
 
