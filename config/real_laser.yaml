@@ -1,10 +1,9 @@
 # The real_laser profile: settings for a real 2-D laser at 0.1 m, on top of the declared
 # defaults (config/paper.yaml lists them, docs/parameters.md explains them).
 # `map-log` loads it unless told `--profile paper` (its --help says so), and
-# `python3 -m imgp_mapping demo --log ...` hands it to the node; the README's "Streaming a
-# real log" figures were measured with it (Intel at 10x real time, lattice proposal:
-# held-out AUC 0.9608, lag median 17 s), before it set the
-# admission options at the end. Start the mapper with
+# `python3 -m imgp_mapping demo --log ...` hands it to the node; `stream` measured Intel at
+# 10x and Freiburg 079 at 1x with exactly these settings (docs/results.md, "Lighter local
+# steps"). Start the mapper with
 #   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/real_laser.yaml
 # or launch with params_file:=<share>/config/real_laser.yaml.
 mapper:
@@ -38,11 +37,22 @@ mapper:
     admission_hits: 2
     admission_crossings: 1
     admission_fresh_cells: 3
-    # the local step sweeps at most 400 of the units near new data a step (those owed most
-    # sweeps first): without a bound, data every step sweep the last 15 batches, the whole
-    # map (docs/results.md, "Bounded local steps"); with join below, Intel streamed at 10x
-    # lagged 10-18 s at p95 (92-111 s without either), held-out AUC 0.963
-    settle_units: 400
+    # the local step sweeps at most 200 of the units near new data a step (those owed most
+    # sweeps first) and 100 others at random: without a bound, data every step sweep the
+    # last 15 batches, the whole map (docs/results.md, "Bounded local steps")
+    settle_units: 200
+    background_units: 100
+    # a new unit is owed 5 sweeps and an old one near new data 2, not 15 each: the owed
+    # sweeps no longer outgrow what the steps pay (docs/results.md, "Lighter local steps")
+    new_sweeps: 5
+    nearby_sweeps: 2
+    # a step trains at most 4 experts, those waiting longest first, and predicts the tiles
+    # new data restarted plus up to 24 in all (each tile then settles on its own maps)
+    train_experts: 4
+    predict_tiles: 24
+    # quadrature panels of 3 length-scales, not 2: a third fewer nodes on the free segments;
+    # Intel offline 1.5x faster at held-out AUC 0.9592 against 0.9600
+    quadrature_panel_length: 3.0
     # a later batch joins by the gate's draw, and the sweep that follows applies Eq. 17 once:
     # 5.1x less integration time at the same map (held-out AUC 0.9106 against 0.9117)
     join: 'gate'
