@@ -151,6 +151,13 @@ def test_a_training_limit_trains_the_experts_waiting_longest_and_keeps_the_rest_
     fitted.clear()
     trainer.train(2, all_experts=False, changed_only=True, limit=10)
     assert fitted == []
+    # an expert too small to train takes no turn from the others
+    tiny = [k for k, e in model.book.experts.items() if e.n < SMALL['min_expert_size']]
+    if tiny:
+        model.book.dirty.update([tiny[0], keys[1]])
+        trainer.train(2, all_experts=False, changed_only=True, limit=1)
+        assert fitted == [keys[1]]
+        fitted.clear()
     # no limit: every expert whose data changed, and none owed from before
     model.book.dirty.update(keys[:2])
     trainer.train(2, all_experts=False, changed_only=True)
