@@ -59,6 +59,10 @@ class Trainer:
         self._owed: dict[int, int] = {}
         self._round = 0
 
+    def __setstate__(self, state: dict[str, object]) -> None:
+        """Restore a pickled trainer; one saved before the training limit owes nothing."""
+        self.__dict__.update({'_owed': {}, '_round': 0, **state})
+
     def plsc_of(self, k: int) -> PLSC:
         """Return the squashing of expert ``k``'s predictions (Eq. 8)."""
         if self.config.plsc == 'pooled':

@@ -162,3 +162,16 @@ def test_a_training_limit_trains_the_experts_waiting_longest_and_keeps_the_rest_
     model.book.dirty.update(keys[:2])
     trainer.train(2, all_experts=False, changed_only=True)
     assert sorted(fitted) == keys[:2]
+
+
+def test_a_trainer_pickled_before_the_training_limit_still_trains():
+    import pickle
+
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel'), rng=np.random.default_rng(0))
+    model.add(room(0.0, [1.5, 3.0], 1))
+    trainer = model.trainer
+    del trainer._owed, trainer._round  # as a state file of the version before them
+    restored = pickle.loads(pickle.dumps(model))
+    restored.book.dirty.update(restored.book.experts)
+    restored.trainer.train(1, all_experts=False, changed_only=True, limit=2)
+    assert restored.trainer._owed  # the experts beyond the limit wait their turn
