@@ -577,6 +577,8 @@ def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
         # one step integrates what is buffered; the next ones iterate to convergence when
         # nothing more is coming, else until the next batch is due
         last_batch = start + step >= len(chosen)
+        # nothing more is coming: the steps need not take the tiles in turns
+        session.draining = last_batch
         while True:
             out = session.step()
             steps += 1
@@ -590,6 +592,7 @@ def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
                                  f'{st.n_experts} step {st.iteration} change {st.change:.2g}  ')
             if session.idle or (not last_batch and out is not None):
                 break
+    session.draining = False  # a saved state goes on as the node's, taking turns
     if show_progress:
         sys.stderr.write('\n')
     t_map = time.perf_counter() - t_map

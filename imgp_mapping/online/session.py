@@ -279,6 +279,10 @@ class MappingSession:
         self._extent: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         #: what the owner keeps with the state (the node: its counters); saved, never read
         self.notes: dict[str, object] = {}
+        #: set by an owner that sends no more data (map-log after its last batch): a step
+        #: then predicts every tile not settled, whatever ``predict_tiles`` says, since no
+        #: scan waits for it; not saved with the state
+        self.draining = False
         self._clear()
 
     def _clear(self) -> None:
@@ -442,7 +446,7 @@ class MappingSession:
     # -- the whole state (imgp_mapping.online.state) ---------------------------------------
 
     #: attributes that are not state: the locks and the buffer's wall-clock start
-    _NOT_STATE = frozenset({'_lock', '_step_lock', '_pending_since'})
+    _NOT_STATE = frozenset({'_lock', '_step_lock', '_pending_since', 'draining'})
 
     def dump_state(self, timeout: float | None = None) -> bytes:
         """
@@ -472,6 +476,7 @@ class MappingSession:
         session._lock = threading.Lock()
         session._step_lock = threading.Lock()
         session._pending_since = time.monotonic()
+        session.draining = False
         return session
 
     def step(self, *, should_stop: Callable[[], bool] | None = None) -> Snapshot | None:
@@ -603,7 +608,7 @@ class MappingSession:
         if stop():
             return None
         t0 = time.perf_counter()
-        keys = tiles.due(self.config.online.predict_tiles)
+        keys = tiles.due(0 if self.draining else self.config.online.predict_tiles)
         mask = self._prediction_mask()
         parts: list[NDArray[np.float64]] = []
         names: list[NDArray[np.int64]] = []

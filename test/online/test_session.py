@@ -15,6 +15,7 @@
 """Tests of the incremental mapping session."""
 
 import math
+import pickle
 import time
 import types
 
@@ -394,6 +395,27 @@ def test_with_a_tile_limit_no_tile_is_frozen_before_it_had_its_maps():
     assert len(tiles) > 3
     assert len(snaps) > 3 + 1  # more steps than the cap: the tiles took turns
     assert all(t.settled and t.since >= 3 for t in tiles)
+
+
+def test_a_draining_session_predicts_every_open_tile_and_does_not_save_the_flag():
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    # An owner that sends no more data (map-log after its last batch) lifts predict_tiles.
+    config = SessionConfig.of(backend='imgp', resolution=0.4, burn_in=1, min_samples=3,
+                              max_iterations=3, tile_size=8, background_units=0,
+                              refresh_tiles=0, predict_tiles=1)
+    predicted = {}
+    for draining in (False, True):
+        session = MappingSession(config, rng=np.random.default_rng(3))
+        session.draining = draining
+        for k, (pose, ranges) in enumerate(scans_in_a_box(2)):
+            session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=(k + 1) * SEC)
+        session.step()
+        predicted[draining] = session.step().stats.n_predicted  # no new data
+    assert predicted[False] <= 64 < predicted[True]  # one tile of 8 x 8 cells, or all open
+    state = pickle.loads(session.dump_state())
+    assert 'draining' not in state
+    assert MappingSession.from_state(state, config).draining is False
 
 
 @pytest.mark.parametrize('backend', ['ogm', 'imgp'])
