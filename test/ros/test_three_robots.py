@@ -70,10 +70,12 @@ def test_three_robots_streaming_at_once_are_all_in_the_map_within_seconds(start_
             last = feeder.send(pose, scan.angles, scan.ranges, range_max=8.0)
         time.sleep(max(0.0, t0 + (i + 1) / RATE - time.monotonic()))
     sent = time.monotonic()
-    assert watcher.wait_for(lambda: stamp_of(watcher) >= last, WAIT), watcher.mapper_status
+    # every scan integrated (the three robots' topics may deliver out of order) and a map
+    # published that holds the last one
+    assert watcher.wait_for(lambda: counts('scans_integrated') == 3 * n
+                            and stamp_of(watcher) >= last, WAIT), watcher.mapper_status
     lag = time.monotonic() - sent
     status = watcher.mapper_status
-    assert counts('scans_integrated') == 3 * n, status
     # keeping up: not minutes of backlog (on a machine as slow as CI's, a few seconds)
     assert lag < 20.0, (lag, status)
     grid, values = watcher.map_arrays('map')
