@@ -191,10 +191,11 @@ def test_nodes_end_cleanly_on_sigint_and_finish_their_bags(domain, tmp_path):
             running('simulator', {'rate': 20.0, 'loop': True, 'record_bag': str(sim_bag)},
                     domain_id=domain) as simulator, \
             Watcher(domain_id=domain) as watcher:
-        # the simulator's status too: on a fast machine the mapper integrates a scan before
-        # the simulator's first status (every 0.5 s) reaches the watcher
+        # the simulator's status too, with both robots' first scans sent: on a fast machine
+        # the mapper integrates a scan before the simulator's first status (every 0.5 s)
+        # reaches the watcher, and before the second robot has sent anything
         assert watcher.wait_for(lambda: watcher.mapper_status.get('scans_integrated', 0) > 0
-                                and 'published' in watcher.simulator_status,
+                                and watcher.simulator_status.get('published', 0) >= 2,
                                 WAIT), (watcher.mapper_status, mapper.output()[-3000:])
         assert_clean_exit(simulator)
         assert_clean_exit(mapper)
