@@ -137,7 +137,6 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
     session = MappingSession(config, rng=np.random.default_rng(seed))
     arrival = np.full(len(scans), math.nan)
     held = np.full(len(scans), math.nan)  # wall time of the first published map holding it
-    # (scans arrived, step seconds, backlog, seconds per stage)
     steps: list[Step] = []
     quarter_mem: list[float] = []
     published_upto = 0

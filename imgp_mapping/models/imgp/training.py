@@ -99,22 +99,20 @@ class Trainer:
             for k in book.dirty:
                 self._owed.setdefault(k, self._round)
             chosen: set[int] | None = None
+            waiting: list[tuple[int, int]] = []
             if changed_only and limit > 0:
                 # experts too small to train keep the defaults: they take no turn
                 alive = sorted((r, k) for k, r in self._owed.items()
                                if k in book.experts and book.experts[k].n >= small)
                 chosen = {k for _, k in alive[:limit]}
+                waiting = alive[limit:]
             for k, expert in book.experts.items():
                 if changed_only and k not in (book.dirty if chosen is None else chosen):
                     continue
                 if expert.n >= small and max_iter > 0:
                     expert.fit(max_iter=max_iter)
                     self._loo_cache.pop(k, None)
-            if chosen is None:
-                self._owed.clear()
-            else:
-                self._owed = {k: r for k, r in self._owed.items() if k not in chosen
-                              and k in book.experts and book.experts[k].n >= small}
+            self._owed = {k: r for r, k in waiting}
         self._fit_plsc(changed_only)
         book.dirty.clear()
 
