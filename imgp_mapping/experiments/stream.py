@@ -27,15 +27,18 @@ buffered, at most), the training set against the beams offered, and the peak mem
 at the end the held-out AUC (``--heldout-seed``) of the last map and of the log-odds grid on
 the same scans. ``--robots N`` replays the log as N robots at once: its scans in N
 consecutive parts, each starting at time 0, interleaved (robots in different parts of the
-building, as several robots feed one mapper). Single process, no ROS: what the node adds (DDS,
-messages) is ``demo --log``'s to measure; :func:`per_quarter` computes the per-quarter figures
-for both.
+building, as several robots feed one mapper). ``--stand-still SECONDS`` replaces the log by
+its first scan as a laser standing still sends it (``--laser-hz``, range noise and pose
+jitter): whether the training set and the step time stay flat. Single process, no ROS: what
+the node adds (DDS, messages) is ``demo --log``'s to measure; :func:`per_quarter` computes
+the per-quarter figures for both.
 
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import pathlib
@@ -45,7 +48,7 @@ import time
 from typing import Any, Sequence
 
 from imgp_mapping.eval.heldout import heldout_split, score_map
-from imgp_mapping.files.logs.base import log_beams, select_scans
+from imgp_mapping.files.logs.base import log_beams, LogScan, select_scans
 from imgp_mapping.models.ogm import OccupancyGridMap
 from imgp_mapping.online.session import MappingSession, SessionConfig
 from imgp_mapping.options import (declarations, load_profile, option_values, PROFILES,
@@ -68,7 +71,8 @@ def _quantiles(values: Sequence[float]) -> dict[str, float | None]:
 
 
 def per_quarter(lag: NDArray[np.float64], steps: Sequence[Step],
-                memory_mb: Sequence[float] = ()) -> list[dict[str, Any]]:
+                memory_mb: Sequence[float] = (),
+                beams: Sequence[tuple[int, int]] = ()) -> list[dict[str, Any]]:
     """
     Return the figures of each quarter of a stream, by scan.
 
@@ -81,6 +85,8 @@ def per_quarter(lag: NDArray[np.float64], steps: Sequence[Step],
         step counts in the quarter of the newest scan that had arrived when it began.
     memory_mb
         peak memory when each quarter's last scan arrived [MB].
+    beams
+        ``(offered, admitted)`` beams so far when each quarter's last scan arrived.
 
     """
     n = int(lag.shape[0])
@@ -96,8 +102,30 @@ def per_quarter(lag: NDArray[np.float64], steps: Sequence[Step],
             'stage_s': {name: _quantiles([st[3].get(name, 0.0) for st in in_q])
                         for name in sorted({k for st in in_q for k in st[3]})},
             'backlog_beams_max': max((st[2] for st in in_q), default=0),
-            'peak_rss_mb': memory_mb[q] if q < len(memory_mb) else None})
+            'peak_rss_mb': memory_mb[q] if q < len(memory_mb) else None,
+            'beams_offered': beams[q][0] if q < len(beams) else None,
+            'beams_admitted': beams[q][1] if q < len(beams) else None})
     return quarters
+
+
+def _standing_still(scan: LogScan, seconds: float, laser_hz: float) -> list[LogScan]:
+    """
+    Return ``scan`` as a laser standing still sends it for ``seconds`` at ``laser_hz``.
+
+    Each copy has its own range noise (1 cm) and pose jitter (2 mm, 1 mrad), as a real laser
+    and a localiser give them; no returns stay no returns.
+    """
+    rng = np.random.default_rng(0)
+    n = max(1, int(seconds * laser_hz))
+    x, y, theta = scan.pose
+    out = []
+    for k in range(n):
+        ranges = scan.ranges + rng.normal(0.0, 0.01, scan.ranges.shape)
+        pose = (x + rng.normal(0.0, 0.002), y + rng.normal(0.0, 0.002),
+                theta + rng.normal(0.0, 0.001))
+        out.append(dataclasses.replace(scan, index=k, stamp=scan.stamp + k / laser_hz,
+                                       pose=pose, ranges=ranges))
+    return out
 
 
 def session_config(profile: str | pathlib.Path, overrides: dict[str, Any]) -> SessionConfig:
@@ -110,17 +138,25 @@ def session_config(profile: str | pathlib.Path, overrides: dict[str, Any]) -> Se
 
 def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int | None,
            publish_period: float = 0.0, max_seconds: float = math.inf, seed: int = 0,
-           robots: int = 1, show: bool = True) -> dict[str, Any]:
+           robots: int = 1, stand_still: float = 0.0, laser_hz: float = 40.0,
+           show: bool = True) -> dict[str, Any]:
     """Stream the log at ``path`` into a session; return the report (see the module)."""
     from imgp_mapping.experiments.maplog import heldout_scans, MapLogConfig, read_log
 
     log = read_log(path, MapLogConfig())
     split = None
+    if stand_still > 0.0:
+        heldout_seed = None  # the map of one place: nothing to score
     if heldout_seed is not None:
         split = heldout_split(heldout_scans(path, log, MapLogConfig()),
                               rng=np.random.default_rng(heldout_seed))
     chosen = select_scans(len(log), leave_out=() if split is None else split.heldout)
     scans = [log.scans[int(i)] for i in chosen]
+    if stand_still > 0.0:
+        if robots != 1 or not 0.0 < laser_hz <= 1000.0 or not scans:
+            msg = 'stand_still needs one robot, a log with scans and laser_hz in (0, 1000]'
+            raise ValueError(msg)
+        scans = _standing_still(scans[0], stand_still, laser_hz)
     if not 1 <= robots <= max(len(scans), 1):
         msg = f'robots must be between 1 and the {len(scans)} scans, got {robots!r}'
         raise ValueError(msg)
@@ -139,6 +175,7 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
     held = np.full(len(scans), math.nan)  # wall time of the first published map holding it
     steps: list[Step] = []
     quarter_mem: list[float] = []
+    quarter_beams: list[tuple[int, int]] = []
     published_upto = 0
     last_pub = -math.inf
     i = 0
@@ -157,6 +194,7 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
             i += 1
             if i in {len(scans) * q // 4 for q in (1, 2, 3, 4)}:
                 quarter_mem.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+                quarter_beams.append(session.admission_counts[:2])
         if session.idle:
             if i >= len(scans):
                 break
@@ -185,9 +223,10 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         sys.stderr.write('\n')
     offered, admitted, rejected = session.admission_counts
     n = len(scans)
-    quarters = per_quarter(held - arrival, steps, quarter_mem)
+    quarters = per_quarter(held - arrival, steps, quarter_mem, quarter_beams)
     report: dict[str, Any] = {
         'log': str(path), 'speed': speed, 'robots': robots, 'step': config.online.step,
+        'stand_still_s': stand_still, 'laser_hz': laser_hz if stand_still > 0.0 else None,
         'stream_s': float(times[-1] / speed) if len(times) else 0.0,
         'publish_period_s': publish_period, 'scans': n, 'scans_arrived': i,
         'wall_s': time.monotonic() - t0, 'quarters': quarters,
@@ -229,6 +268,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--robots', type=int, default=1,
                    help="replay the log's scans as this many robots at once: consecutive "
                         'parts, each from time 0, interleaved (default 1)')
+    p.add_argument('--stand-still', type=float, default=0.0, metavar='SECONDS',
+                   help='instead of the log, its first scan as a laser standing still sends '
+                        'it for this long, with range noise and pose jitter (no AUC)')
+    p.add_argument('--laser-hz', type=float, default=40.0,
+                   help="the standing laser's scan rate (default 40)")
     p.add_argument('--out', type=pathlib.Path, default=None, help='write report.json here')
     p.add_argument('--quiet', action='store_true', help='no progress line')
     return p
@@ -242,7 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = session_config(args.params_file or args.profile, overrides)
         report = stream(args.log, config, speed=args.speed, heldout_seed=args.heldout_seed,
                         publish_period=args.publish_period, max_seconds=args.max_seconds,
-                        seed=args.seed, robots=args.robots, show=not args.quiet)
+                        seed=args.seed, robots=args.robots, stand_still=args.stand_still,
+                        laser_hz=args.laser_hz, show=not args.quiet)
     except (ValueError, OSError) as err:
         sys.stderr.write(f'stream: {err}\n')
         return 2

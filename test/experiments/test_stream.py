@@ -100,3 +100,26 @@ def test_three_robots_stream_their_parts_of_the_log_at_once(tmp_path: Path, caps
     assert all(q['scans_never_published'] == 0 for q in three['quarters'])
     assert stream.main([str(log), '--robots', '0', '--quiet']) == 2
     assert 'robots must be' in capsys.readouterr().err
+
+
+def test_a_laser_standing_still_adds_next_to_nothing_after_its_first_scans(
+        tmp_path: Path) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=5, n_beams=60)
+    config = stream.session_config('real_laser', {'resolution': 0.4, 'beam_stride': 1,
+                                                  'tile_size': 8})
+    # 20 s of a 40 Hz laser at 10x: 800 noisy copies of the first scan in 2 s of wall clock
+    report = stream.stream(str(log), config, speed=10.0, heldout_seed=0, stand_still=20.0,
+                           laser_hz=40.0, show=False)
+    assert report['scans'] == report['scans_arrived'] == 800
+    assert report['stand_still_s'] == 20.0 and 'heldout_auc' not in report
+    quarters = report['quarters']
+    per_quarter = quarters[0]['beams_offered']  # 200 scans of the beams with a return
+    assert per_quarter > 200 * 50
+    assert [q['beams_offered'] for q in quarters] == [per_quarter * k for k in (1, 2, 3, 4)]
+    first = quarters[0]['beams_admitted']
+    assert first > 0
+    # the last three quarters (600 scans) admit under one beam in a hundred offered
+    assert quarters[3]['beams_admitted'] - first < 0.01 * 3 * per_quarter
+    assert report['beams_admitted'] == quarters[3]['beams_admitted']
+    assert all(q['scans_never_published'] == 0 for q in quarters[:3])
