@@ -58,6 +58,7 @@ from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations)
 from imgp_mapping.models.imgp.config import IMGPConfig, SamplerName
+from imgp_mapping.models.tiled import discretise_beams
 from imgp_mapping.online.session import SessionConfig
 from imgp_mapping.options import add_arguments, unlimited_as_none
 import numpy as np
@@ -86,37 +87,6 @@ def fit_exponent(n: Sequence[float], cost: Sequence[float]) -> float | None:
     if x.shape[0] < 2 or np.ptp(x) == 0:
         return None
     return float(np.polyfit(x, y, 1)[0])
-
-
-def discretise_beams(beams: Beams, *, spacing: float, stop_short: float = 0.1
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """
-    Discretise beams into labelled points: hits +1, free points every ``spacing`` m -1.
-
-    Returns
-    -------
-    x, y
-        ``(m, 2)`` points [m] and ``(m,)`` labels.
-
-    """
-    if not spacing > 0:
-        msg = f'spacing must be > 0, got {spacing!r}'
-        raise BenchError(msg)
-    delta = beams.endpoints - beams.origins
-    full = np.linalg.norm(delta, axis=1)
-    free = np.where(beams.hit, full - stop_short, full)
-    count = np.maximum(np.floor(free / spacing).astype(np.intp) + 1, 0)
-    count[free <= 0] = 0
-    beam = np.repeat(np.arange(len(beams)), count)
-    step = np.arange(beam.shape[0]) - np.repeat(np.cumsum(count) - count, count)
-    unit = delta[beam] / np.maximum(full[beam], 1e-12)[:, None]
-    # free points at spacing/2, 3 spacing/2, ... capped at the segment's end
-    dist = np.minimum((step + 0.5) * spacing, free[beam])
-    free_pts = beams.origins[beam] + dist[:, None] * unit
-    hits = beams.endpoints[beams.hit]
-    x = np.concatenate([hits, free_pts]).reshape(-1, 2)
-    y = np.concatenate([np.ones(hits.shape[0]), -np.ones(free_pts.shape[0])])
-    return x, y
 
 
 def sklearn_map(beams: Beams, grid: GridSpec, *, spacing: float, seed: int = 0

@@ -60,10 +60,11 @@ import sys
 import time
 from typing import Any, ClassVar, Literal, Mapping, Sequence
 
-from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, LOOKUPS, PROTOCOL_ANGLES,
-                                       score_map)
-from imgp_mapping.experiments.methods import (MethodOutput, OnMap, Progress, run_gp, run_imgp,
-                                              run_ogm)
+from imgp_mapping.eval.calibration import calibration, variance_error
+from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, lookup, LOOKUPS,
+                                       PROTOCOL_ANGLES, score_map)
+from imgp_mapping.experiments.methods import (MethodOutput, OnMap, Progress, run_baseline,
+                                              run_gp, run_imgp, run_ogm)
 from imgp_mapping.files import live_view
 from imgp_mapping.files.live_view import LiveView, ViewError
 from imgp_mapping.files.logs import base
@@ -93,7 +94,7 @@ __all__ = ['MapLogConfig', 'MapLogError', 'MapLogResult', 'Progress', 'heldout_s
            'map_log', 'parse_ranges', 'peak_memory_mb', 'profile_config', 'read_log',
            'run_method', 'write_outputs', 'ENGINES', 'map_log_session', 'session_settings']
 
-METHODS: tuple[str, ...] = ('ogm', 'gp', 'imgp')
+METHODS: tuple[str, ...] = ('ogm', 'gp', 'imgp', 'counts', 'tiled')
 
 
 class MapLogError(ValueError):
@@ -139,8 +140,10 @@ class MapLogConfig(Configurable):
 
     error: ClassVar[type[ValueError]] = MapLogError
 
-    method: Literal['ogm', 'gp', 'imgp'] = option(
-        'imgp', "'ogm' (log-odds grid), 'gp' (one GP, OM_GP) or 'imgp' (OM_IMGP, Alg. 1)")
+    method: Literal['ogm', 'gp', 'imgp', 'counts', 'tiled'] = option(
+        'imgp', "'ogm' (log-odds grid), 'gp' (one GP, OM_GP), 'imgp' (OM_IMGP, Alg. 1), or "
+        "the baselines 'counts' (counting grid, hits / (hits + passes)) and 'tiled' (a plain "
+        'GP of fixed hyperparameters on points, solved in 2 m tiles)')
     log: LogOptions = group(LogOptions)
     exclude: tuple[tuple[int, int], ...] = ()
     heldout_seed: int | None = None
@@ -271,6 +274,8 @@ def run_method(method: str, grid: GridSpec, beams: Beams, obs: Observations, *,
     config = MapLogConfig(method=method) if config is None else config  # type: ignore[arg-type]
     if method == 'ogm':
         return run_ogm(grid, beams, config, show)
+    if method in ('counts', 'tiled'):
+        return run_baseline(method, grid, beams, config)
     t0 = time.perf_counter()
     margin = config.grid.predict_margin
     mask = prediction_mask(grid, beams, unlimited_as_none(margin))
@@ -378,7 +383,7 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     report.update(extra)
     if split is not None:
         t0 = time.perf_counter()
-        report['heldout'] = _heldout_report(split, grid, prob, config)
+        report['heldout'] = _heldout_report(split, grid, prob, var, config)
         time_s['evaluation'] = time.perf_counter() - t0
     time_s['total'] = time.perf_counter() - t_start
     report['time_s'] = time_s
@@ -412,16 +417,27 @@ def _log_map(view: LiveView, grid: GridSpec, prob: NDArray[np.float64],
 
 
 def _heldout_report(split: HeldoutSplit, grid: GridSpec, prob: NDArray[np.float64],
-                    config: MapLogConfig) -> dict[str, Any]:
-    """Return the report's ``heldout`` block: the AUC of ``prob`` on the held-out points."""
+                    var: NDArray[np.float64], config: MapLogConfig) -> dict[str, Any]:
+    """
+    Return the report's ``heldout`` block: the AUC of ``prob`` on the held-out points.
+
+    Beside it, read by ``config.lookup``: the Brier score, log-likelihood, reliability table
+    and expected calibration error of the probabilities, and the Brier score in bins of the
+    predicted variance (:mod:`imgp_mapping.eval.calibration`).
+    """
     n_occ = int(split.occupied.sum())
     aucs: dict[str, float | None] = dict.fromkeys(LOOKUPS)
     if 0 < n_occ < split.n_points:
         aucs = {m: score_map(split, grid, prob, method=m)  # type: ignore[arg-type]
                 for m in LOOKUPS}
+    at = lookup(grid, prob, split.points, method=config.lookup)
+    var_at = lookup(grid, np.where(np.isfinite(var), var, np.nan), split.points,
+                    method=config.lookup, outside=math.nan)
     return {'seed': config.heldout_seed, 'blocks': [list(b) for b in split.blocks],
             'test_points': split.n_points, 'occupied_points': n_occ,
-            'auc': aucs[config.lookup], 'lookup': config.lookup, 'auc_by_lookup': aucs}
+            'auc': aucs[config.lookup], 'lookup': config.lookup, 'auc_by_lookup': aucs,
+            **calibration(np.clip(at, 0.0, 1.0), split.occupied),
+            'variance_error': variance_error(var_at, np.clip(at, 0.0, 1.0), split.occupied)}
 
 
 def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:
@@ -474,6 +490,40 @@ def _write_figures(result: MapLogResult, out: pathlib.Path) -> None:
         ax.set_title(title)
         fig.savefig(out / f'{name}.png', dpi=120, bbox_inches='tight')
         plt.close(fig)
+    heldout = result.report.get('heldout')
+    if heldout is not None and heldout.get('ece') is not None:
+        _calibration_figures(plt, heldout, result.report['method'], out)
+
+
+def _calibration_figures(plt: Any, heldout: dict[str, Any], method: str,
+                         out: pathlib.Path) -> None:
+    """Write ``reliability.png`` and ``variance_error.png`` from the held-out block."""
+    rows = [r for r in heldout['reliability'] if r['count']]
+    fig, ax = plt.subplots(figsize=(5, 5))
+    ax.plot([0, 1], [0, 1], color='0.6', linestyle='--', label='calibrated')
+    ax.plot([r['mean_predicted'] for r in rows], [r['observed'] for r in rows], 'o-',
+            label=f"{method} (ECE {heldout['ece']:.3f})")
+    for r in rows:
+        ax.annotate(str(r['count']), (r['mean_predicted'], r['observed']), fontsize=7,
+                    textcoords='offset points', xytext=(4, -10))
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel('predicted occupancy probability (bin mean)')
+    ax.set_ylabel('observed frequency of occupied test points')
+    ax.set_title('reliability on the held-out points (counts beside)')
+    ax.legend(loc='upper left')
+    fig.savefig(out / 'reliability.png', dpi=120, bbox_inches='tight')
+    plt.close(fig)
+    bins = heldout['variance_error']
+    if not bins:
+        return
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.plot([b['mean_variance'] for b in bins], [b['brier'] for b in bins], 'o-')
+    ax.set_xlabel('predicted variance (bin mean, equal-count bins)')
+    ax.set_ylabel('held-out Brier score')
+    ax.set_title(f'{method}: held-out error against predicted variance')
+    fig.savefig(out / 'variance_error.png', dpi=120, bbox_inches='tight')
+    plt.close(fig)
 
 
 #: map-log's engines: the batch pipeline, or the mapper node's session
@@ -632,7 +682,7 @@ def map_log_session(path: str | os.PathLike[str], config: MapLogConfig,
     time_s: dict[str, float] = {'read': t_read, 'mapping': t_map}
     if split is not None:
         t0 = time.perf_counter()
-        report['heldout'] = _heldout_report(split, grid, snap.prob, config)
+        report['heldout'] = _heldout_report(split, grid, snap.prob, snap.var, config)
         time_s['evaluation'] = time.perf_counter() - t0
     time_s['total'] = time.perf_counter() - t_start
     report['time_s'] = time_s

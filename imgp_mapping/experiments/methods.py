@@ -42,7 +42,8 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:  # pragma: no cover
     from imgp_mapping.experiments.maplog import MapLogConfig  # maplog runs these methods
 
-__all__ = ['MethodOutput', 'Progress', 'hyper_summary', 'run_gp', 'run_imgp', 'run_ogm']
+__all__ = ['MethodOutput', 'Progress', 'hyper_summary', 'run_baseline', 'run_gp', 'run_imgp',
+           'run_ogm']
 
 #: ``(probability (H, W), variance (H, W), observed or predicted cells (H, W) or None,
 #: report fields)`` of a mapping method
@@ -108,6 +109,24 @@ def run_ogm(grid: GridSpec, beams: Beams, config: MapLogConfig, show: bool) -> M
     return prob, prob * (1.0 - prob), observed, {
         'time_s': {'prediction': time.perf_counter() - t0},
         'variance_kind': 'bernoulli p(1-p); the log-odds grid has no posterior variance'}
+
+
+def run_baseline(method: str, grid: GridSpec, beams: Beams, config: MapLogConfig
+                 ) -> MethodOutput:
+    """Map beams with a baseline of :mod:`imgp_mapping.models.tiled`: 'counts' or 'tiled'."""
+    from imgp_mapping.models.tiled import counting_grid, TiledGP, tiled_gp_map
+
+    t0 = time.perf_counter()
+    if method == 'counts':
+        prob, var, seen = counting_grid(grid, beams)
+        return prob, var, seen, {'time_s': {'prediction': time.perf_counter() - t0},
+                                 'variance_kind': 'Beta(hits + 1, passes + 1) posterior'}
+    baseline = TiledGP(stop_short=config.observations.stop_short)
+    prob, var, predicted, extra = tiled_gp_map(beams, grid, baseline,
+                                               rng=np.random.default_rng(config.seed))
+    extra['time_s'] = {'prediction': time.perf_counter() - t0}
+    extra['settings'] = asdict(baseline)
+    return prob, var, predicted, extra
 
 
 def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: MapLogConfig,

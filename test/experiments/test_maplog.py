@@ -22,7 +22,7 @@ import math
 from pathlib import Path
 
 from imgp_mapping.experiments.maplog import (main, map_log, MapLogConfig, MapLogError,
-                                             parse_ranges, Progress)
+                                             parse_ranges, Progress, write_outputs)
 from imgp_mapping.files.logs.carmen import data_dir
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.sim.world import raycast, TWO_ROBOT_WORLD
@@ -149,6 +149,14 @@ def test_simulated_log_heldout_auc(tmp_path: Path) -> None:
     # a log-odds grid of noiseless scans separates walls from free space on unseen scans
     assert held['auc'] > 0.9
     assert held['auc_by_lookup']['nearest'] > 0.9
+    # beside the AUC, the probabilities' own scores: every test point in the reliability
+    # table, a grid of noiseless scans well calibrated
+    assert sum(r['count'] for r in held['reliability']) == held['test_points']
+    assert 0.0 < held['brier'] < 0.1 and 0.0 < held['nll'] < 0.5 and 0.0 <= held['ece'] < 0.2
+    assert sum(b['count'] for b in held['variance_error']) > 0.5 * held['test_points']
+    write_outputs(result, tmp_path / 'out')
+    for name in ('reliability.png', 'variance_error.png'):
+        assert (tmp_path / 'out' / name).stat().st_size > 1000, name
     # row 0 at the origin's y: the row of the bottom wall's surface (y = 0.125) reads occupied
     grid = result.grid
     assert isinstance(grid, GridSpec)
@@ -158,6 +166,20 @@ def test_simulated_log_heldout_auc(tmp_path: Path) -> None:
     band = result.probability[r0[0]][seen[r0[0]]]
     assert band.size > 20 and np.mean(band > 0.5) > 0.8
     assert np.mean(result.probability[seen] < 0.5) > 0.5
+
+
+@pytest.mark.parametrize('method', ['counts', 'tiled'])
+def test_the_baselines_map_a_log(tmp_path: Path, method: str) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=400, n_beams=20)
+    result = map_log(log, MapLogConfig.of(method=method, heldout_seed=3, resolution=0.1,
+                                          angles='closed', no_return_range=0.0))
+    held = result.report['heldout']
+    assert held['auc'] > 0.8 and held['brier'] < 0.2  # 20 beams a scan: sparse
+    assert result.report['method'] == method and result.observed is not None
+    assert result.probability.shape == result.variance.shape == result.grid.shape
+    if method == 'tiled':
+        assert result.report['tiles'] > 0 and result.report['settings']['length_scale'] == 0.4
 
 
 def test_bad_exclude_reports_error(tmp_path: Path) -> None:
