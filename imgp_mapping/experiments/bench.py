@@ -37,6 +37,11 @@ child's ``ru_maxrss``): a few IMGP iterations (seconds per iteration = clusterin
 prediction of the cells within 1 m of an observed cell), and OM_GP until one fit passes
 ``--gp-limit`` seconds. The exponents are least-squares slopes of ``log(cost)`` on ``log(n)``.
 
+(c) **Real logs against the free baselines** (:mod:`imgp_mapping.experiments.reallogs`):
+``--logs`` x ``--densities`` x ``--seeds`` x ``--real-methods``, each row one ``map-log`` in its
+own process on the same training beams: held-out AUC, Brier score, log-likelihood,
+calibration error, time and peak memory, and their means over the seeds.
+
 """
 
 from __future__ import annotations
@@ -436,7 +441,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--quick', action='store_true',
                    help='small and fast: sizes 500,1000, 2 IMGP iterations, '
                         'scikit-learn points every 2 m')
-    p.add_argument('--parts', default='a,b', help='which parts to run: a, b or a,b')
+    p.add_argument('--parts', default='a,b',
+                   help='which parts to run, comma-separated: a, b, c (default a,b)')
+    p.add_argument('--logs', default='intel,aces,freiburg',
+                   help='part (c): real logs by name (intel, aces, freiburg) or path')
+    p.add_argument('--densities', default='every,sixth,four_percent',
+                   help='part (c): every, sixth, four_percent')
+    p.add_argument('--seeds', default='0,1,2', help='part (c): held-out seeds')
+    p.add_argument('--real-methods', default='ogm,counts,tiled,gp,imgp',
+                   help='part (c): methods among ogm, counts, tiled, gp, imgp')
+    p.add_argument('--gp-max-observations', type=int, default=12_000,
+                   help='part (c): skip OM_GP where the grid row had more observations')
     p.add_argument('--methods', default='ogm,gp,imgp,sklearn',
                    help='part (a) methods among ogm, gp, imgp, sklearn')
     add_arguments(p, SessionConfig, only=('resolution',), defaults=True)
@@ -463,13 +478,17 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _names(text: str) -> list[str]:
+    return [v.strip() for v in text.split(',') if v.strip()]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``bench``; return the exit code."""
     args = _parser().parse_args(argv)
     parts = {s.strip() for s in args.parts.split(',') if s.strip()}
     methods = [m.strip() for m in args.methods.split(',') if m.strip()]
     bad = [m for m in methods if m not in ('ogm', 'gp', 'imgp', 'sklearn')]
-    if bad or not parts <= {'a', 'b'}:
+    if bad or not parts <= {'a', 'b', 'c'}:
         sys.stderr.write(f'bench: unknown methods {bad!r} or parts {sorted(parts)!r}\n')
         return 2
     from imgp_mapping.experiments.common import refuse_output_folder
@@ -492,7 +511,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             sizes=sizes, resolution=args.resolution,
             iterations=args.iterations or (2 if args.quick else 3), seed=args.seed,
             gp_limit=args.gp_limit, show=show, sampler=args.sampler)
+    if 'c' in parts:
+        from imgp_mapping.experiments.reallogs import real_logs, table
+
+        try:
+            report['real_logs'] = real_logs(
+                logs=_names(args.logs), densities=_names(args.densities),
+                methods=_names(args.real_methods),
+                seeds=[int(v) for v in _names(args.seeds)], keep=args.out / 'real_logs',
+                gp_max_observations=args.gp_max_observations,
+                show=show)
+        except ValueError as err:
+            sys.stderr.write(f'bench: {err}\n')
+            return 2
     (args.out / 'bench.json').write_text(json.dumps(report, indent=2) + '\n')
-    print(_table(report))
+    if 'a' in parts or 'b' in parts:
+        print(_table(report))
+    if 'c' in parts:
+        print(table(report['real_logs']))
     print(f"wrote {args.out / 'bench.json'}")
     return 0

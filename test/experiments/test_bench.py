@@ -142,3 +142,40 @@ def test_split_rows_run_gp_and_imgp_on_split_segments(
     with pytest.raises(bench.BenchError):
         bench.side_by_side(methods=['gp'], resolution=0.5, sk_spacing=1.0, iterations=1,
                            seed=0, show=False, max_segment_length=0.0)
+
+
+def test_part_c_runs_every_method_on_the_same_beams_and_averages_the_seeds(
+        tmp_path: Path, capsys) -> None:
+    from test_maplog import _simulated_log
+
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=400, n_beams=30)
+    out = tmp_path / 'out'
+    code = main(['--out', str(out), '--parts', 'c', '--logs', f'{log},intel-missing.log',
+                 '--densities', 'four_percent', '--seeds', '0,3',
+                 '--real-methods', 'counts,ogm', '--quiet'])
+    assert code == 0
+    result = json.loads((out / 'bench.json').read_text())['real_logs']
+    rows = result['rows']
+    assert [(r['method'], r['seed']) for r in rows] == [
+        ('ogm', 0), ('counts', 0), ('ogm', 3), ('counts', 3)]  # the grid first
+    for r in rows:
+        assert 'error' not in r, r
+        assert 0.5 < r['auc'] <= 1.0 and r['peak_memory_mb'] > 0 and r['time_s'] > 0
+    # each seed holds out its own scans; within a seed every method maps the same beams
+    assert rows[0]['beams'] == rows[1]['beams'] > 0 and rows[2]['beams'] == rows[3]['beams']
+    summary = {e['method']: e for e in result['summary']}
+    assert summary['ogm']['seeds'] == [0, 3]
+    assert summary['ogm']['auc'] == pytest.approx((rows[0]['auc'] + rows[2]['auc']) / 2)
+    assert result['missing_logs'] == ['intel-missing.log']
+    text = capsys.readouterr().out
+    assert '| sim.log | four_percent | counts | 0,3 |' in text and 'missing, not run' in text
+    # OM_GP is skipped, not run, when one GP would be too large
+    skipped = main(['--out', str(tmp_path / 'o2'), '--parts', 'c', '--logs', str(log),
+                    '--densities', 'four_percent', '--seeds', '0', '--real-methods', 'ogm,gp',
+                    '--gp-max-observations', '100', '--quiet'])
+    assert skipped == 0
+    rows = json.loads((tmp_path / 'o2' / 'bench.json').read_text())['real_logs']['rows']
+    assert rows[1]['method'] == 'gp' and 'more than 100' in rows[1]['skipped']
+    assert main(['--out', str(tmp_path / 'o3'), '--parts', 'c', '--densities', 'half',
+                 '--quiet']) == 2

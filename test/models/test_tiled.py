@@ -17,7 +17,7 @@
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams
 from imgp_mapping.gp.kernels import Matern32
-from imgp_mapping.models.tiled import counting_grid, discretise_beams, TiledGP, tiled_gp_map
+from imgp_mapping.models.tiled import counting_grid, discretise_beams, tiled_gp_map, TiledGP
 import numpy as np
 import pytest
 from scipy.stats import norm
