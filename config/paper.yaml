@@ -27,6 +27,9 @@ mapper:
     # split free segments into pieces no longer than this [m] (an extension); inf: one segment per
     # beam, the paper's model [0.001, inf]
     max_segment_length: .inf
+    # a returned beam's free segment ends in a piece of this length [m], its own observation, so
+    # that free space is pinned just before the wall; 0: no end piece, the paper's model [0, 100]
+    end_piece_length: 0.0
     # -- OnlineOptions --
     # [xmin, ymin, xmax, ymax] covered by the grid [m]; infinite: grow with the data
     bounds: [-.inf, -.inf, .inf, .inf]

@@ -327,7 +327,8 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     seen = config.observations
     obs = beams_to_observations(beams, stop_short=seen.stop_short,
                                 segment_form=seen.segment_form,
-                                max_segment_length=unlimited_as_none(seen.max_segment_length))
+                                max_segment_length=unlimited_as_none(seen.max_segment_length),
+                                end_piece_length=seen.end_piece_length)
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:

@@ -238,7 +238,8 @@ class Observations:
 def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
                           segment_form: SegmentForm = 'integral',
                           min_segment: float = 1e-6,
-                          max_segment_length: float | None = None) -> Observations:
+                          max_segment_length: float | None = None,
+                          end_piece_length: float = 0.0) -> Observations:
     """
     Training observations of beams (Alg. 1, lines 1-2).
 
@@ -259,6 +260,13 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
         per beam, the paper's model. An extension: one integral over a whole beam pins only
         the beam's average, and the latent function drifts up along its far part; the
         pieces' integrals sum to the beam's, so splitting only adds what the laser says.
+    end_piece_length
+        a returned beam's free segment, when longer than this [m] (> 0), is cut in two: its
+        last ``end_piece_length`` before the hit, and the rest (then split by
+        ``max_segment_length``, as is any segment). An extension: one integral over the whole
+        beam pins only its average, so free space just before a wall reads as occupied as the
+        wall's hit makes it; the end piece pins it at one observation more per beam, where
+        ``max_segment_length`` would add one per length. 0: no end piece.
 
     """
     if segment_form not in SEGMENT_FORMS:
@@ -271,6 +279,9 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
                                                and max_segment_length > 0):
         msg = f'max_segment_length must be a finite number > 0, got {max_segment_length!r}'
         raise ObservationError(msg)
+    if not (np.isfinite(end_piece_length) and end_piece_length >= 0):
+        msg = f'end_piece_length must be a finite number >= 0, got {end_piece_length!r}'
+        raise ObservationError(msg)
     delta = beams.endpoints - beams.origins
     full = np.linalg.norm(delta, axis=1)
     seg_len = np.where(beams.hit, full - stop_short, full)
@@ -278,6 +289,17 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
     unit = delta[keep] / np.maximum(full[keep], 1e-12)[:, None]
     seg_start = beams.origins[keep]
     lengths = seg_len[keep]
+    if end_piece_length > 0 and lengths.size:
+        two = beams.hit[keep] & (lengths > end_piece_length + min_segment)
+        pieces = np.where(two, 2, 1)
+        owner = np.repeat(np.arange(lengths.size), pieces)
+        last = np.zeros(owner.size, dtype=bool)
+        last[(np.cumsum(pieces) - 1)[two]] = True  # the end piece of a cut segment
+        rest = lengths - np.where(two, end_piece_length, 0.0)
+        offset = np.where(last, rest[owner], 0.0)
+        seg_start = seg_start[owner] + offset[:, None] * unit[owner]
+        lengths = np.where(last, end_piece_length, rest[owner])
+        unit = unit[owner]
     if max_segment_length is not None and lengths.size:
         pieces = np.maximum(np.ceil(lengths / max_segment_length - 1e-9), 1).astype(np.intp)
         owner = np.repeat(np.arange(lengths.size), pieces)

@@ -66,3 +66,7 @@ class ObservationOptions(OptionGroup):
     max_segment_length: float = option(math.inf, 'split free segments into pieces no longer '
                                        'than this [m] (an extension); inf: one segment per '
                                        "beam, the paper's model", low=1e-3, high=math.inf)
+    end_piece_length: float = option(0.0, "a returned beam's free segment ends in a piece of "
+                                     'this length [m], its own observation, so that free '
+                                     'space is pinned just before the wall; 0: no end piece, '
+                                     "the paper's model", low=0.0, high=100.0)

@@ -744,7 +744,8 @@ class MappingSession:
         return beams_to_observations(beams, stop_short=seen.stop_short,
                                      segment_form=seen.segment_form,
                                      max_segment_length=unlimited_as_none(
-                                         seen.max_segment_length))
+                                         seen.max_segment_length),
+                                     end_piece_length=seen.end_piece_length)
 
     def _rebuild(self) -> None:
         """

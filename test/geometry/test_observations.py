@@ -96,6 +96,29 @@ def test_splitting_free_segments_keeps_each_beams_integral():
         beams_to_observations(beams, max_segment_length=0.0)
 
 
+def test_an_end_piece_pins_free_space_before_the_wall_and_keeps_the_integral():
+    beams = _scan([5.0, np.inf, 0.4])
+    whole = beams_to_observations(beams, stop_short=0.1)
+    cut = beams_to_observations(beams, stop_short=0.1, end_piece_length=0.5)
+    # the 4.9 m segment of the first return becomes 4.4 m + 0.5 m; the no-return beam (no
+    # wall at its end) and the 0.3 m segment (shorter than the piece) stay whole
+    assert cut.n_points == whole.n_points == 2 and cut.n_segments == whole.n_segments + 1
+    segs = cut.subset(cut.is_segment)
+    np.testing.assert_allclose(sorted(segs.lengths), sorted([4.4, 0.5, 8.0, 0.3]), atol=1e-12)
+    np.testing.assert_allclose(segs.y.sum(), whole.y[whole.is_segment].sum())
+    piece = int(np.argmin(np.abs(segs.lengths - 0.5)))
+    rest = int(np.argmin(np.abs(segs.lengths - 4.4)))
+    np.testing.assert_allclose(segs.start[piece], segs.end[rest], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(segs.end[piece] - beams.origins[0]), 4.9)
+    # with max_segment_length the rest is split, the end piece kept
+    both = beams_to_observations(beams, stop_short=0.1, end_piece_length=0.5,
+                                 max_segment_length=2.0)
+    assert both.n_segments == 3 + 1 + 4 + 1
+    assert np.isclose(both.lengths[both.is_segment], 0.5).sum() == 1
+    with pytest.raises(ObservationError, match='end_piece_length'):
+        beams_to_observations(beams, end_piece_length=-1.0)
+
+
 def test_no_scans_and_no_observations_concatenate_to_empty():
     beams = concat_beams([])
     assert len(beams) == 0 and beams.origins.shape == (0, 2) and beams.hit.dtype == bool
