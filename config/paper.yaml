@@ -111,6 +111,10 @@ mapper:
     quadrature_panel_length: 2.0
     # Clenshaw-Curtis nodes per panel [2, 1023]
     quadrature_panel_nodes: 5
+    # precision of the experts' cross-covariances between points and observations (prediction, the
+    # sweep's predictive densities): 'float32' about halves their cost at entry errors near 1e-6;
+    # 'float64' everywhere
+    cross_precision: float64
     # -- GateOptions --
     # Dirichlet-process concentration (Eq. 16; 5 in the paper) [1e-12, 1e+12]
     alpha: 5.0

@@ -64,6 +64,9 @@ _TILE_GROUP = 1
 # Entries of a point-to-node kernel matrix computed in one piece; larger ones are tiled by
 # about _CROSS_TILE_NODES nodes and _CROSS_TILE_POINTS points.
 _BLOCK_ENTRIES = 1 << 20
+# A float32 cross-covariance smaller than this many entries is computed in float64: its
+# conversions cost more than they save (measured: 376 nodes x 50 points, 0.9x).
+_FLOAT32_MIN_ENTRIES = 1 << 16
 _CROSS_TILE_NODES = 2048
 _CROSS_TILE_POINTS = 128
 
@@ -540,7 +543,10 @@ def cross_covariance(kernel: Kernel, x: NDArray[np.float64], ns: NodeSet, *,
     m = x.shape[0]
     out = np.empty((len(ns), m))
     if len(ns) and m:
-        if ns.n_nodes * m <= _BLOCK_ENTRIES:
+        if (getattr(kernel, 'precision', 'float64') == 'float32'
+                and ns.n_nodes * m >= _FLOAT32_MIN_ENTRIES):
+            _cross_float32(kernel, x, ns, out)
+        elif ns.n_nodes * m <= _BLOCK_ENTRIES:
             r = cdist(ns.nodes, x)
             k = kernel.evaluate_unit(r, out=r, scratch=np.empty_like(r))
             out[:] = ns.weight_matrix() @ k
@@ -560,6 +566,42 @@ def cross_covariance(kernel: Kernel, x: NDArray[np.float64], ns: NodeSet, *,
                     out[i0:i1, j:j + step] = wt @ k
         out *= kernel.signal_var
     return out if transpose else out.T
+
+
+def _cross_float32(kernel: Kernel, x: NDArray[np.float64], ns: NodeSet,
+                   out: NDArray[np.float64]) -> None:
+    """
+    Write ``W^T K(nodes, x) / sf2`` into ``out`` in single precision (``kernel.precision``).
+
+    Coordinates are taken relative to the points' centre before they are rounded, so the
+    distances keep float32's relative accuracy at the scale of the expert, not of the map;
+    the tiles are those of the double-precision path.
+    """
+    centre = x.mean(axis=0)
+    px, py = (x - centre).astype(np.float32).T
+    nodes = (ns.nodes - centre).astype(np.float32)
+    m = x.shape[0]
+    step = min(m, _CROSS_TILE_POINTS)
+    rows = max(a1 - a0 for _, _, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES))
+    r_buf = np.empty(rows * step, dtype=np.float32)
+    d_buf = np.empty(rows * step, dtype=np.float32)
+    e_buf = np.empty(rows * step, dtype=np.float32)
+    for i0, i1, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES):
+        wt = ns.range_weight_matrix(i0, i1).astype(np.float32)
+        nx, ny = nodes[a0:a1, 0:1], nodes[a0:a1, 1:2]
+        for j in range(0, m, step):
+            j1 = min(j + step, m)
+            shape = (a1 - a0, j1 - j)
+            r = r_buf[:shape[0] * shape[1]].reshape(shape)
+            d = d_buf[:r.size].reshape(shape)
+            np.subtract(nx, px[None, j:j1], out=r)
+            np.multiply(r, r, out=r)
+            np.subtract(ny, py[None, j:j1], out=d)
+            np.multiply(d, d, out=d)
+            r += d
+            np.sqrt(r, out=r)
+            k = kernel.evaluate_unit(r, out=r, scratch=e_buf[:r.size].reshape(shape))
+            out[i0:i1, j:j1] = wt @ k
 
 
 def self_covariance(kernel: Kernel, ns: NodeSet) -> NDArray[np.float64]:

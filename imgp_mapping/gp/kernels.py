@@ -32,7 +32,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 import dataclasses
 from dataclasses import dataclass
-from typing import cast, Literal, overload, TYPE_CHECKING
+import functools
+from typing import Callable, cast, Literal, overload, TYPE_CHECKING
 
 from imgp_mapping.gp.covariances import (cross_covariance, expand_observations,
                                          node_cross_covariance, node_distance_blocks, NodeSet,
@@ -46,8 +47,8 @@ if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
 __all__ = ['Kernel', 'Matern32', 'NodeSet', 'SQRT3', 'cross_covariance', 'expand_observations',
-           'node_cross_covariance', 'node_distance_blocks', 'observation_covariance',
-           'self_covariance', 'unit_covariance']
+           'kernel_factory', 'node_cross_covariance', 'node_distance_blocks',
+           'observation_covariance', 'self_covariance', 'unit_covariance']
 
 SQRT3 = float(np.sqrt(3.0))
 
@@ -204,16 +205,25 @@ class Matern32(Kernel):
         ``l`` [m].
     signal_var
         ``sf2``.
+    precision
+        of :func:`~imgp_mapping.gp.covariances.cross_covariance` with this kernel:
+        ``'float32'`` computes the distances (from a centre near the points), the kernel and
+        the reduction to observations in single precision, about twice as fast; every other
+        covariance stays in double precision.
 
     """
 
     length_scale: float = 1.0
     signal_var: float = 1.0
+    precision: Literal['float64', 'float32'] = 'float64'
 
     def evaluate_unit(self, r: NDArray[np.float64], *, out: NDArray[np.float64],
                       scratch: NDArray[np.float64],
                       d_length: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-        """Evaluate ``(1 + a r) exp(-a r)``, ``a = sqrt(3) / l`` (see :class:`Kernel`)."""
+        """Evaluate ``(1 + a r) exp(-a r)``, ``a = sqrt(3) / l`` (see :class:`Kernel`).
+
+        ``r`` may be float32 (the cross-covariances' ``precision``): the work stays in it.
+        """
         neg = np.multiply(r, -SQRT3 / self.length_scale, out=out)
         e = np.exp(neg, out=scratch)
         if d_length is not None:
@@ -223,3 +233,14 @@ class Matern32(Kernel):
         np.subtract(1.0, neg, out=neg)
         neg *= e
         return neg
+
+
+def kernel_factory(precision: Literal['float64', 'float32'] = 'float64'
+                   ) -> Callable[[float, float], Kernel]:
+    """Return an expert's ``(l, sf2) -> Matern32`` factory, cross-covariances in ``precision``."""
+    if precision == 'float64':
+        return Matern32
+    if precision == 'float32':
+        return functools.partial(Matern32, precision='float32')
+    msg = f"precision must be 'float64' or 'float32', got {precision!r}"
+    raise ValueError(msg)

@@ -81,6 +81,10 @@ class ExpertOptions(OptionGroup):
                                             high=100.0)
     quadrature_panel_nodes: int = option(5, 'Clenshaw-Curtis nodes per panel', low=2,
                                          high=1023)
+    cross_precision: Literal['float64', 'float32'] = option(
+        'float64', "precision of the experts' cross-covariances between points and "
+        "observations (prediction, the sweep's predictive densities): 'float32' about halves "
+        "their cost at entry errors near 1e-6; 'float64' everywhere")
 
     def quadrature(self) -> QuadratureConfig:
         """Return the quadrature of the integral kernels these options set."""

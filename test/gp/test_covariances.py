@@ -152,3 +152,29 @@ def test_rows_of_later_observations_equal_the_full_covariance_bit_for_bit(first)
     np.testing.assert_array_equal(d_rows, d_full[first:, :first])
     assert unit_covariance_rows(kern, ns, first)[1] is None
     assert unit_covariance_rows(kern, ns, 60)[0].shape == (0, 60)
+
+
+@pytest.mark.parametrize('tiles', ['one', 'many'])
+def test_float32_cross_covariances_agree_with_float64_far_from_the_origin(monkeypatch, tiles):
+    import imgp_mapping.gp.covariances as covariances
+
+    rng = np.random.default_rng(12)
+    # a scan 2 km from the origin: float32 coordinates there would be off by 0.1 mm, so the
+    # distances are taken from the points' centre
+    obs = scan_obs(rng, scans=6, per_scan=10)
+    obs = Observations(obs.start + 2000.0, obs.end + 2000.0, obs.y, obs.is_segment,
+                       obs.segment_form)
+    ns = expand_observations(obs, length_scale=0.3)
+    xs = rng.uniform(-2.0, 8.0, (300, 2)) + 2000.0
+    if tiles == 'many':
+        monkeypatch.setattr(covariances, '_CROSS_TILE_NODES', 20)
+        monkeypatch.setattr(covariances, '_CROSS_TILE_POINTS', 7)
+    monkeypatch.setattr(covariances, '_FLOAT32_MIN_ENTRIES', 1)
+    exact = cross_covariance(Matern32(0.3, 1.7), xs, ns)
+    single = cross_covariance(Matern32(0.3, 1.7, 'float32'), xs, ns)
+    assert single.dtype == np.float64 and single.shape == exact.shape
+    scale = np.abs(exact).max()
+    assert 0 < np.abs(single - exact).max() < 1e-5 * scale  # rounded, and close
+    # below the size where float32 pays, the double-precision path is taken
+    monkeypatch.setattr(covariances, '_FLOAT32_MIN_ENTRIES', 10 ** 9)
+    assert np.array_equal(cross_covariance(Matern32(0.3, 1.7, 'float32'), xs, ns), exact)

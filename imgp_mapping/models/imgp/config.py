@@ -225,6 +225,7 @@ class IMGPConfig:
     bounds: HyperBounds = field(
         default_factory=lambda: HyperBounds(length_scale=(0.05, 1.0), noise_var=(0.1, 10.0)))
     learn_signal_var: bool = shared(ExpertOptions, 'learn_signal_var')
+    cross_precision: Literal['float64', 'float32'] = shared(ExpertOptions, 'cross_precision')
     hyper_sharing: Literal['expert', 'pooled'] = shared(ExpertOptions, 'hyper_sharing')
     length_prior: tuple[float, float] | None = None
     sweep_quadrature: QuadratureConfig = field(

@@ -30,6 +30,7 @@ from typing import Protocol
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.expert import GPExpert, Hyperparameters
+from imgp_mapping.gp.kernels import kernel_factory
 from imgp_mapping.models.imgp.config import IMGPConfig
 import numpy as np
 from numpy.typing import NDArray
@@ -129,6 +130,7 @@ class UnitBook:
         self.next_id += 1
         members = np.asarray(members, dtype=np.intp)
         self.experts[k] = GPExpert(self.obs.subset(members), hyper=hyper,
+                                   kernel=kernel_factory(cfg.cross_precision),
                                    quadrature=cfg.quadrature, bounds=cfg.bounds,
                                    learn_signal_var=cfg.learn_signal_var,
                                    length_prior=cfg.length_prior)

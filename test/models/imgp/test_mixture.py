@@ -358,10 +358,16 @@ def test_config_is_validated():
     assert Hyperparameters() == IMGPConfig().hyper
 
 
-def test_room_map_separates_walls_from_free_space(obs):
+@pytest.mark.parametrize('precision', ['float64', 'float32'])
+def test_room_map_separates_walls_from_free_space(obs, precision, monkeypatch):
+    import imgp_mapping.gp.covariances as covariances
+
+    monkeypatch.setattr(covariances, '_FLOAT32_MIN_ENTRIES', 1)  # float32 on this small map
     grid = GridSpec.covering(0, 0, 6, 4, 0.2)
-    r = run_imgp(obs, grid, IMGPConfig(**{**SMALL, 'max_iterations': 6}),
+    r = run_imgp(obs, grid, IMGPConfig(**{**SMALL, 'max_iterations': 6,
+                                          'cross_precision': precision}),
                  rng=np.random.default_rng(0))
+    assert all(e.kernel.precision == precision for e in r.model.book.experts.values())
     c = grid.cell_centers()
     wall = np.minimum.reduce([c[:, 0], 6 - c[:, 0], c[:, 1], 4 - c[:, 1]]) < 0.25
     score = roc_auc_score(wall, r.probability.ravel())
