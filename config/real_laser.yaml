@@ -53,6 +53,9 @@ mapper:
     # quadrature panels of 3 length-scales, not 2: a third fewer nodes on the free segments;
     # Intel offline 1.5x faster at held-out AUC 0.9592 against 0.9600
     quadrature_panel_length: 3.0
+    # the experts' cross-covariances in float32 (distances from a centre near the points):
+    # prediction 1.5x faster on Intel offline, the map within 1e-6 (docs/results.md)
+    cross_precision: 'float32'
     # a later batch joins by the gate's draw, and the sweep that follows applies Eq. 17 once:
     # 5.1x less integration time at the same map (held-out AUC 0.9106 against 0.9117)
     join: 'gate'
