@@ -29,18 +29,26 @@ the probabilities' values:
   bins (the usual definition, Guo et al., ICML 2017);
 - **error against predicted variance**: the points in ten bins of predicted variance by
   quantile (points without a finite variance left out), each bin's variance range, mean
-  variance and Brier score. A variance that means something has the error rise along the bins.
+  variance and Brier score. A variance that means something has the error rise along the bins;
+- **free points by distance to a wall**: the free test points in bands of their distance to
+  the nearest occupied test point (a held-out beam's end, so a wall), each band's count, mean
+  probability and the AUC of every occupied point against that band's free points alone.
+  Where a map loses AUC shows here: thick walls lose the near bands, speckles the far ones.
 
 """
 
 from __future__ import annotations
 
-from typing import Any
+import math
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['CLIP', 'calibration', 'variance_error']
+__all__ = ['CLIP', 'WALL_BANDS', 'calibration', 'variance_error', 'wall_distance_bands']
+
+#: band edges [m] of :func:`wall_distance_bands`
+WALL_BANDS: tuple[float, ...] = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0, math.inf)
 
 #: probabilities are clipped to ``[CLIP, 1 - CLIP]`` for the log-likelihood
 CLIP = 1e-6
@@ -134,4 +142,39 @@ def variance_error(variance: NDArray[np.float64], prob: NDArray[np.float64],
         rows.append({'lo': float(v[sel].min()), 'hi': float(v[sel].max()), 'count': n,
                      'mean_variance': float(v[sel].mean()),
                      'brier': float(np.mean((p[sel] - y[sel]) ** 2))})
+    return rows
+
+
+def wall_distance_bands(points: NDArray[np.float64], prob: NDArray[np.float64],
+                        occupied: NDArray[np.bool_], *,
+                        edges: Sequence[float] = WALL_BANDS) -> list[dict[str, Any]]:
+    """
+    Return the free test points' scores in bands of distance to the nearest occupied one.
+
+    Each row: ``lo``, ``hi`` [m], ``count``, ``mean_probability`` and ``auc`` (every occupied
+    point against this band's free points; None for an empty band or no occupied point).
+    """
+    from imgp_mapping.eval.roc import auc
+    from scipy.spatial import cKDTree
+
+    p, y = _check(prob, occupied)
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if pts.shape[0] != p.shape[0]:
+        msg = f'{pts.shape[0]} points for {p.shape[0]} probabilities'
+        raise ValueError(msg)
+    occ, free = y > 0.5, y < 0.5
+    dist = (cKDTree(pts[occ]).query(pts[free])[0] if occ.any()
+            else np.full(int(free.sum()), math.inf))
+    p_occ, p_free = p[occ], p[free]
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (dist >= lo) & (dist < hi)
+        n = int(sel.sum())
+        score = None
+        if n and p_occ.size:
+            labels = np.concatenate([np.ones(p_occ.size, dtype=bool), np.zeros(n, dtype=bool)])
+            score = auc(np.concatenate([p_occ, p_free[sel]]), labels)
+        rows.append({'lo': float(lo), 'hi': float(hi), 'count': n,
+                     'mean_probability': float(p_free[sel].mean()) if n else None,
+                     'auc': score})
     return rows

@@ -60,7 +60,7 @@ import sys
 import time
 from typing import Any, ClassVar, Literal, Mapping, Sequence
 
-from imgp_mapping.eval.calibration import calibration, variance_error
+from imgp_mapping.eval.calibration import calibration, variance_error, wall_distance_bands
 from imgp_mapping.eval.heldout import (heldout_split, HeldoutSplit, lookup, LOOKUPS,
                                        PROTOCOL_ANGLES, score_map)
 from imgp_mapping.experiments.methods import (MethodOutput, OnMap, Progress, run_baseline,
@@ -423,8 +423,9 @@ def _heldout_report(split: HeldoutSplit, grid: GridSpec, prob: NDArray[np.float6
     Return the report's ``heldout`` block: the AUC of ``prob`` on the held-out points.
 
     Beside it, read by ``config.lookup``: the Brier score, log-likelihood, reliability table
-    and expected calibration error of the probabilities, and the Brier score in bins of the
-    predicted variance (:mod:`imgp_mapping.eval.calibration`).
+    and expected calibration error of the probabilities, the Brier score in bins of the
+    predicted variance, and the free points' scores by distance to a wall
+    (:mod:`imgp_mapping.eval.calibration`).
     """
     n_occ = int(split.occupied.sum())
     aucs: dict[str, float | None] = dict.fromkeys(LOOKUPS)
@@ -438,7 +439,9 @@ def _heldout_report(split: HeldoutSplit, grid: GridSpec, prob: NDArray[np.float6
             'test_points': split.n_points, 'occupied_points': n_occ,
             'auc': aucs[config.lookup], 'lookup': config.lookup, 'auc_by_lookup': aucs,
             **calibration(np.clip(at, 0.0, 1.0), split.occupied),
-            'variance_error': variance_error(var_at, np.clip(at, 0.0, 1.0), split.occupied)}
+            'variance_error': variance_error(var_at, np.clip(at, 0.0, 1.0), split.occupied),
+            'free_by_wall_distance': wall_distance_bands(split.points, np.clip(at, 0.0, 1.0),
+                                                         split.occupied)}
 
 
 def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:

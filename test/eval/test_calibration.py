@@ -17,7 +17,7 @@
 import math
 
 from hypothesis import given, settings, strategies as st
-from imgp_mapping.eval.calibration import calibration, CLIP, variance_error
+from imgp_mapping.eval.calibration import calibration, CLIP, variance_error, wall_distance_bands
 import numpy as np
 import pytest
 
@@ -104,3 +104,24 @@ def test_counts_add_up_and_scores_stay_in_range(pairs):
     assert sum(r['count'] for r in got['reliability']) == len(pairs)
     assert 0.0 <= got['brier'] <= 1.0 and 0.0 <= got['ece'] <= 1.0
     assert 0.0 <= got['nll'] <= -math.log(CLIP) + 1e-9
+
+
+def test_wall_bands_show_where_a_thick_wall_loses():
+    # a wall at x = 0 seen by beams along +x... end points on it, free points before it
+    rng = np.random.default_rng(3)
+    occ = np.column_stack([np.zeros(200), rng.uniform(0, 10, 200)])
+    free = np.column_stack([-rng.uniform(0.0, 3.0, 2000), rng.uniform(0, 10, 2000)])
+    points = np.concatenate([occ, free])
+    labels = np.concatenate([np.ones(200, dtype=bool), np.zeros(2000, dtype=bool)])
+    # a thick wall: free space within 0.3 m reads as occupied as the wall
+    prob = np.where(labels, 0.8, np.where(np.abs(points[:, 0]) < 0.3, 0.8, 0.1))
+    rows = wall_distance_bands(points, prob, labels)
+    assert sum(r['count'] for r in rows) == 2000
+    near = [r for r in rows if r['hi'] <= 0.3 and r['count']]
+    far = [r for r in rows if r['lo'] >= 0.5 and r['count']]
+    assert near and all(r['auc'] == pytest.approx(0.5) for r in near)  # ties throughout
+    assert far and all(r['auc'] == 1.0 and r['mean_probability'] == pytest.approx(0.1)
+                       for r in far)
+    assert rows[-1]['hi'] == math.inf
+    with pytest.raises(ValueError, match='points'):
+        wall_distance_bands(points[:5], prob, labels)
