@@ -220,7 +220,8 @@ class Matern32(Kernel):
     def evaluate_unit(self, r: NDArray[np.float64], *, out: NDArray[np.float64],
                       scratch: NDArray[np.float64],
                       d_length: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-        """Evaluate ``(1 + a r) exp(-a r)``, ``a = sqrt(3) / l`` (see :class:`Kernel`).
+        """
+        Evaluate ``(1 + a r) exp(-a r)``, ``a = sqrt(3) / l`` (see :class:`Kernel`).
 
         ``r`` may be float32 (the cross-covariances' ``precision``): the work stays in it.
         """

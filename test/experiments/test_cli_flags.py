@@ -209,6 +209,24 @@ def _ml_max_segment(o: Output, get: Get) -> None:
     assert o.report['observations']['segments'] > 2 * base
 
 
+def _ml_end_piece(o: Output, get: Get) -> None:
+    _config(o, end_piece_length=0.5)
+    base = get('base').report['observations']
+    # one more segment per returned beam longer than the piece, the same hits
+    assert o.report['observations']['points'] == base['points']
+    assert base['segments'] < o.report['observations']['segments'] <= 2 * base['segments']
+    _differs(o, get('base'))
+
+
+def _ml_cross_precision(o: Output, get: Get) -> None:
+    # the profile's float32 against float64: on this tiny map every cross-covariance is
+    # below the size where float32 runs, so the map is the same; the kernel tests check
+    # the float32 path itself (test_covariances, test_mixture)
+    _config(o, cross_precision='float64')
+    assert get('base').report['config']['cross_precision'] == 'float32'
+    np.testing.assert_allclose(o.probability(), get('base').probability(), rtol=0, atol=1e-5)
+
+
 def _ml_margin(o: Output, get: Get) -> None:
     grid, base = o.report['grid'], get('base').report['grid']
     assert grid['width'] == base['width'] + 4 and grid['height'] == base['height'] + 4
@@ -231,8 +249,10 @@ def _ml_block(o: Output, get: Get) -> None:
     # the deterministic (mixture) prediction: the median's sampled indicators are drawn per
     # block, so their map depends on the block size (reported to the integrator)
     _config(o, block=7)
+    # float32 cross-covariances (the profile's) centre on each block's points: equal to
+    # their rounding
     np.testing.assert_allclose(o.probability(), get('--prediction').probability(),
-                               rtol=1e-9, atol=1e-12)
+                               rtol=0, atol=1e-5)
 
 
 def _ml_learn(o: Output, get: Get) -> None:
@@ -318,6 +338,8 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--stop-short': ['--stop-short', '0.5'],
     '--segment-form': ['--segment-form', 'mean'],
     '--max-segment-length': ['--max-segment-length', '0.5'],
+    '--end-piece-length': ['--end-piece-length', '0.5'],
+    '--cross-precision': ['--cross-precision', 'float64'],
     '--margin': ['--margin', '3'],
     'iterations2': ['--iterations', '2'],
     '--seed': ['--seed', '1'],
@@ -401,6 +423,9 @@ MAPLOG: dict[str, Row] = {
     '--stop-short': Row('--stop-short', _differs_from('base', stop_short=0.5)),
     '--segment-form': Row('--segment-form', _differs_from('base', segment_form='mean')),
     '--max-segment-length': Row('--max-segment-length', _ml_max_segment),
+    '--end-piece-length': Row('--end-piece-length', _ml_end_piece),
+    '--cross-precision': Row('--cross-precision', _ml_cross_precision,
+                             note='below the float32 size here: the same map'),
     '--margin': Row('--margin', _ml_margin),
     '--iterations': Row('iterations2', _ml_iterations),
     '--seed': Row('--seed', _differs_from('base', seed=1)),
@@ -605,6 +630,22 @@ def _bn_sk_spacing(o: Output, get: Get) -> None:
     assert sk['spacing_m'] == 8.0
 
 
+def _bn_real_logs(o: Output, get: Get) -> None:
+    # part (c) alone, on one simulated log, one density, one seed, two methods
+    result = o.report['real_logs']
+    assert 'side_by_side' not in o.report and 'scaling' not in o.report
+    assert {r['log'] for r in result['rows']} == {'big.log'}
+    assert result['densities'] == {'four_percent': [5, 5]} and result['seeds'] == [3]
+    assert [(r['method'], r['seed']) for r in result['rows']] == [('ogm', 3), ('gp', 3)]
+    assert result['rows'][1].get('auc') is not None  # OM_GP ran: under the cap
+    assert '| big.log | four_percent | gp | 3 |' in o.stdout
+
+
+def _bn_gp_cap(o: Output, get: Get) -> None:
+    gp = o.report['real_logs']['rows'][1]
+    assert gp['method'] == 'gp' and 'more than 1 for one GP' in gp['skipped']
+
+
 def _bn_quiet(o: Output, get: Get) -> None:
     assert o.rc == 0 and not _progress(o) and _progress(get('base'))
 
@@ -623,6 +664,11 @@ BENCH_RUNS: dict[str, list[str]] = {
                '--sampler', 'parallel', '--quiet', '--seed', '1'],
     '--sk-spacing': ['--parts', 'a', '--methods', 'sklearn', '--sk-spacing', '8', '--quiet'],
     '--quiet': _OGM + ['--quiet'],
+    'c': ['--parts', 'c', '--logs', '{bigpath}', '--densities', 'four_percent', '--seeds', '3',
+          '--real-methods', 'ogm,gp', '--quiet'],
+    'c_cap': ['--parts', 'c', '--logs', '{bigpath}', '--densities', 'four_percent',
+              '--seeds', '3', '--real-methods', 'ogm,gp', '--gp-max-observations', '1',
+              '--quiet'],
 }
 
 BENCH: dict[str, Row] = {
@@ -642,6 +688,11 @@ BENCH: dict[str, Row] = {
     '--seed': Row('--seed', _bn_seed),
     '--sk-spacing': Row('--sk-spacing', _bn_sk_spacing),
     '--quiet': Row('--quiet', _bn_quiet),
+    '--logs': Row('c', _bn_real_logs),
+    '--densities': Row('c', _bn_real_logs),
+    '--seeds': Row('c', _bn_real_logs),
+    '--real-methods': Row('c', _bn_real_logs),
+    '--gp-max-observations': Row('c_cap', _bn_gp_cap),
 }
 
 
@@ -757,6 +808,8 @@ class Runner:
         for arg in extra:
             if arg == '{big}':
                 log = str(self.paths['big'])
+            elif arg == '{bigpath}':
+                argv.append(str(self.paths['big']))
             else:
                 argv.append(str(self.paths['params']) if arg == '{params}' else arg)
         if command == 'map-log':
