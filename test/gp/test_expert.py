@@ -607,8 +607,12 @@ def test_new_nodes_clear_the_kept_covariances():
     expert = _on_the_upper_length_bound()
     expert.fit(max_iter=3)
     assert expert._unit_memo
+    before = set(expert._unit_memo)
     expert.set_hyper(Hyperparameters(0.1, 1.0, 0.1))  # 10x below the nodes' length-scale
-    assert not expert._unit_memo
+    # the old nodes' covariances are gone; the factor at 0.1 keeps its own, on the new nodes
+    assert set(expert._unit_memo) == {0.1} and not before & {0.1}
+    np.testing.assert_array_equal(expert._unit_memo[0.1][1],
+                                  unit_covariance(Matern32(0.1, 1.0), expert.nodes)[0])
     expert.fit(max_iter=3)
     assert expert._unit_memo
     for length_scale, (_, k1, _) in expert._unit_memo.items():
