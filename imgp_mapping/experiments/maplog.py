@@ -544,8 +544,8 @@ def session_settings(config: MapLogConfig, profile: str | os.PathLike[str]) -> S
     the grid) from the ``profile``, as the node would load it, except ``integration_delay``,
     which is 0 offline (a pace option: a resumed node may use its own).
     """
-    if config.method == 'gp':
-        msg = "the session engine maps with 'imgp' or 'ogm', not 'gp'"
+    if config.method not in ('imgp', 'ogm'):
+        msg = f"the session engine maps with 'imgp' or 'ogm', not {config.method!r}"
         raise MapLogError(msg)
     own = {o.name: o for o in declarations(SessionConfig)}
     values = {k: v for k, v in load_profile(profile).items() if k in own}

@@ -131,6 +131,7 @@ def test_map_log_resumes_a_node_state_and_refuses_what_it_cannot_continue(
              (['--engine', 'batch', '--save-state', str(tmp_path / 'x'), *ogm],
               'need --engine session'),
              (['--method', 'gp', '--engine', 'session', '--quiet'], "not 'gp'"),
+             (['--method', 'tiled', '--engine', 'session', '--quiet'], "not 'tiled'"),
              (['--save-state', str(tmp_path / 'no' / 'x'), *ogm], 'folder is missing')]
     for k, (flags, why) in enumerate(cases):
         assert main([str(log), '--out', str(tmp_path / f'r{k}'), *flags]) == 2, flags
