@@ -42,8 +42,10 @@ from __future__ import annotations
 import math
 from typing import Any, Sequence
 
+from imgp_mapping.eval.roc import auc
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 __all__ = ['CLIP', 'WALL_BANDS', 'calibration', 'variance_error', 'wall_distance_bands']
 
@@ -154,9 +156,6 @@ def wall_distance_bands(points: NDArray[np.float64], prob: NDArray[np.float64],
     Each row: ``lo``, ``hi`` [m], ``count``, ``mean_probability`` and ``auc`` (every occupied
     point against this band's free points; None for an empty band or no occupied point).
     """
-    from imgp_mapping.eval.roc import auc
-    from scipy.spatial import cKDTree
-
     p, y = _check(prob, occupied)
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if pts.shape[0] != p.shape[0]:

@@ -485,8 +485,8 @@ def _names(text: str) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``bench``; return the exit code."""
     args = _parser().parse_args(argv)
-    parts = {s.strip() for s in args.parts.split(',') if s.strip()}
-    methods = [m.strip() for m in args.methods.split(',') if m.strip()]
+    parts = set(_names(args.parts))
+    methods = _names(args.methods)
     bad = [m for m in methods if m not in ('ogm', 'gp', 'imgp', 'sklearn')]
     if bad or not parts <= {'a', 'b', 'c'}:
         sys.stderr.write(f'bench: unknown methods {bad!r} or parts {sorted(parts)!r}\n')

@@ -432,16 +432,15 @@ def _heldout_report(split: HeldoutSplit, grid: GridSpec, prob: NDArray[np.float6
     if 0 < n_occ < split.n_points:
         aucs = {m: score_map(split, grid, prob, method=m)  # type: ignore[arg-type]
                 for m in LOOKUPS}
-    at = lookup(grid, prob, split.points, method=config.lookup)
+    at = np.clip(lookup(grid, prob, split.points, method=config.lookup), 0.0, 1.0)
     var_at = lookup(grid, np.where(np.isfinite(var), var, np.nan), split.points,
                     method=config.lookup, outside=math.nan)
     return {'seed': config.heldout_seed, 'blocks': [list(b) for b in split.blocks],
             'test_points': split.n_points, 'occupied_points': n_occ,
             'auc': aucs[config.lookup], 'lookup': config.lookup, 'auc_by_lookup': aucs,
-            **calibration(np.clip(at, 0.0, 1.0), split.occupied),
-            'variance_error': variance_error(var_at, np.clip(at, 0.0, 1.0), split.occupied),
-            'free_by_wall_distance': wall_distance_bands(split.points, np.clip(at, 0.0, 1.0),
-                                                         split.occupied)}
+            **calibration(at, split.occupied),
+            'variance_error': variance_error(var_at, at, split.occupied),
+            'free_by_wall_distance': wall_distance_bands(split.points, at, split.occupied)}
 
 
 def write_outputs(result: MapLogResult, out: pathlib.Path) -> None:

@@ -543,63 +543,58 @@ def cross_covariance(kernel: Kernel, x: NDArray[np.float64], ns: NodeSet, *,
     m = x.shape[0]
     out = np.empty((len(ns), m))
     if len(ns) and m:
-        if (getattr(kernel, 'precision', 'float64') == 'float32'
-                and ns.n_nodes * m >= _FLOAT32_MIN_ENTRIES):
-            _cross_float32(kernel, x, ns, out)
-        elif ns.n_nodes * m <= _BLOCK_ENTRIES:
+        single = (getattr(kernel, 'precision', 'float64') == 'float32'
+                  and ns.n_nodes * m >= _FLOAT32_MIN_ENTRIES)
+        if not single and ns.n_nodes * m <= _BLOCK_ENTRIES:
             r = cdist(ns.nodes, x)
             k = kernel.evaluate_unit(r, out=r, scratch=np.empty_like(r))
             out[:] = ns.weight_matrix() @ k
         else:
-            # Tiles of up to _CROSS_TILE_NODES nodes (whole observations) by
-            # _CROSS_TILE_POINTS points, so the kernel's temporaries stay in cache.
-            step = min(m, _CROSS_TILE_POINTS)
-            rows = max(a1 - a0 for _, _, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES))
-            r_buf, e_buf = np.empty(rows * step), np.empty(rows * step)
-            for i0, i1, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES):
-                wt = ns.range_weight_matrix(i0, i1)
-                for j in range(0, m, step):
-                    pts = x[j:j + step]
-                    r = r_buf[:(a1 - a0) * pts.shape[0]].reshape(a1 - a0, pts.shape[0])
-                    cdist(ns.nodes[a0:a1], pts, out=r)
-                    k = kernel.evaluate_unit(r, out=r, scratch=e_buf[:r.size].reshape(r.shape))
-                    out[i0:i1, j:j + step] = wt @ k
+            _cross_tiles(kernel, x, ns, out, single=single)
         out *= kernel.signal_var
     return out if transpose else out.T
 
 
-def _cross_float32(kernel: Kernel, x: NDArray[np.float64], ns: NodeSet,
-                   out: NDArray[np.float64]) -> None:
+def _cross_tiles(kernel: Kernel, x: NDArray[np.float64], ns: NodeSet,
+                 out: NDArray[np.float64], *, single: bool) -> None:
     """
-    Write ``W^T K(nodes, x) / sf2`` into ``out`` in single precision (``kernel.precision``).
+    Write ``W^T K(nodes, x) / sf2`` into ``out``, tile by tile.
 
-    Coordinates are taken relative to the points' centre before they are rounded, so the
-    distances keep float32's relative accuracy at the scale of the expert, not of the map;
-    the tiles are those of the double-precision path.
+    Tiles of up to ``_CROSS_TILE_NODES`` nodes (whole observations) by ``_CROSS_TILE_POINTS``
+    points, so the kernel's temporaries stay in cache. ``single`` (``kernel.precision``
+    float32): the distances, the kernel and the reduction in single precision, the
+    coordinates taken relative to the points' centre before they are rounded, so the distances
+    keep float32's relative accuracy at the scale of the expert, not of the map.
     """
-    centre = x.mean(axis=0)
-    px, py = (x - centre).astype(np.float32).T
-    nodes = (ns.nodes - centre).astype(np.float32)
     m = x.shape[0]
     step = min(m, _CROSS_TILE_POINTS)
     rows = max(a1 - a0 for _, _, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES))
-    r_buf = np.empty(rows * step, dtype=np.float32)
-    d_buf = np.empty(rows * step, dtype=np.float32)
-    e_buf = np.empty(rows * step, dtype=np.float32)
+    dtype = np.float32 if single else np.float64
+    r_buf, e_buf = np.empty(rows * step, dtype=dtype), np.empty(rows * step, dtype=dtype)
+    if single:
+        d_buf = np.empty(rows * step, dtype=np.float32)
+        centre = x.mean(axis=0)
+        px, py = (x - centre).astype(np.float32).T
+        nodes = (ns.nodes - centre).astype(np.float32)
     for i0, i1, a0, a1 in ns.row_blocks(_CROSS_TILE_NODES):
-        wt = ns.range_weight_matrix(i0, i1).astype(np.float32)
-        nx, ny = nodes[a0:a1, 0:1], nodes[a0:a1, 1:2]
+        wt = ns.range_weight_matrix(i0, i1)
+        if single:
+            wt = wt.astype(np.float32)
+            nx, ny = nodes[a0:a1, 0:1], nodes[a0:a1, 1:2]
         for j in range(0, m, step):
             j1 = min(j + step, m)
             shape = (a1 - a0, j1 - j)
             r = r_buf[:shape[0] * shape[1]].reshape(shape)
-            d = d_buf[:r.size].reshape(shape)
-            np.subtract(nx, px[None, j:j1], out=r)
-            np.multiply(r, r, out=r)
-            np.subtract(ny, py[None, j:j1], out=d)
-            np.multiply(d, d, out=d)
-            r += d
-            np.sqrt(r, out=r)
+            if single:
+                d = d_buf[:r.size].reshape(shape)
+                np.subtract(nx, px[None, j:j1], out=r)
+                np.multiply(r, r, out=r)
+                np.subtract(ny, py[None, j:j1], out=d)
+                np.multiply(d, d, out=d)
+                r += d
+                np.sqrt(r, out=r)
+            else:
+                cdist(ns.nodes[a0:a1], x[j:j1], out=r)
             k = kernel.evaluate_unit(r, out=r, scratch=e_buf[:r.size].reshape(shape))
             out[i0:i1, j:j1] = wt @ k
 

@@ -293,12 +293,12 @@ class GPExpert(HyperparameterLearning):
     @single_blas
     def _factorise(self, distances: list[NDArray[np.float64]] | None = None) -> None:
         """Factorise ``K + sn2 I`` at the current hyperparameters (Alg. 2.1, line 2)."""
-        k = self._memo_covariance() if distances is None else None
-        if k is None and distances is None and learning.REUSE_COVARIANCES:
-            # Kept at this l: after the next sweep moves units, refactorising costs the node
-            # pairs of the units that joined only (the same K bit for bit).
+        if distances is None and learning.REUSE_COVARIANCES:
+            # The unit covariance kept at this l (made and kept if missing): after the next
+            # sweep moves units, refactorising costs the joined units' node pairs only (the
+            # same K bit for bit).
             k = self.hyper.signal_var * self._unit_covariance(self.hyper.length_scale)[0]
-        if k is None:
+        else:
             k = observation_covariance(self.kernel, self._nodes, distances=distances)
         k[np.diag_indices_from(k)] += self.hyper.noise_var
         try:

@@ -236,13 +236,6 @@ class HyperparameterLearning(ABC):
                 memo.pop(next(iter(memo)))
         return k, dk
 
-    def _memo_covariance(self) -> NDArray[np.float64] | None:
-        """Return ``K`` at the current hyperparameters from the memo, or ``None``."""
-        length_scale = self.hyper.length_scale
-        if not REUSE_COVARIANCES or length_scale not in self._unit_memo:
-            return None
-        return self.hyper.signal_var * self._unit_covariance(length_scale)[0]
-
     def _forget_rows(self, index: NDArray[np.intp]) -> None:
         """Cut the sorted observation positions ``index`` out of the kept covariances."""
         for key, (m, k, dk) in list(self._unit_memo.items()):
