@@ -28,7 +28,7 @@ consistent, and valid scans sent afterwards are mapped (issue 16, point 3).
 import math
 
 from geometry_msgs.msg import PoseStamped
-from hypothesis import event, given, HealthCheck, settings, strategies as st
+from hypothesis import event, example, given, HealthCheck, settings, strategies as st
 from imgp_mapping.geometry.observations import ObservationError
 from imgp_mapping.online.session import MappingSession, SessionConfig, SessionError
 from imgp_mapping.ros import convert
@@ -165,6 +165,42 @@ def feed(session, scan_msg, pose_msg):
         return None
 
 
+def beams_along_a_wall():
+    """
+    Return a scan and a pose that are hostile in form and plausible in content.
+
+    Six max-range beams from the origin (its quaternion's w is 1e308, which normalises to no
+    rotation) run along the scenario's bottom wall and pass through cells the valid scans hit:
+    they bring the hit cells' mean to 0.5975, which a fixed bound of 0.6 refused (found by
+    hypothesis in CI).
+    """
+    scan = LaserScan(angle_min=0.0, angle_max=0.0390625, angle_increment=0.0078125,
+                     range_max=8.0, ranges=[8.0] * 6)
+    pose = PoseStamped()
+    pose.pose.orientation.w = 1e308
+    return scan, pose
+
+
+def settle(session):
+    """Step ``session`` until it is idle (30 steps at most); return its last map, or None."""
+    snap = None
+    for _ in range(30):
+        snap = session.step() or snap
+        if session.idle:
+            break
+    return snap
+
+
+def prob_at(snap, points):
+    """Return the map's probability at ``points``; 0.5 (unknown) outside it or with no map."""
+    out = np.full(len(points), 0.5)
+    if snap is not None:
+        rows, cols = snap.grid.world_to_index(points)
+        inside = snap.grid.contains(rows, cols)
+        out[inside] = snap.prob[rows[inside], cols[inside]]
+    return out
+
+
 @pytest.mark.parametrize('backend, bounds, examples', [
     ('ogm', None, 60), ('ogm', (-1.0, -1.0, 23.0, 19.0), 30),
     ('imgp', (-1.0, -1.0, 23.0, 19.0), 12)])
@@ -177,11 +213,14 @@ def test_hostile_messages_never_break_the_session_and_valid_data_is_mapped_after
     @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck))
     @given(st.lists(st.tuples(scan_msgs(), pose_msgs()), min_size=1, max_size=6),
            st.integers(0, 3))
+    @example(burst=[beams_along_a_wall()], steps_between=0)
     def run(burst, steps_between):
         session = MappingSession(config, rng=np.random.default_rng(0))
+        alone = MappingSession(config, rng=np.random.default_rng(0))  # the burst, nothing else
         buffered = 0
         for scan_msg, pose_msg in burst:
             n = feed(session, scan_msg, pose_msg)
+            feed(alone, scan_msg, pose_msg)
             event('a hostile scan refused' if n is None else
                   'a hostile scan buffered with beams' if n else 'a hostile scan without beams')
             buffered += n or 0
@@ -203,11 +242,7 @@ def test_hostile_messages_never_break_the_session_and_valid_data_is_mapped_after
                 assert bounds is None and 'max_cells' in str(e), e
                 event('valid scans refused: the hostile ones took max_cells')
                 return
-        snap = None
-        for _ in range(30):
-            snap = session.step() or snap
-            if session.idle:
-                break
+        snap = settle(session)
         assert session.idle and snap is not None
         assert session.pending_beams == 0 and session.failure_counts == (0, 0)
         # every beam buffered was offered to the admission rule; those admitted are mapped
@@ -216,6 +251,10 @@ def test_hostile_messages_never_break_the_session_and_valid_data_is_mapped_after
         assert np.isfinite(snap.prob).all() and ((snap.prob >= 0) & (snap.prob <= 1)).all()
         rows, cols = snap.grid.world_to_index(hits)
         assert snap.grid.contains(rows, cols).all()
-        assert snap.prob[rows, cols].mean() > 0.6
+        # The valid scans are mapped: their hit cells read occupied, and more so than after
+        # the burst alone. Not a fixed bound on their own: a plausible hostile scan (a valid
+        # pose, max-range beams along a wall) is data too, and may rightly pass through them.
+        mapped, before = snap.prob[rows, cols], prob_at(settle(alone), hits)
+        assert mapped.mean() > 0.5 and (mapped - before).mean() > 0.05
 
     run()
