@@ -107,6 +107,9 @@ mapper:
     # upper bound of the GP experts' length-scale [m]; inf: the model's own (the mixture's 1 m,
     # OM_GP's 20 m) [0.001, inf]
     max_length_scale: .inf
+    # lower bound of the GP experts' noise variance sn2 (the noise floor); 0: the model's own (the
+    # mixture's 0.1, OM_GP's 1e-4) [0, 10]
+    min_noise_var: 0.0
     # Clenshaw-Curtis panel length of the integral kernels, in length-scales (Eq. 7) [0.05, 100]
     quadrature_panel_length: 2.0
     # Clenshaw-Curtis nodes per panel [2, 1023]

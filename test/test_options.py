@@ -287,7 +287,7 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # the bag of the maps published (+3); the Foxglove live view's port and address (+2);
     # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
     # experts a step trains (+3)
-    assert len(names) == len(set(names)) == 85
+    assert len(names) == len(set(names)) == 86
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}

@@ -132,7 +132,7 @@ def run_baseline(method: str, grid: GridSpec, beams: Beams, config: MapLogConfig
 def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: MapLogConfig,
            show: bool) -> MethodOutput:
     """Map observations with one GP (OM_GP), predicting the cells of ``mask``."""
-    from imgp_mapping.gp.expert import cap_length_scale
+    from imgp_mapping.gp.expert import cap_length_scale, floor_noise_var
     from imgp_mapping.models.adapters import GPModel
     from imgp_mapping.models.omgp import OMGPConfig
 
@@ -144,6 +144,10 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
     if math.isfinite(config.experts.max_length_scale):
         bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
                                          float(config.experts.max_length_scale))
+        gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
+    if config.experts.min_noise_var > 0:
+        bounds, hyper = floor_noise_var(gp_config.bounds, gp_config.hyper,
+                                        float(config.experts.min_noise_var))
         gp_config = replace(gp_config, bounds=bounds, hyper=hyper)
     model = GPModel(gp_config)
     bars: list[Progress] = []
@@ -224,13 +228,16 @@ def run_imgp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_],
 
 
 def hyper_summary(model: Any, config: Any) -> dict[str, Any]:
-    """Quantiles (0, 0.5, 1) of the experts' theta, and the share on the bounds of ``l``."""
+    """Quantiles (0, 0.5, 1) of the experts' theta, and the shares on the bounds of theta."""
     hypers = [e.hyper for e in model.experts.values()]
     length = np.array([h.length_scale for h in hypers])
     noise = np.array([h.noise_var for h in hypers])
     lo, hi = config.bounds.length_scale
+    floor, top = config.bounds.noise_var
     return {'length_scale': np.quantile(length, [0, 0.5, 1]).tolist(),
             'noise_var': np.quantile(noise, [0, 0.5, 1]).tolist(),
             'length_scale_bounds': [lo, hi],
             'share_at_length_bounds': float(np.mean((length <= lo * 1.001)
-                                                    | (length >= hi * 0.999)))}
+                                                    | (length >= hi * 0.999))),
+            'noise_var_bounds': [floor, top],
+            'share_at_noise_floor': float(np.mean(noise <= floor * 1.001))}

@@ -33,8 +33,9 @@ the changes of :mod:`~imgp_mapping.gp.fitting`, this makes learning and predicti
 experts faster at the same AUC and learned ``l`` (docs/results.md, "Implementation timings").
 Every public method runs on one BLAS thread (:func:`~imgp_mapping.gp.linalg.one_blas_thread`).
 
-``GPError``, ``Hyperparameters``, ``HyperBounds``, ``cap_length_scale``, ``cholesky_jitter``
-and ``QuadratureConfig`` are re-exported here for the modules that import them from this one.
+``GPError``, ``Hyperparameters``, ``HyperBounds``, ``cap_length_scale``, ``floor_noise_var``,
+``cholesky_jitter`` and ``QuadratureConfig`` are re-exported here for the modules that import
+them from this one.
 
 """
 
@@ -48,7 +49,8 @@ from imgp_mapping.gp import learning
 from imgp_mapping.gp.covariances import (cross_covariance, expand_observations,
                                          node_cross_covariance, NodeSet,
                                          observation_covariance, self_covariance)
-from imgp_mapping.gp.hyper import cap_length_scale, GPError, HyperBounds, Hyperparameters
+from imgp_mapping.gp.hyper import (cap_length_scale, floor_noise_var, GPError, HyperBounds,
+                                   Hyperparameters)
 from imgp_mapping.gp.kernels import Kernel, Matern32
 from imgp_mapping.gp.learning import HyperparameterLearning, kept_prefix
 from imgp_mapping.gp.linalg import cholesky_jitter, delete_factor_rows, single_blas
@@ -58,7 +60,7 @@ from numpy.typing import NDArray
 from scipy.linalg import blas, cho_solve, cholesky, lapack, LinAlgError, solve_triangular
 
 __all__ = ['GPError', 'GPExpert', 'HyperBounds', 'Hyperparameters', 'KernelFactory',
-           'QuadratureConfig', 'cap_length_scale', 'cholesky_jitter']
+           'QuadratureConfig', 'cap_length_scale', 'cholesky_jitter', 'floor_noise_var']
 
 # A kernel family: builds the point kernel of a length-scale [m] and a signal variance, e.g.
 # a Kernel subclass itself.

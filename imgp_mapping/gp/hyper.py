@@ -26,7 +26,7 @@ from imgp_mapping.gp.kernels import Matern32
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['GPError', 'HyperBounds', 'Hyperparameters', 'cap_length_scale']
+__all__ = ['GPError', 'HyperBounds', 'Hyperparameters', 'cap_length_scale', 'floor_noise_var']
 
 
 class GPError(ValueError):
@@ -106,3 +106,20 @@ def cap_length_scale(bounds: HyperBounds, hyper: Hyperparameters, top: float
     low = min(bounds.length_scale[0], 0.5 * top)
     return (replace(bounds, length_scale=(low, top)),
             replace(hyper, length_scale=min(hyper.length_scale, top)))
+
+
+def floor_noise_var(bounds: HyperBounds, hyper: Hyperparameters, floor: float
+                    ) -> tuple[HyperBounds, Hyperparameters]:
+    """
+    Return ``bounds`` and ``hyper`` with the noise variance's lower bound at ``floor``.
+
+    The upper bound rises to ``floor`` if it was lower, and the initial noise variance is
+    raised to ``floor`` if it was below it (it is kept where it is above).
+
+    """
+    if not (np.isfinite(floor) and floor > 0):
+        msg = f'the noise floor must be a finite number > 0, got {floor!r}'
+        raise GPError(msg)
+    top = max(bounds.noise_var[1], floor)
+    return (replace(bounds, noise_var=(floor, top)),
+            replace(hyper, noise_var=max(hyper.noise_var, floor)))

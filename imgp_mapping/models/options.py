@@ -76,6 +76,9 @@ class ExpertOptions(OptionGroup):
     max_length_scale: float = option(math.inf, "upper bound of the GP experts' length-scale "
                                      "[m]; inf: the model's own (the mixture's 1 m, OM_GP's "
                                      '20 m)', low=1e-3, high=math.inf)
+    min_noise_var: float = option(0.0, "lower bound of the GP experts' noise variance sn2 (the "
+                                  "noise floor); 0: the model's own (the mixture's 0.1, OM_GP's "
+                                  '1e-4)', low=0.0, high=10.0)
     quadrature_panel_length: float = option(2.0, 'Clenshaw-Curtis panel length of the integral '
                                             'kernels, in length-scales (Eq. 7)', low=0.05,
                                             high=100.0)

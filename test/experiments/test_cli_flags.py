@@ -267,6 +267,13 @@ def _ml_max_length_scale(o: Output, get: Get) -> None:
     assert hyper['length_scale_bounds'][1] == 0.2 and max(hyper['length_scale']) <= 0.2
 
 
+def _ml_min_noise_var(o: Output, get: Get) -> None:
+    hyper, base = o.report['expert_hyperparameters'], get('base').report
+    assert base['expert_hyperparameters']['noise_var_bounds'][0] == 0.1  # the mixture's own
+    assert hyper['noise_var_bounds'][0] == 0.3 and min(hyper['noise_var']) >= 0.3
+    _differs(o, get('base'))
+
+
 def _ml_quiet(o: Output, get: Get) -> None:
     assert o.rc == 0 and not _progress(o) and _progress(get('base'))
 
@@ -355,6 +362,7 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     'iterations3': ['--iterations', '3'],
     '--learn': ['--iterations', '3', '--learn', 'changed'],
     '--max-length-scale': ['--max-length-scale', '0.2'],
+    '--min-noise-var': ['--min-noise-var', '0.3'],
     '--quiet': ['--quiet'],
     '--learn-iters': ['--learn-iters', '0'],
     '--initial-learn-iters': ['--initial-learn-iters', '0'],
@@ -444,6 +452,7 @@ MAPLOG: dict[str, Row] = {
     '--learn': Row('--learn', _ml_learn,
                    note='skipping unchanged experts must not change the map: the same map'),
     '--max-length-scale': Row('--max-length-scale', _ml_max_length_scale),
+    '--min-noise-var': Row('--min-noise-var', _ml_min_noise_var),
     '--quiet': Row('--quiet', _ml_quiet),
     # the model's options map-log gained when it composed the model's groups whole
     '--learn-iters': Row('--learn-iters', _differs_from('base', learn_iters=0)),

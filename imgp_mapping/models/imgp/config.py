@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import math
 from typing import Any, Iterator, Literal
 
-from imgp_mapping.gp.expert import cap_length_scale, HyperBounds, Hyperparameters
+from imgp_mapping.gp.expert import cap_length_scale, floor_noise_var, HyperBounds, Hyperparameters
 from imgp_mapping.gp.quadrature import QuadratureConfig
 from imgp_mapping.models.imgp.gates.graph import GateConfig, LocationMode
 from imgp_mapping.models.options import (ConvergenceOptions, ExpertOptions, GateOptions,
@@ -265,7 +265,8 @@ class IMGPConfig:
         Every option ``config`` holds (its groups included) is carried
         (:func:`~imgp_mapping.options.carry`); the others keep their defaults. An
         :class:`~imgp_mapping.models.options.ExpertOptions` group also sets ``quadrature``
-        and, where finite, ``max_length_scale`` (:meth:`with_max_length_scale`).
+        and, where finite, ``max_length_scale`` (:meth:`with_max_length_scale`); a
+        ``min_noise_var`` above 0 sets the noise floor (:func:`floor_noise_var`).
 
         """
         experts = next((v for v in _groups_of(config) if isinstance(v, ExpertOptions)), None)
@@ -274,6 +275,9 @@ class IMGPConfig:
         mix = carry(config, cls, **changes)
         if experts is not None and math.isfinite(experts.max_length_scale):
             mix = mix.with_max_length_scale(experts.max_length_scale)
+        if experts is not None and experts.min_noise_var > 0:
+            bounds, hyper = floor_noise_var(mix.bounds, mix.hyper, experts.min_noise_var)
+            mix = dataclasses.replace(mix, bounds=bounds, hyper=hyper)
         return mix
 
     def with_max_length_scale(self, top: float) -> IMGPConfig:

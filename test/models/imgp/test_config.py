@@ -97,3 +97,23 @@ def test_with_max_length_scale_refuses_a_bad_top(top):
     with pytest.raises(IMGPError, match=f'max length-scale must be a finite number > 0, '
                                         f'got {top!r}'):
         IMGPConfig().with_max_length_scale(top)
+
+
+def test_min_noise_var_sets_the_experts_noise_floor_and_zero_keeps_the_mixtures_own():
+    from imgp_mapping.gp.hyper import floor_noise_var, GPError, HyperBounds, Hyperparameters
+    from imgp_mapping.models.options import ExpertOptions
+
+    own = IMGPConfig.from_options(ExpertOptions())
+    assert own.bounds == IMGPConfig().bounds and own.bounds.noise_var == (0.1, 10.0)
+    assert own.hyper == IMGPConfig().hyper
+    raised = IMGPConfig.from_options(ExpertOptions(min_noise_var=0.3, max_length_scale=0.2))
+    assert raised.bounds.noise_var == (0.3, 10.0) and raised.hyper.noise_var == 0.3
+    assert raised.bounds.length_scale == (0.05, 0.2)  # the other bound still applies
+    lowered = IMGPConfig.from_options(ExpertOptions(min_noise_var=0.01))
+    assert lowered.bounds.noise_var == (0.01, 10.0) and lowered.hyper.noise_var == 0.1
+    # a floor above the upper bound lifts it; a bad floor is refused
+    bounds, hyper = floor_noise_var(HyperBounds(noise_var=(1e-4, 0.5)), Hyperparameters(), 2.0)
+    assert bounds.noise_var == (2.0, 2.0) and hyper.noise_var == 2.0
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(GPError, match='noise floor must be a finite number > 0'):
+            floor_noise_var(HyperBounds(), Hyperparameters(), bad)
