@@ -37,7 +37,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
 __all__ = ['plot_scenario', 'plot_map', 'plot_variance', 'plot_roc', 'draw_world', 'new_figure',
-           'save_figure', 'plot_toy']
+           'save_figure', 'plot_toy', 'plot_comparison', 'widest_difference']
 
 PathLike = str | os.PathLike[str]
 
@@ -240,3 +240,95 @@ def plot_toy(result: ToyResult, out: PathLike) -> list[str]:
     paths.append(os.path.join(out, 'fig2c_toy_imgp.png'))
     save_figure(fig, paths[-1])
     return paths
+
+
+#: ``(probability, variance or None, (origin_x, origin_y), resolution)`` of a saved map
+SavedMap = tuple[NDArray[np.float64], 'NDArray[np.float64] | None', tuple[float, float], float]
+
+
+def _extent(saved: SavedMap) -> tuple[float, float, float, float]:
+    prob, _, (x0, y0), res = saved
+    return (x0, x0 + prob.shape[1] * res, y0, y0 + prob.shape[0] * res)
+
+
+def widest_difference(a: SavedMap, b: SavedMap, size: float) -> tuple[float, float, float, float]:
+    """
+    Return the ``size``-metre square ``(x0, x1, y0, y1)`` where two maps differ most.
+
+    The maps are compared on ``b``'s cells (``a`` is looked up at their centres, 0.5 outside
+    it): the square's mean absolute difference of probability is the largest.
+    """
+    from scipy.ndimage import uniform_filter
+
+    pa, _, (ax0, ay0), ares = a
+    pb, _, (bx0, by0), bres = b
+    rows, cols = np.indices(pb.shape)
+    ra = np.floor((by0 + (rows + 0.5) * bres - ay0) / ares).astype(np.intp)
+    ca = np.floor((bx0 + (cols + 0.5) * bres - ax0) / ares).astype(np.intp)
+    inside = (ra >= 0) & (ra < pa.shape[0]) & (ca >= 0) & (ca < pa.shape[1])
+    looked = np.full(pb.shape, 0.5)
+    looked[inside] = pa[ra[inside], ca[inside]]
+    cells = max(1, min(int(round(size / bres)), *pb.shape))
+    # the filter's value at a cell is the mean over the window centred there: keep the
+    # centres whose window lies inside the map, indexed by the window's first row and column
+    score = uniform_filter(np.abs(looked - pb), size=cells, mode='constant')
+    half = cells // 2
+    starts = (pb.shape[0] - cells + 1, pb.shape[1] - cells + 1)
+    inner = score[half:half + starts[0], half:half + starts[1]]
+    r, c = np.unravel_index(int(np.argmax(inner)), starts)
+    x0, y0 = bx0 + c * bres, by0 + r * bres
+    return (x0, x0 + cells * bres, y0, y0 + cells * bres)
+
+
+def plot_comparison(grid_map: SavedMap, gp_map: SavedMap, path: PathLike, *, title: str = '',
+                    labels: tuple[str, str] = ('log-odds grid', 'OM_IMGP'),
+                    zoom: float = 8.0) -> tuple[float, float, float, float]:
+    """
+    Draw a grid's map, a GP's map and its variance side by side, and the same three zoomed.
+
+    Every panel has the same scale (metres, equal aspect); the maps are drawn as a map viewer
+    draws them (white free, black occupied). The zoom is the ``zoom``-metre square where the
+    two maps differ most (:func:`widest_difference`), framed in the top row. Return the
+    zoom's ``(x0, x1, y0, y1)``.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    box = widest_difference(grid_map, gp_map, zoom)
+    var = gp_map[1]
+    if var is None:
+        msg = 'the GP map needs its variance'
+        raise ValueError(msg)
+    finite = var[np.isfinite(var)]
+    vmax = float(np.quantile(finite, 0.99)) if finite.size else 1.0
+    width, height = _extent(gp_map)[1] - _extent(gp_map)[0], \
+        _extent(gp_map)[3] - _extent(gp_map)[2]
+    fig = Figure(figsize=(15.0, 5.0 * max(0.6, min(1.6, height / width)) + 5.0))
+    FigureCanvasAgg(fig)
+    panels = [(grid_map[0], grid_map, 'gray_r', 0.0, 1.0, labels[0]),
+              (gp_map[0], gp_map, 'gray_r', 0.0, 1.0, labels[1]),
+              (var, gp_map, 'viridis', 0.0, max(vmax, 1e-12), f'{labels[1]} variance')]
+    for i, (values, saved, cmap, lo, hi, name) in enumerate(panels):
+        for row, zoomed in ((0, False), (1, True)):
+            ax = fig.add_subplot(2, 3, 3 * row + i + 1)
+            im = ax.imshow(values, origin='lower', extent=_extent(saved), cmap=cmap, vmin=lo,
+                           vmax=hi, interpolation='nearest')
+            ax.set_aspect('equal')
+            if zoomed:
+                ax.set_xlim(box[0], box[1])
+                ax.set_ylim(box[2], box[3])
+                ax.set_title(f'{name}, zoom', fontsize=9)
+            else:
+                ax.add_patch(Rectangle((box[0], box[2]), box[1] - box[0], box[3] - box[2],
+                                       fill=False, edgecolor='tab:red', linewidth=1.0))
+                ax.set_title(name, fontsize=9)
+            ax.set_xlabel('x [m]', fontsize=8)
+            ax.set_ylabel('y [m]', fontsize=8)
+            ax.tick_params(labelsize=7)
+            fig.colorbar(im, ax=ax, shrink=0.8,
+                         label='variance' if cmap == 'viridis' else 'p(occupied)')
+    if title:
+        fig.suptitle(title, fontsize=10)
+    save_figure(fig, path, dpi=90)
+    return box

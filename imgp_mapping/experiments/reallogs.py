@@ -27,6 +27,10 @@ and no admission, so that every method maps the same beams of the same training 
 - per row: held-out AUC, Brier score, negative log-likelihood and expected calibration error
   (:mod:`imgp_mapping.eval.calibration`), wall time and peak memory.
 
+With ``keep`` (``bench`` keeps them in its ``real_logs`` folder), each log and density also
+gets a picture: the grid, OM_IMGP and its variance side by side and zoomed where they differ
+most, of the first seed that has both (``compare-<log>-<density>.png``).
+
 The summary holds the mean over the seeds of each (log, density, method). A log that is not
 in ``IMGP_DATA_DIR`` is reported as missing, not run. ``logs`` may also name a file.
 
@@ -94,6 +98,7 @@ def real_logs(*, logs: Sequence[str], densities: Sequence[str], methods: Sequenc
         msg = f'unknown densities or methods: {unknown!r}'
         raise ValueError(msg)
     rows: list[dict[str, Any]] = []
+    figures: list[str] = []
     missing = []
     order = [m for m in METHODS if m in methods]
     with tempfile.TemporaryDirectory() as tmp:
@@ -119,8 +124,44 @@ def real_logs(*, logs: Sequence[str], densities: Sequence[str], methods: Sequenc
                         rows.append(row)
                         if show:
                             sys.stderr.write(_line(row) + '\n')
+                if keep is not None:
+                    figure = _comparison(rows, path, density, folder)
+                    if figure is not None:
+                        figures.append(figure)
     return {'rows': rows, 'summary': _summary(rows), 'missing_logs': missing,
-            'densities': {d: DENSITIES[d] for d in densities}, 'seeds': list(seeds)}
+            'densities': {d: DENSITIES[d] for d in densities}, 'seeds': list(seeds),
+            'figures': figures}
+
+
+def _comparison(rows: Sequence[dict[str, Any]], path: pathlib.Path, density: str,
+                folder: pathlib.Path) -> str | None:
+    """
+    Draw the grid and OM_IMGP of the first seed that has both (point 4 of issue 17).
+
+    Return the figure's path, or None when no seed has both rows.
+    """
+    from imgp_mapping.experiments.plotting import plot_comparison
+
+    done = {(r['method'], r['seed']) for r in rows if r['log'] == path.name
+            and r['density'] == density and r.get('auc') is not None}
+    seeds = sorted(s for m, s in done if m == 'imgp' and ('ogm', s) in done)
+    if not seeds:
+        return None
+    seed = seeds[0]
+    maps = [_saved(folder / f'{path.name}-{density}-{m}-{seed}') for m in ('ogm', 'imgp')]
+    scan_stride, beam_stride = DENSITIES[density]
+    figure = folder / f'compare-{path.name.split(".")[0]}-{density}.png'
+    plot_comparison(maps[0], maps[1], figure,
+                    title=f'{path.name}, {density} of the beams (scan stride {scan_stride}, '
+                          f'beam stride {beam_stride}), held-out seed {seed}, the same beams')
+    return str(figure)
+
+
+def _saved(out: pathlib.Path) -> tuple[Any, Any, tuple[float, float], float]:
+    """Return ``map-log``'s saved map in ``out`` (``map.npz``) as the figure reads it."""
+    with np.load(out / 'map.npz') as z:
+        return (z['probability'], z['variance'], (float(z['origin'][0]), float(z['origin'][1])),
+                float(z['resolution']))
 
 
 def _line(row: dict[str, Any]) -> str:

@@ -179,3 +179,23 @@ def test_part_c_runs_every_method_on_the_same_beams_and_averages_the_seeds(
     assert rows[1]['method'] == 'gp' and 'more than 100' in rows[1]['skipped']
     assert main(['--out', str(tmp_path / 'o3'), '--parts', 'c', '--densities', 'half',
                  '--quiet']) == 2
+
+
+def test_part_c_draws_the_grid_beside_om_imgp_for_each_log_and_density(tmp_path: Path) -> None:
+    from test_maplog import _simulated_log
+
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=400, n_beams=30)
+    out = tmp_path / 'out'
+    assert main(['--out', str(out), '--parts', 'c', '--logs', str(log), '--densities',
+                 'four_percent', '--seeds', '0', '--real-methods', 'ogm,imgp', '--quiet']) == 0
+    result = json.loads((out / 'bench.json').read_text())['real_logs']
+    assert all('error' not in r for r in result['rows']), result['rows']
+    figure = out / 'real_logs' / 'compare-sim-four_percent.png'
+    assert result['figures'] == [str(figure)]
+    assert figure.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    # no figure without both maps
+    assert main(['--out', str(tmp_path / 'o2'), '--parts', 'c', '--logs', str(log),
+                 '--densities', 'four_percent', '--seeds', '0', '--real-methods', 'ogm',
+                 '--quiet']) == 0
+    assert json.loads((tmp_path / 'o2' / 'bench.json').read_text())['real_logs']['figures'] == []

@@ -53,3 +53,27 @@ def test_core_modules_do_not_import_matplotlib():
             'print(any(m.split(".")[0] == "matplotlib" for m in sys.modules))\n')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == 'False'
+
+
+def test_the_comparison_zooms_where_the_maps_differ(tmp_path):
+    from imgp_mapping.experiments.plotting import plot_comparison, widest_difference
+
+    # The grid's map on 0.1 m cells from (-5, -3), the GP's on 0.2 m cells from (-4, -2): they
+    # agree but for a 2 m square whose lower left corner is at (3, 4).
+    fine = np.full((100, 120), 0.3)
+    coarse = np.full((45, 55), 0.3)
+    coarse[30:40, 35:45] = 0.9
+    grid_map = (fine, None, (-5.0, -3.0), 0.1)
+    gp_map = (coarse, np.linspace(0.0, 1.0, coarse.size).reshape(coarse.shape),
+              (-4.0, -2.0), 0.2)
+    x0, x1, y0, y1 = widest_difference(grid_map, gp_map, 2.0)
+    assert (x1 - x0, y1 - y0) == pytest.approx((2.0, 2.0))
+    assert (x0, y0) == pytest.approx((3.0, 4.0))
+    # a larger window still holds the whole square
+    x0, x1, y0, y1 = widest_difference(grid_map, gp_map, 4.0)
+    assert x0 <= 3.0 and x1 >= 5.0 and y0 <= 4.0 and y1 >= 6.0
+    box = plot_comparison(grid_map, gp_map, tmp_path / 'compare.png', zoom=2.0, title='t')
+    assert box == pytest.approx((3.0, 5.0, 4.0, 6.0))
+    assert (tmp_path / 'compare.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    with pytest.raises(ValueError, match='variance'):
+        plot_comparison(gp_map, grid_map, tmp_path / 'no.png')
