@@ -23,7 +23,7 @@ weights.
 
 from __future__ import annotations
 
-from typing import Iterable, TYPE_CHECKING
+from typing import Any, Iterable, TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,7 +42,7 @@ def predict_points(model: IMGPMap, points: NDArray[np.float64], mode: str,
     Return one sample of ``model``'s prediction at ``(m, 2)`` points by ``mode``.
 
     ``keys``: distinct names of the points, so that the experts keep their cross-covariances
-    for the next call (``'median'`` only; :meth:`~imgp_mapping.gp.expert.GPExpert.predict`).
+    for the next call (:meth:`~imgp_mapping.gp.expert.GPExpert.predict`).
 
     Returns
     -------
@@ -54,7 +54,7 @@ def predict_points(model: IMGPMap, points: NDArray[np.float64], mode: str,
     if mode == 'median':
         return predict_chosen(model, points,
                               model.gating.sample_experts(points, model.book, model.rng), keys)
-    return predict_mixed(model, points, model.gating.mixing_weights(points, model.book))
+    return predict_mixed(model, points, model.gating.mixing_weights(points, model.book), keys)
 
 
 def predict_chosen(model: IMGPMap, points: NDArray[np.float64], chosen: NDArray[np.intp],
@@ -74,30 +74,39 @@ def predict_chosen(model: IMGPMap, points: NDArray[np.float64], chosen: NDArray[
         mu, v = experts[k].predict(points[rows], keys=None if keys is None else keys[rows])
         mean[rows], var[rows] = mu, v
         prob[rows] = model.trainer.plsc_of(k).probability(mu, v)
+    _count_idle(experts, asked, keys)
+    return mean, var, prob
+
+
+def _count_idle(experts: dict[int, Any], asked: set[int], keys: NDArray[np.int64] | None
+                ) -> None:
+    """Count a prediction round for the experts not ``asked`` (their memos age)."""
     if keys is not None:
         for k, expert in experts.items():
             if k not in asked:
                 expert.idle_prediction()
-    return mean, var, prob
 
 
 def predict_mixed(model: IMGPMap, points: NDArray[np.float64],
-                  parts: Iterable[tuple[int, NDArray[np.intp], NDArray[np.float64]]]
-                  ) -> Prediction:
+                  parts: Iterable[tuple[int, NDArray[np.intp], NDArray[np.float64]]],
+                  keys: NDArray[np.int64] | None = None) -> Prediction:
     """Mix the experts' predictions with gate probabilities ``(expert, rows, g)``."""
     experts = model.book.experts
     m = points.shape[0]
     mean, prob, second, total = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    asked = set()
     for k, rows, g in parts:
         keep = g >= model.config.mixture_threshold
         rows, g = rows[keep], g[keep]
         if rows.size == 0:
             continue
-        mu, v = experts[k].predict(points[rows])
+        asked.add(k)
+        mu, v = experts[k].predict(points[rows], keys=None if keys is None else keys[rows])
         total[rows] += g
         mean[rows] += g * mu
         second[rows] += g * (v + mu ** 2)
         prob[rows] += g * model.trainer.plsc_of(k).probability(mu, v)
+    _count_idle(experts, asked, keys)
     total = np.where(total > 0, total, 1.0)
     mean /= total
     prob /= total

@@ -318,6 +318,15 @@ def test_prediction_modes_and_split_cap(obs):
         mean, var, prob = model.predict_latent(pts, mode=mode)
         assert np.all(np.isfinite(mean)) and np.all(var >= 0)
         assert np.all((prob >= 0) & (prob <= 1))
+    # Named points (the session's cells) are kept by the experts in either mode: the mixture,
+    # asked again about some of them after the experts changed, answers as it does unnamed.
+    keys = np.arange(pts.shape[0], dtype=np.int64) * 7 + 3
+    for again in (slice(None), slice(10, 60), slice(None, None, 2)):
+        named = model.predict_latent(pts[again], mode='mixture', keys=keys[again])
+        for got, want in zip(named, model.predict_latent(pts[again], mode='mixture')):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        model.iterate()
+    assert any(e._predict_memo is not None for e in model.experts.values())
     # With one expert both modes are that expert's prediction.
     one = IMGPMap(IMGPConfig(**{**SMALL, 'initial_expert_size': 10 ** 6, 'alpha': 1e-9}),
                   rng=np.random.default_rng(0))
