@@ -452,6 +452,10 @@ def _parser() -> argparse.ArgumentParser:
                    help='part (c): methods among ogm, counts, tiled, gp, imgp')
     p.add_argument('--gp-max-observations', type=int, default=12_000,
                    help='part (c): skip OM_GP where the grid row had more observations')
+    p.add_argument('--gp-admission', default='none',
+                   choices=('none', 'endpoints', 'coverage', 'both'),
+                   help="part (c): admission rule of the OM_GP and OM_IMGP rows (default "
+                        "none: the grids' beams); the grids and the tiled GP take every beam")
     p.add_argument('--methods', default='ogm,gp,imgp,sklearn',
                    help='part (a) methods among ogm, gp, imgp, sklearn')
     add_arguments(p, SessionConfig, only=('resolution',), defaults=True)
@@ -520,7 +524,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 methods=_names(args.real_methods),
                 seeds=[int(v) for v in _names(args.seeds)], keep=args.out / 'real_logs',
                 gp_max_observations=args.gp_max_observations,
-                show=show)
+                show=show, gp_admission=args.gp_admission)
         except ValueError as err:
             sys.stderr.write(f'bench: {err}\n')
             return 2

@@ -17,7 +17,8 @@
 
 Each row is one ``map-log`` run in its own process (so its peak memory is its own), on one
 log, at one density, for one method and one held-out seed, with the ``real_laser`` profile
-and no admission, so that every method maps the same beams of the same training scans:
+and no admission (unless ``gp_admission`` names a rule for the GP methods), so that every
+method maps the same beams of the same training scans:
 
 - densities: ``every`` beam, about a ``sixth`` (every second scan, every third beam) and about
   ``4%`` (every fifth scan, every fifth beam);
@@ -65,12 +66,12 @@ def _log_path(name: str) -> pathlib.Path:
 
 
 def _row(path: pathlib.Path, method: str, density: str, seed: int, folder: pathlib.Path,
-         extra: Sequence[str]) -> dict[str, Any]:
+         extra: Sequence[str], admission: str = 'none') -> dict[str, Any]:
     """Run one ``map-log`` in a child process; return its row."""
     scan_stride, beam_stride = DENSITIES[density]
     out = folder / f'{path.name}-{density}-{method}-{seed}'
     cmd = [sys.executable, '-m', 'imgp_mapping', 'map-log', str(path), '--out', str(out),
-           '--method', method, '--heldout-seed', str(seed), '--admission', 'none',
+           '--method', method, '--heldout-seed', str(seed), '--admission', admission,
            '--scan-stride', str(scan_stride), '--beam-stride', str(beam_stride), '--quiet',
            *extra]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -83,16 +84,23 @@ def _row(path: pathlib.Path, method: str, density: str, seed: int, folder: pathl
     held = report['heldout']
     row.update({k: held.get(k) for k in SCORES})
     row.update({'time_s': report['time_s']['total'], 'peak_memory_mb': report['peak_memory_mb'],
-                'beams': report['beams']['used'],
-                'observations': report['observations']['total']})
+                'beams': report['beams']['used'], 'beams_offered': report['beams_offered'],
+                'observations': report['observations']['total'],
+                'reliability': held.get('reliability'),
+                'variance_error': held.get('variance_error')})
     return row
 
 
 def real_logs(*, logs: Sequence[str], densities: Sequence[str], methods: Sequence[str],
               seeds: Sequence[int], gp_max_observations: int = 12_000,
               extra: Sequence[str] = (), keep: pathlib.Path | None = None,
-              show: bool = True) -> dict[str, Any]:
-    """Run the rows (module docstring); return ``{'rows': [...], 'summary': [...]}``."""
+              show: bool = True, gp_admission: str = 'none') -> dict[str, Any]:
+    """
+    Run the rows (module docstring); return ``{'rows': [...], 'summary': [...]}``.
+
+    ``gp_admission``: the admission rule of the GP methods' rows (``gp``, ``imgp``); the grids
+    and the tiled GP take every beam of the density whatever it is.
+    """
     unknown = sorted(set(densities) - set(DENSITIES)) + sorted(set(methods) - set(METHODS))
     if unknown:
         msg = f'unknown densities or methods: {unknown!r}'
@@ -119,7 +127,8 @@ def real_logs(*, logs: Sequence[str], densities: Sequence[str], methods: Sequenc
                                          'skipped': f'{observations} observations, more than '
                                                     f'{gp_max_observations} for one GP'})
                             continue
-                        row = _row(path, method, density, seed, folder, extra)
+                        row = _row(path, method, density, seed, folder, extra,
+                                   gp_admission if method in ('gp', 'imgp') else 'none')
                         observations = row.get('observations', observations)
                         rows.append(row)
                         if show:
@@ -130,7 +139,7 @@ def real_logs(*, logs: Sequence[str], densities: Sequence[str], methods: Sequenc
                         figures.append(figure)
     return {'rows': rows, 'summary': _summary(rows), 'missing_logs': missing,
             'densities': {d: DENSITIES[d] for d in densities}, 'seeds': list(seeds),
-            'figures': figures}
+            'figures': figures, 'gp_admission': gp_admission}
 
 
 def _comparison(rows: Sequence[dict[str, Any]], path: pathlib.Path, density: str,

@@ -655,6 +655,14 @@ def _bn_gp_cap(o: Output, get: Get) -> None:
     assert gp['method'] == 'gp' and 'more than 1 for one GP' in gp['skipped']
 
 
+def _bn_gp_admission(o: Output, get: Get) -> None:
+    # the 400-scan log passes its walls again: OM_GP admits fewer of the beams the grid takes
+    ogm, gp = o.report['real_logs']['rows']
+    assert o.report['real_logs']['gp_admission'] == 'both'
+    assert ogm['beams'] == ogm['beams_offered'] == gp['beams_offered'] > gp['beams'] > 0
+    assert gp.get('auc') is not None and len(gp['reliability']) == 10
+
+
 def _bn_quiet(o: Output, get: Get) -> None:
     assert o.rc == 0 and not _progress(o) and _progress(get('base'))
 
@@ -678,6 +686,9 @@ BENCH_RUNS: dict[str, list[str]] = {
     'c_cap': ['--parts', 'c', '--logs', '{bigpath}', '--densities', 'four_percent',
               '--seeds', '3', '--real-methods', 'ogm,gp', '--gp-max-observations', '1',
               '--quiet'],
+    'c_admit': ['--parts', 'c', '--logs', '{bigpath}', '--densities', 'every', '--seeds', '3',
+                '--real-methods', 'ogm,gp', '--gp-admission', 'both',
+                '--gp-max-observations', '100000', '--quiet'],
 }
 
 BENCH: dict[str, Row] = {
@@ -702,6 +713,7 @@ BENCH: dict[str, Row] = {
     '--seeds': Row('c', _bn_real_logs),
     '--real-methods': Row('c', _bn_real_logs),
     '--gp-max-observations': Row('c_cap', _bn_gp_cap),
+    '--gp-admission': Row('c_admit', _bn_gp_admission),
 }
 
 
