@@ -454,7 +454,7 @@ def _parser() -> argparse.ArgumentParser:
                    help='part (c): skip OM_GP where the grid row had more observations')
     p.add_argument('--gp-admission', default='none',
                    choices=('none', 'endpoints', 'coverage', 'both'),
-                   help="part (c): admission rule of the OM_GP and OM_IMGP rows (default "
+                   help='part (c): admission rule of the OM_GP and OM_IMGP rows (default '
                         "none: the grids' beams); the grids and the tiled GP take every beam")
     p.add_argument('--methods', default='ogm,gp,imgp,sklearn',
                    help='part (a) methods among ogm, gp, imgp, sklearn')
