@@ -96,7 +96,9 @@ mapper:
     plsc: pooled
     # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
     prediction: median
-    # gate weights below this are dropped in the 'mixture' prediction [0, 1]
+    # the 'mixture' prediction leaves out an expert whose gate weight at a point is below this
+    # share of the point's largest, and lowers every weight by as much (the map stays continuous)
+    # [0, 0.95]
     mixture_threshold: 0.001
     # learn the signal variance too (the paper learns sn2 and l, sf2 = 1)
     learn_signal_var: false

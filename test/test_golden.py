@@ -15,7 +15,7 @@
 """
 The code reproduces the seeded outputs recorded before the redesign (to 1e-9).
 
-Two cases changed on purpose and are checked another way (:data:`CHANGED`).
+Three cases changed on purpose and are checked another way (:data:`CHANGED`).
 
 """
 
@@ -40,6 +40,11 @@ CHANGED = dict.fromkeys(
     'it draws its proposal and acceptance uniforms for every unit, where the old step skipped '
     'the acceptance draw of a move it accepted outright and both draws of a unit with nothing '
     'to propose; the same target, another random stream')
+CHANGED['imgp_mixture_prediction'] = (
+    "the 'mixture' prediction's threshold became a share of each point's largest gate weight, "
+    'and the weights are lowered by it (issue 17, point 4): an absolute threshold dropped every '
+    'expert of a point where none reached it (that point read 0) and made a step where one '
+    'crossed it; at the default 1e-3 the map moves by at most 0.003')
 # Seeds of the recorded map's sampler score within about 0.012 of each other on this scenario.
 AUC_TOLERANCE = 0.02
 

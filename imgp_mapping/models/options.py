@@ -64,8 +64,10 @@ class ExpertOptions(OptionGroup):
     prediction: PredictionMode = option(
         'median', "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' "
         '(gate-weighted)')
-    mixture_threshold: float = option(1e-3, 'gate weights below this are dropped in the '
-                                      "'mixture' prediction", low=0.0, high=1.0)
+    mixture_threshold: float = option(1e-3, "the 'mixture' prediction leaves out an expert "
+                                      'whose gate weight at a point is below this share of '
+                                      "the point's largest, and lowers every weight by as "
+                                      'much (the map stays continuous)', low=0.0, high=0.95)
     learn_signal_var: bool = option(False, 'learn the signal variance too (the paper learns '
                                     'sn2 and l, sf2 = 1)')
     hyper_sharing: Literal['expert', 'pooled'] = option(

@@ -90,13 +90,27 @@ def _count_idle(experts: dict[int, Any], asked: set[int], keys: NDArray[np.int64
 def predict_mixed(model: IMGPMap, points: NDArray[np.float64],
                   parts: Iterable[tuple[int, NDArray[np.intp], NDArray[np.float64]]],
                   keys: NDArray[np.int64] | None = None) -> Prediction:
-    """Mix the experts' predictions with gate probabilities ``(expert, rows, g)``."""
+    """
+    Mix the experts' predictions with gate probabilities ``(expert, rows, g)``.
+
+    An expert whose weight at a point is below ``mixture_threshold`` times the point's largest
+    weight is left out there, and every weight is lowered by that much before they are
+    normalised: an expert's share falls to zero as its weight reaches the threshold, so the
+    map has no step where it crosses it (no seam at the experts' borders), and the point's
+    first expert always stays.
+    """
     experts = model.book.experts
     m = points.shape[0]
     mean, prob, second, total = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
+    parts = list(parts)
+    top = np.zeros(m)
+    for _, rows, g in parts:
+        np.maximum.at(top, rows, g)
+    floor = model.config.mixture_threshold * top
     asked = set()
     for k, rows, g in parts:
-        keep = g >= model.config.mixture_threshold
+        g = g - floor[rows]
+        keep = g > 0
         rows, g = rows[keep], g[keep]
         if rows.size == 0:
             continue

@@ -327,6 +327,17 @@ def test_prediction_modes_and_split_cap(obs):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
         model.iterate()
     assert any(e._predict_memo is not None for e in model.experts.values())
+    # Every point's mixture is a weighted mean of its experts' probabilities, whatever the
+    # threshold: the point's first expert always stays (an absolute threshold left the
+    # points where no expert reached it at 0), and the weights shrink to 0 at the threshold.
+    lo, hi = np.full(len(pts), np.inf), np.full(len(pts), -np.inf)
+    for k, rows, g in model.gating.mixing_weights(pts, model.book):
+        p = model.trainer.plsc_of(k).probability(*model.experts[k].predict(pts[rows]))
+        np.minimum.at(lo, rows, p)
+        np.maximum.at(hi, rows, p)
+    for threshold in (0.0, 0.5, 0.95):
+        tapered = _with_threshold(model, threshold).predict_latent(pts, mode='mixture')[2]
+        assert np.all(tapered >= lo - 1e-12) and np.all(tapered <= hi + 1e-12), threshold
     # With one expert both modes are that expert's prediction.
     one = IMGPMap(IMGPConfig(**{**SMALL, 'initial_expert_size': 10 ** 6, 'alpha': 1e-9}),
                   rng=np.random.default_rng(0))
@@ -338,6 +349,12 @@ def test_prediction_modes_and_split_cap(obs):
         mean, var, _ = one.predict_latent(pts, mode=mode)
         np.testing.assert_allclose(mean, m_ref, atol=1e-9)
         np.testing.assert_allclose(var, v_ref, atol=1e-9)
+
+
+def _with_threshold(model, threshold):
+    """Return ``model`` predicting with ``mixture_threshold`` set (its config swapped)."""
+    model.config = dataclasses.replace(model.config, mixture_threshold=threshold)
+    return model
 
 
 def test_run_imgp_reports_phases(obs):
