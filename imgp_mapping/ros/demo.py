@@ -296,9 +296,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             if truth_msg is not None:
                 from imgp_mapping.eval.roc import auc
 
+                from imgp_mapping.eval.texture import free_space_texture
+
                 on_truth = resample_to(truth_msg[0], g, prob, 0.5)
-                report.setdefault('scores', {})['auc_probability'] = float(
-                    auc(on_truth, np.asarray(truth_msg[1]) >= 50))
+                truth = np.asarray(truth_msg[1]).reshape(truth_msg[0].shape) >= 50
+                scores = report.setdefault('scores', {})
+                scores['auc_probability'] = float(auc(on_truth, truth))
+                # speckles and seams in open free space (issue 17, point 4)
+                known = resample_to(truth_msg[0], g, np.isfinite(prob), 0.0) > 0
+                scores['free_space'] = free_space_texture(on_truth, truth,
+                                                          truth_msg[0].resolution, known=known)
             _save_png(out / 'map.png', prob, g, title='occupancy probability', cmap='gray_r',
                       vmax=1.0, label='p(occupied)')
             _save_png(out / 'variance.png', var, g, title='predictive variance',
@@ -312,12 +319,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / 'report.json').write_text(json.dumps(report, indent=2, sort_keys=True, default=str))
     scores = report.get('scores', {})
     st = report.get('mapper_status', {})
+    free = scores.get('free_space', {})
     print(f"[demo] {'OK' if converged and clean else 'FAILED'}: backend {args.backend}, "
           f"{st.get('scans_integrated', 0)} scans / {st.get('beams_integrated', 0)} beams "
           f"integrated, {st.get('iteration', 0)} iterations, {st.get('experts', '-')} experts, "
-          f"AUC {scores.get('auc', float('nan')):.4f}, map in {report['seconds_to_map']:.1f} s, "
-          f"total {report['seconds_total']:.1f} s; nodes exited {codes}; files in {out}",
-          flush=True)
+          f"AUC {scores.get('auc', float('nan')):.4f}, free space {free.get('speckles', '-')} "
+          f"speckles, roughness {_fmt(free.get('roughness'))}, map in "
+          f"{report['seconds_to_map']:.1f} s, total {report['seconds_total']:.1f} s; nodes "
+          f'exited {codes}; files in {out}', flush=True)
     return 0 if converged and clean else 1
 
 
