@@ -56,6 +56,13 @@ mapper:
     # the experts' cross-covariances in float32 (distances from a centre near the points):
     # prediction 1.5x faster on Intel offline, the map within 1e-6 (docs/results.md)
     cross_precision: 'float32'
+    # each cell is predicted by its experts mixed with the gate's weights, those below a
+    # fifth of the cell's largest left out (and every weight lowered by as much), not by the
+    # median of sampled maps: no speckles, no seams, and at 4% of the beams (seeds 0-2)
+    # Intel 0.9615 against 0.9575, ACES 0.9117 against 0.9147, Brier 0.096 against 0.101
+    # on Intel, prediction faster (docs/results.md, "Speckles and seams")
+    prediction: 'mixture'
+    mixture_threshold: 0.2
     # a later batch joins by the gate's draw, and the sweep that follows applies Eq. 17 once:
     # 5.1x less integration time at the same map (held-out AUC 0.9106 against 0.9117)
     join: 'gate'

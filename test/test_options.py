@@ -322,7 +322,8 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'admission_fresh_cells': 3, 'settle_units': 200,
                       'background_units': 100, 'new_sweeps': 5, 'nearby_sweeps': 2,
                       'train_experts': 4, 'predict_tiles': 24, 'quadrature_panel_length': 3.0,
-                      'cross_precision': 'float32', 'join': 'gate'}
+                      'cross_precision': 'float32', 'prediction': 'mixture',
+                      'mixture_threshold': 0.2, 'join': 'gate'}
     config = MapperConfig.from_values(values)
     assert config.session.grid.resolution == 0.1
     assert config.session.observations.beam_stride == 3

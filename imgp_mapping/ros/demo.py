@@ -232,6 +232,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         'backend': args.backend, 'resolution': args.resolution, 'bounds': [x0, y0, x1, y1],
         'iteration_period': 0.0, 'seed': args.seed, 'output_dir': str(out), 'map_save_path': 'map',
         'integration_delay': args.integration_delay,
+        # the mixture of experts, not the median of sampled maps (the paper's): the map a
+        # user should see first has no speckles (docs/results.md, "Speckles and seams")
+        'prediction': 'mixture', 'mixture_threshold': 0.2,
     }
     mapper_params.update(_extra_params(args.param))
     sim_params = {'rate': args.rate, 'ground_truth_resolution': args.resolution}

@@ -246,13 +246,12 @@ def _ml_predict_margin(o: Output, get: Get) -> None:
 
 
 def _ml_block(o: Output, get: Get) -> None:
-    # the deterministic (mixture) prediction: the median's sampled indicators are drawn per
-    # block, so their map depends on the block size (reported to the integrator)
+    # the profile's deterministic (mixture) prediction: the median's sampled indicators are
+    # drawn per block, so their map depends on the block size (reported to the integrator)
     _config(o, block=7)
     # float32 cross-covariances (the profile's) centre on each block's points: equal to
     # their rounding
-    np.testing.assert_allclose(o.probability(), get('--prediction').probability(),
-                               rtol=0, atol=1e-5)
+    np.testing.assert_allclose(o.probability(), get('base').probability(), rtol=0, atol=1e-5)
 
 
 def _ml_learn(o: Output, get: Get) -> None:
@@ -350,9 +349,10 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--margin': ['--margin', '3'],
     'iterations2': ['--iterations', '2'],
     '--seed': ['--seed', '1'],
-    '--prediction': ['--prediction', 'mixture'],
+    # the profile predicts by the mixture; the paper's median of sampled maps differs
+    '--prediction': ['--prediction', 'median'],
     '--predict-margin': ['--predict-margin', 'inf'],
-    '--block': ['--prediction', 'mixture', '--block', '7'],
+    '--block': ['--block', '7'],
     '--sampler': ['--sampler', 'gibbs'],
     '--parallel-batches': ['--parallel-batches', '4'],
     '--proposal': ['--proposal', 'shares'],
@@ -371,7 +371,7 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--initial-expert-size': ['--initial-expert-size', '10'],
     '--initial-partition': ['--initial-partition', 'midpoints'],
     '--plsc': ['--plsc', 'expert'],
-    '--mixture-threshold': ['--prediction', 'mixture', '--mixture-threshold', '0.5'],
+    '--mixture-threshold': ['--mixture-threshold', '0.5'],
     '--learn-signal-var': ['--learn-signal-var', 'true'],
     '--hyper-sharing': ['--hyper-sharing', 'pooled'],
     '--quadrature-panel-length': ['--quadrature-panel-length', '0.5'],
@@ -384,11 +384,13 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--prior-floor': ['--sampler', 'gibbs', '--prior-floor', '0.9'],
     '--units': ['--units', 'observation'],
     '--burn-in': ['--iterations', '3', '--burn-in', '0'],
-    'converge': ['--iterations', '6', '--burn-in', '0', '--min-samples', '2'],
+    # convergence on the paper's sampled maps, which keep moving at the default tolerance
+    'converge': ['--iterations', '6', '--burn-in', '0', '--min-samples', '2',
+                 '--prediction', 'median'],
     '--tolerance': ['--iterations', '6', '--burn-in', '0', '--min-samples', '2',
-                    '--tolerance', '1'],
+                    '--prediction', 'median', '--tolerance', '1'],
     '--min-samples': ['--iterations', '6', '--burn-in', '0', '--min-samples', '4',
-                      '--tolerance', '1'],
+                      '--prediction', 'median', '--tolerance', '1'],
     # the 400-scan log: the robot passes its walls again, so the profile's 'both' refuses some
     'grid400': ['--method', 'ogm', '{big}'],
     '--admission': ['--method', 'ogm', '--admission', 'none', '{big}'],
@@ -437,7 +439,7 @@ MAPLOG: dict[str, Row] = {
     '--margin': Row('--margin', _ml_margin),
     '--iterations': Row('iterations2', _ml_iterations),
     '--seed': Row('--seed', _differs_from('base', seed=1)),
-    '--prediction': Row('--prediction', _differs_from('base', prediction='mixture')),
+    '--prediction': Row('--prediction', _differs_from('base', prediction='median')),
     '--predict-margin': Row('--predict-margin', _ml_predict_margin),
     '--block': Row('--block', _ml_block,
                    note='blocks bound memory only: the same map is what can be checked'),
@@ -465,7 +467,7 @@ MAPLOG: dict[str, Row] = {
                                _differs_from('base', initial_partition='midpoints')),
     '--plsc': Row('--plsc', _differs_from('base', plsc='expert')),
     '--mixture-threshold': Row('--mixture-threshold',
-                               _differs_from('--prediction', mixture_threshold=0.5)),
+                               _differs_from('base', mixture_threshold=0.5)),
     '--learn-signal-var': Row('--learn-signal-var',
                               _differs_from('base', learn_signal_var=True)),
     '--hyper-sharing': Row('--hyper-sharing', _differs_from('base', hyper_sharing='pooled')),
