@@ -77,3 +77,26 @@ def test_the_comparison_zooms_where_the_maps_differ(tmp_path):
     assert (tmp_path / 'compare.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     with pytest.raises(ValueError, match='variance'):
         plot_comparison(gp_map, grid_map, tmp_path / 'no.png')
+
+
+def test_the_before_and_after_tool_draws_two_demo_folders(tmp_path):
+    import json
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[2]
+    for name, speckles in (('a', 48), ('b', 0)):
+        folder = tmp_path / name
+        folder.mkdir()
+        np.savez(folder / 'map.npz', probability=np.full((20, 30), 0.2),
+                 variance=np.ones((20, 30)), origin=np.array([-1.0, 2.0]), resolution=0.2)
+        (folder / 'report.json').write_text(json.dumps({'scores': {
+            'auc_probability': 0.93, 'free_space': {'speckles': speckles, 'roughness': 0.02}}}))
+    out = tmp_path / 'both.png'
+    done = subprocess.run([sys.executable, str(root / 'tools' / 'before_after.py'),
+                           str(tmp_path / 'a'), 'before', str(tmp_path / 'b'), 'after',
+                           str(out)], capture_output=True, text=True, cwd=root, check=False)
+    assert done.returncode == 0, done.stderr
+    assert out.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    usage = subprocess.run([sys.executable, str(root / 'tools' / 'before_after.py')],
+                           capture_output=True, text=True, cwd=root, check=False)
+    assert usage.returncode == 2 and 'before_after.py FOLDER_A' in usage.stderr
