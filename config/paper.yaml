@@ -94,6 +94,10 @@ mapper:
     initial_partition: endpoints
     # PLSC squashing (Eq. 8): one 'pooled' over all experts or one per 'expert'
     plsc: pooled
+    # the free class PLSC is fitted to: each free segment's LOO moments ('segments', the paper's
+    # reading) or the predictions at points along it, one per 2 m ('points': the kind of point a
+    # map is read at)
+    plsc_free: segments
     # 'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' (gate-weighted)
     prediction: median
     # the 'mixture' prediction leaves out an expert whose gate weight at a point is below this

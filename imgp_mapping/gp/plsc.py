@@ -44,7 +44,8 @@ from scipy.special import log_ndtr, ndtr
 if TYPE_CHECKING:
     from imgp_mapping.gp.expert import GPExpert
 
-__all__ = ['PLSC', 'fit_plsc', 'loo_class_moments', 'plsc_from_expert']
+__all__ = ['PLSC', 'class_moments', 'fit_plsc', 'loo_class_moments', 'plsc_from_expert',
+           'point_class_moments']
 
 ALPHA_BOUNDS = (1e-3, 1e3)
 BETA_BOUNDS = (-1e3, 1e3)
@@ -187,6 +188,49 @@ def loo_class_moments(
     return mu, var, np.where(obs.y > 0, 1.0, -1.0)
 
 
+def point_class_moments(
+        expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """
+    Return an expert's class-scale moments with its free segments read as points.
+
+    The hits keep their LOO moments (:func:`loo_class_moments`); each free segment of length
+    ``L`` is replaced by the expert's prediction at ``max(1, floor(L / 2))`` points spaced
+    evenly along it (the centres of equal pieces), class -1. That is the kind of free point a
+    map is read at, and the held-out protocol scores (:mod:`imgp_mapping.eval.heldout`: as many
+    free points per beam, drawn along it): a segment's LOO moments are those of its mean, far
+    surer than any point on it, and the squashing fitted to them misplaces its threshold for
+    points (an extension, issue 17: ``plsc_free: points``).
+
+    """
+    mu, var, classes = loo_class_moments(expert)
+    obs = expert.obs
+    seg = obs.is_segment
+    if not seg.any():
+        return mu, var, classes
+    lengths = obs.lengths[seg]
+    count = np.maximum(1, np.floor(lengths / 2.0)).astype(np.intp)
+    owner = np.repeat(np.arange(count.size), count)
+    first = np.repeat(np.cumsum(count) - count, count)
+    frac = (np.arange(owner.size) - first + 0.5) / count[owner]
+    start, end = obs.start[seg][owner], obs.end[seg][owner]
+    points = start + frac[:, None] * (end - start)
+    p_mu, p_var = expert.predict(points)
+    hits = ~seg
+    return (np.concatenate([mu[hits], p_mu]), np.concatenate([var[hits], p_var]),
+            np.concatenate([classes[hits], -np.ones(points.shape[0])]))
+
+
+def class_moments(expert: GPExpert, free: str = 'segments'
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Return the moments the squashing is fitted to: ``free`` 'segments' or 'points'."""
+    if free == 'points':
+        return point_class_moments(expert)
+    if free != 'segments':
+        msg = f"free must be 'segments' or 'points', got {free!r}"
+        raise ValueError(msg)
+    return loo_class_moments(expert)
+
+
 class _FitKeywords(TypedDict, total=False):
     """The keyword arguments of :func:`fit_plsc`, for callers that pass them on."""
 
@@ -196,7 +240,8 @@ class _FitKeywords(TypedDict, total=False):
     max_iter: int
 
 
-def plsc_from_expert(expert: GPExpert, **kwargs: Unpack[_FitKeywords]) -> PLSC:
-    """Fit the squashing of Eq. 8 to an expert's LOO moments (keywords go to fit_plsc)."""
-    mu, var, classes = loo_class_moments(expert)
+def plsc_from_expert(expert: GPExpert, free: str = 'segments',
+                     **kwargs: Unpack[_FitKeywords]) -> PLSC:
+    """Fit the squashing of Eq. 8 to an expert's :func:`class_moments` (keywords: fit_plsc)."""
+    mu, var, classes = class_moments(expert, free)
     return fit_plsc(mu, var, classes, **kwargs)

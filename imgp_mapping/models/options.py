@@ -61,6 +61,10 @@ class ExpertOptions(OptionGroup):
         'endpoints', "k-means of the first partition on segment 'endpoints' or 'midpoints'")
     plsc: Literal['pooled', 'expert'] = option(
         'pooled', "PLSC squashing (Eq. 8): one 'pooled' over all experts or one per 'expert'")
+    plsc_free: Literal['segments', 'points'] = option(
+        'segments', "the free class PLSC is fitted to: each free segment's LOO moments "
+        "('segments', the paper's reading) or the predictions at points along it, one per 2 m "
+        "('points': the kind of point a map is read at)")
     prediction: PredictionMode = option(
         'median', "'median' (sampled test indicators, Alg. 1 line 8) or 'mixture' "
         '(gate-weighted)')

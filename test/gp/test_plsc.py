@@ -19,8 +19,9 @@ from gp_reference import brute_covariance
 from imgp_mapping.geometry.observations import Beams, beams_to_observations
 from imgp_mapping.gp.expert import GPExpert, Hyperparameters
 from imgp_mapping.gp.kernels import Matern32
-from imgp_mapping.gp.plsc import (_neg_loo, ALPHA_BOUNDS, fit_plsc, loo_class_moments, PLSC,
-                                  plsc_from_expert)
+from imgp_mapping.gp.plsc import (_neg_loo, ALPHA_BOUNDS, class_moments, fit_plsc,
+                                  loo_class_moments, PLSC, plsc_from_expert,
+                                  point_class_moments)
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -126,3 +127,35 @@ def test_expert_moments_are_divided_by_segment_length():
     # A fitted squashing separates the training classes better than chance.
     p = plsc.probability(mu_c, var_c)
     assert p[cls > 0].mean() > p[cls < 0].mean()
+
+
+def test_point_moments_read_each_free_segment_at_points_along_it():
+    obs = wall_obs()
+    expert = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1))
+    mu, var, cls = point_class_moments(expert)
+    hits = ~obs.is_segment
+    loo_mu, loo_var, _ = loo_class_moments(expert)
+    # the hits keep their LOO moments, first and in order
+    n_hits = int(hits.sum())
+    np.testing.assert_array_equal(mu[:n_hits], loo_mu[hits])
+    np.testing.assert_array_equal(var[:n_hits], loo_var[hits])
+    assert (cls[:n_hits] == 1).all() and (cls[n_hits:] == -1).all()
+    # a segment of length L gives max(1, floor(L / 2)) points: the centres of equal pieces
+    lengths = obs.lengths[obs.is_segment]
+    count = np.maximum(1, np.floor(lengths / 2.0)).astype(int)
+    assert mu.size == n_hits + count.sum()
+    k = int(np.argmax(count))
+    start, end = obs.start[obs.is_segment][k], obs.end[obs.is_segment][k]
+    fracs = (np.arange(count[k]) + 0.5) / count[k]
+    want_mu, want_var = expert.predict(start + fracs[:, None] * (end - start))
+    offset = n_hits + count[:k].sum()
+    np.testing.assert_allclose(mu[offset:offset + count[k]], want_mu, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(var[offset:offset + count[k]], want_var, rtol=0, atol=1e-12)
+    # a point on free space is less sure than the segment's mean: the variance is larger
+    assert np.median(var[n_hits:]) > np.median(loo_var[obs.is_segment])
+    # the choice by name, and the squashing fitted to it
+    named = class_moments(expert, 'points')
+    assert all(np.array_equal(a, b) for a, b in zip(named, (mu, var, cls)))
+    assert plsc_from_expert(expert, 'points') == fit_plsc(mu, var, cls)
+    with pytest.raises(ValueError, match="'segments' or 'points'"):
+        class_moments(expert, 'cells')

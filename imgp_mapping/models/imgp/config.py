@@ -216,6 +216,7 @@ class IMGPConfig:
                                                                   'initial_partition')
     units: Literal['beam', 'observation'] = shared(SamplerOptions, 'units')
     plsc: Literal['pooled', 'expert'] = shared(ExpertOptions, 'plsc')
+    plsc_free: Literal['segments', 'points'] = shared(ExpertOptions, 'plsc_free')
     prediction: PredictionMode = shared(ExpertOptions, 'prediction')
     mixture_threshold: float = shared(ExpertOptions, 'mixture_threshold')
     prior_floor: float = shared(SamplerOptions, 'prior_floor')

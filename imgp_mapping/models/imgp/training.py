@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from imgp_mapping.gp.expert import Hyperparameters
 from imgp_mapping.gp.kernels import node_distance_blocks
-from imgp_mapping.gp.plsc import fit_plsc, loo_class_moments, PLSC, plsc_from_expert
+from imgp_mapping.gp.plsc import class_moments, fit_plsc, PLSC, plsc_from_expert
 from imgp_mapping.models.imgp.config import IMGPConfig
 from imgp_mapping.models.imgp.units import UnitBook
 import numpy as np
@@ -159,7 +159,7 @@ class Trainer:
                     self.plsc[k] = old[k]  # neither its data nor its theta changed
                     continue
                 big = expert.n >= max(cfg.min_expert_size, 2)
-                self.plsc[k] = plsc_from_expert(expert) if big else PLSC()
+                self.plsc[k] = plsc_from_expert(expert, cfg.plsc_free) if big else PLSC()
                 # Here the cache only marks the experts whose squashing is up to date
                 # (training drops the mark, as it drops the pooled path's moments).
                 self._loo_cache.setdefault(k, ())
@@ -173,7 +173,7 @@ class Trainer:
             if e.n < 2:
                 continue
             if k not in self._loo_cache:
-                self._loo_cache[k] = loo_class_moments(e)
+                self._loo_cache[k] = class_moments(e, cfg.plsc_free)
             parts.append(self._loo_cache[k])
         if parts:
             mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
