@@ -21,8 +21,12 @@ mapper:
     # every third beam: a sixth of Intel's beams (with every second scan) kept the node
     # within 0.003 of the offline map at 10x real time
     beam_stride: 3
-    # free segments stop 5 cm before the hit
+    # free segments stop 5 cm before the hit, and a returned beam's last 0.5 m is its own
+    # free segment: one integral over the whole beam pins only its mean, and free space just
+    # before a wall read as occupied as the wall (4% of the beams, seeds 0-2, with the
+    # mixture below: Intel 0.9615 -> 0.9668, ACES 0.9117 -> 0.9229; docs/results.md)
     stop_short: 0.05
+    end_piece_length: 0.5
     # beams without a return are dropped rather than taken as free to range_max
     no_return_range: 0.0
     # cells farther than 1 m from any beam stay unknown
@@ -63,6 +67,10 @@ mapper:
     # on Intel, prediction faster (docs/results.md, "Speckles and seams")
     prediction: 'mixture'
     mixture_threshold: 0.2
+    # the squashing is fitted to the predictions at points along the free segments (as a map
+    # is read), not to the segments' means: expected calibration error 0.108 -> 0.086 on
+    # Intel and 0.154 -> 0.072 on ACES at 4% of the beams (docs/results.md)
+    plsc_free: 'points'
     # a later batch joins by the gate's draw, and the sweep that follows applies Eq. 17 once:
     # 5.1x less integration time at the same map (held-out AUC 0.9106 against 0.9117)
     join: 'gate'

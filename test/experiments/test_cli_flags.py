@@ -101,15 +101,18 @@ def _ml_out(o: Output, get: Get) -> None:
 
 def _ml_profile(o: Output, get: Get) -> None:
     # the paper profile: the declared defaults, none of real_laser's (0.3 m length-scale
-    # bound, no-return beams dropped, segments 5 cm short)
+    # bound, no-return beams dropped, segments 5 cm short, end pieces)
     from imgp_mapping.experiments.maplog import MapLogConfig
 
     paper = MapLogConfig()
     _config(o, max_length_scale=paper.experts.max_length_scale,
             stop_short=paper.observations.stop_short,
-            no_return_range=paper.observations.no_return_range)
+            no_return_range=paper.observations.no_return_range,
+            end_piece_length=paper.observations.end_piece_length)
     assert get('base').report['config']['stop_short'] == 0.05 != paper.observations.stop_short
-    assert o.report['observations']['segments'] > get('base').report['observations']['segments']
+    # the no-return beams kept: more segments than the profile makes without its end pieces
+    no_pieces = get('--end-piece-length').report['observations']['segments']
+    assert o.report['observations']['segments'] > no_pieces
 
 
 def _ml_params_file(o: Output, get: Get) -> None:
@@ -210,11 +213,12 @@ def _ml_max_segment(o: Output, get: Get) -> None:
 
 
 def _ml_end_piece(o: Output, get: Get) -> None:
-    _config(o, end_piece_length=0.5)
-    base = get('base').report['observations']
-    # one more segment per returned beam longer than the piece, the same hits
-    assert o.report['observations']['points'] == base['points']
-    assert base['segments'] < o.report['observations']['segments'] <= 2 * base['segments']
+    _config(o, end_piece_length=0.0)
+    assert get('base').report['config']['end_piece_length'] == 0.5  # the profile's
+    base, none = get('base').report['observations'], o.report['observations']
+    # the profile's: one more segment per returned beam longer than the piece, the same hits
+    assert none['points'] == base['points']
+    assert none['segments'] < base['segments'] <= 2 * none['segments']
     _differs(o, get('base'))
 
 
@@ -344,7 +348,8 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--stop-short': ['--stop-short', '0.5'],
     '--segment-form': ['--segment-form', 'mean'],
     '--max-segment-length': ['--max-segment-length', '0.5'],
-    '--end-piece-length': ['--end-piece-length', '0.5'],
+    # the profile's end piece of 0.5 m, taken away
+    '--end-piece-length': ['--end-piece-length', '0'],
     '--cross-precision': ['--cross-precision', 'float64'],
     '--margin': ['--margin', '3'],
     'iterations2': ['--iterations', '2'],
@@ -371,7 +376,7 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--initial-expert-size': ['--initial-expert-size', '10'],
     '--initial-partition': ['--initial-partition', 'midpoints'],
     '--plsc': ['--plsc', 'expert'],
-    '--plsc-free': ['--plsc-free', 'points'],
+    '--plsc-free': ['--plsc-free', 'segments'],
     '--mixture-threshold': ['--mixture-threshold', '0.5'],
     '--learn-signal-var': ['--learn-signal-var', 'true'],
     '--hyper-sharing': ['--hyper-sharing', 'pooled'],
@@ -467,7 +472,7 @@ MAPLOG: dict[str, Row] = {
     '--initial-partition': Row('--initial-partition',
                                _differs_from('base', initial_partition='midpoints')),
     '--plsc': Row('--plsc', _differs_from('base', plsc='expert')),
-    '--plsc-free': Row('--plsc-free', _differs_from('base', plsc_free='points')),
+    '--plsc-free': Row('--plsc-free', _differs_from('base', plsc_free='segments')),
     '--mixture-threshold': Row('--mixture-threshold',
                                _differs_from('base', mixture_threshold=0.5)),
     '--learn-signal-var': Row('--learn-signal-var',
