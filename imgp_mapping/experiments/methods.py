@@ -140,7 +140,8 @@ def run_gp(grid: GridSpec, obs: Observations, mask: NDArray[np.bool_], config: M
         sys.stderr.write(f'gp: learning on {len(obs)} observations\n')
     # The experts' quadrature (5 nodes per panel instead of 7): the same AUC at about half the
     # cost on the scenario (docs/results.md, 'Against scikit-learn').
-    gp_config = OMGPConfig(quadrature=config.experts.quadrature())
+    gp_config = OMGPConfig(quadrature=config.experts.quadrature(),
+                           plsc_free=config.experts.plsc_free)
     if math.isfinite(config.experts.max_length_scale):
         bounds, hyper = cap_length_scale(gp_config.bounds, gp_config.hyper,
                                          float(config.experts.max_length_scale))

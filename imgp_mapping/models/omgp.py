@@ -71,6 +71,9 @@ class OMGPConfig:
         learn ``sf2`` (the paper fixes it at 1).
     block
         test points per prediction block.
+    plsc_free
+        what the squashing's free class is fitted to (:func:`~imgp_mapping.gp.plsc.class_moments`:
+        the segments' LOO moments, or predictions at points along them).
 
     """
 
@@ -81,6 +84,7 @@ class OMGPConfig:
     max_iter: int = 50
     learn_signal_var: bool = True
     block: int = 2048
+    plsc_free: str = 'segments'
 
 
 class OMGP:
@@ -128,7 +132,7 @@ class OMGP:
         if cfg.max_iter > 0 and cfg.learning_quadrature is None:
             expert.fit(max_iter=cfg.max_iter)
         self.expert = expert
-        self.plsc = plsc_from_expert(expert)
+        self.plsc = plsc_from_expert(expert, cfg.plsc_free)
         self.timings['learning'] = time.perf_counter() - t0
         return self
 

@@ -98,3 +98,15 @@ def test_learning_on_a_coarse_quadrature_agrees_with_the_fine():
     assert fine.expert.nlml() <= coarse.expert.nlml() <= fine.expert.nlml() + 1.0
     pts = np.array([[3.0, 2.0], [0.0, 2.0], [6.0, 1.0]])
     np.testing.assert_allclose(coarse.predict(pts)[0], fine.predict(pts)[0], atol=0.15)
+
+
+def test_the_squashing_can_be_fitted_at_points_along_the_free_segments():
+    from imgp_mapping.gp.plsc import plsc_from_expert
+
+    obs = beams_to_observations(room_beams(), stop_short=0.1)
+    hyper = Hyperparameters(1.0, 1.0, 0.1)
+    segments = OMGP(OMGPConfig(hyper=hyper, max_iter=0)).fit(obs)
+    points = OMGP(OMGPConfig(hyper=hyper, max_iter=0, plsc_free='points')).fit(obs)
+    assert segments.expert is not None and points.expert is not None
+    assert segments.plsc == plsc_from_expert(segments.expert)
+    assert points.plsc == plsc_from_expert(points.expert, 'points') != segments.plsc
