@@ -28,7 +28,7 @@ import pathlib
 import sys
 
 from imgp_mapping.experiments.plotting import save_figure
-import numpy as np
+from imgp_mapping.files.maps import load_arrays
 
 
 def main(argv: list[str]) -> int:
@@ -43,15 +43,12 @@ def main(argv: list[str]) -> int:
     FigureCanvasAgg(fig)
     for i, (folder, title) in enumerate(((argv[0], argv[1]), (argv[2], argv[3]))):
         path = pathlib.Path(folder)
-        with np.load(path / 'map.npz') as z:
-            prob, origin, res = z['probability'], z['origin'], float(z['resolution'])
+        grid, prob, _ = load_arrays(path / 'map.npz')
         scores = json.loads((path / 'report.json').read_text()).get('scores', {})
         free = scores.get('free_space', {})
         ax = fig.add_subplot(1, 2, i + 1)
-        extent = (origin[0], origin[0] + prob.shape[1] * res, origin[1],
-                  origin[1] + prob.shape[0] * res)
-        im = ax.imshow(prob, origin='lower', extent=extent, cmap='gray_r', vmin=0.0, vmax=1.0,
-                       interpolation='nearest')
+        im = ax.imshow(prob, origin='lower', extent=grid.extent, cmap='gray_r', vmin=0.0,
+                       vmax=1.0, interpolation='nearest')
         ax.set_aspect('equal')
         ax.set_title(f"{title}\nAUC {scores.get('auc_probability', float('nan')):.4f}, "
                      f"{free.get('speckles', '-')} speckles, roughness "

@@ -242,13 +242,9 @@ def plot_toy(result: ToyResult, out: PathLike) -> list[str]:
     return paths
 
 
-#: ``(probability, variance or None, (origin_x, origin_y), resolution)`` of a saved map
-SavedMap = tuple[NDArray[np.float64], 'NDArray[np.float64] | None', tuple[float, float], float]
-
-
-def _extent(saved: SavedMap) -> tuple[float, float, float, float]:
-    prob, _, (x0, y0), res = saved
-    return (x0, x0 + prob.shape[1] * res, y0, y0 + prob.shape[0] * res)
+#: ``(grid, probability, variance or None)`` of a saved map
+#: (:func:`imgp_mapping.files.maps.load_arrays` reads one)
+SavedMap = tuple[GridSpec, NDArray[np.float64], 'NDArray[np.float64] | None']
 
 
 def widest_difference(a: SavedMap, b: SavedMap, size: float) -> tuple[float, float, float, float]:
@@ -260,15 +256,14 @@ def widest_difference(a: SavedMap, b: SavedMap, size: float) -> tuple[float, flo
     """
     from scipy.ndimage import uniform_filter
 
-    pa, _, (ax0, ay0), ares = a
-    pb, _, (bx0, by0), bres = b
-    rows, cols = np.indices(pb.shape)
-    ra = np.floor((by0 + (rows + 0.5) * bres - ay0) / ares).astype(np.intp)
-    ca = np.floor((bx0 + (cols + 0.5) * bres - ax0) / ares).astype(np.intp)
-    inside = (ra >= 0) & (ra < pa.shape[0]) & (ca >= 0) & (ca < pa.shape[1])
-    looked = np.full(pb.shape, 0.5)
-    looked[inside] = pa[ra[inside], ca[inside]]
-    cells = max(1, min(int(round(size / bres)), *pb.shape))
+    grid_a, pa, _ = a
+    grid_b, pb, _ = b
+    rows, cols = grid_a.world_to_index(grid_b.cell_centers())
+    inside = grid_a.contains(rows, cols)
+    flat = np.full(grid_b.size, 0.5)
+    flat[inside] = pa[rows[inside], cols[inside]]
+    looked = flat.reshape(pb.shape)
+    cells = max(1, min(int(round(size / grid_b.resolution)), *pb.shape))
     # the filter's value at a cell is the mean over the window centred there: keep the
     # centres whose window lies inside the map, indexed by the window's first row and column
     score = uniform_filter(np.abs(looked - pb), size=cells, mode='constant')
@@ -276,8 +271,9 @@ def widest_difference(a: SavedMap, b: SavedMap, size: float) -> tuple[float, flo
     starts = (pb.shape[0] - cells + 1, pb.shape[1] - cells + 1)
     inner = score[half:half + starts[0], half:half + starts[1]]
     r, c = np.unravel_index(int(np.argmax(inner)), starts)
-    x0, y0 = bx0 + c * bres, by0 + r * bres
-    return (x0, x0 + cells * bres, y0, y0 + cells * bres)
+    x0 = grid_b.origin_x + c * grid_b.resolution
+    y0 = grid_b.origin_y + r * grid_b.resolution
+    return (x0, x0 + cells * grid_b.resolution, y0, y0 + cells * grid_b.resolution)
 
 
 def plot_comparison(grid_map: SavedMap, gp_map: SavedMap, path: PathLike, *, title: str = '',
@@ -296,23 +292,21 @@ def plot_comparison(grid_map: SavedMap, gp_map: SavedMap, path: PathLike, *, tit
     from matplotlib.patches import Rectangle
 
     box = widest_difference(grid_map, gp_map, zoom)
-    var = gp_map[1]
+    gp_grid, var = gp_map[0], gp_map[2]
     if var is None:
         msg = 'the GP map needs its variance'
         raise ValueError(msg)
     finite = var[np.isfinite(var)]
     vmax = float(np.quantile(finite, 0.99)) if finite.size else 1.0
-    width, height = _extent(gp_map)[1] - _extent(gp_map)[0], \
-        _extent(gp_map)[3] - _extent(gp_map)[2]
-    fig = Figure(figsize=(15.0, 5.0 * max(0.6, min(1.6, height / width)) + 5.0))
+    fig = Figure(figsize=(15.0, 5.0 * max(0.6, min(1.6, gp_grid.height / gp_grid.width)) + 5.0))
     FigureCanvasAgg(fig)
-    panels = [(grid_map[0], grid_map, 'gray_r', 0.0, 1.0, labels[0]),
-              (gp_map[0], gp_map, 'gray_r', 0.0, 1.0, labels[1]),
-              (var, gp_map, 'viridis', 0.0, max(vmax, 1e-12), f'{labels[1]} variance')]
-    for i, (values, saved, cmap, lo, hi, name) in enumerate(panels):
+    panels = [(grid_map[1], grid_map[0], 'gray_r', 0.0, 1.0, labels[0]),
+              (gp_map[1], gp_grid, 'gray_r', 0.0, 1.0, labels[1]),
+              (var, gp_grid, 'viridis', 0.0, max(vmax, 1e-12), f'{labels[1]} variance')]
+    for i, (values, grid, cmap, lo, hi, name) in enumerate(panels):
         for row, zoomed in ((0, False), (1, True)):
             ax = fig.add_subplot(2, 3, 3 * row + i + 1)
-            im = ax.imshow(values, origin='lower', extent=_extent(saved), cmap=cmap, vmin=lo,
+            im = ax.imshow(values, origin='lower', extent=grid.extent, cmap=cmap, vmin=lo,
                            vmax=hi, interpolation='nearest')
             ax.set_aspect('equal')
             if zoomed:

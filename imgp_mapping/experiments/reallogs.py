@@ -150,6 +150,7 @@ def _comparison(rows: Sequence[dict[str, Any]], path: pathlib.Path, density: str
     Return the figure's path, or None when no seed has both rows.
     """
     from imgp_mapping.experiments.plotting import plot_comparison
+    from imgp_mapping.files.maps import load_arrays
 
     done = {(r['method'], r['seed']) for r in rows if r['log'] == path.name
             and r['density'] == density and r.get('auc') is not None}
@@ -157,20 +158,14 @@ def _comparison(rows: Sequence[dict[str, Any]], path: pathlib.Path, density: str
     if not seeds:
         return None
     seed = seeds[0]
-    maps = [_saved(folder / f'{path.name}-{density}-{m}-{seed}') for m in ('ogm', 'imgp')]
+    maps = [load_arrays(folder / f'{path.name}-{density}-{m}-{seed}' / 'map.npz')
+            for m in ('ogm', 'imgp')]
     scan_stride, beam_stride = DENSITIES[density]
     figure = folder / f'compare-{path.name.split(".")[0]}-{density}.png'
     plot_comparison(maps[0], maps[1], figure,
                     title=f'{path.name}, {density} of the beams (scan stride {scan_stride}, '
                           f'beam stride {beam_stride}), held-out seed {seed}, the same beams')
     return str(figure)
-
-
-def _saved(out: pathlib.Path) -> tuple[Any, Any, tuple[float, float], float]:
-    """Return ``map-log``'s saved map in ``out`` (``map.npz``) as the figure reads it."""
-    with np.load(out / 'map.npz') as z:
-        return (z['probability'], z['variance'], (float(z['origin'][0]), float(z['origin'][1])),
-                float(z['resolution']))
 
 
 def _line(row: dict[str, Any]) -> str:

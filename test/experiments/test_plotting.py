@@ -57,15 +57,16 @@ def test_core_modules_do_not_import_matplotlib():
 
 def test_the_comparison_zooms_where_the_maps_differ(tmp_path):
     from imgp_mapping.experiments.plotting import plot_comparison, widest_difference
+    from imgp_mapping.geometry.grid import GridSpec
 
     # The grid's map on 0.1 m cells from (-5, -3), the GP's on 0.2 m cells from (-4, -2): they
     # agree but for a 2 m square whose lower left corner is at (3, 4).
     fine = np.full((100, 120), 0.3)
     coarse = np.full((45, 55), 0.3)
     coarse[30:40, 35:45] = 0.9
-    grid_map = (fine, None, (-5.0, -3.0), 0.1)
-    gp_map = (coarse, np.linspace(0.0, 1.0, coarse.size).reshape(coarse.shape),
-              (-4.0, -2.0), 0.2)
+    grid_map = (GridSpec(-5.0, -3.0, 0.1, 120, 100), fine, None)
+    gp_map = (GridSpec(-4.0, -2.0, 0.2, 55, 45), coarse,
+              np.linspace(0.0, 1.0, coarse.size).reshape(coarse.shape))
     x0, x1, y0, y1 = widest_difference(grid_map, gp_map, 2.0)
     assert (x1 - x0, y1 - y0) == pytest.approx((2.0, 2.0))
     assert (x0, y0) == pytest.approx((3.0, 4.0))
