@@ -189,7 +189,8 @@ def loo_class_moments(
 
 
 def point_class_moments(
-        expert: GPExpert) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        expert: GPExpert, max_points: int | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """
     Return an expert's class-scale moments with its free segments read as points.
 
@@ -200,6 +201,12 @@ def point_class_moments(
     free points per beam, drawn along it): a segment's LOO moments are those of its mean, far
     surer than any point on it, and the squashing fitted to them misplaces its threshold for
     points (an extension, issue 17: ``plsc_free: points``).
+
+    ``max_points``: predict at most this many of those points, every ``s``-th in order, each
+    repeated as many times as the points it stands for, so that the two classes keep their
+    weights in the fit; ``None``: every point. The prediction at ``m`` points costs ``m``
+    solves with the expert's factor, and the mixture refits its pooled squashing to every
+    expert whose data changed, every step (the online session's learning stage).
 
     """
     mu, var, classes = loo_class_moments(expert)
@@ -214,17 +221,24 @@ def point_class_moments(
     frac = (np.arange(owner.size) - first + 0.5) / count[owner]
     start, end = obs.start[seg][owner], obs.end[seg][owner]
     points = start + frac[:, None] * (end - start)
+    stands = None
+    if max_points is not None and points.shape[0] > max(int(max_points), 1):
+        kept = np.arange(0, points.shape[0], -(-points.shape[0] // max(int(max_points), 1)))
+        stands = np.diff(np.append(kept, points.shape[0]))
+        points = points[kept]
     p_mu, p_var = expert.predict(points)
+    if stands is not None:
+        p_mu, p_var = np.repeat(p_mu, stands), np.repeat(p_var, stands)
     hits = ~seg
     return (np.concatenate([mu[hits], p_mu]), np.concatenate([var[hits], p_var]),
-            np.concatenate([classes[hits], -np.ones(points.shape[0])]))
+            np.concatenate([classes[hits], -np.ones(p_mu.shape[0])]))
 
 
-def class_moments(expert: GPExpert, free: str = 'segments'
+def class_moments(expert: GPExpert, free: str = 'segments', max_points: int | None = None
                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Return the moments the squashing is fitted to: ``free`` 'segments' or 'points'."""
     if free == 'points':
-        return point_class_moments(expert)
+        return point_class_moments(expert, max_points)
     if free != 'segments':
         msg = f"free must be 'segments' or 'points', got {free!r}"
         raise ValueError(msg)
@@ -240,8 +254,8 @@ class _FitKeywords(TypedDict, total=False):
     max_iter: int
 
 
-def plsc_from_expert(expert: GPExpert, free: str = 'segments',
+def plsc_from_expert(expert: GPExpert, free: str = 'segments', max_points: int | None = None,
                      **kwargs: Unpack[_FitKeywords]) -> PLSC:
     """Fit the squashing of Eq. 8 to an expert's :func:`class_moments` (keywords: fit_plsc)."""
-    mu, var, classes = class_moments(expert, free)
+    mu, var, classes = class_moments(expert, free, max_points)
     return fit_plsc(mu, var, classes, **kwargs)

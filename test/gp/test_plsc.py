@@ -159,3 +159,37 @@ def test_point_moments_read_each_free_segment_at_points_along_it():
     assert plsc_from_expert(expert, 'points') == fit_plsc(mu, var, cls)
     with pytest.raises(ValueError, match="'segments' or 'points'"):
         class_moments(expert, 'cells')
+
+
+def test_a_cap_on_the_points_keeps_every_kth_and_the_classes_weights():
+    obs = wall_obs()
+    expert = GPExpert(obs, hyper=Hyperparameters(1.0, 1.0, 0.1))
+    mu, var, cls = point_class_moments(expert)
+    n_hits = int((~obs.is_segment).sum())
+    n_free = mu.size - n_hits
+    assert n_free > 8
+    cap = 5
+    asked = []
+    predict = expert.predict
+
+    def spy(x, **kw):
+        asked.append(x.shape[0])
+        return predict(x, **kw)
+
+    expert.predict = spy
+    c_mu, c_var, c_cls = point_class_moments(expert, max_points=cap)
+    # one prediction, of at most `cap` points; as many entries per class as without the cap
+    assert len(asked) == 1 and asked[0] <= cap
+    assert c_mu.shape == mu.shape and np.array_equal(c_cls, cls)
+    np.testing.assert_array_equal(c_mu[:n_hits], mu[:n_hits])
+    # every s-th point, repeated for the points it stands for: the first of each run is exact
+    step = -(-n_free // cap)
+    kept = np.arange(0, n_free, step)
+    np.testing.assert_allclose(c_mu[n_hits + kept], mu[n_hits + kept], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c_var[n_hits + kept], var[n_hits + kept], rtol=0, atol=1e-12)
+    runs = np.diff(np.append(kept, n_free))
+    np.testing.assert_array_equal(c_mu[n_hits:], np.repeat(c_mu[n_hits + kept], runs))
+    # no cap, or one above the points' count, changes nothing
+    big = point_class_moments(expert, max_points=n_free)
+    assert all(np.array_equal(a, b) for a, b in zip(big, (mu, var, cls)))
+    assert class_moments(expert, 'points', cap)[0].shape == mu.shape

@@ -31,7 +31,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
-__all__ = ['split_large', 'Trainer']
+__all__ = ['PLSC_POINTS', 'split_large', 'Trainer']
+
+# With ``plsc_free='points'``: the free points along an expert's segments the squashing is
+# fitted to, at most (each stands for those it replaces). The mixture refits the pooled
+# squashing to every expert whose data changed, every step; all of an expert's points
+# (one per 2 m of segment, about as many as its segments) cost the online step about as much
+# as the sweep (issue 14), and the two parameters' fit needs far fewer.
+PLSC_POINTS = 32
 
 
 class Trainer:
@@ -159,7 +166,8 @@ class Trainer:
                     self.plsc[k] = old[k]  # neither its data nor its theta changed
                     continue
                 big = expert.n >= max(cfg.min_expert_size, 2)
-                self.plsc[k] = plsc_from_expert(expert, cfg.plsc_free) if big else PLSC()
+                self.plsc[k] = (plsc_from_expert(expert, cfg.plsc_free, PLSC_POINTS) if big
+                                else PLSC())
                 # Here the cache only marks the experts whose squashing is up to date
                 # (training drops the mark, as it drops the pooled path's moments).
                 self._loo_cache.setdefault(k, ())
@@ -173,7 +181,7 @@ class Trainer:
             if e.n < 2:
                 continue
             if k not in self._loo_cache:
-                self._loo_cache[k] = class_moments(e, cfg.plsc_free)
+                self._loo_cache[k] = class_moments(e, cfg.plsc_free, PLSC_POINTS)
             parts.append(self._loo_cache[k])
         if parts:
             mu, var, cls = (np.concatenate([p[j] for p in parts]) for j in range(3))
