@@ -104,6 +104,10 @@ mapper:
     # share of the point's largest, and lowers every weight by as much (the map stays continuous)
     # [0, 0.95]
     mixture_threshold: 0.001
+    # the 'mixture' prediction mixes at most this many experts at a point, those of largest gate
+    # weight, every weight lowered by the next one's (the map stays continuous); 0: no limit [0,
+    # 1000]
+    mixture_experts: 0
     # learn the signal variance too (the paper learns sn2 and l, sf2 = 1)
     learn_signal_var: false
     # hyperparameters: each 'expert' learns its own, or one 'pooled' theta for all

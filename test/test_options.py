@@ -234,9 +234,8 @@ def test_the_session_and_map_log_carry_every_model_option_to_the_mixture():
                'prior_floor': 0.1, 'units': 'observation', 'learn_iters': 3,
                'initial_learn_iters': 4, 'min_expert_size': 5, 'max_expert_size': 50,
                'initial_expert_size': 60, 'initial_partition': 'midpoints', 'plsc': 'expert',
-               'plsc_free': 'points',
-               'mixture_threshold': 0.01, 'learn_signal_var': True, 'hyper_sharing': 'pooled',
-               'cross_precision': 'float32'}
+               'plsc_free': 'points', 'mixture_threshold': 0.01, 'mixture_experts': 3,
+               'learn_signal_var': True, 'hyper_sharing': 'pooled', 'cross_precision': 'float32'}
     linked = {o.name for o in declarations(IMGPConfig)}
     assert linked == set(changed) | {'gate_backend'}
     mix = IMGPConfig.from_options(SessionConfig.of(**changed, quadrature_panel_nodes=7,
@@ -288,7 +287,7 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # the bag of the maps published (+3); the Foxglove live view's port and address (+2);
     # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
     # experts a step trains (+3)
-    assert len(names) == len(set(names)) == 87
+    assert len(names) == len(set(names)) == 88
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}

@@ -72,6 +72,10 @@ class ExpertOptions(OptionGroup):
                                       'whose gate weight at a point is below this share of '
                                       "the point's largest, and lowers every weight by as "
                                       'much (the map stays continuous)', low=0.0, high=0.95)
+    mixture_experts: int = option(0, "the 'mixture' prediction mixes at most this many experts "
+                                  'at a point, those of largest gate weight, every weight '
+                                  "lowered by the next one's (the map stays continuous); 0: "
+                                  'no limit', low=0, high=1000)
     learn_signal_var: bool = option(False, 'learn the signal variance too (the paper learns '
                                     'sn2 and l, sf2 = 1)')
     hyper_sharing: Literal['expert', 'pooled'] = option(

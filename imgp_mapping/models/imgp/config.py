@@ -107,7 +107,12 @@ class IMGPConfig:
         lower variance, but it scored lower on the two-robot scenario at a higher prediction
         cost, see docs/results.md, "Measurements behind the design choices", "prediction").
     mixture_threshold
-        gate weights below this are dropped in the mixture prediction.
+        in the mixture prediction, gate weights below this share of the point's largest are
+        left out, and every weight is lowered by as much.
+    mixture_experts
+        in the mixture prediction, at most this many experts per point (0: any number),
+        every weight lowered by the next one's: the prediction's cost per cell stays bounded
+        where revisits pile experts up.
     prior_floor
         in the sweep, experts whose gate prior is below this fraction of the largest
         are skipped (their Eq. 17 weight is negligible unless the likelihood is extreme).
@@ -219,6 +224,7 @@ class IMGPConfig:
     plsc_free: Literal['segments', 'points'] = shared(ExpertOptions, 'plsc_free')
     prediction: PredictionMode = shared(ExpertOptions, 'prediction')
     mixture_threshold: float = shared(ExpertOptions, 'mixture_threshold')
+    mixture_experts: int = shared(ExpertOptions, 'mixture_experts')
     prior_floor: float = shared(SamplerOptions, 'prior_floor')
     hyper: Hyperparameters = field(default_factory=Hyperparameters)
     quadrature: QuadratureConfig = field(

@@ -78,6 +78,21 @@ def predict_chosen(model: IMGPMap, points: NDArray[np.float64], chosen: NDArray[
     return mean, var, prob
 
 
+def _next_weight(parts: list[tuple[int, NDArray[np.intp], NDArray[np.float64]]], m: int,
+                 k: int) -> NDArray[np.float64]:
+    """Return each of ``m`` points' ``k+1``-th largest weight in ``parts`` (0 with fewer)."""
+    rows = np.concatenate([r for _, r, _ in parts])
+    g = np.concatenate([w for _, _, w in parts])
+    order = np.lexsort((-g, rows))
+    rows, g = rows[order], g[order]
+    first = np.searchsorted(rows, np.arange(m))
+    count = np.bincount(rows, minlength=m)
+    out = np.zeros(m)
+    over = np.flatnonzero(count > k)
+    out[over] = g[first[over] + k]
+    return out
+
+
 def _count_idle(experts: dict[int, Any], asked: set[int], keys: NDArray[np.int64] | None
                 ) -> None:
     """Count a prediction round for the experts not ``asked`` (their memos age)."""
@@ -97,7 +112,9 @@ def predict_mixed(model: IMGPMap, points: NDArray[np.float64],
     weight is left out there, and every weight is lowered by that much before they are
     normalised: an expert's share falls to zero as its weight reaches the threshold, so the
     map has no step where it crosses it (no seam at the experts' borders), and the point's
-    first expert always stays.
+    first expert always stays. With ``mixture_experts`` ``K``, the floor is at least the
+    point's ``K+1``-th largest weight: at most ``K`` experts stay, and the one that drops out
+    had its share fall to zero first.
     """
     experts = model.book.experts
     m = points.shape[0]
@@ -107,6 +124,8 @@ def predict_mixed(model: IMGPMap, points: NDArray[np.float64],
     for _, rows, g in parts:
         np.maximum.at(top, rows, g)
     floor = model.config.mixture_threshold * top
+    if model.config.mixture_experts > 0 and parts:
+        np.maximum(floor, _next_weight(parts, m, model.config.mixture_experts), out=floor)
     asked = set()
     for k, rows, g in parts:
         g = g - floor[rows]

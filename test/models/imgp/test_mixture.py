@@ -338,6 +338,35 @@ def test_prediction_modes_and_split_cap(obs):
     for threshold in (0.0, 0.5, 0.95):
         tapered = _with_threshold(model, threshold).predict_latent(pts, mode='mixture')[2]
         assert np.all(tapered >= lo - 1e-12) and np.all(tapered <= hi + 1e-12), threshold
+    _with_threshold(model, 0.0)
+    # At most K experts per point (those of largest weight), and the mixture still lies
+    # between its experts' probabilities; no limit is the plain mixture.
+    asked = []
+    for e in model.experts.values():
+        e.predict = _spy(e, asked)
+    plain = model.predict_latent(pts, mode='mixture')[2]
+    plain_pairs = sum(asked)
+    assert plain_pairs > 1.5 * len(pts)  # most points have several experts
+    for k in (1, 2):
+        model.config = dataclasses.replace(model.config, mixture_experts=k)
+        asked.clear()
+        capped = model.predict_latent(pts, mode='mixture')[2]
+        assert sum(asked) <= k * len(pts) < plain_pairs, k
+        assert np.all(capped >= lo - 1e-12) and np.all(capped <= hi + 1e-12), k
+    # K = 1: each point's heaviest expert alone, as the median's most likely draw
+    weights = np.zeros(len(pts))
+    best = np.full(len(pts), -1)
+    for k, rows, g in model.gating.mixing_weights(pts, model.book):
+        better = g > weights[rows]
+        weights[rows[better]], best[rows[better]] = g[better], k
+    model.config = dataclasses.replace(model.config, mixture_experts=1)
+    single = model.predict_latent(pts, mode='mixture')[2]
+    for k in np.unique(best):
+        rows = np.flatnonzero(best == k)
+        p = model.trainer.plsc_of(k).probability(*model.experts[k].predict(pts[rows]))
+        np.testing.assert_allclose(single[rows], p, rtol=0, atol=1e-9)
+    model.config = dataclasses.replace(model.config, mixture_experts=0)
+    np.testing.assert_array_equal(model.predict_latent(pts, mode='mixture')[2], plain)
     # With one expert both modes are that expert's prediction.
     one = IMGPMap(IMGPConfig(**{**SMALL, 'initial_expert_size': 10 ** 6, 'alpha': 1e-9}),
                   rng=np.random.default_rng(0))
@@ -349,6 +378,16 @@ def test_prediction_modes_and_split_cap(obs):
         mean, var, _ = one.predict_latent(pts, mode=mode)
         np.testing.assert_allclose(mean, m_ref, atol=1e-9)
         np.testing.assert_allclose(var, v_ref, atol=1e-9)
+
+
+def _spy(expert, asked):
+    """Return ``expert.predict`` counting the points it is asked into ``asked``."""
+    predict = type(expert).predict.__get__(expert)
+
+    def spy(x, **kw):
+        asked.append(len(x))
+        return predict(x, **kw)
+    return spy
 
 
 def _with_threshold(model, threshold):
