@@ -323,7 +323,7 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'background_units': 100, 'new_sweeps': 5, 'nearby_sweeps': 2,
                       'train_experts': 4, 'predict_tiles': 24, 'quadrature_panel_length': 3.0,
                       'cross_precision': 'float32', 'prediction': 'mixture',
-                      'mixture_threshold': 0.2, 'plsc_free': 'points',
+                      'mixture_threshold': 0.4, 'plsc_free': 'points',
                       'end_piece_length': 0.5, 'join': 'gate'}
     config = MapperConfig.from_values(values)
     assert config.session.grid.resolution == 0.1
