@@ -222,9 +222,10 @@ def point_class_moments(
     start, end = obs.start[seg][owner], obs.end[seg][owner]
     points = start + frac[:, None] * (end - start)
     stands = None
-    if max_points is not None and points.shape[0] > max(int(max_points), 1):
-        kept = np.arange(0, points.shape[0], -(-points.shape[0] // max(int(max_points), 1)))
-        stands = np.diff(np.append(kept, points.shape[0]))
+    n, cap = points.shape[0], max(int(max_points or 0), 1)
+    if max_points is not None and n > cap:
+        kept = np.arange(0, n, -(-n // cap))
+        stands = np.diff(np.append(kept, n))
         points = points[kept]
     p_mu, p_var = expert.predict(points)
     if stands is not None:

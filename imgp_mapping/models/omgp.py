@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import time
+from typing import Literal
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp.expert import GPExpert, HyperBounds, Hyperparameters
@@ -84,7 +85,7 @@ class OMGPConfig:
     max_iter: int = 50
     learn_signal_var: bool = True
     block: int = 2048
-    plsc_free: str = 'segments'
+    plsc_free: Literal['segments', 'points'] = 'segments'
 
 
 class OMGP:
