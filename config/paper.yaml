@@ -67,6 +67,14 @@ mapper:
     # most experts a 'local' step trains, those whose data changed longest ago first; the others
     # keep their theta until a later step (0: every expert whose data changed) [0, 1000000]
     train_experts: 0
+    # most experts whose moments of the pooled squashing (plsc 'pooled') a 'local' step recomputes,
+    # those out of date longest first; the others keep their last moments in the fit (0: every
+    # expert whose data or theta changed) [0, 1000000]
+    plsc_experts: 0
+    # new data restart the tiles within this distance (their median starts again and they are
+    # predicted at once) and reopen the rest of the gate's reach (0: restart all of the gate's
+    # reach) [m] [0, 1000]
+    restart_radius: 0.0
     # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
     # (0: every tile not settled) [0, 10000000]
     predict_tiles: 0

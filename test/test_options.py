@@ -286,8 +286,9 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # resume and checkpoints (+3); the pose types robots publish and the laser's mount, and
     # the bag of the maps published (+3); the Foxglove live view's port and address (+2);
     # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
-    # experts a step trains (+3)
-    assert len(names) == len(set(names)) == 88
+    # experts a step trains (+3); the squashing's moments a step recomputes and the radius
+    # new data restart tiles within (+2)
+    assert len(names) == len(set(names)) == 90
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -368,9 +369,10 @@ def test_the_paper_profile_is_every_default():
                          'integration_delay', 'iteration_period', 'join', 'laser_offset',
                          'map_frame', 'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
                          'median_window', 'nearby_sweeps', 'new_sweeps', 'output_dir',
-                         'pose_tolerance', 'pose_topic', 'pose_types', 'pose_wait',
-                         'predict_tiles',
-                         'publish_period', 'record_bag', 'refresh_tiles', 'resume', 'robots',
+                         'plsc_experts', 'pose_tolerance', 'pose_topic', 'pose_types',
+                         'pose_wait', 'predict_tiles',
+                         'publish_period', 'record_bag', 'refresh_tiles', 'restart_radius',
+                         'resume', 'robots',
                          'scan_topic', 'settle_units', 'state_file', 'step', 'tile_size',
                          'time_jump', 'train_experts',
                          'unknown_variance', 'use_tf',

@@ -84,6 +84,15 @@ class OnlineOptions(OptionGroup):
                                 'changed longest ago first; the others keep their theta '
                                 'until a later step (0: every expert whose data changed)',
                                 low=0, high=1_000_000)
+    plsc_experts: int = option(0, 'most experts whose moments of the pooled squashing '
+                               "(plsc 'pooled') a 'local' step recomputes, those out of date "
+                               'longest first; the others keep their last moments in the fit '
+                               '(0: every expert whose data or theta changed)', low=0,
+                               high=1_000_000)
+    restart_radius: float = option(0.0, 'new data restart the tiles within this distance '
+                                   '(their median starts again and they are predicted at '
+                                   "once) and reopen the rest of the gate's reach (0: restart "
+                                   "all of the gate's reach) [m]", low=0.0, high=1000.0)
     predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
                                 'restarted, then those waiting longest (0: every tile not '
                                 'settled)', low=0, high=10_000_000)

@@ -601,7 +601,8 @@ class MappingSession:
         local, tiles = self._local, self._tiles
         assert local is not None and tiles is not None
         done = local.step()
-        tiles.mark(done.fresh, local.reach, restart=True)
+        tiles.mark_new(done.fresh, self.config.online.restart_radius or local.reach,
+                       local.reach)
         tiles.mark(done.region, local.reach, restart=False)
         tiles.refresh(self.config.online.refresh_tiles)
         timings = {k: float(v) for k, v in done.stats.timings.items()}
@@ -786,7 +787,8 @@ class MappingSession:
         self._local = LocalSteps(backend.model, background=online.background_units,
                                  settle=online.new_sweeps or rule.burn_in + rule.min_samples,
                                  limit=online.settle_units, nearby=online.nearby_sweeps,
-                                 train_limit=online.train_experts)
+                                 train_limit=online.train_experts,
+                                 plsc_limit=online.plsc_experts)
         self._tiles = TiledMaps(self.config.grid.resolution, online.tile_size,
                                 burn_in=rule.burn_in, tolerance=rule.tolerance,
                                 min_samples=rule.min_samples, window=online.median_window,

@@ -152,3 +152,28 @@ def test_cell_names_are_world_cells_row_by_row_and_distinct():
             cell = (int(math.floor(c[0] / 0.1)), int(math.floor(c[1] / 0.1)))
             assert names.setdefault(int(name), cell) == cell
     assert len(names) == 4 * 64
+
+
+def test_new_data_restart_the_tiles_within_the_radius_and_reopen_the_rest_of_the_reach():
+    t = tiles(burn_in=0, min_samples=1, window=1)
+    keys = [(kx, ky) for kx in range(-2, 3) for ky in range(-2, 3)]  # 5 x 5 tiles of 0.8 m
+    for key in keys:
+        t.mark(t.centres(key)[:1], 0.01, restart=True)
+    for value in (0.7, 0.7):  # the second map shows no change: every tile settles
+        for key in t.due():
+            t.update(key, np.full((8, 8), value), np.full((8, 8), 0.1))
+    assert t.settled and t.due() == []
+    point = np.array([[0.4, 0.4]])  # the middle of tile (0, 0)
+    assert t.mark_new(point, 0.3, 1.0) == (1, 8)  # (0, 0); the ring around it within 1 m
+    assert t.due() == sorted((kx, ky) for kx in (-1, 0, 1) for ky in (-1, 0, 1))
+    grid = GridSpec(-1.6, -1.6, 0.1, 40, 40)
+    t.update((0, 0), np.full((8, 8), 0.2), np.full((8, 8), 0.1))
+    t.update((1, 0), np.full((8, 8), 0.2), np.full((8, 8), 0.1))
+    prob = t.compose(grid)[0]
+    assert np.allclose(prob[16:24, 16:24], 0.2)  # restarted: its new map at once
+    # reopened: its new window's median once that is full (one map here), the old median
+    # until then; the outer ring is untouched
+    assert np.allclose(prob[16:24, 24:32], 0.2) and np.allclose(prob[16:24, 8:16], 0.7)
+    assert np.allclose(prob[:8], 0.7) and np.allclose(prob[:, 32:], 0.7)
+    # a radius as long as the reach restarts all nine, as before the option
+    assert tiles().mark_new(point, 5.0, 1.0) == (9, 0)

@@ -106,6 +106,9 @@ class LocalSteps:
     train_limit
         most experts trained per step, those whose data changed longest ago first (0: every
         expert whose data changed).
+    plsc_limit
+        most experts whose moments of the pooled squashing are recomputed per step, those
+        out of date longest first (0: every expert whose data or theta changed).
     changed_region
         ``'units'``: the region is the units added and moved; ``'experts'``: every unit of
         the experts that changed.
@@ -113,7 +116,7 @@ class LocalSteps:
     """
 
     def __init__(self, model: IMGPMap, *, background: int, settle: int = 15, limit: int = 0,
-                 nearby: int = 0, train_limit: int = 0,
+                 nearby: int = 0, train_limit: int = 0, plsc_limit: int = 0,
                  changed_region: Literal['units', 'experts'] = 'units') -> None:
         self.model = model
         cfg = model.config
@@ -127,6 +130,7 @@ class LocalSteps:
         self.limit = max(0, int(limit))
         self.nearby = self.settle if nearby <= 0 else min(int(nearby), self.settle)
         self.train_limit = max(0, int(train_limit))
+        self.plsc_limit = max(0, int(plsc_limit))
         self.changed_region = changed_region
         # units near recent data and the sweeps they are still owed
         self._active = np.zeros(0, dtype=np.intp)
@@ -205,7 +209,8 @@ class LocalSteps:
             local = np.union1d(local, others)
         order = model.rng.permutation(local)
         before = self._experts_of(order)
-        stats = model.iterate(order, changed_only=True, train_limit=self.train_limit)
+        stats = model.iterate(order, changed_only=True, train_limit=self.train_limit,
+                              plsc_limit=self.plsc_limit)
         moved = order[self._experts_of(order) != before]
         changed_obs = [self._unit_obs(moved[np.isin(moved, active)]), self._unit_obs(fresh)]
         if self.changed_region == 'experts':

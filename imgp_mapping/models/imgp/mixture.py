@@ -266,7 +266,8 @@ class IMGPMap:
 
     @single_blas
     def iterate(self, order: NDArray[np.intp] | None = None, *,
-                changed_only: bool | None = None, train_limit: int = 0) -> IterationStats:
+                changed_only: bool | None = None, train_limit: int = 0,
+                plsc_limit: int = 0) -> IterationStats:
         """
         Run one sweep over the training indicators and train the experts (lines 6-7).
 
@@ -281,6 +282,9 @@ class IMGPMap:
             with ``changed_only``, train at most this many of them, those waiting longest
             first (:meth:`Trainer.train <imgp_mapping.models.imgp.training.Trainer.train>`;
             0: all).
+        plsc_limit
+            with ``changed_only``, recompute the pooled squashing's moments of at most this
+            many experts, those out of date longest first (0: all that changed).
 
         Returns
         -------
@@ -300,7 +304,8 @@ class IMGPMap:
         self.changed = set(self.book.dirty) & self.book.experts.keys()
         t1 = time.perf_counter()
         self.trainer.train(self.config.learn_iters, all_experts=self.iterations == 0,
-                           changed_only=changed_only, limit=train_limit)
+                           changed_only=changed_only, limit=train_limit,
+                           plsc_limit=plsc_limit)
         t2 = time.perf_counter()
         self.iterations += 1
         return IterationStats(timings={'clustering': t1 - t0, 'learning': t2 - t1},

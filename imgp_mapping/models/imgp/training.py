@@ -65,10 +65,13 @@ class Trainer:
         # training round in which each first waited.
         self._owed: dict[int, int] = {}
         self._round = 0
+        # With a limit on the moments recomputed per call: the experts whose cached moments
+        # are out of date, and the training round in which each went out of date.
+        self._stale: dict[int, int] = {}
 
     def __setstate__(self, state: dict[str, object]) -> None:
         """Restore a pickled trainer; one saved before the training limit owes nothing."""
-        self.__dict__.update({'_owed': {}, '_round': 0, **state})
+        self.__dict__.update({'_owed': {}, '_round': 0, '_stale': {}, **state})
 
     def plsc_of(self, k: int) -> PLSC:
         """Return the squashing of expert ``k``'s predictions (Eq. 8)."""
@@ -79,7 +82,7 @@ class Trainer:
         return self.plsc[k]
 
     def train(self, max_iter: int, *, all_experts: bool, changed_only: bool | None = None,
-              limit: int = 0) -> None:
+              limit: int = 0, plsc_limit: int = 0) -> None:
         """
         Learn the experts' hyperparameters and the squashing of Eq. 8 (Alg. 1, lines 4, 7).
 
@@ -88,7 +91,10 @@ class Trainer:
         observations changed (None: as ``learn`` says; the online session's local steps).
         ``limit`` (with ``changed_only``): train at most that many of them, those waiting
         longest first; the others keep their theta (their factors already hold their data)
-        and wait for a later call (0: no limit).
+        and wait for a later call (0: no limit). ``plsc_limit`` (with ``changed_only`` and
+        ``plsc='pooled'``): recompute the squashing's moments of at most that many experts,
+        those out of date longest first (new experts before any); the others' last moments
+        stay in the pooled fit until their turn (0: every expert whose data or theta changed).
 
         """
         cfg = self.config
@@ -97,6 +103,7 @@ class Trainer:
             changed_only = cfg.learn == 'changed'
         changed_only = changed_only and not all_experts
         self._round += 1
+        lagged = changed_only and plsc_limit > 0 and cfg.plsc == 'pooled'
         if cfg.hyper_sharing == 'pooled':
             self._train_pooled(max_iter)
             self._loo_cache.clear()
@@ -118,10 +125,17 @@ class Trainer:
                     continue
                 if expert.n >= small and max_iter > 0:
                     expert.fit(max_iter=max_iter)
-                    self._loo_cache.pop(k, None)
+                    self._outdate(k, lagged)
             self._owed = {k: r for r, k in waiting}
-        self._fit_plsc(changed_only)
+        self._fit_plsc(changed_only, plsc_limit if lagged else 0)
         book.dirty.clear()
+
+    def _outdate(self, k: int, lagged: bool) -> None:
+        """Mark expert ``k``'s cached moments out of date (dropped, or kept while lagged)."""
+        if lagged and k in self._loo_cache:
+            self._stale.setdefault(k, self._round)
+        else:
+            self._loo_cache.pop(k, None)
 
     def _train_pooled(self, max_iter: int) -> None:
         """Learn one theta for all experts on the sum of their NLMLs (Eq. 9 given ``c``)."""
@@ -155,7 +169,7 @@ class Trainer:
         for e in book.experts.values():
             e.set_hyper(hyper)
 
-    def _fit_plsc(self, changed_only: bool = False) -> None:
+    def _fit_plsc(self, changed_only: bool = False, limit: int = 0) -> None:
         cfg = self.config
         book = self._book
         if cfg.plsc == 'expert':
@@ -174,13 +188,31 @@ class Trainer:
             return
         # The leave-one-out moments of an expert whose data and theta did not change since
         # they were computed are taken from the cache (training drops an expert's entry).
-        for k in book.dirty | (self._loo_cache.keys() - book.experts.keys()):
+        # With ``limit``, at most that many are recomputed (the new ones first, then those
+        # out of date longest) and the others' last moments stand in for theirs.
+        for k in self._loo_cache.keys() - book.experts.keys():
             self._loo_cache.pop(k, None)
+        for k in self._stale.keys() - book.experts.keys():
+            self._stale.pop(k)
+        for k in book.dirty:
+            self._outdate(k, limit > 0)
+        turn: set[int] | None = None
+        if limit > 0:
+            due = sorted((self._stale.get(k, -1), k) for k, e in book.experts.items()
+                         if e.n >= 2 and (k in self._stale or k not in self._loo_cache))
+            turn = {k for _, k in due[:limit]}
+            for k in turn:
+                self._loo_cache.pop(k, None)
+                self._stale.pop(k, None)
+        else:
+            self._stale.clear()
         parts = []
         for k, e in book.experts.items():
             if e.n < 2:
                 continue
             if k not in self._loo_cache:
+                if turn is not None and k not in turn:
+                    continue  # a new expert waiting for its turn
                 self._loo_cache[k] = class_moments(e, cfg.plsc_free, PLSC_POINTS)
             parts.append(self._loo_cache[k])
         if parts:

@@ -175,3 +175,47 @@ def test_a_trainer_pickled_before_the_training_limit_still_trains():
     restored.book.dirty.update(restored.book.experts)
     restored.trainer.train(1, all_experts=False, changed_only=True, limit=2)
     assert restored.trainer._owed  # the experts beyond the limit wait their turn
+
+
+def test_a_squashing_limit_recomputes_the_moments_out_of_date_longest_and_keeps_the_rest(
+        monkeypatch):
+    from imgp_mapping.models.imgp import training
+
+    model = IMGPMap(IMGPConfig(**SMALL, sampler='parallel'), rng=np.random.default_rng(0))
+    model.add(Observations.concat([room(0.0, [1.5, 3.0], 1), room(40.0, [1.5, 3.0, 4.5], 2)]))
+    model.iterate()
+    trainer, book = model.trainer, model.book
+    assert model.config.plsc == 'pooled'
+    keys = sorted(k for k, e in book.experts.items() if e.n >= 2)
+    assert len(keys) >= 5 and set(keys) <= trainer._loo_cache.keys()
+    name = {id(e): k for k, e in book.experts.items()}
+    computed = []
+    real = training.class_moments
+
+    def spy(expert, *args):
+        computed.append(name[id(expert)])
+        return real(expert, *args)
+
+    monkeypatch.setattr(training, 'class_moments', spy)
+    book.dirty.update(keys)
+    trainer.train(0, all_experts=False, changed_only=True, plsc_limit=2)
+    first = list(computed)
+    assert len(first) == 2
+    # the others keep their last moments in the pooled fit until their turn
+    assert set(keys) <= trainer._loo_cache.keys()
+    computed.clear()
+    book.dirty.add(first[0])  # out of date again: it waits behind those waiting longer
+    turns = []
+    while True:
+        trainer.train(0, all_experts=False, changed_only=True, plsc_limit=2)
+        if not computed:
+            break
+        turns.append(list(computed))
+        computed.clear()
+    order = [k for turn in turns for k in turn]
+    assert sorted(order[:-1]) == sorted(set(keys) - set(first)) and order[-1] == first[0]
+    assert all(len(turn) <= 2 for turn in turns)
+    # without a limit, every expert whose data changed at once, as before the option
+    book.dirty.update(keys[:3])
+    trainer.train(0, all_experts=False, changed_only=True)
+    assert sorted(computed) == keys[:3] and not trainer._stale
