@@ -2,8 +2,8 @@
 # defaults (config/paper.yaml lists them, docs/parameters.md explains them).
 # `map-log` loads it unless told `--profile paper` (its --help says so), and
 # `python3 -m imgp_mapping demo --log ...` hands it to the node; `stream` measured Intel at
-# 10x and Freiburg 079 at 1x with exactly these settings (docs/results.md, "Lighter local
-# steps"). Start the mapper with
+# 10x and Freiburg 079 at 1x with exactly these settings (docs/results.md, "Restarts, moments
+# and tiles"). Start the mapper with
 #   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/real_laser.yaml
 # or launch with params_file:=<share>/config/real_laser.yaml.
 mapper:
@@ -42,18 +42,26 @@ mapper:
     admission_crossings: 1
     admission_fresh_cells: 3
     # the local step sweeps at most 200 of the units near new data a step (those owed most
-    # sweeps first) and 100 others at random: without a bound, data every step sweep the
-    # last 15 batches, the whole map (docs/results.md, "Bounded local steps")
+    # sweeps first) and 50 others at random: without a bound, data every step sweep the
+    # last 15 batches, the whole map (docs/results.md, "Bounded local steps"); 50 rather
+    # than 100 since the mixture's prediction re-solves every cell of a changed expert
+    # (docs/results.md, "Restarts, moments and tiles")
     settle_units: 200
-    background_units: 100
+    background_units: 50
     # a new unit is owed 5 sweeps and an old one near new data 2, not 15 each: the owed
     # sweeps no longer outgrow what the steps pay (docs/results.md, "Lighter local steps")
     new_sweeps: 5
     nearby_sweeps: 2
-    # a step trains at most 4 experts, those waiting longest first, and predicts the tiles
-    # new data restarted plus up to 24 in all (each tile then settles on its own maps)
+    # a step trains at most 4 experts, those waiting longest first, and recomputes the
+    # squashing's moments of at most 16 (the sweeps change ~180 a step on Freiburg); new
+    # data restart the tiles within 1 m (what a 0.3 m length-scale reaches) and reopen the
+    # rest of the gate's 3 m; a step predicts the tiles restarted plus up to 8 in all (each
+    # tile then settles on its own maps). Freiburg at 1x, side by side: lag p95 in the last
+    # quarter 2.05 s -> 1.33 s (docs/results.md, "Restarts, moments and tiles")
     train_experts: 4
-    predict_tiles: 24
+    plsc_experts: 16
+    restart_radius: 1.0
+    predict_tiles: 8
     # quadrature panels of 3 length-scales, not 2: a third fewer nodes on the free segments;
     # Intel offline 1.5x faster at held-out AUC 0.9592 against 0.9600
     quadrature_panel_length: 3.0

@@ -321,8 +321,9 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'no_return_range': 0.0, 'predict_margin': 1.0, 'admission': 'both',
                       'admission_cell': 0.1, 'admission_hits': 2, 'admission_crossings': 1,
                       'admission_fresh_cells': 3, 'settle_units': 200,
-                      'background_units': 100, 'new_sweeps': 5, 'nearby_sweeps': 2,
-                      'train_experts': 4, 'predict_tiles': 24, 'quadrature_panel_length': 3.0,
+                      'background_units': 50, 'new_sweeps': 5, 'nearby_sweeps': 2,
+                      'train_experts': 4, 'plsc_experts': 16, 'restart_radius': 1.0,
+                      'predict_tiles': 8, 'quadrature_panel_length': 3.0,
                       'cross_precision': 'float32', 'prediction': 'mixture',
                       'mixture_threshold': 0.4, 'plsc_free': 'points',
                       'end_piece_length': 0.5, 'join': 'gate'}
@@ -334,7 +335,8 @@ def test_the_real_laser_profile_holds_the_measured_settings():
     offline, node_only = profile_config('real_laser')
     # the online session's (node, stream)
     assert node_only == ['background_units', 'join', 'nearby_sweeps', 'new_sweeps',
-                         'predict_tiles', 'settle_units', 'train_experts']
+                         'plsc_experts', 'predict_tiles', 'restart_radius', 'settle_units',
+                         'train_experts']
     assert {k: option_values(offline)[k] for k in values if k not in node_only} == {
         k: v for k, v in values.items() if k not in node_only}
 
