@@ -601,8 +601,11 @@ class MappingSession:
         local, tiles = self._local, self._tiles
         assert local is not None and tiles is not None
         done = local.step()
-        tiles.mark_new(done.fresh, self.config.online.restart_radius or local.reach,
-                       local.reach)
+        # New data restart the tiles within restart_radius (an expert's prediction moves as
+        # far as its length-scale reaches); the region, which holds the new data's points,
+        # reopens the rest of the gate's reach, whose weights they moved by a little.
+        radius = min(self.config.online.restart_radius or local.reach, local.reach)
+        tiles.mark(done.fresh, radius, restart=True)
         tiles.mark(done.region, local.reach, restart=False)
         tiles.refresh(self.config.online.refresh_tiles)
         timings = {k: float(v) for k, v in done.stats.timings.items()}

@@ -141,21 +141,6 @@ class TiledMaps:
                 self._reopen(tile)
         return len(keys)
 
-    def mark_new(self, points: NDArray[np.float64], radius: float, reach: float
-                 ) -> tuple[int, int]:
-        """
-        Restart the tiles within ``radius`` of new data and reopen the rest within ``reach``.
-
-        New data change the experts' predictions as far as their length-scales reach, and
-        the gate's weights (Eq. 16) out to its ``reach``, by little beyond the first. Returns
-        the tiles restarted and the tiles reopened or already open between the two radii.
-
-        """
-        radius = min(radius, reach)
-        restarted = self.mark(points, radius, restart=True)
-        return restarted, (self.mark(points, reach, restart=False) - restarted
-                           if radius < reach else 0)
-
     def _reopen(self, tile: _Tile) -> None:
         """Take maps into a fresh window, showing the settled median until it is full."""
         tile.median = MedianMap((self.tile, self.tile), burn_in=0, tolerance=self.tolerance,

@@ -164,7 +164,9 @@ def test_new_data_restart_the_tiles_within_the_radius_and_reopen_the_rest_of_the
             t.update(key, np.full((8, 8), value), np.full((8, 8), 0.1))
     assert t.settled and t.due() == []
     point = np.array([[0.4, 0.4]])  # the middle of tile (0, 0)
-    assert t.mark_new(point, 0.3, 1.0) == (1, 8)  # (0, 0); the ring around it within 1 m
+    # as the session marks them: restart within the radius, then reopen the gate's reach
+    assert t.mark(point, 0.3, restart=True) == 1  # (0, 0)
+    assert t.mark(point, 1.0, restart=False) == 9  # and the ring around it within 1 m
     assert t.due() == sorted((kx, ky) for kx in (-1, 0, 1) for ky in (-1, 0, 1))
     grid = GridSpec(-1.6, -1.6, 0.1, 40, 40)
     t.update((0, 0), np.full((8, 8), 0.2), np.full((8, 8), 0.1))
@@ -175,5 +177,5 @@ def test_new_data_restart_the_tiles_within_the_radius_and_reopen_the_rest_of_the
     # until then; the outer ring is untouched
     assert np.allclose(prob[16:24, 24:32], 0.2) and np.allclose(prob[16:24, 8:16], 0.7)
     assert np.allclose(prob[:8], 0.7) and np.allclose(prob[:, 32:], 0.7)
-    # a radius as long as the reach restarts all nine, as before the option
-    assert tiles().mark_new(point, 5.0, 1.0) == (9, 0)
+    # a radius as long as the reach (the session's cap) restarts all nine, as before
+    assert tiles().mark(point, 1.0, restart=True) == 9
