@@ -29,7 +29,11 @@ the same scans. ``--robots N`` replays the log as N robots at once: its scans in
 consecutive parts, each starting at time 0, interleaved (robots in different parts of the
 building, as several robots feed one mapper). ``--stand-still SECONDS`` replaces the log by
 its first scan as a laser standing still sends it (``--laser-hz``, range noise and pose
-jitter): whether the training set and the step time stay flat. Single process, no ROS: what
+jitter): whether the training set and the step time stay flat. ``--log-step SECONDS`` replays
+instead of streaming: each step is given exactly that much of the log (at ``--speed``), with
+no wall clock in between, so the batches, the map and its AUC depend on the settings and
+``--seed`` only, not on the machine (lags are then in the log's seconds: how many steps a scan
+waited). Single process, no ROS: what
 the node adds (DDS, messages) is ``demo --log``'s to measure; :func:`per_quarter` computes
 the per-quarter figures for both.
 
@@ -39,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import math
 import pathlib
@@ -139,8 +144,17 @@ def session_config(profile: str | pathlib.Path, overrides: dict[str, Any]) -> Se
 def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int | None,
            publish_period: float = 0.0, max_seconds: float = math.inf, seed: int = 0,
            robots: int = 1, stand_still: float = 0.0, laser_hz: float = 40.0,
-           show: bool = True) -> dict[str, Any]:
-    """Stream the log at ``path`` into a session; return the report (see the module)."""
+           show: bool = True, log_step: float = 0.0) -> dict[str, Any]:
+    """
+    Stream the log at ``path`` into a session; return the report (see the module).
+
+    ``log_step`` > 0 replays it: each step is given that many seconds of the log (at
+    ``speed``) and the clock of the arrivals, lags and ``publish_period`` is the log's.
+
+    """
+    if not (math.isfinite(log_step) and log_step >= 0.0):
+        msg = f'log_step must be a finite number of seconds >= 0, got {log_step!r}'
+        raise ValueError(msg)
     from imgp_mapping.experiments.maplog import heldout_scans, MapLogConfig, read_log
 
     log = read_log(path, MapLogConfig())
@@ -181,16 +195,24 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
     i = 0
     t0 = time.monotonic()
     snap = None
+    replay = log_step > 0.0
+    clock = 0.0  # replay: the seconds of the stream given to the steps so far
+
+    def elapsed() -> float:
+        return clock if replay else time.monotonic() - t0
+
     while True:
-        now = time.monotonic() - t0
-        if now > max_seconds:
+        if time.monotonic() - t0 > max_seconds:
             break
+        if replay:
+            clock += log_step
+        now = elapsed()
         while i < len(scans) and times[i] / speed <= now:
             s = scans[i]
             session.add_scan(s.pose, s.angles, s.ranges, range_min=s.range_min,
                              range_max=s.range_max, stamp_ns=i + 1,
                              beam_stride=seen.beam_stride, no_return_range=no_return)
-            arrival[i] = time.monotonic() - t0
+            arrival[i] = times[i] / speed if replay else elapsed()
             i += 1
             if i in {len(scans) * q // 4 for q in (1, 2, 3, 4)}:
                 quarter_mem.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
@@ -198,7 +220,8 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         if session.idle:
             if i >= len(scans):
                 break
-            time.sleep(max(0.0, min(0.05, times[i] / speed - now)))
+            if not replay:
+                time.sleep(max(0.0, min(0.05, times[i] / speed - now)))
             continue
         backlog = session.pending_beams
         tic = time.perf_counter()
@@ -209,7 +232,7 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
             continue
         steps.append((i, toc - tic, backlog, out.stats.timings))
         snap = out
-        wall = time.monotonic() - t0
+        wall = elapsed()
         if out.stats.converged or wall - last_pub >= publish_period:
             last_pub = wall
             upto = int(out.stamp_ns)
@@ -228,13 +251,17 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         'log': str(path), 'speed': speed, 'robots': robots, 'step': config.online.step,
         'stand_still_s': stand_still, 'laser_hz': laser_hz if stand_still > 0.0 else None,
         'stream_s': float(times[-1] / speed) if len(times) else 0.0,
-        'publish_period_s': publish_period, 'scans': n, 'scans_arrived': i,
+        'publish_period_s': publish_period, 'log_step_s': log_step or None,
+        'scans': n, 'scans_arrived': i,
         'wall_s': time.monotonic() - t0, 'quarters': quarters,
         'beams_offered': offered, 'beams_admitted': admitted, 'beams_rejected': rejected,
         'training_observations': None if snap is None else snap.stats.n_observations,
         'experts': None if snap is None else snap.stats.n_experts,
         'converged': None if snap is None else snap.stats.converged,
         'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        # the last map's digest: two replays (log_step) of the same settings and seed agree
+        'map_sha256': (None if snap is None else
+                       hashlib.sha256(np.ascontiguousarray(snap.prob).tobytes()).hexdigest()),
         'settings': option_values(config)}
     if split is not None and snap is not None:
         report['heldout_auc'] = score_map(split, snap.grid, snap.prob)
@@ -273,6 +300,10 @@ def _parser() -> argparse.ArgumentParser:
                         'it for this long, with range noise and pose jitter (no AUC)')
     p.add_argument('--laser-hz', type=float, default=40.0,
                    help="the standing laser's scan rate (default 40)")
+    p.add_argument('--log-step', type=float, default=0.0, metavar='SECONDS',
+                   help='replay instead: give each step this many seconds of the log, with no '
+                        'wall clock in between, so that the map and its AUC do not depend on '
+                        "the machine (lags in the log's seconds; default 0: the wall clock)")
     p.add_argument('--out', type=pathlib.Path, default=None, help='write report.json here')
     p.add_argument('--quiet', action='store_true', help='no progress line')
     return p
@@ -287,7 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         report = stream(args.log, config, speed=args.speed, heldout_seed=args.heldout_seed,
                         publish_period=args.publish_period, max_seconds=args.max_seconds,
                         seed=args.seed, robots=args.robots, stand_still=args.stand_still,
-                        laser_hz=args.laser_hz, show=not args.quiet)
+                        laser_hz=args.laser_hz, show=not args.quiet,
+                        log_step=args.log_step)
     except (ValueError, OSError) as err:
         sys.stderr.write(f'stream: {err}\n')
         return 2

@@ -123,3 +123,27 @@ def test_a_laser_standing_still_adds_next_to_nothing_after_its_first_scans(
     assert quarters[3]['beams_admitted'] - first < 0.01 * 3 * per_quarter
     assert report['beams_admitted'] == quarters[3]['beams_admitted']
     assert all(q['scans_never_published'] == 0 for q in quarters[:3])
+
+
+def test_a_replay_gives_each_step_the_same_log_and_so_the_same_map_twice(
+        tmp_path: Path, capsys) -> None:
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=24, n_beams=12)  # 24 scans 1 s apart
+    config = stream.session_config('paper', {'resolution': 0.4, 'sampler': 'parallel',
+                                             'burn_in': 1, 'min_samples': 2,
+                                             'max_iterations': 4, 'tile_size': 8})
+    runs = [stream.stream(str(log), config, speed=1.0, heldout_seed=None, seed=3,
+                          show=False, log_step=2.5) for _ in range(2)]
+    for r in runs:
+        assert r['log_step_s'] == 2.5 and r['scans_arrived'] == r['scans']
+        # each scan joins the step whose 2.5 s of log hold it: lags in the log's seconds
+        for q in r['quarters']:
+            assert q['scans_never_published'] == 0
+            assert 0.0 <= q['lag_s']['p50'] <= q['lag_s']['max'] <= 2.5
+    first, second = runs
+    assert first['map_sha256'] == second['map_sha256'] is not None
+    assert [q['lag_s'] for q in first['quarters']] == [q['lag_s'] for q in second['quarters']]
+    assert (first['training_observations'], first['experts']) == (
+        second['training_observations'], second['experts'])
+    assert stream.main([str(log), '--log-step', '-1', '--quiet']) == 2
+    assert 'log_step' in capsys.readouterr().err
