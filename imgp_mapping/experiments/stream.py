@@ -33,9 +33,8 @@ jitter): whether the training set and the step time stay flat. ``--log-step SECO
 instead of streaming: each step is given exactly that much of the log (at ``--speed``), with
 no wall clock in between, so the batches, the map and its AUC depend on the settings and
 ``--seed`` only, not on the machine (lags are then in the log's seconds: how many steps a scan
-waited). Single process, no ROS: what
-the node adds (DDS, messages) is ``demo --log``'s to measure; :func:`per_quarter` computes
-the per-quarter figures for both.
+waited). Single process, no ROS: what the node adds (DDS, messages) is ``demo --log``'s to
+measure; :func:`per_quarter` computes the per-quarter figures for both.
 
 """
 
