@@ -75,6 +75,10 @@ mapper:
     # predicted at once) and reopen the rest of the gate's reach (0: restart all of the gate's
     # reach) [m] [0, 1000]
     restart_radius: 0.0
+    # a tile new data restart predicts at once only its cells within restart_radius of the new
+    # data, and shows its last map elsewhere until it is predicted whole (False: the whole tile at
+    # once)
+    restart_cells: false
     # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
     # (0: every tile not settled) [0, 10000000]
     predict_tiles: 0

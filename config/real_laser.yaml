@@ -62,6 +62,12 @@ mapper:
     plsc_experts: 16
     restart_radius: 1.0
     predict_tiles: 8
+    # a restarted tile that shows a map predicts at once only its cells within the 1 m, and
+    # keeps the rest as shown until its turn comes (it counts as that share of the 8 tiles):
+    # three robots on Freiburg at 1x, side by side, lag p95 per quarter 3.36/3.52/2.94/4.55 s
+    # -> 2.39/1.96/1.85/2.52 s, prediction p50 halved (docs/results.md, "Restarting only the
+    # cells new data reach")
+    restart_cells: true
     # quadrature panels of 3 length-scales, not 2: a third fewer nodes on the free segments;
     # Intel offline 1.5x faster at held-out AUC 0.9592 against 0.9600
     quadrature_panel_length: 3.0

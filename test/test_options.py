@@ -288,7 +288,7 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
     # experts a step trains (+3); the squashing's moments a step recomputes and the radius
     # new data restart tiles within (+2)
-    assert len(names) == len(set(names)) == 90
+    assert len(names) == len(set(names)) == 91
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -323,7 +323,7 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'admission_fresh_cells': 3, 'settle_units': 200,
                       'background_units': 50, 'new_sweeps': 5, 'nearby_sweeps': 2,
                       'train_experts': 4, 'plsc_experts': 16, 'restart_radius': 1.0,
-                      'predict_tiles': 8, 'quadrature_panel_length': 3.0,
+                      'predict_tiles': 8, 'restart_cells': True, 'quadrature_panel_length': 3.0,
                       'cross_precision': 'float32', 'prediction': 'mixture',
                       'mixture_threshold': 0.4, 'plsc_free': 'points',
                       'end_piece_length': 0.5, 'join': 'gate'}
@@ -335,8 +335,8 @@ def test_the_real_laser_profile_holds_the_measured_settings():
     offline, node_only = profile_config('real_laser')
     # the online session's (node, stream)
     assert node_only == ['background_units', 'join', 'nearby_sweeps', 'new_sweeps',
-                         'plsc_experts', 'predict_tiles', 'restart_radius', 'settle_units',
-                         'train_experts']
+                         'plsc_experts', 'predict_tiles', 'restart_cells', 'restart_radius',
+                         'settle_units', 'train_experts']
     assert {k: option_values(offline)[k] for k in values if k not in node_only} == {
         k: v for k, v in values.items() if k not in node_only}
 
@@ -373,8 +373,8 @@ def test_the_paper_profile_is_every_default():
                          'median_window', 'nearby_sweeps', 'new_sweeps', 'output_dir',
                          'plsc_experts', 'pose_tolerance', 'pose_topic', 'pose_types',
                          'pose_wait', 'predict_tiles',
-                         'publish_period', 'record_bag', 'refresh_tiles', 'restart_radius',
-                         'resume', 'robots',
+                         'publish_period', 'record_bag', 'refresh_tiles', 'restart_cells',
+                         'restart_radius', 'resume', 'robots',
                          'scan_topic', 'settle_units', 'state_file', 'step', 'tile_size',
                          'time_jump', 'train_experts',
                          'unknown_variance', 'use_tf',

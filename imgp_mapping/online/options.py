@@ -93,6 +93,10 @@ class OnlineOptions(OptionGroup):
                                    '(their median starts again and they are predicted at '
                                    "once) and reopen the rest of the gate's reach (0: restart "
                                    "all of the gate's reach) [m]", low=0.0, high=1000.0)
+    restart_cells: bool = option(False, 'a tile new data restart predicts at once only its '
+                                 'cells within restart_radius of the new data, and shows its '
+                                 'last map elsewhere until it is predicted whole (False: the '
+                                 'whole tile at once)')
     predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
                                 'restarted, then those waiting longest (0: every tile not '
                                 'settled)', low=0, high=10_000_000)

@@ -78,6 +78,7 @@ from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import (Beams, beams_to_observations, concat_beams,
                                                 Observations, scan_to_beams)
 from imgp_mapping.geometry.options import GridOptions, ObservationOptions
+from imgp_mapping.geometry.spatial_hash import segment_points
 from imgp_mapping.models.base import MapModel
 from imgp_mapping.models.imgp.config import IMGPConfig, IMGPError
 from imgp_mapping.models.median import MedianMap
@@ -605,7 +606,13 @@ class MappingSession:
         # far as its length-scale reaches); the region, which holds the new data's points,
         # reopens the rest of the gate's reach, whose weights they moved by a little.
         radius = min(self.config.online.restart_radius or local.reach, local.reach)
-        tiles.mark(done.fresh, radius, restart=True)
+        if self.config.online.restart_cells:
+            # The new segments sampled a cell apart: a cell within the radius of them is
+            # within radius + half a cell of a sample.
+            fine, _ = segment_points(done.fresh_start, done.fresh_end, grid.resolution)
+            tiles.mark(fine, radius, restart=True, cells=radius + 0.5 * grid.resolution)
+        else:
+            tiles.mark(done.fresh, radius, restart=True)
         tiles.mark(done.region, local.reach, restart=False)
         tiles.refresh(self.config.online.refresh_tiles)
         timings = {k: float(v) for k, v in done.stats.timings.items()}
@@ -620,6 +627,7 @@ class MappingSession:
         gx = int(round(grid.origin_x / grid.resolution))
         gy = int(round(grid.origin_y / grid.resolution))
         t = tiles.tile
+        shown: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
         for key in keys:
             pick = np.ones(t * t, dtype=bool)
             if mask is not None:
@@ -630,6 +638,13 @@ class MappingSession:
                 pick = np.zeros((t, t), dtype=bool)
                 pick[inside] = mask[rr[inside], cc[inside]]
                 pick = pick.ravel()
+            partial = tiles.cells(key)
+            if partial is None:
+                shown.append(None)
+            else:  # a restarted tile: the cells new data reached, the rest as it shows them
+                near, prob_shown, var_shown = partial
+                pick = pick & near
+                shown.append((prob_shown.ravel().copy(), var_shown.ravel().copy()))
             parts.append(tiles.centres(key)[pick])
             names.append(tiles.cell_keys(key)[pick])
             picks.append(pick)
@@ -643,10 +658,13 @@ class MappingSession:
             prob_all, var_all = (local.model.predict(points, keys=np.concatenate(names))
                                  if points.shape[0] else (np.zeros(0), np.zeros(0)))
             start = 0
-            for key, pick in zip(keys, picks):
+            for key, pick, before in zip(keys, picks, shown):
                 n = int(pick.sum())
-                prob_t = np.full(t * t, 0.5)
-                var_t = np.full(t * t, UNOBSERVED_VARIANCE)
+                if before is None:
+                    prob_t = np.full(t * t, 0.5)
+                    var_t = np.full(t * t, UNOBSERVED_VARIANCE)
+                else:
+                    prob_t, var_t = before
                 prob_t[pick] = prob_all[start:start + n]
                 var_t[pick] = var_all[start:start + n]
                 start += n

@@ -21,7 +21,10 @@ when the grid grows. A step predicts only the tiles that are *due*:
 
 - a tile within reach of new data is *restarted*: its median starts again after ``burn_in``
   maps (during the burn-in it shows the latest map, which holds the new data), as the whole
-  map's median restarts on new data offline;
+  map's median restarts on new data offline. With ``cells``, a restarted tile that shows a
+  map keeps it and notes its cells within ``cells`` of the new data: the next step predicts
+  those only (:meth:`TiledMaps.cells`) and keeps the rest of the tile's map, which the new
+  data did not reach, until the tile's turn comes to be predicted whole;
 - a tile within reach of an expert that changed (a background move, its training) is
   *reopened*: it takes maps again into a fresh window without burn-in, and shows its previous
   median until that window holds ``min_samples`` maps;
@@ -50,6 +53,7 @@ from imgp_mapping.models.base import UNOBSERVED_VARIANCE
 from imgp_mapping.models.median import MedianMap
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 __all__ = ['TiledMaps']
 
@@ -69,6 +73,8 @@ class _Tile:
     settled: bool = False
     holding: bool = False  # reopened: shows its settled median until the window is full
     refreshed: bool = False  # reopened by refresh only (nothing near it changed)
+    stale: bool = False  # restarted since its last map: it must be predicted
+    near: NDArray[np.bool_] | None = None  # stale and showing a map: the cells to predict
 
 
 class TiledMaps:
@@ -122,9 +128,32 @@ class TiledMaps:
             out.update((int(a), int(b)) for a, b in keys.tolist())
         return out
 
-    def mark(self, points: NDArray[np.float64], radius: float, *, restart: bool) -> int:
-        """Restart (new data) or reopen the tiles within ``radius`` of ``points``."""
+    def mark(self, points: NDArray[np.float64], radius: float, *, restart: bool,
+             cells: float = 0.0) -> int:
+        """
+        Restart (new data) or reopen the tiles within ``radius`` of ``points``.
+
+        ``cells`` > 0 (with ``restart``): a restarted tile that shows a map keeps showing it
+        and notes its cells whose centre is within ``cells`` of ``points``, to be predicted
+        at its next map (:meth:`cells`); 0: the whole tile is predicted.
+
+        """
         keys = self.keys_near(points, radius)
+        partial = {k for k in keys if restart and cells > 0 and k in self._tiles
+                   and self._tiles[k].prob is not None}
+        if partial:
+            tree = cKDTree(np.asarray(points, dtype=float).reshape(-1, 2))
+            order = sorted(partial)
+            dist, _ = tree.query(np.concatenate([self.centres(k) for k in order]),
+                                 distance_upper_bound=np.nextafter(cells, np.inf))
+            near = np.isfinite(dist).reshape(len(order), self.tile, self.tile)
+            for key, reached in zip(order, near):
+                if not reached.any():  # within the radius of no cell centre: left alone
+                    keys.discard(key)
+                    continue
+                tile = self._tiles[key]
+                # a tile restarted again before its map holds both data's cells
+                tile.near = reached if tile.near is None else tile.near | reached
         for key in keys:
             tile = self._tiles.setdefault(key, _Tile())
             tile.refreshed = False
@@ -135,11 +164,27 @@ class TiledMaps:
                                         dtype=np.float64)
                 tile.since = 0
                 tile.settled = False
-                tile.prob = tile.var = None  # it shows the latest map, which has the data
+                tile.stale = True
+                if key not in partial:  # it shows the latest map, which has the data
+                    tile.prob = tile.var = tile.near = None
                 tile.holding = False
             elif tile.settled:
                 self._reopen(tile)
         return len(keys)
+
+    def cells(self, key: Key) -> tuple[NDArray[np.bool_], NDArray[np.float64],
+                                       NDArray[np.float64]] | None:
+        """
+        Return the cells tile ``key`` must predict and the map it shows, or None for all.
+
+        A tile restarted with ``cells`` (:meth:`mark`) predicts the cells new data reached
+        since its last map; its next map is the one it shows with those cells replaced.
+
+        """
+        tile = self._tiles[key]
+        if not tile.stale or tile.near is None or tile.prob is None or tile.var is None:
+            return None
+        return tile.near.ravel(), tile.prob, tile.var
 
     def _reopen(self, tile: _Tile) -> None:
         """Take maps into a fresh window, showing the settled median until it is full."""
@@ -170,18 +215,26 @@ class TiledMaps:
         """
         Return the tiles to predict this step, sorted: every tile not settled, or ``limit``.
 
-        With ``limit`` > 0, every tile that shows no map since new data restarted it (it must
-        be predicted for the map to hold that data), then the other unsettled tiles whose last
-        map is oldest, up to ``limit`` tiles in all; the others wait for a later step.
+        With ``limit`` > 0, every tile that shows no map since new data restarted it, or shows
+        one without the new data's cells (it must be predicted for the map to hold that data),
+        then the other unsettled tiles whose last map is oldest, up to ``limit`` tiles'
+        worth of cells in all (a tile restarted in part counts as the share of its cells
+        it predicts); the others wait for a later step.
 
         """
-        open_ = [(t.prob is not None, t.updated, k) for k, t in self._tiles.items()
-                 if not t.settled]
+        open_ = [(t.prob is not None and not t.stale, t.updated, k)
+                 for k, t in self._tiles.items() if not t.settled]
         if 0 < limit < len(open_):
             open_.sort()
             must = sum(not shown for shown, _, _ in open_)
-            open_ = open_[:max(limit, must)]
+            used = sum(self._share(k) for _, _, k in open_[:must])
+            open_ = open_[:must + max(int(limit - used), 0)]
         return sorted(k for _, _, k in open_)
+
+    def _share(self, key: Key) -> float:
+        """Return the share of tile ``key``'s cells its next map predicts."""
+        tile = self._tiles[key]
+        return 1.0 if not tile.stale or tile.near is None else float(tile.near.mean())
 
     @property
     def settled(self) -> bool:
@@ -232,6 +285,7 @@ class TiledMaps:
     def update(self, key: Key, prob: NDArray[np.float64], var: NDArray[np.float64]) -> None:
         """Add one sampled map ``(tile, tile)`` of tile ``key`` (it must be due)."""
         tile = self._tiles[key]
+        tile.stale, tile.near = False, None
         if tile.median is None:  # first map of a tile marked before any restart
             tile.median = MedianMap((self.tile, self.tile), burn_in=self.burn_in,
                                     tolerance=self.tolerance, min_samples=self.min_samples,

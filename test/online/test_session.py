@@ -376,6 +376,75 @@ def test_bounded_local_steps_sweep_and_predict_at_most_their_limits_and_converge
     assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.05
 
 
+def test_restart_cells_predicts_the_cells_new_data_reached_and_keeps_the_rest_as_shown(
+        monkeypatch):
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    from imgp_mapping.online.tiles import TiledMaps
+
+    # A scan a step into a box of 8-cell (3.2 m) tiles. With restart_cells, a restarted tile
+    # that showed a map has the cells within restart_radius of the new data predicted, as
+    # the mixture predicts them at that step, and every other cell as the map showed it; the
+    # step predicts fewer cells than with whole tiles, and the session converges as closely.
+    asked = []
+    cells_of = TiledMaps.cells
+
+    def record(self, key):
+        out = cells_of(self, key)
+        asked[-1].append((key, None if out is None else out[0].copy()))
+        return out
+
+    monkeypatch.setattr(TiledMaps, 'cells', record)
+    finals, predicted = {}, {}
+    for partial in (False, True):
+        config = SessionConfig.of(backend='imgp', bounds=(-1.0, -1.0, 11.0, 9.0),
+                                  resolution=0.4, burn_in=1, min_samples=2,
+                                  max_iterations=60, tile_size=8, background_units=0,
+                                  refresh_tiles=0, restart_radius=0.8, predict_tiles=1,
+                                  prediction='mixture', restart_cells=partial)
+        session = MappingSession(config, rng=np.random.default_rng(3))
+        snaps, checked, kept = [], 0, 0
+        for k, (pose, ranges) in enumerate(scans_in_a_box(6)):
+            session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=(k + 1) * SEC)
+            asked.append([])
+            snaps.append(session.step())
+            if not partial or k == 0:
+                continue
+            before, snap = snaps[-2], snaps[-1]
+            assert snap.grid == before.grid
+            g, t = snap.grid, 8
+            for key, near in asked[-1]:
+                if near is None:
+                    continue
+                rows = key[1] * t - round(g.origin_y / g.resolution) + np.arange(t)
+                cols = key[0] * t - round(g.origin_x / g.resolution) + np.arange(t)
+                rr, cc = (a.ravel() for a in np.meshgrid(rows, cols, indexing='ij'))
+                inside = (rr >= 0) & (rr < g.height) & (cc >= 0) & (cc < g.width)
+                near = near & inside
+                mask = session._prediction_mask()  # None: every cell is predicted
+                reach = near if mask is None else near & mask[np.clip(rr, 0, g.height - 1),
+                                                              np.clip(cc, 0, g.width - 1)]
+                assert near.any()
+                kept += int(not near[inside].all())
+                centres = session._tiles.centres(key)[reach]
+                prob, _ = session._local.model.predict(centres)
+                np.testing.assert_allclose(snap.prob[rr[reach], cc[reach]], prob, atol=1e-9)
+                rest = inside & ~near
+                assert np.array_equal(snap.prob[rr[rest], cc[rest]],
+                                      before.prob[rr[rest], cc[rest]])
+                checked += 1
+        predicted[partial] = sum(s.stats.n_predicted for s in snaps)
+        if partial:
+            assert checked > 0 and kept > 0  # tiles restarted in part, and some cells kept
+        while not session.idle and len(snaps) < 400:
+            snaps.append(session.step())
+        assert snaps[-1].stats.converged
+        finals[partial] = snaps[-1]
+    assert predicted[True] < predicted[False]
+    assert finals[True].grid == finals[False].grid
+    assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.02
+
+
 def test_with_a_tile_limit_no_tile_is_frozen_before_it_had_its_maps():
     pytest.importorskip('imgp_mapping.models.imgp.mixture')
     # One tile predicted a step and a cap of 3 iterations: the tiles waiting their turn are

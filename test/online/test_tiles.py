@@ -179,3 +179,54 @@ def test_new_data_restart_the_tiles_within_the_radius_and_reopen_the_rest_of_the
     assert np.allclose(prob[:8], 0.7) and np.allclose(prob[:, 32:], 0.7)
     # a radius as long as the reach (the session's cap) restarts all nine, as before
     assert tiles().mark(point, 1.0, restart=True) == 9
+
+
+def test_a_restart_with_cells_keeps_the_map_and_asks_for_the_cells_the_data_reached():
+    t = tiles(burn_in=0, min_samples=1, window=1)
+    t.mark(np.array([[0.4, 0.4]]), 0.01, restart=True)
+    assert t.cells((0, 0)) is None  # a new tile is predicted whole
+    for _ in range(2):  # the second map shows no change: the tile settles
+        t.update((0, 0), np.full((8, 8), 0.7), np.full((8, 8), 0.1))
+    assert t.settled and t.due() == []
+    point = np.array([[0.25, 0.25]])  # within the tile, 0.25 m from its border
+    t.mark(point, 0.2, restart=True, cells=0.2)
+    assert not t.settled and t.due(limit=1) == [(0, 0)]
+    near, prob, var = t.cells((0, 0))
+    d = np.linalg.norm(t.centres((0, 0)) - point, axis=1)
+    assert np.array_equal(near, d <= 0.2) and 0 < near.sum() < 64
+    grid = GridSpec(0.0, 0.0, 0.1, 8, 8)
+    assert np.allclose(t.compose(grid)[0], 0.7)  # it shows its map until predicted
+    # restarted again before its map: the cells of both data are asked for
+    far = np.array([[0.55, 0.55]])
+    t.mark(far, 0.2, restart=True, cells=0.2)
+    near2, _, _ = t.cells((0, 0))
+    assert np.array_equal(near2, (d <= 0.2) | (np.linalg.norm(t.centres((0, 0)) - far,
+                                                              axis=1) <= 0.2))
+    assert near2.sum() > near.sum()
+    new = np.where(near2, 0.2, prob.ravel()).reshape(8, 8)
+    t.update((0, 0), new, var)
+    assert t.cells((0, 0)) is None
+    shown = t.compose(grid)[0]
+    assert np.allclose(shown.ravel()[near2], 0.2) and np.allclose(shown.ravel()[~near2], 0.7)
+    # without cells, a restart forgets the map shown: the whole tile is due
+    t.mark(point, 0.2, restart=True)
+    assert t.cells((0, 0)) is None and t.due(limit=1) == [(0, 0)]
+
+
+def test_a_tile_restarted_in_part_counts_as_its_share_of_the_limit():
+    t = tiles(burn_in=0, min_samples=1, window=1)
+    centre = 0.4  # tile (i, 0) holds x = 0.8 i + centre
+    t.mark(np.array([[0.8 * i + centre, centre] for i in range(3)]), 0.01, restart=True)
+    for _ in range(2):
+        for key in t.due():
+            t.update(key, np.full((8, 8), 0.7), np.full((8, 8), 0.1))
+    assert t.settled
+    t.mark(np.array([[1.2, 0.4], [2.0, 0.4]]), 0.01, restart=False)  # (1, 0), (2, 0) reopen
+    point = np.array([[0.25, 0.25]])
+    t.mark(point, 0.2, restart=True, cells=0.2)  # a few cells of (0, 0)
+    assert t.cells((0, 0))[0].sum() < 64 // 2
+    # the restarted tile costs less than half a tile: one waiting tile fits in a limit of 2
+    assert t.due(limit=2) == [(0, 0), (1, 0)]
+    t.mark(point, 0.2, restart=True)  # whole: it takes the limit's first tile
+    assert t.due(limit=1) == [(0, 0)]
+    assert t.due(limit=2) == [(0, 0), (1, 0)]

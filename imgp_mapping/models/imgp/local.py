@@ -53,7 +53,7 @@ first step and extended as units arrive.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from imgp_mapping.geometry.spatial_hash import segment_points, SpatialHash
@@ -78,12 +78,16 @@ class LocalStep:
         changed their prediction.
     fresh
         ``(f, 2)`` points on the units added since the last step (part of ``region``).
+    fresh_start, fresh_end
+        ``(s, 2)`` each: the segments of those units' observations (a point where equal).
 
     """
 
     stats: IterationStats
     region: NDArray[np.float64]
     fresh: NDArray[np.float64]
+    fresh_start: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    fresh_end: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 class LocalSteps:
@@ -186,7 +190,8 @@ class LocalSteps:
         fresh = np.arange(self._indexed, book.n_units, dtype=np.intp)
         self._index_new_units()
         n = book.n_units
-        fresh_points, _ = self._points(self._unit_obs(fresh))
+        fresh_obs = self._unit_obs(fresh)
+        fresh_points, _ = self._points(fresh_obs)
         if fresh.shape[0]:
             near = np.union1d(self._index.query(fresh_points, self.reach), fresh)
             owed = np.where(np.isin(near, fresh), self.settle, self.nearby)
@@ -218,5 +223,8 @@ class LocalSteps:
                        else model.changed)  # one pooled theta: every expert changed
             changed_obs.extend(book.members[k] for k in sorted(changed))
         region, _ = self._points(np.unique(np.concatenate(changed_obs)))
+        obs = book.obs
+        segments = ((obs.start[fresh_obs], obs.end[fresh_obs]) if obs is not None
+                    else (np.zeros((0, 2)), np.zeros((0, 2))))
         return LocalStep(stats=stats, region=np.concatenate([region, fresh_points]),
-                         fresh=fresh_points)
+                         fresh=fresh_points, fresh_start=segments[0], fresh_end=segments[1])
