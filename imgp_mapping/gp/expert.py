@@ -82,10 +82,15 @@ class _PredictionMemo:
     Unit-``sf2`` cross-covariances of named points and an expert's first observations.
 
     The online session predicts the same cells (tiles) step after step while the experts near
-    them gain and lose a few observations; the expert keeps ``u`` and adds rows for the
+    them gain and lose a few observations; the expert keeps them and adds rows for the
     observations that joined and columns for new points only. Every entry is computed as
     :func:`~imgp_mapping.gp.covariances.cross_covariance` computes it (one observation's nodes
     summed in order), so the prediction is the same bit for bit.
+
+    The entries live in a buffer with room for more rows and columns (``buf``): a point has a
+    column (its *slot*) for as long as it is kept, a forgotten point's slot is free for the
+    next new point, and rows for joining observations are written in place, so that a call
+    costs the entries it adds, not a copy of everything kept.
 
     It also keeps the predictive ``mean`` and ``var`` of the points predicted with the current
     factor (``have``): an expert whose observations and hyperparameters did not change since
@@ -96,13 +101,15 @@ class _PredictionMemo:
 
     length_scale: float
     rows: int                        # leading observations covered
-    keys: NDArray[np.int64]          # (C,) sorted point names
-    points: NDArray[np.float64]      # (C, 2) their locations [m]
-    u: NDArray[np.float64]           # (rows, C)
-    used: NDArray[np.int64]          # (C,) the call that last asked for each point
-    mean: NDArray[np.float64]        # (C,) predictive mean with ``factor``, where ``have``
-    var: NDArray[np.float64]         # (C,) predictive variance with ``factor``
-    have: NDArray[np.bool_]          # (C,) mean and var are current
+    buf: NDArray[np.float64]         # (row room, slots); [:rows, s] for each kept slot s
+    slot_key: NDArray[np.int64]      # (slots,) each slot's point name, -1 where free
+    points: NDArray[np.float64]      # (slots, 2) their locations [m]
+    used: NDArray[np.int64]          # (slots,) the call that last asked for each point
+    mean: NDArray[np.float64]        # (slots,) predictive mean with ``factor``, where ``have``
+    var: NDArray[np.float64]         # (slots,) predictive variance with ``factor``
+    have: NDArray[np.bool_]          # (slots,) mean and var are current
+    keys: NDArray[np.int64]          # (C,) the kept names, sorted
+    slots: NDArray[np.intp]          # (C,) the slot of each
     factor: object = None            # the factor they were predicted with
     calls: int = 0                   # calls so far
     idle: int = 0                    # prediction rounds since the expert was last asked
@@ -110,15 +117,72 @@ class _PredictionMemo:
     @classmethod
     def empty(cls, length_scale: float, rows: int) -> _PredictionMemo:
         """Return a memo of no points for ``rows`` observations."""
-        return cls(length_scale, rows, np.zeros(0, dtype=np.int64), np.zeros((0, 2)),
-                   np.zeros((rows, 0)), np.zeros(0, dtype=np.int64), np.zeros(0),
-                   np.zeros(0), np.zeros(0, dtype=bool))
+        return cls(length_scale, rows, np.zeros((rows, 0)), np.zeros(0, dtype=np.int64),
+                   np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0),
+                   np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64),
+                   np.zeros(0, dtype=np.intp))
 
-    def keep_columns(self, keep: NDArray[np.bool_] | NDArray[np.intp]) -> None:
-        """Keep the points ``keep`` selects (a mask or an order), forget the others."""
-        self.keys, self.points = self.keys[keep], self.points[keep]
-        self.u, self.used = self.u[:, keep], self.used[keep]
-        self.mean, self.var, self.have = self.mean[keep], self.var[keep], self.have[keep]
+    @property
+    def u(self) -> NDArray[np.float64]:
+        """Return the ``(rows, C)`` kept entries, the points in the order of their names."""
+        return self.buf[:self.rows, self.slots]
+
+    @property
+    def entries(self) -> int:
+        """Return how many entries the buffer holds, free slots and spare room included."""
+        return int(self.buf.size)
+
+    def gather(self, slots: NDArray[np.intp], n: int) -> NDArray[np.float64]:
+        """Return the ``(n, len(slots))`` entries of ``slots`` (C order, a copy)."""
+        return np.take(self.buf[:n], slots, axis=1)
+
+    def lookup(self, keys: NDArray[np.int64]) -> NDArray[np.intp]:
+        """Return the slot of each of ``keys``, -1 where not kept."""
+        if self.keys.shape[0] == 0:
+            return np.full(keys.shape[0], -1, dtype=np.intp)
+        pos = np.minimum(np.searchsorted(self.keys, keys), self.keys.shape[0] - 1)
+        return np.where(self.keys[pos] == keys, self.slots[pos], -1)
+
+    def forget(self, slots: NDArray[np.intp]) -> None:
+        """Free ``slots`` (their entries stay in the buffer, unused)."""
+        self.slot_key[slots] = -1
+        self.have[slots] = False
+        self._index()
+
+    def add_rows(self, new: NDArray[np.float64], live: NDArray[np.intp]) -> None:
+        """Write the ``(r, len(live))`` rows of joining observations for slots ``live``."""
+        end = self.rows + new.shape[0]
+        if end > self.buf.shape[0]:
+            self._grow(end, self.buf.shape[1])
+        self.buf[self.rows:end, live] = new
+        self.rows = end
+
+    def add_points(self, keys: NDArray[np.int64], points: NDArray[np.float64],
+                   columns: NDArray[np.float64]) -> None:
+        """Keep new points, with their ``(rows, len(keys))`` entries, in free slots first."""
+        add = keys.shape[0]
+        free = np.flatnonzero(self.slot_key < 0)[:add]
+        total = self.slot_key.shape[0]
+        if free.shape[0] < add:
+            more = add - free.shape[0]
+            self._grow(self.buf.shape[0], total + more)
+            free = np.concatenate([free, np.arange(total, total + more)])
+        self.buf[:self.rows, free] = columns
+        self.slot_key[free] = keys
+        self.points[free] = points
+        self.used[free] = 0
+        self.have[free] = False
+        self._index()
+
+    def compacted(self) -> _PredictionMemo:
+        """Return the memo of the kept points only, in as little room as they need."""
+        out = _PredictionMemo.empty(self.length_scale, self.rows)
+        slots, kept = self.slots, self.slots.shape[0]
+        out.add_points(self.keys, self.points[slots], np.take(self.buf[:self.rows], slots, axis=1))
+        out.used[:kept], out.have[:kept] = self.used[slots], self.have[slots]
+        out.mean[:kept], out.var[:kept] = self.mean[slots], self.var[slots]
+        out.factor, out.calls, out.idle = self.factor, self.calls, self.idle
+        return out
 
     def predicted_with(self, factor: object) -> None:
         """Forget the kept predictions unless they were made with ``factor``."""
@@ -130,8 +194,32 @@ class _PredictionMemo:
         """Cut the sorted observation positions ``index`` out of the kept rows."""
         keep = kept_prefix(index, self.rows)
         if keep is not None:
-            self.u = self.u[keep]
+            first = int(index[0])  # the rows before it stay where they are
+            self.buf[first:keep.size] = self.buf[keep[first:]]
             self.rows = int(keep.size)
+
+    def _grow(self, rows: int, slots: int) -> None:
+        """Make room for ``rows`` rows and ``slots`` slots (a quarter more than asked)."""
+        old_rows, old_slots = self.buf.shape
+        room = (max(rows, old_rows + (old_rows + 3) // 4) if rows > old_rows else old_rows,
+                max(slots, old_slots + (old_slots + 3) // 4) if slots > old_slots else old_slots)
+        buf = np.empty(room, dtype=self.buf.dtype)
+        buf[:self.rows, :old_slots] = self.buf[:self.rows]
+        self.buf = buf
+        extra = room[1] - old_slots
+        if extra:
+            self.slot_key = np.concatenate([self.slot_key, np.full(extra, -1, dtype=np.int64)])
+            self.points = np.concatenate([self.points, np.zeros((extra, 2))])
+            self.used = np.concatenate([self.used, np.zeros(extra, dtype=np.int64)])
+            self.mean = np.concatenate([self.mean, np.zeros(extra)])
+            self.var = np.concatenate([self.var, np.zeros(extra)])
+            self.have = np.concatenate([self.have, np.zeros(extra, dtype=bool)])
+
+    def _index(self) -> None:
+        live = np.flatnonzero(self.slot_key >= 0)
+        order = np.argsort(self.slot_key[live], kind='stable')
+        self.slots = live[order]
+        self.keys = self.slot_key[self.slots]
 
 
 class GPExpert(HyperparameterLearning):
@@ -382,7 +470,7 @@ class GPExpert(HyperparameterLearning):
                 return cross_covariance(kern, x[j:j + block], self._nodes, transpose=transpose)
             # The kept unit-sf2 entries scaled as cross_covariance scales its own: the same
             # numbers in the same (n, points) C-order array, so the same prediction.
-            out = np.ascontiguousarray(memo.u[:, cols[j:j + block]])
+            out = memo.gather(cols[j:j + block], self.n)
             out *= kern.signal_var
             return out if transpose else out.T
 
@@ -423,33 +511,27 @@ class GPExpert(HyperparameterLearning):
         memo = self._predict_memo
         if memo is None or memo.length_scale != length_scale or memo.rows == 0:
             memo = _PredictionMemo.empty(length_scale, n)
-        keep = memo.used >= memo.calls - _MEMO_IDLE_CALLS
-        if not keep.all():
-            memo.keep_columns(keep)
+        idle = (memo.slot_key >= 0) & (memo.used < memo.calls - _MEMO_IDLE_CALLS)
+        if idle.any():
+            memo.forget(np.flatnonzero(idle))
+        if max(memo.entries, n * memo.buf.shape[1]) > 2 * _PREDICT_MEMO_ENTRIES:
+            memo = memo.compacted()  # forgotten points' slots would hold too much room
         if memo.rows < n:
-            new = cross_covariance(kern1, memo.points,
+            live = memo.slots
+            new = cross_covariance(kern1, memo.points[live],
                                    self._nodes.subset(np.arange(memo.rows, n)), transpose=True)
-            memo.u = np.concatenate([memo.u, new], axis=0)
-            memo.rows = n
-        pos = np.minimum(np.searchsorted(memo.keys, keys), max(memo.keys.shape[0] - 1, 0))
-        missing = (np.ones(keys.shape[0], dtype=bool) if memo.keys.shape[0] == 0
-                   else memo.keys[pos] != keys)
+            memo.add_rows(new, live)
+        cols = memo.lookup(keys)
+        missing = cols < 0
         if missing.any():
-            if n * (memo.keys.shape[0] + int(missing.sum())) > _PREDICT_MEMO_ENTRIES:
+            add = int(missing.sum())
+            if n * (memo.keys.shape[0] + add) > _PREDICT_MEMO_ENTRIES:
                 # Over the bound: keep this call's points only.
                 memo = _PredictionMemo.empty(length_scale, n)
                 missing = np.ones(keys.shape[0], dtype=bool)
             fresh = cross_covariance(kern1, x[missing], self._nodes, transpose=True)
-            add = int(missing.sum())
-            memo.keys = np.concatenate([memo.keys, keys[missing]])
-            memo.points = np.concatenate([memo.points, x[missing]])
-            memo.u = np.concatenate([memo.u, fresh], axis=1)
-            memo.used = np.concatenate([memo.used, np.zeros(add, dtype=np.int64)])
-            memo.mean = np.concatenate([memo.mean, np.zeros(add)])
-            memo.var = np.concatenate([memo.var, np.zeros(add)])
-            memo.have = np.concatenate([memo.have, np.zeros(add, dtype=bool)])
-            memo.keep_columns(np.argsort(memo.keys, kind='stable'))
-        cols = np.searchsorted(memo.keys, keys)
+            memo.add_points(keys[missing], x[missing], fresh)
+            cols = memo.lookup(keys)
         memo.used[cols] = memo.calls
         memo.calls += 1
         memo.idle = 0

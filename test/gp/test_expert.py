@@ -653,6 +653,62 @@ def test_kept_cross_covariances_give_the_same_prediction_bit_for_bit():
         np.testing.assert_array_equal(plain[1], kept[1])
 
 
+@pytest.mark.parametrize('bound', [1 << 21, 3_000])
+def test_kept_cross_covariances_stay_exact_through_a_long_churn(monkeypatch, bound):
+    # Thirty rounds of an online expert: observations leave and join, random sets of named
+    # points are asked for (points left idle are forgotten and their slots taken by new
+    # ones; the buffer grows, and with a small bound it starts again or is compacted), and
+    # every answer equals the prediction computed afresh, bit for bit.
+    from imgp_mapping.gp import expert as expert_module
+
+    monkeypatch.setattr(expert_module, '_PREDICT_MEMO_ENTRIES', bound)
+    rng = np.random.default_rng(11)
+    pool = beam_obs(rng, scans=60, per_scan=8)
+    xs = rng.uniform(0.0, 6.0, (600, 2))
+    keys = np.arange(600, dtype=np.int64) * 3 + 1
+    e = GPExpert(pool.subset(np.arange(40)), hyper=Hyperparameters(0.3, 1.0, 0.1))
+    joined, slots_seen = 40, set()
+    for _ in range(30):
+        if e.n > 30:
+            e.remove(np.sort(rng.choice(e.n, size=int(rng.integers(1, 6)), replace=False)))
+        add = int(rng.integers(0, 12))
+        if add and joined + add <= len(pool):
+            e.append(pool.subset(np.arange(joined, joined + add)))
+            joined += add
+        ask = rng.choice(600, size=int(rng.integers(1, 120)), replace=False)
+        mean, var = e.predict(xs[ask], keys=keys[ask])
+        memo = e._predict_memo
+        if memo is not None:
+            slots_seen.add(memo.slot_key.shape[0])
+        plain_mean, plain_var = e.predict(xs[ask])
+        np.testing.assert_array_equal(mean, plain_mean)
+        np.testing.assert_array_equal(var, plain_var)
+    assert len(slots_seen) > 1  # the buffer grew (or started again) along the way
+    # forgotten points' slots are taken again: the buffer stays near what three calls ask
+    assert max(slots_seen) <= 3 * 120 * 5 // 4
+
+
+def test_an_expert_that_grows_after_its_points_were_forgotten_keeps_little_room(monkeypatch):
+    from imgp_mapping.gp import expert as expert_module
+
+    monkeypatch.setattr(expert_module, '_PREDICT_MEMO_ENTRIES', 3_000)
+    rng = np.random.default_rng(12)
+    pool = beam_obs(rng, scans=20, per_scan=5)
+    xs = rng.uniform(0.0, 6.0, (80, 2))
+    keys = np.arange(80, dtype=np.int64)
+    e = GPExpert(pool.subset(np.arange(40)), hyper=Hyperparameters(0.3, 1.0, 0.1))
+    e.predict(xs[:70], keys=keys[:70])  # 40 x 70 entries, within the bound
+    for _ in range(3):  # the 70 go idle and are forgotten; their slots stay
+        e.predict(xs[70:75], keys=keys[70:75])
+    assert e._predict_memo.slot_key.shape[0] >= 70
+    e.append(pool.subset(np.arange(40, 100)))  # 100 rows of 70 slots would pass twice the bound
+    mean, var = e.predict(xs[70:], keys=keys[70:])
+    memo = e._predict_memo
+    assert memo.slot_key.shape[0] < 20 and memo.entries <= 3_000
+    np.testing.assert_array_equal(mean, e.predict(xs[70:])[0])
+    np.testing.assert_array_equal(var, e.predict(xs[70:])[1])
+
+
 def test_points_predicted_with_the_same_factor_are_answered_without_solving_again():
     rng = np.random.default_rng(5)
     e = GPExpert(beam_obs(rng, scans=30, per_scan=10), hyper=Hyperparameters(0.3, 1.0, 0.1))
