@@ -42,7 +42,7 @@ them from this one.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 from imgp_mapping.geometry.observations import Observations
 from imgp_mapping.gp import learning
@@ -125,7 +125,7 @@ class _PredictionMemo:
     @property
     def u(self) -> NDArray[np.float64]:
         """Return the ``(rows, C)`` kept entries, the points in the order of their names."""
-        return self.buf[:self.rows, self.slots]
+        return self.gather(self.slots, self.rows)
 
     @property
     def entries(self) -> int:
@@ -178,7 +178,7 @@ class _PredictionMemo:
         """Return the memo of the kept points only, in as little room as they need."""
         out = _PredictionMemo.empty(self.length_scale, self.rows)
         slots, kept = self.slots, self.slots.shape[0]
-        out.add_points(self.keys, self.points[slots], np.take(self.buf[:self.rows], slots, axis=1))
+        out.add_points(self.keys, self.points[slots], self.gather(slots, self.rows))
         out.used[:kept], out.have[:kept] = self.used[slots], self.have[slots]
         out.mean[:kept], out.var[:kept] = self.mean[slots], self.var[slots]
         out.factor, out.calls, out.idle = self.factor, self.calls, self.idle
@@ -208,12 +208,12 @@ class _PredictionMemo:
         self.buf = buf
         extra = room[1] - old_slots
         if extra:
-            self.slot_key = np.concatenate([self.slot_key, np.full(extra, -1, dtype=np.int64)])
-            self.points = np.concatenate([self.points, np.zeros((extra, 2))])
-            self.used = np.concatenate([self.used, np.zeros(extra, dtype=np.int64)])
-            self.mean = np.concatenate([self.mean, np.zeros(extra)])
-            self.var = np.concatenate([self.var, np.zeros(extra)])
-            self.have = np.concatenate([self.have, np.zeros(extra, dtype=bool)])
+            def pad(a: NDArray[Any], fill: object = 0) -> NDArray[Any]:
+                return np.concatenate([a, np.full((extra, *a.shape[1:]), fill, dtype=a.dtype)])
+
+            self.slot_key = pad(self.slot_key, -1)  # the new slots are free
+            self.points, self.used = pad(self.points), pad(self.used)
+            self.mean, self.var, self.have = pad(self.mean), pad(self.var), pad(self.have)
 
     def _index(self) -> None:
         live = np.flatnonzero(self.slot_key >= 0)

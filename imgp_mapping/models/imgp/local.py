@@ -53,7 +53,7 @@ first step and extended as units arrive.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 from imgp_mapping.geometry.spatial_hash import segment_points, SpatialHash
@@ -86,8 +86,8 @@ class LocalStep:
     stats: IterationStats
     region: NDArray[np.float64]
     fresh: NDArray[np.float64]
-    fresh_start: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
-    fresh_end: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    fresh_start: NDArray[np.float64]
+    fresh_end: NDArray[np.float64]
 
 
 class LocalSteps:
