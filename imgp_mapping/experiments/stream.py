@@ -17,11 +17,13 @@ Stream a log into the online session on the wall clock and measure whether it ke
 
 The scans of a log (every beam offered, the held-out blocks left out) reach a
 :class:`~imgp_mapping.online.session.MappingSession` when their time comes at ``--speed``
-times real time, as a robot's would reach the mapper node; the session steps as fast as it
-can between them, as the node's worker does with ``iteration_period`` 0, and a step's map
-counts as published when ``--publish-period`` has passed since the last one (a converged map
-at once). Reported per quarter of the stream (by scan): the lag from a scan's arrival to the
-first published map that holds it (p50 / p95 / max), the step time (p50 / p95) and each of
+times real time, from a thread of their own, as a robot's reach the mapper node's buffer
+from the subscription's callback while its worker steps; the session steps as fast as it
+can, as the node's worker does with ``iteration_period`` 0, and a step's map counts as
+published when ``--publish-period`` has passed since the last one (a converged map at once).
+Reported per quarter of the stream (by scan): the lag from a scan's arrival (its time in the
+log, at ``--speed``; the wait for the step under way counts) to the first published map that
+holds it (p50 / p95 / max), the step time (p50 / p95) and each of
 its stages' (``stage_s``: integrate, clustering, learning, prediction), the backlog (beams
 buffered, at most), the training set against the beams offered, and the peak memory;
 at the end the held-out AUC (``--heldout-seed``) of the last map and of the log-odds grid on
@@ -48,6 +50,7 @@ import math
 import pathlib
 import resource
 import sys
+import threading
 import time
 from typing import Any, Sequence
 
@@ -191,56 +194,81 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
     quarter_beams: list[tuple[int, int]] = []
     published_upto = 0
     last_pub = -math.inf
-    i = 0
     t0 = time.monotonic()
     snap = None
     replay = log_step > 0.0
     clock = 0.0  # replay: the seconds of the stream given to the steps so far
+    quarter_ends = {len(scans) * q // 4 for q in (1, 2, 3, 4)}
+    arrived = [0]  # scans offered to the session so far
+    stop = threading.Event()
 
     def elapsed() -> float:
         return clock if replay else time.monotonic() - t0
 
-    while True:
-        if time.monotonic() - t0 > max_seconds:
-            break
-        if replay:
-            clock += log_step
-        now = elapsed()
-        while i < len(scans) and times[i] / speed <= now:
-            s = scans[i]
-            session.add_scan(s.pose, s.angles, s.ranges, range_min=s.range_min,
-                             range_max=s.range_max, stamp_ns=i + 1,
-                             beam_stride=seen.beam_stride, no_return_range=no_return)
-            arrival[i] = times[i] / speed if replay else elapsed()
-            i += 1
-            if i in {len(scans) * q // 4 for q in (1, 2, 3, 4)}:
-                quarter_mem.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
-                quarter_beams.append(session.admission_counts[:2])
-        if session.idle:
-            if i >= len(scans):
+    def offer(k: int) -> None:
+        s = scans[k]
+        session.add_scan(s.pose, s.angles, s.ranges, range_min=s.range_min,
+                         range_max=s.range_max, stamp_ns=k + 1,
+                         beam_stride=seen.beam_stride, no_return_range=no_return)
+        arrival[k] = times[k] / speed if replay else elapsed()
+        arrived[0] = k + 1
+        if k + 1 in quarter_ends:
+            quarter_mem.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+            quarter_beams.append(session.admission_counts[:2])
+
+    def feed() -> None:
+        # On the wall clock a scan reaches the session when its time comes, whatever the
+        # session is doing, as a robot's reaches the node's buffer from the subscription's
+        # callback while the worker steps: its lag counts the wait for the step under way.
+        for k in range(len(scans)):
+            if (stop.wait(max(0.0, t0 + times[k] / speed - time.monotonic()))
+                    or time.monotonic() - t0 > max_seconds):
+                return
+            offer(k)
+
+    feeder = None if replay else threading.Thread(target=feed, name='stream-feeder',
+                                                  daemon=True)
+    if feeder is not None:
+        feeder.start()
+    try:
+        while True:
+            if time.monotonic() - t0 > max_seconds:
                 break
-            if not replay:
-                time.sleep(max(0.0, min(0.05, times[i] / speed - now)))
-            continue
-        backlog = session.pending_beams
-        tic = time.perf_counter()
-        out = session.step()
-        toc = time.perf_counter()
-        if out is None:
-            steps.append((i, toc - tic, backlog, {}))
-            continue
-        steps.append((i, toc - tic, backlog, out.stats.timings))
-        snap = out
-        wall = elapsed()
-        if out.stats.converged or wall - last_pub >= publish_period:
-            last_pub = wall
-            upto = int(out.stamp_ns)
-            held[published_upto:upto] = np.where(np.isnan(held[published_upto:upto]), wall,
-                                                 held[published_upto:upto])
-            published_upto = max(published_upto, upto)
-        if show:
-            sys.stderr.write(f'\rscan {i}/{len(scans)} step {toc - tic:6.2f} s backlog '
-                             f'{backlog:6d} beams {out.stats.n_beams:7d}   ')
+            if replay:
+                clock += log_step
+                while arrived[0] < len(scans) and times[arrived[0]] / speed <= clock:
+                    offer(arrived[0])
+            i = arrived[0]
+            if session.idle:
+                if i >= len(scans):
+                    break
+                if not replay:
+                    time.sleep(min(0.05, max(0.001, times[i] / speed - elapsed())))
+                continue
+            backlog = session.pending_beams
+            tic = time.perf_counter()
+            out = session.step()
+            toc = time.perf_counter()
+            if out is None:
+                steps.append((i, toc - tic, backlog, {}))
+                continue
+            steps.append((i, toc - tic, backlog, out.stats.timings))
+            snap = out
+            wall = elapsed()
+            if out.stats.converged or wall - last_pub >= publish_period:
+                last_pub = wall
+                upto = int(out.stamp_ns)
+                held[published_upto:upto] = np.where(np.isnan(held[published_upto:upto]),
+                                                     wall, held[published_upto:upto])
+                published_upto = max(published_upto, upto)
+            if show:
+                sys.stderr.write(f'\rscan {i}/{len(scans)} step {toc - tic:6.2f} s backlog '
+                                 f'{backlog:6d} beams {out.stats.n_beams:7d}   ')
+    finally:
+        stop.set()
+        if feeder is not None:
+            feeder.join()
+    i = arrived[0]
     if show:
         sys.stderr.write('\n')
     offered, admitted, rejected = session.admission_counts

@@ -147,3 +147,32 @@ def test_a_replay_gives_each_step_the_same_log_and_so_the_same_map_twice(
         second['training_observations'], second['experts'])
     assert stream.main([str(log), '--log-step', '-1', '--quiet']) == 2
     assert 'log_step' in capsys.readouterr().err
+
+
+def test_on_the_wall_clock_a_scan_waits_for_the_step_under_way_and_its_lag_says_so(
+        tmp_path: Path, monkeypatch) -> None:
+    import time
+
+    from imgp_mapping.online.session import MappingSession
+
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=40, n_beams=10)  # 40 scans 1 s apart: 0.05 s apart at 20x
+    config = stream.session_config('paper', {'resolution': 0.4, 'sampler': 'parallel',
+                                             'burn_in': 1, 'min_samples': 2,
+                                             'max_iterations': 4, 'tile_size': 8})
+    real = MappingSession.step
+
+    def slow(self, **kwargs):
+        time.sleep(0.3)  # the batch is taken at once: scans arriving now wait for the next
+        return real(self, **kwargs)
+
+    monkeypatch.setattr(MappingSession, 'step', slow)
+    report = stream.stream(str(log), config, speed=20.0, heldout_seed=None, show=False)
+    assert report['scans_arrived'] == 40
+    quarters = [q for q in report['quarters'] if q['steps']]
+    step = max(q['step_s']['p50'] for q in quarters)
+    lag = max(q['lag_s']['max'] for q in report['quarters'])
+    # Scans keep arriving while a step runs (not only between steps): one that arrives
+    # just after a step took the buffer waits for that step and the next.
+    assert lag > 1.5 * step
+    assert all(q['scans_never_published'] == 0 for q in report['quarters'])
