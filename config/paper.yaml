@@ -79,6 +79,10 @@ mapper:
     # data, and shows its last map elsewhere until it is predicted whole (False: the whole tile at
     # once)
     restart_cells: false
+    # a 'local' step sweeps and trains first, then integrates the scans buffered meanwhile and
+    # predicts, so a scan waits for the integration and prediction only (False: integrate, sweep,
+    # train, predict)
+    integrate_last: false
     # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
     # (0: every tile not settled) [0, 10000000]
     predict_tiles: 0

@@ -97,6 +97,10 @@ class OnlineOptions(OptionGroup):
                                  'cells within restart_radius of the new data, and shows its '
                                  'last map elsewhere until it is predicted whole (False: the '
                                  'whole tile at once)')
+    integrate_last: bool = option(False, "a 'local' step sweeps and trains first, then "
+                                  'integrates the scans buffered meanwhile and predicts, so '
+                                  'a scan waits for the integration and prediction only '
+                                  '(False: integrate, sweep, train, predict)')
     predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
                                 'restarted, then those waiting longest (0: every tile not '
                                 'settled)', low=0, high=10_000_000)

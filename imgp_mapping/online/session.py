@@ -93,7 +93,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:  # pragma: no cover
-    from imgp_mapping.models.imgp.local import LocalSteps
+    from imgp_mapping.models.imgp.local import LocalStep, LocalSteps
 
 __all__ = ['BACKENDS', 'SessionConfig', 'SessionError', 'StepStats', 'Snapshot',
            'MappingSession', 'UNBOUNDED', 'UNOBSERVED_VARIANCE']
@@ -516,6 +516,7 @@ class MappingSession:
         if reset:
             self._clear()
         timings: dict[str, float] = {}
+        swept = self._sweep_first(batch, stop)
         tic = time.perf_counter()
         if batch:
             self._integrate(batch, stamp)
@@ -532,7 +533,7 @@ class MappingSession:
         self._since_data += 1
         try:
             if self._local is not None:
-                local = self._local_step(grid, stop)
+                local = self._local_step(grid, stop, swept)
                 if local is None:
                     return None
                 prob, var, change, step_timings, n_swept, n_predicted = local
@@ -589,19 +590,57 @@ class MappingSession:
                 self._snapshot = snap
         return snap
 
-    def _local_step(self, grid: GridSpec, stop: Callable[[], bool]
+    def _sweep_first(self, batch: list[Beams], stop: Callable[[], bool]
+                     ) -> tuple[LocalSteps, LocalStep] | None:
+        """
+        With ``integrate_last``, sweep and train before ``batch`` joins (a local step's half).
+
+        Nothing when the option is off, the session has no mixture or is converged, or the
+        step is stopped. A failure puts ``batch`` back in front of the buffer (it is not
+        lost) and leaves the mixture to be rebuilt at the next step.
+
+        """
+        local = self._local
+        if (not self.config.online.integrate_last or local is None or self._converged
+                or self._n_obs == 0 or stop()):
+            return None
+        try:
+            return local, local.sweep()
+        except Exception:  # noqa: B902 -- rebuild the mixture at the next step
+            self._requeue(batch)
+            self._broken = True
+            raise
+
+    def _local_step(self, grid: GridSpec, stop: Callable[[], bool],
+                    swept: tuple[LocalSteps, LocalStep] | None
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
                                dict[str, float], int, int] | None:
         """
         Run one local step (``step='local'``) and predict the tiles it made due.
 
         The units and experts near what changed (:mod:`imgp_mapping.models.imgp.local`), the
-        tiles near them (:mod:`imgp_mapping.online.tiles`).
+        tiles near them (:mod:`imgp_mapping.online.tiles`). With ``integrate_last`` the
+        sweep ran before the batch joined (``swept``, by :meth:`_sweep_first`), and this
+        step only takes the units added; a mixture rebuilt since drops what it swept.
 
         """
         local, tiles = self._local, self._tiles
         assert local is not None and tiles is not None
-        done = local.step()
+        if not self.config.online.integrate_last:
+            done = local.step()
+        else:
+            fresh = local.take_fresh()
+            if swept is None or swept[0] is not local:
+                done = fresh
+            else:
+                from imgp_mapping.models.imgp.local import LocalStep  # an 'imgp' session's
+
+                ran = swept[1]
+                done = LocalStep(stats=ran.stats,
+                                 region=np.concatenate([ran.region, fresh.region,
+                                                        fresh.fresh]),
+                                 fresh=fresh.fresh, fresh_start=fresh.fresh_start,
+                                 fresh_end=fresh.fresh_end)
         # New data restart the tiles within restart_radius (an expert's prediction moves as
         # far as its length-scale reaches); the region, which holds the new data's points,
         # reopens the rest of the gate's reach, whose weights they moved by a little.
@@ -615,7 +654,8 @@ class MappingSession:
             tiles.mark(done.fresh, radius, restart=True)
         tiles.mark(done.region, local.reach, restart=False)
         tiles.refresh(self.config.online.refresh_tiles)
-        timings = {k: float(v) for k, v in done.stats.timings.items()}
+        timings = ({} if done.stats is None
+                   else {k: float(v) for k, v in done.stats.timings.items()})
         if stop():
             return None
         t0 = time.perf_counter()
@@ -671,7 +711,8 @@ class MappingSession:
                 tiles.update(key, prob_t.reshape(t, t), var_t.reshape(t, t))
         prob, var, change = tiles.compose(grid)
         timings['prediction'] = time.perf_counter() - t0
-        return prob, var, change, timings, int(done.stats.updated), n_predicted
+        n_swept = 0 if done.stats is None else int(done.stats.updated)
+        return prob, var, change, timings, n_swept, n_predicted
 
     def _restamp(self, last: Snapshot) -> Snapshot:
         """Return the last map with the counts and stamp of scans that added no beam."""

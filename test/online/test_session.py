@@ -610,6 +610,21 @@ def test_a_scan_whose_integration_fails_is_dropped_alone_and_nothing_mapped_is_l
     assert session.failure_counts[0] == 1
 
 
+def _fail_once(monkeypatch, cls, name):
+    """Make ``cls.name`` break the partition and raise the first time it is called."""
+    real = getattr(cls, name)
+    calls = []
+
+    def fails_once(self):
+        calls.append(1)
+        if len(calls) == 1:
+            self.model.book.labels[:] = -7  # a sweep cut short: the partition is broken
+            raise RuntimeError('an unforeseen failure')
+        return real(self)
+
+    monkeypatch.setattr(cls, name, fails_once)
+
+
 def test_an_iteration_that_fails_part_way_is_rebuilt_from_the_data_at_the_next_step(
         monkeypatch):
     from imgp_mapping.models.imgp import local as local_module
@@ -620,17 +635,7 @@ def test_an_iteration_that_fails_part_way_is_rebuilt_from_the_data_at_the_next_s
         session.add_scan(pose, ANGLES, r, range_min=0.1, range_max=8.0, stamp_ns=(k + 1) * SEC)
     first = session.step()
     assert first is not None
-    real = local_module.LocalSteps.step
-    calls = []
-
-    def fails_once(self):
-        calls.append(1)
-        if len(calls) == 1:
-            self.model.book.labels[:] = -7  # a sweep cut short: the partition is broken
-            raise RuntimeError('an unforeseen failure')
-        return real(self)
-
-    monkeypatch.setattr(local_module.LocalSteps, 'step', fails_once)
+    _fail_once(monkeypatch, local_module.LocalSteps, 'step')
     with pytest.raises(RuntimeError, match='unforeseen'):
         session.step()
     assert session.snapshot is first  # the map shown so far stays
@@ -660,3 +665,91 @@ def test_on_fixed_bounds_a_scan_reaching_absurdly_far_outside_them_is_refused():
     session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=2 * SEC)
     snap = session.step()
     assert snap.stats.n_scans == 2 and snap.grid == GridSpec.covering(0.0, 0.0, 10.0, 8.0, 0.2)
+
+
+def test_integrate_last_sweeps_before_the_batch_joins_and_predicts_after_it(monkeypatch):
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    from imgp_mapping.models.imgp.mixture import IMGPMap
+
+    # With integrate_last, a step with a scan sweeps and trains the mixture as it stood, then
+    # the scan joins, then the step predicts: the map it returns is the mixture's prediction
+    # after the scan joined (the scan's hits read occupied at once), and nothing runs after.
+    # Without it, the scan joins first and the sweep follows. Both converge to the same map.
+    calls = []
+    for name in ('add', 'iterate'):
+        real = getattr(IMGPMap, name)
+
+        def spy(self, *args, _real=real, _name=name, **kwargs):
+            calls[-1].append(_name)
+            return _real(self, *args, **kwargs)
+
+        monkeypatch.setattr(IMGPMap, name, spy)
+    finals = {}
+    hits = hit_points(6)
+    per_scan = np.cumsum([0] + [int(np.isfinite(r).sum()) for _, r in scans_in_a_box(6)])
+    for last in (False, True):
+        config = SessionConfig.of(backend='imgp', bounds=(-1.0, -1.0, 11.0, 9.0),
+                                  resolution=0.4, burn_in=1, min_samples=2,
+                                  max_iterations=60, tile_size=8, background_units=20,
+                                  restart_radius=0.8, predict_tiles=1, prediction='mixture',
+                                  restart_cells=True, integrate_last=last)
+        session = MappingSession(config, rng=np.random.default_rng(3))
+        orders, snap = [], None
+        for k, (pose, ranges) in enumerate(scans_in_a_box(6)):
+            session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=(k + 1) * SEC)
+            calls.append([])
+            snap = session.step()
+            orders.append(calls[-1])
+            assert snap.stats.n_scans == k + 1
+            mine = hits[per_scan[k]:per_scan[k + 1]]
+            r, c = snap.grid.world_to_index(mine)
+            g = snap.grid
+            centres = np.column_stack([g.origin_x + (c + 0.5) * g.resolution,
+                                       g.origin_y + (r + 0.5) * g.resolution])
+            prob, _ = session._local.model.predict(centres)
+            np.testing.assert_allclose(snap.prob[r, c], prob, atol=1e-9)
+            assert snap.prob[r, c].mean() > 0.6
+        # the first scan makes the mixture (no sweep before it, one after it either way)
+        assert orders[0] == ['add', 'iterate'] if not last else orders[0] == ['add']
+        expected = ['iterate', 'add'] if last else ['add', 'iterate']
+        assert all(o == expected for o in orders[1:])
+        calls.append([])
+        while not session.idle and len(calls) < 400:
+            snap = session.step()
+        assert snap.stats.converged
+        finals[last] = snap
+    assert finals[True].grid == finals[False].grid
+    assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.02
+
+
+def test_with_integrate_last_a_sweep_that_fails_loses_no_scan(monkeypatch):
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+    from imgp_mapping.models.imgp import local as local_module
+
+    # The sweep runs while the step holds a batch not yet integrated: when it fails, the
+    # batch goes back to the buffer, the map shown stays, and the next step rebuilds the
+    # mixture and maps every scan.
+    config = SessionConfig.of(resolution=0.4, burn_in=0, min_samples=1, max_iterations=3,
+                              integrate_last=True)
+    session = MappingSession(config, rng=np.random.default_rng(0))
+    scans = scans_in_a_box(4)
+    for k, (pose, r) in enumerate(scans[:3]):
+        session.add_scan(pose, ANGLES, r, range_min=0.1, range_max=8.0, stamp_ns=(k + 1) * SEC)
+    first = session.step()
+    assert first is not None and first.stats.n_scans == 3
+    _fail_once(monkeypatch, local_module.LocalSteps, 'sweep')
+    pose, r = scans[3]
+    session.add_scan(pose, ANGLES, r, range_min=0.1, range_max=8.0, stamp_ns=4 * SEC)
+    with pytest.raises(RuntimeError, match='unforeseen'):
+        session.step()
+    assert session.snapshot is first  # the map shown so far stays
+    assert session.pending_beams == int(np.isfinite(r).sum())  # the scan waits, not lost
+    snap = session.step()
+    assert snap is not None and session.failure_counts == (0, 1)
+    assert snap.stats.n_scans == 4 and session.pending_beams == 0
+    assert (session._backend.model.book.labels >= 0).all()
+    while not session.idle:
+        snap = session.step()
+    r, c = snap.grid.world_to_index(hit_points(4))
+    assert snap.prob[r, c].mean() > 0.6

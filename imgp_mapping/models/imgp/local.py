@@ -72,7 +72,8 @@ class LocalStep:
     Attributes
     ----------
     stats
-        the iteration's counts and timings (``updated``: units swept).
+        the iteration's counts and timings (``updated``: units swept); None for
+        :meth:`LocalSteps.take_fresh`, which sweeps nothing.
     region
         ``(m, 2)`` points [m] whose surroundings within :attr:`LocalSteps.reach` may have
         changed their prediction.
@@ -83,7 +84,7 @@ class LocalStep:
 
     """
 
-    stats: IterationStats
+    stats: IterationStats | None
     region: NDArray[np.float64]
     fresh: NDArray[np.float64]
     fresh_start: NDArray[np.float64]
@@ -185,11 +186,26 @@ class LocalSteps:
 
     def step(self) -> LocalStep:
         """Sweep the units near what changed plus a background share; train what changed."""
+        fresh = self.take_fresh()
+        swept = self.sweep()
+        return LocalStep(stats=swept.stats,
+                         region=np.concatenate([swept.region, fresh.region, fresh.fresh]),
+                         fresh=fresh.fresh, fresh_start=fresh.fresh_start,
+                         fresh_end=fresh.fresh_end)
+
+    def take_fresh(self) -> LocalStep:
+        """
+        Take the units added since the last call: index them and owe them their sweeps.
+
+        The first half of :meth:`step`, without a sweep (``stats`` is None). Its ``region``
+        is the fresh units' observations at the spacing of the changed region (``fresh``
+        samples them along the units, at the same spacing, for the restarts).
+
+        """
         model, book = self.model, self.model.book
         model.take_fresh_units()  # the units added since the last step, the first batch too:
         fresh = np.arange(self._indexed, book.n_units, dtype=np.intp)
         self._index_new_units()
-        n = book.n_units
         fresh_obs = self._unit_obs(fresh)
         fresh_points, _ = self._points(fresh_obs)
         if fresh.shape[0]:
@@ -202,6 +218,23 @@ class LocalSteps:
                 owed[pos] = np.maximum(owed[pos], self._left[had])
             self._active = np.concatenate([self._active[~had], near])
             self._left = np.concatenate([self._left[~had], owed.astype(np.intp)])
+        region, _ = self._points(np.unique(fresh_obs))
+        obs = book.obs
+        segments = ((obs.start[fresh_obs], obs.end[fresh_obs]) if obs is not None
+                    else (np.zeros((0, 2)), np.zeros((0, 2))))
+        return LocalStep(stats=None, region=region, fresh=fresh_points,
+                         fresh_start=segments[0], fresh_end=segments[1])
+
+    def sweep(self) -> LocalStep:
+        """
+        Sweep the units owed sweeps (at most ``limit``) and a background share, then train.
+
+        The second half of :meth:`step`: its ``region`` holds the points of the units near
+        new data that moved, and ``fresh`` nothing.
+
+        """
+        model, book = self.model, self.model.book
+        n = book.n_units
         chosen = self._owed()
         active = local = np.sort(self._active[chosen])
         self._left[chosen] -= 1
@@ -217,14 +250,12 @@ class LocalSteps:
         stats = model.iterate(order, changed_only=True, train_limit=self.train_limit,
                               plsc_limit=self.plsc_limit)
         moved = order[self._experts_of(order) != before]
-        changed_obs = [self._unit_obs(moved[np.isin(moved, active)]), self._unit_obs(fresh)]
+        changed_obs = [self._unit_obs(moved[np.isin(moved, active)])]
         if self.changed_region == 'experts':
             changed = (book.experts.keys() if model.config.hyper_sharing == 'pooled'
                        else model.changed)  # one pooled theta: every expert changed
             changed_obs.extend(book.members[k] for k in sorted(changed))
         region, _ = self._points(np.unique(np.concatenate(changed_obs)))
-        obs = book.obs
-        segments = ((obs.start[fresh_obs], obs.end[fresh_obs]) if obs is not None
-                    else (np.zeros((0, 2)), np.zeros((0, 2))))
-        return LocalStep(stats=stats, region=np.concatenate([region, fresh_points]),
-                         fresh=fresh_points, fresh_start=segments[0], fresh_end=segments[1])
+        none = np.zeros((0, 2))
+        return LocalStep(stats=stats, region=region, fresh=none, fresh_start=none,
+                         fresh_end=none)
