@@ -2,8 +2,9 @@
 # defaults (config/paper.yaml lists them, docs/parameters.md explains them).
 # `map-log` loads it unless told `--profile paper` (its --help says so), and
 # `python3 -m imgp_mapping demo --log ...` hands it to the node; `stream` measured Intel at
-# 10x and Freiburg 079 at 1x with exactly these settings (docs/results.md, "Restarts, moments
-# and tiles"). Start the mapper with
+# 10x and three robots on Freiburg 079 with exactly these settings, Freiburg 079 at 1x with
+# them but restart_radius 1.0 (docs/results.md, "The lag counted from the scan's time").
+# Start the mapper with
 #   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/real_laser.yaml
 # or launch with params_file:=<share>/config/real_laser.yaml.
 mapper:
@@ -54,15 +55,18 @@ mapper:
     nearby_sweeps: 2
     # a step trains at most 4 experts, those waiting longest first, and recomputes the
     # squashing's moments of at most 16 (the sweeps change ~180 a step on Freiburg); new
-    # data restart the tiles within 1 m (what a 0.3 m length-scale reaches) and reopen the
-    # rest of the gate's 3 m; a step predicts the tiles restarted plus up to 8 in all (each
-    # tile then settles on its own maps). Freiburg at 1x, side by side: lag p95 in the last
-    # quarter 2.05 s -> 1.33 s (docs/results.md, "Restarts, moments and tiles")
+    # data restart the tiles within 0.5 m and reopen the rest of the gate's 3 m (the cells
+    # 0.5-1 m away, where a 0.3 m length-scale still reaches, wait for their tile's turn); a
+    # step predicts the tiles restarted plus up to 8 in all (each tile then settles on its
+    # own maps). Freiburg at 1x, side by side: lag p95 in the last quarter 2.05 s -> 1.33 s
+    # with 1 m (docs/results.md, "Restarts, moments and tiles"); 0.5 m rather than 1 m: three
+    # robots' lag p95 0.3-2.8 s lower per quarter in two pairs, the same replayed Intel map
+    # (docs/results.md, "The lag counted from the scan's time")
     train_experts: 4
     plsc_experts: 16
-    restart_radius: 1.0
+    restart_radius: 0.5
     predict_tiles: 8
-    # a restarted tile that shows a map predicts at once only its cells within the 1 m, and
+    # a restarted tile that shows a map predicts at once only its cells within the radius, and
     # keeps the rest as shown until its turn comes (it counts as that share of the 8 tiles):
     # three robots on Freiburg at 1x, side by side, lag p95 per quarter 3.36/3.52/2.94/4.55 s
     # -> 2.39/1.96/1.85/2.52 s, prediction p50 halved (docs/results.md, "Restarting only the

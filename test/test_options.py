@@ -322,7 +322,7 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'admission_cell': 0.1, 'admission_hits': 2, 'admission_crossings': 1,
                       'admission_fresh_cells': 3, 'settle_units': 200,
                       'background_units': 50, 'new_sweeps': 5, 'nearby_sweeps': 2,
-                      'train_experts': 4, 'plsc_experts': 16, 'restart_radius': 1.0,
+                      'train_experts': 4, 'plsc_experts': 16, 'restart_radius': 0.5,
                       'predict_tiles': 8, 'restart_cells': True, 'quadrature_panel_length': 3.0,
                       'cross_precision': 'float32', 'prediction': 'mixture',
                       'mixture_threshold': 0.4, 'plsc_free': 'points',
