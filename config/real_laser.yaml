@@ -2,8 +2,8 @@
 # defaults (config/paper.yaml lists them, docs/parameters.md explains them).
 # `map-log` loads it unless told `--profile paper` (its --help says so), and
 # `python3 -m imgp_mapping demo --log ...` hands it to the node; `stream` measured Intel at
-# 10x and three robots on Freiburg 079 with exactly these settings, Freiburg 079 at 1x with
-# them but restart_radius 1.0 (docs/results.md, "The lag counted from the scan's time").
+# 10x, three robots and one on Freiburg 079 at 1x with exactly these settings (docs/results.md,
+# "The lag counted from the scan's time").
 # Start the mapper with
 #   ros2 run imgp_mapping mapper --ros-args --params-file <share>/config/real_laser.yaml
 # or launch with params_file:=<share>/config/real_laser.yaml.
