@@ -630,17 +630,7 @@ class MappingSession:
             done = local.step()
         else:
             fresh = local.take_fresh()
-            if swept is None or swept[0] is not local:
-                done = fresh
-            else:
-                from imgp_mapping.models.imgp.local import LocalStep  # an 'imgp' session's
-
-                ran = swept[1]
-                done = LocalStep(stats=ran.stats,
-                                 region=np.concatenate([ran.region, fresh.region,
-                                                        fresh.fresh]),
-                                 fresh=fresh.fresh, fresh_start=fresh.fresh_start,
-                                 fresh_end=fresh.fresh_end)
+            done = fresh if swept is None or swept[0] is not local else swept[1].joined(fresh)
         # New data restart the tiles within restart_radius (an expert's prediction moves as
         # far as its length-scale reaches); the region, which holds the new data's points,
         # reopens the rest of the gate's reach, whose weights they moved by a little.

@@ -90,6 +90,13 @@ class LocalStep:
     fresh_start: NDArray[np.float64]
     fresh_end: NDArray[np.float64]
 
+    def joined(self, fresh: LocalStep) -> LocalStep:
+        """Return this sweep (:meth:`LocalSteps.sweep`) with what ``fresh`` took added."""
+        return LocalStep(stats=self.stats,
+                         region=np.concatenate([self.region, fresh.region, fresh.fresh]),
+                         fresh=fresh.fresh, fresh_start=fresh.fresh_start,
+                         fresh_end=fresh.fresh_end)
+
 
 class LocalSteps:
     """
@@ -187,11 +194,7 @@ class LocalSteps:
     def step(self) -> LocalStep:
         """Sweep the units near what changed plus a background share; train what changed."""
         fresh = self.take_fresh()
-        swept = self.sweep()
-        return LocalStep(stats=swept.stats,
-                         region=np.concatenate([swept.region, fresh.region, fresh.fresh]),
-                         fresh=fresh.fresh, fresh_start=fresh.fresh_start,
-                         fresh_end=fresh.fresh_end)
+        return self.sweep().joined(fresh)
 
     def take_fresh(self) -> LocalStep:
         """
