@@ -288,7 +288,7 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
     # experts a step trains (+3); the squashing's moments a step recomputes and the radius
     # new data restart tiles within (+2)
-    assert len(names) == len(set(names)) == 92
+    assert len(names) == len(set(names)) == 93
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}

@@ -325,10 +325,12 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
     admission = Admission(config.admission)
     beams = _beams(log, chosen, config, admission)
     seen = config.observations
+    # every beam offered: each admitted hit now stands for its cell's refused hits
+    weights = admission.hit_weights(beams.endpoints[beams.hit])
     obs = beams_to_observations(beams, stop_short=seen.stop_short,
                                 segment_form=seen.segment_form,
                                 max_segment_length=unlimited_as_none(seen.max_segment_length),
-                                end_piece_length=seen.end_piece_length)
+                                end_piece_length=seen.end_piece_length, hit_weight=weights)
     grid = _grid(beams, split, config)
     t_obs = time.perf_counter() - t0
     if show_progress:
@@ -373,7 +375,10 @@ def map_log(path: str | os.PathLike[str], config: MapLogConfig = MapLogConfig(),
         'beams_admitted': admission.admitted,
         'beams_rejected': admission.rejected,
         'admission': {**option_values(admission.config), 'invalid': admission.invalid,
-                      'cells': admission.cells},
+                      'cells': admission.cells,
+                      'hit_weights': {'mean': float(weights.mean()) if weights.size else 1.0,
+                                      'above_one': int(np.count_nonzero(weights > 1.0)),
+                                      'at_most': float(weights.max(initial=1.0))}},
         'observations': {'total': len(obs), 'points': obs.n_points,
                          'segments': obs.n_segments},
         'grid': {'origin': [grid.origin_x, grid.origin_y], 'resolution': grid.resolution,

@@ -96,6 +96,11 @@ class AdmissionOptions(OptionGroup):
                             'it is covered', low=1, high=1_000_000)
     fresh_cells: int = option(2, "'coverage': uncovered cells a free segment must cross to be "
                               'admitted', low=1, high=1_000_000)
+    max_hit_weight: float = option(
+        1.0, "'endpoints', 'both': each admitted hit stands for the hits its cell was offered, "
+        'shared among the admitted ones, up to this many (noise sn2 / weight); applied by '
+        "map-log's batch engine once every beam is offered, the session uses 1; 1: each hit "
+        'only itself', low=1.0, high=1e6)
 
     def __post_init__(self) -> None:
         validate(self, AdmissionError)
@@ -105,7 +110,8 @@ class AdmissionOptions(OptionGroup):
 ADMISSION_NAMES: dict[str, str] = {'rule': 'admission', 'cell': 'admission_cell',
                                    'hits': 'admission_hits',
                                    'crossings': 'admission_crossings',
-                                   'fresh_cells': 'admission_fresh_cells'}
+                                   'fresh_cells': 'admission_fresh_cells',
+                                   'max_hit_weight': 'admission_max_hit_weight'}
 
 
 class CellCounts:
@@ -199,11 +205,35 @@ class Admission:
         self.seconds = 0.0
         self._hits = CellCounts()
         self._crossings = CellCounts()
+        # every valid hit offered, per cell (kept only for max_hit_weight)
+        self._offered_hits = CellCounts()
 
     @property
     def cells(self) -> int:
         """Return the cells held by the counters (their memory is 16 bytes each)."""
-        return len(self._hits) + len(self._crossings)
+        return len(self._hits) + len(self._crossings) + len(self._offered_hits)
+
+    @property
+    def weighs_hits(self) -> bool:
+        """Return whether admitted hits stand for refused ones (``max_hit_weight`` > 1)."""
+        return self.config.max_hit_weight > 1.0 and self.config.rule in ('endpoints', 'both')
+
+    def hit_weights(self, end_points: ArrayLike) -> NDArray[np.float64]:
+        """
+        Return each admitted hit's weight: its cell's offered hits over its admitted ones.
+
+        ``end_points``: ``(m, 2)`` the admitted hits' end points. The weight is clipped to
+        ``[1, max_hit_weight]``; 1 everywhere unless :attr:`weighs_hits`. A wall seen a
+        thousand times then weighs more than one seen twice, though its cell keeps only
+        ``hits`` of them (issue 17).
+        """
+        end = np.asarray(end_points, dtype=float).reshape(-1, 2)
+        if not self.weighs_hits or end.shape[0] == 0:
+            return np.ones(end.shape[0])
+        uniq, group, _ = _group(self._keys(end))
+        ratio = (self._offered_hits.get(uniq).astype(float)
+                 / np.maximum(self._hits.get(uniq), 1))[group]
+        return np.clip(ratio, 1.0, self.config.max_hit_weight)
 
     def offer(self, origin: ArrayLike, end_points: ArrayLike,
               hit_mask: ArrayLike) -> NDArray[np.bool_]:
@@ -290,6 +320,8 @@ class Admission:
             n_fresh = np.bincount(beam, weights=fresh & judged[beam], minlength=n)
             by_cover = judged & (n_fresh >= c.fresh_cells)
         admit = by_end | by_cover
+        if self.weighs_hits:
+            self._offered_hits.add(e_uniq, np.bincount(e_group, minlength=e_uniq.shape[0]))
         self._hits.add(e_uniq, np.bincount(e_group[admit[hit]], minlength=e_uniq.shape[0]))
         self._crossings.add(s_uniq, np.bincount(s_group[admit[beam]],
                                                 minlength=s_uniq.shape[0]))

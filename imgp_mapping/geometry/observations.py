@@ -165,6 +165,11 @@ class Observations:
         ``(n,)`` True for segments.
     segment_form
         ``'integral'`` or ``'mean'``, how segments are labelled and covaried.
+    scale
+        ``(n,)`` or None (every one 1): a point's weight ``c``. The point observes
+        ``c f(x)``, its label is ``c`` times the class (``y`` holds it scaled), with noise
+        ``sn2``: that is ``f(x)`` with noise ``sn2 / c^2``, ``c^2`` identical observations in
+        one. Segments keep 1 (their lengths weigh them in the integral form).
 
     """
 
@@ -173,6 +178,7 @@ class Observations:
     y: NDArray[np.float64]
     is_segment: NDArray[np.bool_]
     segment_form: SegmentForm = 'integral'
+    scale: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         n = self.y.shape[0]
@@ -182,6 +188,11 @@ class Observations:
             raise ObservationError(msg)
         if self.segment_form not in SEGMENT_FORMS:
             msg = f'segment_form must be one of {SEGMENT_FORMS}, got {self.segment_form!r}'
+            raise ObservationError(msg)
+        if self.scale is not None and (self.scale.shape != (n,)
+                                       or not np.all(self.scale > 0)
+                                       or np.any(self.scale[self.is_segment] != 1.0)):
+            msg = 'scale must be (n,) positive, and 1 for segments'
             raise ObservationError(msg)
 
     def __len__(self) -> int:
@@ -208,10 +219,16 @@ class Observations:
         """Return the number of segment observations."""
         return int(np.count_nonzero(self.is_segment))
 
+    @property
+    def scales(self) -> NDArray[np.float64]:
+        """``(n,)`` every observation's weight ``c`` (``scale``, or ones)."""
+        return np.ones(len(self)) if self.scale is None else self.scale
+
     def subset(self, index: NDArray[np.intp] | NDArray[np.bool_]) -> Observations:
         """Return the observations selected by an index array or mask."""
         return Observations(self.start[index], self.end[index], self.y[index],
-                            self.is_segment[index], self.segment_form)
+                            self.is_segment[index], self.segment_form,
+                            None if self.scale is None else self.scale[index])
 
     @staticmethod
     def empty(segment_form: SegmentForm = 'integral') -> Observations:
@@ -228,18 +245,21 @@ class Observations:
         if len(forms) != 1:
             msg = f'cannot mix segment forms {sorted(forms)!r}'
             raise ObservationError(msg)
+        scaled = any(p.scale is not None for p in parts)
         return Observations(np.concatenate([p.start for p in parts]).reshape(-1, 2),
                             np.concatenate([p.end for p in parts]).reshape(-1, 2),
                             np.concatenate([p.y for p in parts]),
                             np.concatenate([p.is_segment for p in parts]).astype(bool),
-                            parts[0].segment_form)
+                            parts[0].segment_form,
+                            np.concatenate([p.scales for p in parts]) if scaled else None)
 
 
 def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
                           segment_form: SegmentForm = 'integral',
                           min_segment: float = 1e-6,
                           max_segment_length: float | None = None,
-                          end_piece_length: float = 0.0) -> Observations:
+                          end_piece_length: float = 0.0,
+                          hit_weight: float | NDArray[np.float64] = 1.0) -> Observations:
     """
     Training observations of beams (Alg. 1, lines 1-2).
 
@@ -267,6 +287,10 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
         beam pins only its average, so free space just before a wall reads as occupied as the
         wall's hit makes it; the end piece pins it at one observation more per beam, where
         ``max_segment_length`` would add one per length. 0: no end piece.
+    hit_weight
+        how many identical hits each hit stands for (a number, or one per returned beam in
+        order): its noise variance is ``sn2 / w``, as ``Observations.scale`` ``sqrt(w)``
+        with the label ``sqrt(w)``. 1: the paper's model (no ``scale``). An extension.
 
     """
     if segment_form not in SEGMENT_FORMS:
@@ -281,6 +305,10 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
         raise ObservationError(msg)
     if not (np.isfinite(end_piece_length) and end_piece_length >= 0):
         msg = f'end_piece_length must be a finite number >= 0, got {end_piece_length!r}'
+        raise ObservationError(msg)
+    weight = np.broadcast_to(np.asarray(hit_weight, dtype=float), (beams.returns,))
+    if not np.all(np.isfinite(weight) & (weight > 0)):
+        msg = 'hit_weight must be finite and > 0'
         raise ObservationError(msg)
     delta = beams.endpoints - beams.origins
     full = np.linalg.norm(delta, axis=1)
@@ -312,9 +340,10 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
     labels = -lengths if segment_form == 'integral' else -np.ones(lengths.size)
     hits = beams.endpoints[beams.hit]
     n_p, n_s = hits.shape[0], seg_start.shape[0]
+    scale = None if np.all(weight == 1.0) else np.concatenate([np.sqrt(weight), np.ones(n_s)])
     return Observations(
         start=np.concatenate([hits, seg_start]).reshape(-1, 2),
         end=np.concatenate([hits, seg_end]).reshape(-1, 2),
-        y=np.concatenate([np.ones(n_p), labels]),
+        y=np.concatenate([np.ones(n_p) if scale is None else scale[:n_p], labels]),
         is_segment=np.concatenate([np.zeros(n_p, dtype=bool), np.ones(n_s, dtype=bool)]),
-        segment_form=segment_form)
+        segment_form=segment_form, scale=scale)

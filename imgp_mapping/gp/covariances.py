@@ -81,7 +81,8 @@ class NodeSet:
     nodes
         ``(N, 2)`` node locations [m].
     weights
-        ``(N,)`` weights: 1 for a point; ``L w_j`` (integral form) or ``w_j`` (mean form).
+        ``(N,)`` weights: a point's ``scale`` (1 unless given); ``L w_j`` (integral form)
+            or ``w_j`` (mean form).
     starts
         ``(n,)`` index of each observation's first node.
     counts
@@ -261,7 +262,7 @@ def expand_observations(obs: Observations, *, length_scale: float,
     weights = np.empty(total)
     pts = np.flatnonzero(~seg)
     nodes[starts[pts]] = obs.start[pts]
-    weights[starts[pts]] = 1.0
+    weights[starts[pts]] = 1.0 if obs.scale is None else obs.scale[pts]
     scale = lengths if obs.segment_form == 'integral' else np.ones(n)
     if seg.any():
         key = panels * 1024 + m

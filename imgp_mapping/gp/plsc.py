@@ -166,7 +166,8 @@ def loo_class_moments(
 
     In the integral form a segment's label is ``-L`` and its LOO moments are those of the
     integral, so the mean is divided by ``L`` and the variance by ``L^2`` before the comparison
-    with class -1 (``docs/design.md``, "Probabilistic least-squares classification").
+    with class -1 (``docs/design.md``, "Probabilistic least-squares classification"); a
+    point's by its ``scale`` ``c`` and ``c^2`` (:class:`Observations`).
 
     Parameters
     ----------
@@ -182,9 +183,11 @@ def loo_class_moments(
     mu, var = expert.loo()
     obs = expert.obs
     if obs.segment_form == 'integral':
-        length = np.where(obs.is_segment, np.maximum(obs.lengths, 1e-12), 1.0)
+        length = np.where(obs.is_segment, np.maximum(obs.lengths, 1e-12), obs.scales)
         mu = mu / length
         var = var / length ** 2
+    elif obs.scale is not None:
+        mu, var = mu / obs.scale, var / obs.scale ** 2
     return mu, var, np.where(obs.y > 0, 1.0, -1.0)
 
 

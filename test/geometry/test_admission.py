@@ -78,6 +78,28 @@ def test_endpoints_admit_at_most_hits_per_cell_in_order():
     assert (a.offered, a.admitted, a.rejected, a.invalid) == (9, 4, 5, 0)
 
 
+@pytest.mark.parametrize('rule', ['endpoints', 'both'])
+def test_an_admitted_hit_stands_for_the_hits_its_cell_refused(rule):
+    a = Admission(AdmissionOptions(rule=rule, cell=1.0, hits=2, max_hit_weight=4.0))
+    # cell (3, 0) is offered 7 hits over two scans and keeps 2; cell (0, 3) one of one
+    a.offer([0.5, 0.5], [[3.2, 0.5], [3.5, 0.5], [0.5, 3.5], [3.9, 0.1], [3.1, 0.9]],
+            np.ones(5, dtype=bool))
+    a.offer([0.5, 0.5], [[3.4, 0.4], [3.3, 0.2], [3.6, 0.6]], np.ones(3, dtype=bool))
+    np.testing.assert_allclose(a.hit_weights([[3.2, 0.5], [3.5, 0.5], [0.5, 3.5]]),
+                               [3.5, 3.5, 1.0])
+    # up to max_hit_weight; no-return beams are never counted as hits
+    a.offer([0.5, 0.5], [[3.5, 0.5]] * 3 + [[30.0, 0.5]], [True, True, True, False])
+    np.testing.assert_allclose(a.hit_weights([[3.2, 0.5], [0.5, 3.5]]), [4.0, 1.0])
+    assert a.weighs_hits
+    # off by default, and under 'none' and 'coverage', which judge no end points
+    for off in (AdmissionOptions(rule=rule, cell=1.0, hits=2),
+                AdmissionOptions(rule='coverage', max_hit_weight=4.0),
+                AdmissionOptions(rule='none', max_hit_weight=4.0)):
+        b = Admission(off)
+        b.offer([0.5, 0.5], [[3.2, 0.5]] * 5, np.ones(5, dtype=bool))
+        assert not b.weighs_hits and np.array_equal(b.hit_weights([[3.2, 0.5]]), [1.0])
+
+
 def test_coverage_counts_the_cells_a_segment_crosses():
     # a returned beam along x from the centre of cell 0 to the centre of cell 10: its
     # segment stops half a cell short, so it crosses cells 0-9 (the end point's is not)
@@ -321,3 +343,17 @@ def test_map_log_reports_offered_admitted_rejected(tmp_path, capsys):
     assert counts['endpoints']['beams_offered'] == counts['none']['beams_offered']
     # a robot that drove 100 scans sees the same walls again and again
     assert counts['endpoints']['beams_admitted'] < 0.5 * counts['none']['beams_admitted']
+    assert counts['endpoints']['admission']['hit_weights']['at_most'] == 1.0
+
+
+@pytest.mark.data
+def test_map_log_weighs_the_admitted_hits_by_the_refused_ones(tmp_path):
+    # with every beam offered first, each kept hit of a wall seen again and again stands for
+    # the hits its cell refused: its observation is scaled (Observations.scale)
+    log = DATA / 'intel-corrected.log.gz'
+    out = tmp_path / 'w'
+    assert maplog.main([str(log), '--out', str(out), '--method', 'ogm', '--quiet',
+                        '--exclude', '100-909', '--beam-stride', '1',
+                        '--admission', 'endpoints', '--admission-max-hit-weight', '8']) == 0
+    w = json.loads((out / 'report.json').read_text())['admission']['hit_weights']
+    assert w['at_most'] == 8.0 and w['above_one'] > 0 and 1.0 < w['mean'] < 8.0

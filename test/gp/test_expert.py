@@ -745,3 +745,50 @@ def test_an_expert_not_asked_drops_its_kept_cross_covariances():
     assert e._predict_memo is not None
     e.idle_prediction(limit=3)
     assert e._predict_memo is None
+
+
+@pytest.mark.parametrize('form', ['integral', 'mean'])
+def test_a_hit_of_weight_w_is_w_identical_hits(form):
+    # Observations.scale: a hit scaled by sqrt(w) (label and node weight) is the same GP as
+    # the hit repeated w times (its noise sn2 / w), for the map and for the squashing's LOO
+    # moments of every other observation; weight 1 is the unscaled model bit for bit.
+    from imgp_mapping.gp.plsc import loo_class_moments
+    rng = np.random.default_rng(4)
+    origins = np.repeat(rng.uniform(0.0, 4.0, (3, 2)), 4, axis=0)
+    angle = rng.uniform(0.0, 2.0 * np.pi, 12)
+    ends = origins + rng.uniform(1.0, 3.0, 12)[:, None] * np.column_stack(
+        [np.cos(angle), np.sin(angle)])
+    beams = Beams(origins, ends, np.ones(12, dtype=bool))
+    w = np.ones(12)
+    w[[2, 7]] = [4.0, 3.0]
+    scaled = beams_to_observations(beams, segment_form=form, hit_weight=w)
+    plain = beams_to_observations(beams, segment_form=form)
+    repeat = np.repeat(np.arange(12), w.astype(int))  # hits come first, in beam order
+    copies = Observations.concat([plain.subset(repeat),
+                                  plain.subset(np.arange(12, len(plain)))])
+    hyper = Hyperparameters(0.6, 1.0, 0.2)
+    a, b = GPExpert(scaled, hyper=hyper), GPExpert(copies, hyper=hyper)
+    test = rng.uniform(-1.0, 6.0, (50, 2))
+    np.testing.assert_allclose(a.predict(test), b.predict(test), rtol=1e-9, atol=1e-12)
+    mu_a, var_a, cls_a = loo_class_moments(a)
+    mu_b, var_b, cls_b = loo_class_moments(b)
+    # the other hits and every segment keep their moments (the copies' rows are the
+    # repeated hits' with one copy left out, not the same number)
+    keep_a = np.flatnonzero(~np.isin(np.arange(len(scaled)), [2, 7]))
+    single = np.flatnonzero(np.repeat(w, w.astype(int)) == 1.0)
+    keep_b = np.concatenate([single, np.arange(repeat.size, len(copies))])
+    assert keep_a.size == keep_b.size == len(scaled) - 2
+    np.testing.assert_allclose(mu_a[keep_a], mu_b[keep_b], rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(var_a[keep_a], var_b[keep_b], rtol=1e-8, atol=1e-10)
+    assert np.array_equal(cls_a, np.where(scaled.y > 0, 1.0, -1.0))
+    unit = beams_to_observations(beams, segment_form=form, hit_weight=1.0)
+    assert unit.scale is None and np.array_equal(unit.y, plain.y)
+    assert np.array_equal(GPExpert(unit, hyper=hyper).predict(test)[0],
+                          GPExpert(plain, hyper=hyper).predict(test)[0])
+    # what the expert keeps and edits carries the scales
+    half = scaled.subset(np.arange(6))
+    again = Observations.concat([half, scaled.subset(np.arange(6, len(scaled)))])
+    assert np.array_equal(again.scales, scaled.scales)
+    grown = GPExpert(half, hyper=hyper)
+    grown.append(scaled.subset(np.arange(6, len(scaled))))
+    np.testing.assert_allclose(grown.predict(test), a.predict(test), rtol=1e-8, atol=1e-10)
