@@ -195,6 +195,15 @@ def _admits(run: str, more: bool, **config: Any) -> Check:
     return check
 
 
+def _ml_hit_weight(o: Output, get: Get) -> None:
+    # the same beams admitted; the kept hits of walls passed again stand for the refused ones
+    _config(o, admission_max_hit_weight=2.0)
+    assert _admitted(o) == _admitted(get('grid400'))
+    assert get('grid400').report['admission']['hit_weights']['at_most'] == 1.0
+    w = o.report['admission']['hit_weights']
+    assert w['at_most'] == 2.0 and w['above_one'] > 0  # clipped (3.5 unclipped)
+
+
 def _ml_range_min(o: Output, get: Get) -> None:
     _config(o, range_min=3.0)
     assert o.report['beams']['returns'] < get('base').report['beams']['returns']
@@ -408,6 +417,8 @@ MAPLOG_RUNS: dict[str, list[str]] = {
                               '--admission-crossings', '4', '{big}'],
     '--admission-fresh-cells': ['--method', 'ogm', '--admission', 'coverage',
                                 '--admission-fresh-cells', '30', '{big}'],
+    '--admission-max-hit-weight': ['--method', 'ogm', '--admission-max-hit-weight', '2',
+                                   '{big}'],
 }
 
 _SESSION = 'test/experiments/test_maplog_session.py::{}'
@@ -500,6 +511,7 @@ MAPLOG: dict[str, Row] = {
                                  _admits('coverage', True, admission_crossings=4)),
     '--admission-fresh-cells': Row('--admission-fresh-cells',
                                    _admits('coverage', False, admission_fresh_cells=30)),
+    '--admission-max-hit-weight': Row('--admission-max-hit-weight', _ml_hit_weight),
 }
 
 
