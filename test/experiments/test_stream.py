@@ -163,7 +163,10 @@ def test_on_the_wall_clock_a_scan_waits_for_the_step_under_way_and_its_lag_says_
     real = MappingSession.step
 
     def slow(self, **kwargs):
-        time.sleep(0.3)  # the batch is taken at once: scans arriving now wait for the next
+        # the batch is taken at once: scans arriving now wait for the next. The sleep
+        # outweighs the step's own work, which a loaded machine stretches (at 0.3 s, a
+        # clean clone's run beside a map-log saw a 1.9 s lag against a 1.27 s step median)
+        time.sleep(1.0)
         return real(self, **kwargs)
 
     monkeypatch.setattr(MappingSession, 'step', slow)
