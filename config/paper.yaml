@@ -197,8 +197,9 @@ mapper:
     # 'coverage': uncovered cells a free segment must cross to be admitted [1, 1000000]
     admission_fresh_cells: 2
     # 'endpoints', 'both': each admitted hit stands for the hits its cell was offered, shared among
-    # the admitted ones, up to this many (noise sn2 / weight); applied by map-log's batch engine
-    # once every beam is offered, the session uses 1; 1: each hit only itself [1, 1e+06]
+    # the admitted ones, up to this many (a second point beside it, a unit of its own, carries all
+    # but one); applied by map-log's batch engine once every beam is offered, the session uses 1;
+    # 1: each hit only itself [1, 1e+06]
     admission_max_hit_weight: 1.0
     # -- the mapper node --
     # robot namespaces; each has <ns>/scan and <ns>/pose

@@ -98,9 +98,9 @@ class AdmissionOptions(OptionGroup):
                               'admitted', low=1, high=1_000_000)
     max_hit_weight: float = option(
         1.0, "'endpoints', 'both': each admitted hit stands for the hits its cell was offered, "
-        'shared among the admitted ones, up to this many (noise sn2 / weight); applied by '
-        "map-log's batch engine once every beam is offered, the session uses 1; 1: each hit "
-        'only itself', low=1.0, high=1e6)
+        'shared among the admitted ones, up to this many (a second point beside it, a unit of '
+        "its own, carries all but one); applied by map-log's batch engine once every beam is "
+        'offered, the session uses 1; 1: each hit only itself', low=1.0, high=1e6)
 
     def __post_init__(self) -> None:
         validate(self, AdmissionError)

@@ -35,6 +35,9 @@ from typing import Literal, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+#: how far off its beam's line a hit's second point sits [m] (``hit_weight``)
+_BESIDE = 1e-6
+
 __all__ = ['Beams', 'Observations', 'ObservationError', 'SegmentForm', 'scan_to_beams',
            'beams_to_observations', 'concat_beams']
 
@@ -288,9 +291,15 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
         wall's hit makes it; the end piece pins it at one observation more per beam, where
         ``max_segment_length`` would add one per length. 0: no end piece.
     hit_weight
-        how many identical hits each hit stands for (a number, or one per returned beam in
-        order): its noise variance is ``sn2 / w``, as ``Observations.scale`` ``sqrt(w)``
-        with the label ``sqrt(w)``. 1: the paper's model (no ``scale``). An extension.
+        how many hits each hit stands for (a number, or one per returned beam in order). A
+        hit of weight ``w > 1`` stays the beam's own hit of weight 1 and gets a second point
+        beside it standing for the other ``w - 1`` (``Observations.scale``
+        ``sqrt(w - 1)``, label ``sqrt(w - 1)``: noise ``sn2 / (w - 1)``), after the hits and
+        before the segments. The second point sits 1 um off the beam's line, so that
+        :func:`~imgp_mapping.models.imgp.units.beam_units` pairs the beam's segment with its
+        own hit and leaves the second point a unit of its own (the weight inside the beam's
+        unit measured worse, ``docs/results.md``). 1: the paper's model (no ``scale``). An
+        extension.
 
     """
     if segment_form not in SEGMENT_FORMS:
@@ -339,8 +348,17 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
     seg_end = seg_start + lengths[:, None] * unit
     labels = -lengths if segment_form == 'integral' else -np.ones(lengths.size)
     hits = beams.endpoints[beams.hit]
+    scale = None
+    more = weight > 1.0
+    if more.any():
+        d = (beams.endpoints - beams.origins)[beams.hit][more]
+        side = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(
+            np.linalg.norm(d, axis=1), 1e-12)[:, None]
+        n_hits = hits.shape[0]
+        hits = np.concatenate([hits, hits[more] + _BESIDE * side])
+        scale = np.concatenate([np.ones(n_hits), np.sqrt(weight[more] - 1.0),
+                                np.ones(seg_start.shape[0])])
     n_p, n_s = hits.shape[0], seg_start.shape[0]
-    scale = None if np.all(weight == 1.0) else np.concatenate([np.sqrt(weight), np.ones(n_s)])
     return Observations(
         start=np.concatenate([hits, seg_start]).reshape(-1, 2),
         end=np.concatenate([hits, seg_end]).reshape(-1, 2),

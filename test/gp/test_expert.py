@@ -20,7 +20,8 @@ import functools
 import re
 
 from gp_reference import SquaredExponential
-from imgp_mapping.geometry.observations import Beams, beams_to_observations, Observations
+from imgp_mapping.geometry.observations import (Beams, beams_to_observations, ObservationError,
+                                                Observations)
 from imgp_mapping.gp import learning
 from imgp_mapping.gp.covariances import unit_covariance
 from imgp_mapping.gp.expert import GPError, GPExpert, HyperBounds, Hyperparameters
@@ -751,19 +752,20 @@ def test_an_expert_not_asked_drops_its_kept_cross_covariances():
 def test_a_hit_of_weight_w_is_w_identical_hits(form):
     # Observations.scale: a hit scaled by sqrt(w) (label and node weight) is the same GP as
     # the hit repeated w times (its noise sn2 / w), for the map and for the squashing's LOO
-    # moments of every other observation; weight 1 is the unscaled model bit for bit.
+    # moments of every other observation; no scale is the unscaled model bit for bit.
     from imgp_mapping.gp.plsc import loo_class_moments
     rng = np.random.default_rng(4)
     origins = np.repeat(rng.uniform(0.0, 4.0, (3, 2)), 4, axis=0)
     angle = rng.uniform(0.0, 2.0 * np.pi, 12)
     ends = origins + rng.uniform(1.0, 3.0, 12)[:, None] * np.column_stack(
         [np.cos(angle), np.sin(angle)])
-    beams = Beams(origins, ends, np.ones(12, dtype=bool))
-    w = np.ones(12)
+    plain = beams_to_observations(Beams(origins, ends, np.ones(12, dtype=bool)),
+                                  segment_form=form)
+    w = np.ones(len(plain))
     w[[2, 7]] = [4.0, 3.0]
-    scaled = beams_to_observations(beams, segment_form=form, hit_weight=w)
-    plain = beams_to_observations(beams, segment_form=form)
-    repeat = np.repeat(np.arange(12), w.astype(int))  # hits come first, in beam order
+    c = np.sqrt(w)
+    scaled = Observations(plain.start, plain.end, plain.y * c, plain.is_segment, form, c)
+    repeat = np.repeat(np.arange(12), w[:12].astype(int))  # hits come first, in beam order
     copies = Observations.concat([plain.subset(repeat),
                                   plain.subset(np.arange(12, len(plain)))])
     hyper = Hyperparameters(0.6, 1.0, 0.2)
@@ -775,16 +777,12 @@ def test_a_hit_of_weight_w_is_w_identical_hits(form):
     # the other hits and every segment keep their moments (the copies' rows are the
     # repeated hits' with one copy left out, not the same number)
     keep_a = np.flatnonzero(~np.isin(np.arange(len(scaled)), [2, 7]))
-    single = np.flatnonzero(np.repeat(w, w.astype(int)) == 1.0)
+    single = np.flatnonzero(np.repeat(w[:12], w[:12].astype(int)) == 1.0)
     keep_b = np.concatenate([single, np.arange(repeat.size, len(copies))])
     assert keep_a.size == keep_b.size == len(scaled) - 2
     np.testing.assert_allclose(mu_a[keep_a], mu_b[keep_b], rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(var_a[keep_a], var_b[keep_b], rtol=1e-8, atol=1e-10)
     assert np.array_equal(cls_a, np.where(scaled.y > 0, 1.0, -1.0))
-    unit = beams_to_observations(beams, segment_form=form, hit_weight=1.0)
-    assert unit.scale is None and np.array_equal(unit.y, plain.y)
-    assert np.array_equal(GPExpert(unit, hyper=hyper).predict(test)[0],
-                          GPExpert(plain, hyper=hyper).predict(test)[0])
     # what the expert keeps and edits carries the scales
     half = scaled.subset(np.arange(6))
     again = Observations.concat([half, scaled.subset(np.arange(6, len(scaled)))])
@@ -792,3 +790,35 @@ def test_a_hit_of_weight_w_is_w_identical_hits(form):
     grown = GPExpert(half, hyper=hyper)
     grown.append(scaled.subset(np.arange(6, len(scaled))))
     np.testing.assert_allclose(grown.predict(test), a.predict(test), rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize('end_piece', [0.0, 0.5])
+def test_a_weighted_hit_keeps_its_beam_and_a_point_of_its_own_carries_the_rest(end_piece):
+    from imgp_mapping.models.imgp.units import beam_units
+    rng = np.random.default_rng(5)
+    origins = np.repeat(rng.uniform(0.0, 4.0, (3, 2)), 4, axis=0)
+    angle = rng.uniform(0.0, 2.0 * np.pi, 12)
+    ends = origins + rng.uniform(1.0, 3.0, 12)[:, None] * np.column_stack(
+        [np.cos(angle), np.sin(angle)])
+    hit = np.ones(12, dtype=bool)
+    hit[5] = False
+    beams = Beams(origins, ends, hit)
+    plain = beams_to_observations(beams, end_piece_length=end_piece)
+    w = np.ones(11)
+    w[[2, 7]] = [4.0, 2.5]
+    obs = beams_to_observations(beams, end_piece_length=end_piece, hit_weight=w)
+    # the beams' own observations unchanged, two more points, the segments after them
+    assert obs.n_points == plain.n_points + 2 and obs.n_segments == plain.n_segments
+    np.testing.assert_array_equal(obs.start[:11], plain.start[:11])
+    np.testing.assert_array_equal(obs.y[:11], plain.y[:11])
+    np.testing.assert_array_equal(obs.start[13:], plain.start[11:])
+    np.testing.assert_allclose(obs.start[11:13], plain.start[[2, 7]], atol=2e-6)
+    np.testing.assert_allclose(obs.scales[11:13], np.sqrt([3.0, 1.5]))
+    np.testing.assert_allclose(obs.y[11:13], np.sqrt([3.0, 1.5]))
+    assert np.all(obs.scales[:11] == 1.0) and np.all(obs.scales[13:] == 1.0)
+    # each beam's unit is the one it had; the second points are units of their own
+    units = {tuple(u.tolist()) for u in beam_units(obs)}
+    shift = np.where(np.arange(len(plain)) < 11, 0, 2)
+    assert units == {tuple((u + shift[u]).tolist()) for u in beam_units(plain)} | {(11,), (12,)}
+    with pytest.raises(ObservationError, match='hit_weight'):
+        beams_to_observations(beams, hit_weight=np.r_[w[:10], 0.0])
