@@ -748,6 +748,14 @@ def test_an_expert_not_asked_drops_its_kept_cross_covariances():
     assert e._predict_memo is None
 
 
+def _fan(rng):
+    """Return 12 beams' origins and ends: three scans of four, 1-3 m long."""
+    origins = np.repeat(rng.uniform(0.0, 4.0, (3, 2)), 4, axis=0)
+    angle = rng.uniform(0.0, 2.0 * np.pi, 12)
+    return origins, origins + rng.uniform(1.0, 3.0, 12)[:, None] * np.column_stack(
+        [np.cos(angle), np.sin(angle)])
+
+
 @pytest.mark.parametrize('form', ['integral', 'mean'])
 def test_a_hit_of_weight_w_is_w_identical_hits(form):
     # Observations.scale: a hit scaled by sqrt(w) (label and node weight) is the same GP as
@@ -755,10 +763,7 @@ def test_a_hit_of_weight_w_is_w_identical_hits(form):
     # moments of every other observation; no scale is the unscaled model bit for bit.
     from imgp_mapping.gp.plsc import loo_class_moments
     rng = np.random.default_rng(4)
-    origins = np.repeat(rng.uniform(0.0, 4.0, (3, 2)), 4, axis=0)
-    angle = rng.uniform(0.0, 2.0 * np.pi, 12)
-    ends = origins + rng.uniform(1.0, 3.0, 12)[:, None] * np.column_stack(
-        [np.cos(angle), np.sin(angle)])
+    origins, ends = _fan(rng)
     plain = beams_to_observations(Beams(origins, ends, np.ones(12, dtype=bool)),
                                   segment_form=form)
     w = np.ones(len(plain))
@@ -795,11 +800,7 @@ def test_a_hit_of_weight_w_is_w_identical_hits(form):
 @pytest.mark.parametrize('end_piece', [0.0, 0.5])
 def test_a_weighted_hit_keeps_its_beam_and_a_point_of_its_own_carries_the_rest(end_piece):
     from imgp_mapping.models.imgp.units import beam_units
-    rng = np.random.default_rng(5)
-    origins = np.repeat(rng.uniform(0.0, 4.0, (3, 2)), 4, axis=0)
-    angle = rng.uniform(0.0, 2.0 * np.pi, 12)
-    ends = origins + rng.uniform(1.0, 3.0, 12)[:, None] * np.column_stack(
-        [np.cos(angle), np.sin(angle)])
+    origins, ends = _fan(np.random.default_rng(5))
     hit = np.ones(12, dtype=bool)
     hit[5] = False
     beams = Beams(origins, ends, hit)
