@@ -351,9 +351,9 @@ def beams_to_observations(beams: Beams, *, stop_short: float = 0.1,
     scale = None
     more = weight > 1.0
     if more.any():
-        d = (beams.endpoints - beams.origins)[beams.hit][more]
+        d = delta[beams.hit][more]
         side = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(
-            np.linalg.norm(d, axis=1), 1e-12)[:, None]
+            full[beams.hit][more], 1e-12)[:, None]
         n_hits = hits.shape[0]
         hits = np.concatenate([hits, hits[more] + _BESIDE * side])
         scale = np.concatenate([np.ones(n_hits), np.sqrt(weight[more] - 1.0),
