@@ -83,6 +83,10 @@ mapper:
     # predicts, so a scan waits for the integration and prediction only (False: integrate, sweep,
     # train, predict)
     integrate_last: false
+    # a 'local' step that takes new scans only integrates them and predicts the cells they
+    # restarted, and the next step sweeps, trains and predicts the rest, so a map holds a scan
+    # without waiting for a sweep (False: one step does all)
+    split_step: false
     # most tiles a 'local' step predicts: every tile new data restarted, then those waiting longest
     # (0: every tile not settled) [0, 10000000]
     predict_tiles: 0

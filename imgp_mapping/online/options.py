@@ -101,6 +101,10 @@ class OnlineOptions(OptionGroup):
                                   'integrates the scans buffered meanwhile and predicts, so '
                                   'a scan waits for the integration and prediction only '
                                   '(False: integrate, sweep, train, predict)')
+    split_step: bool = option(False, "a 'local' step that takes new scans only integrates "
+                              'them and predicts the cells they restarted, and the next '
+                              'step sweeps, trains and predicts the rest, so a map holds a '
+                              'scan without waiting for a sweep (False: one step does all)')
     predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
                                 'restarted, then those waiting longest (0: every tile not '
                                 'settled)', low=0, high=10_000_000)

@@ -311,6 +311,7 @@ class MappingSession:
         self._broken = False  # an iteration failed part-way
         self._n_failed_scans = 0
         self._n_rebuilds = 0
+        self._mixing_owed = False  # split_step: the last step only integrated
 
     # -- buffering (any thread) -----------------------------------------------------------
 
@@ -472,6 +473,7 @@ class MappingSession:
         """Return a session continuing ``state`` (unpickled :meth:`dump_state`)."""
         session = cls.__new__(cls)
         session.notes = {}  # a state saved before notes existed
+        session._mixing_owed = False  # nor split_step
         vars(session).update(state)
         session.config = config
         session._lock = threading.Lock()
@@ -505,8 +507,12 @@ class MappingSession:
         if self._broken and not self._reset_requested:
             # the last step failed part-way: build the mixture again before new data joins
             self._rebuild()
+        # split_step: after a step that only integrated, this one sweeps whatever waits
+        mixing_turn = self._mixing_owed and self._local is not None
+        self._mixing_owed = False
         with self._lock:
-            due = time.monotonic() - self._pending_since >= self.config.online.integration_delay
+            due = (not mixing_turn and time.monotonic() - self._pending_since
+                   >= self.config.online.integration_delay)
             batch: list[Beams] = []
             stamp = 0
             if due:
@@ -516,11 +522,16 @@ class MappingSession:
         if reset:
             self._clear()
         timings: dict[str, float] = {}
-        swept = self._sweep_first(batch, stop)
+        split = (self.config.online.split_step and bool(batch) and self._local is not None
+                 and not reset)
+        swept = None if split else self._sweep_first(batch, stop)
         tic = time.perf_counter()
+        n_obs = self._n_obs
         if batch:
             self._integrate(batch, stamp)
         timings['integrate'] = time.perf_counter() - tic
+        # a split step that added observations predicts what they restarted, and no more
+        split = split and self._n_obs > n_obs and self._local is not None
         backend, grid = self._backend, self._grid
         last = self._snapshot
         if batch and self._converged and last is not None and not reset:
@@ -529,11 +540,14 @@ class MappingSession:
         if (self._n_obs == 0 or backend is None or grid is None or (self._converged and not batch)
                 or stop()):
             return None
-        self._iteration += 1
-        self._since_data += 1
+        if split:  # a step that only integrates is not an iteration of Alg. 1
+            self._mixing_owed = True
+        else:
+            self._iteration += 1
+            self._since_data += 1
         try:
             if self._local is not None:
-                local = self._local_step(grid, stop, swept)
+                local = self._local_step(grid, stop, swept, fresh_only=split)
                 if local is None:
                     return None
                 prob, var, change, step_timings, n_swept, n_predicted = local
@@ -612,7 +626,7 @@ class MappingSession:
             raise
 
     def _local_step(self, grid: GridSpec, stop: Callable[[], bool],
-                    swept: tuple[LocalSteps, LocalStep] | None
+                    swept: tuple[LocalSteps, LocalStep] | None, *, fresh_only: bool = False
                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
                                dict[str, float], int, int] | None:
         """
@@ -622,11 +636,15 @@ class MappingSession:
         tiles near them (:mod:`imgp_mapping.online.tiles`). With ``integrate_last`` the
         sweep ran before the batch joined (``swept``, by :meth:`_sweep_first`), and this
         step only takes the units added; a mixture rebuilt since drops what it swept.
+        ``fresh_only`` (``split_step``): take the units added, sweep nothing, and predict
+        only the tiles they restarted (:meth:`TiledMaps.restarted`).
 
         """
         local, tiles = self._local, self._tiles
         assert local is not None and tiles is not None
-        if not self.config.online.integrate_last:
+        if fresh_only:
+            done = local.take_fresh()
+        elif not self.config.online.integrate_last:
             done = local.step()
         else:
             fresh = local.take_fresh()
@@ -643,13 +661,15 @@ class MappingSession:
         else:
             tiles.mark(done.fresh, radius, restart=True)
         tiles.mark(done.region, local.reach, restart=False)
-        tiles.refresh(self.config.online.refresh_tiles)
+        if not fresh_only:
+            tiles.refresh(self.config.online.refresh_tiles)
         timings = ({} if done.stats is None
                    else {k: float(v) for k, v in done.stats.timings.items()})
         if stop():
             return None
         t0 = time.perf_counter()
-        keys = tiles.due(0 if self.draining else self.config.online.predict_tiles)
+        keys = (tiles.restarted() if fresh_only else
+                tiles.due(0 if self.draining else self.config.online.predict_tiles))
         mask = self._prediction_mask()
         parts: list[NDArray[np.float64]] = []
         names: list[NDArray[np.int64]] = []

@@ -231,6 +231,15 @@ class TiledMaps:
             open_ = open_[:must + max(int(limit - used), 0)]
         return sorted(k for _, _, k in open_)
 
+    def restarted(self) -> list[Key]:
+        """
+        Return the tiles that must be predicted for the map to hold the new data, sorted.
+
+        Those :meth:`due` always takes: restarted since their last map, or never predicted.
+        """
+        return sorted(k for k, t in self._tiles.items()
+                      if not t.settled and (t.prob is None or t.stale))
+
     def _share(self, key: Key) -> float:
         """Return the share of tile ``key``'s cells its next map predicts."""
         tile = self._tiles[key]

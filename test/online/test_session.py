@@ -667,14 +667,10 @@ def test_on_fixed_bounds_a_scan_reaching_absurdly_far_outside_them_is_refused():
     assert snap.stats.n_scans == 2 and snap.grid == GridSpec.covering(0.0, 0.0, 10.0, 8.0, 0.2)
 
 
-def test_integrate_last_sweeps_before_the_batch_joins_and_predicts_after_it(monkeypatch):
-    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+def _spy_on_the_mixture(monkeypatch):
+    """Record the calls of IMGPMap.add and .iterate, in order, into the list's last list."""
     from imgp_mapping.models.imgp.mixture import IMGPMap
 
-    # With integrate_last, a step with a scan sweeps and trains the mixture as it stood, then
-    # the scan joins, then the step predicts: the map it returns is the mixture's prediction
-    # after the scan joined (the scan's hits read occupied at once), and nothing runs after.
-    # Without it, the scan joins first and the sweep follows. Both converge to the same map.
     calls = []
     for name in ('add', 'iterate'):
         real = getattr(IMGPMap, name)
@@ -684,15 +680,41 @@ def test_integrate_last_sweeps_before_the_batch_joins_and_predicts_after_it(monk
             return _real(self, *args, **kwargs)
 
         monkeypatch.setattr(IMGPMap, name, spy)
+    return calls
+
+
+def _order_config(**options):
+    """Return a local session on the box whose steps' order the two tests below compare."""
+    return SessionConfig.of(backend='imgp', bounds=(-1.0, -1.0, 11.0, 9.0), resolution=0.4,
+                            burn_in=1, min_samples=2, max_iterations=60, tile_size=8,
+                            background_units=20, restart_radius=0.8, predict_tiles=1,
+                            prediction='mixture', restart_cells=True, **options)
+
+
+def _holds_the_mixtures_prediction(session, snap, hits):
+    """Assert that the map reads the mixture's prediction now at the cells of ``hits``."""
+    r, c = snap.grid.world_to_index(hits)
+    g = snap.grid
+    centres = np.column_stack([g.origin_x + (c + 0.5) * g.resolution,
+                               g.origin_y + (r + 0.5) * g.resolution])
+    prob, _ = session._local.model.predict(centres)
+    np.testing.assert_allclose(snap.prob[r, c], prob, atol=1e-9)
+    assert snap.prob[r, c].mean() > 0.6
+
+
+def test_integrate_last_sweeps_before_the_batch_joins_and_predicts_after_it(monkeypatch):
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+
+    # With integrate_last, a step with a scan sweeps and trains the mixture as it stood, then
+    # the scan joins, then the step predicts: the map it returns is the mixture's prediction
+    # after the scan joined (the scan's hits read occupied at once), and nothing runs after.
+    # Without it, the scan joins first and the sweep follows. Both converge to the same map.
+    calls = _spy_on_the_mixture(monkeypatch)
     finals = {}
     hits = hit_points(6)
     per_scan = np.cumsum([0] + [int(np.isfinite(r).sum()) for _, r in scans_in_a_box(6)])
     for last in (False, True):
-        config = SessionConfig.of(backend='imgp', bounds=(-1.0, -1.0, 11.0, 9.0),
-                                  resolution=0.4, burn_in=1, min_samples=2,
-                                  max_iterations=60, tile_size=8, background_units=20,
-                                  restart_radius=0.8, predict_tiles=1, prediction='mixture',
-                                  restart_cells=True, integrate_last=last)
+        config = _order_config(integrate_last=last)
         session = MappingSession(config, rng=np.random.default_rng(3))
         orders, snap = [], None
         for k, (pose, ranges) in enumerate(scans_in_a_box(6)):
@@ -702,14 +724,7 @@ def test_integrate_last_sweeps_before_the_batch_joins_and_predicts_after_it(monk
             snap = session.step()
             orders.append(calls[-1])
             assert snap.stats.n_scans == k + 1
-            mine = hits[per_scan[k]:per_scan[k + 1]]
-            r, c = snap.grid.world_to_index(mine)
-            g = snap.grid
-            centres = np.column_stack([g.origin_x + (c + 0.5) * g.resolution,
-                                       g.origin_y + (r + 0.5) * g.resolution])
-            prob, _ = session._local.model.predict(centres)
-            np.testing.assert_allclose(snap.prob[r, c], prob, atol=1e-9)
-            assert snap.prob[r, c].mean() > 0.6
+            _holds_the_mixtures_prediction(session, snap, hits[per_scan[k]:per_scan[k + 1]])
         # the first scan makes the mixture (no sweep before it, one after it either way)
         assert orders[0] == ['add', 'iterate'] if not last else orders[0] == ['add']
         expected = ['iterate', 'add'] if last else ['add', 'iterate']
@@ -719,6 +734,56 @@ def test_integrate_last_sweeps_before_the_batch_joins_and_predicts_after_it(monk
             snap = session.step()
         assert snap.stats.converged
         finals[last] = snap
+    assert finals[True].grid == finals[False].grid
+    assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.02
+
+
+def test_split_step_publishes_a_scan_before_the_sweep_and_sweeps_before_the_next(
+        monkeypatch):
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+
+    # With split_step, a step that takes a scan only joins it and predicts the cells it
+    # restarted: the map it returns holds the scan (its hits are the mixture's prediction at
+    # once). The next step sweeps and trains, and leaves the scan that came meanwhile in the
+    # buffer; the one after takes it. Without the option every step does both. Both end on
+    # maps that agree.
+    calls = _spy_on_the_mixture(monkeypatch)
+    finals = {}
+    hits = hit_points(6)
+    scans = scans_in_a_box(6)
+    per_scan = np.cumsum([0] + [int(np.isfinite(r).sum()) for _, r in scans])
+    for split in (False, True):
+        config = _order_config(split_step=split)
+        session = MappingSession(config, rng=np.random.default_rng(3))
+        orders, snap = [], None
+
+        def add(k, session=session):
+            pose, ranges = scans[k]
+            session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=(k + 1) * SEC)
+
+        add(0)
+        for k in range(6):
+            calls.append([])
+            snap = session.step()
+            orders.append(calls[-1])
+            assert snap.stats.n_scans == k + 1
+            _holds_the_mixtures_prediction(session, snap, hits[per_scan[k]:per_scan[k + 1]])
+            if k + 1 < 6:
+                add(k + 1)  # the next scan waits in the buffer
+            if split and k > 0:  # the step after a scan joined sweeps, and takes nothing
+                calls.append([])
+                mixed = session.step()
+                assert calls[-1] == ['iterate'] and mixed.stats.n_scans == k + 1
+                assert (session.pending_beams > 0) == (k + 1 < 6)
+        assert orders[0] == ['add', 'iterate']  # the first scan makes the mixture
+        expected = ['add'] if split else ['add', 'iterate']
+        assert all(o == expected for o in orders[1:])
+        calls.append([])
+        while not session.idle and len(calls) < 400:
+            snap = session.step()
+        assert snap.stats.converged and snap.stats.n_scans == 6
+        finals[split] = snap
     assert finals[True].grid == finals[False].grid
     assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.02
 
