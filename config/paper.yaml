@@ -79,6 +79,10 @@ mapper:
     # data, and shows its last map elsewhere until it is predicted whole (False: the whole tile at
     # once)
     restart_cells: false
+    # with restart_cells, a cell that only new free segments reach (no new hit within
+    # restart_radius) and that the map shows below this probability keeps it until its tile's turn
+    # (0: every cell reached is predicted at once) [0, 1]
+    keep_free_below: 0.0
     # a 'local' step sweeps and trains first, then integrates the scans buffered meanwhile and
     # predicts, so a scan waits for the integration and prediction only (False: integrate, sweep,
     # train, predict)

@@ -288,7 +288,7 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
     # experts a step trains (+3); the squashing's moments a step recomputes and the radius
     # new data restart tiles within (+2)
-    assert len(names) == len(set(names)) == 94
+    assert len(names) == len(set(names)) == 95
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -369,6 +369,7 @@ def test_the_paper_profile_is_every_default():
     assert node_only == ['backend', 'background_units', 'bounds', 'checkpoint_period',
                          'foxglove_host', 'foxglove_port', 'grow_margin',
                          'integrate_last', 'integration_delay', 'iteration_period', 'join',
+                         'keep_free_below',
                          'laser_offset',
                          'map_frame', 'map_save_path', 'max_beams', 'max_cells', 'max_stamp_skew',
                          'median_window', 'nearby_sweeps', 'new_sweeps', 'output_dir',

@@ -97,6 +97,11 @@ class OnlineOptions(OptionGroup):
                                  'cells within restart_radius of the new data, and shows its '
                                  'last map elsewhere until it is predicted whole (False: the '
                                  'whole tile at once)')
+    keep_free_below: float = option(0.0, 'with restart_cells, a cell that only new free '
+                                    'segments reach (no new hit within restart_radius) and '
+                                    'that the map shows below this probability keeps it '
+                                    "until its tile's turn (0: every cell reached is "
+                                    'predicted at once)', low=0.0, high=1.0)
     integrate_last: bool = option(False, "a 'local' step sweeps and trains first, then "
                                   'integrates the scans buffered meanwhile and predicts, so '
                                   'a scan waits for the integration and prediction only '

@@ -129,13 +129,15 @@ class TiledMaps:
         return out
 
     def mark(self, points: NDArray[np.float64], radius: float, *, restart: bool,
-             cells: float = 0.0) -> int:
+             cells: float = 0.0, keep_below: float = 0.0) -> int:
         """
         Restart (new data) or reopen the tiles within ``radius`` of ``points``.
 
         ``cells`` > 0 (with ``restart``): a restarted tile that shows a map keeps showing it
         and notes its cells whose centre is within ``cells`` of ``points``, to be predicted
-        at its next map (:meth:`cells`); 0: the whole tile is predicted.
+        at its next map (:meth:`cells`); 0: the whole tile is predicted. ``keep_below`` > 0:
+        of those, the cells it shows below that probability are left out (a tile left with
+        none is not restarted by these points).
 
         """
         keys = self.keys_near(points, radius)
@@ -148,6 +150,9 @@ class TiledMaps:
                                  distance_upper_bound=np.nextafter(cells, np.inf))
             near = np.isfinite(dist).reshape(len(order), self.tile, self.tile)
             for key, reached in zip(order, near):
+                shown = self._tiles[key].prob
+                if keep_below > 0.0 and shown is not None:
+                    reached = reached & ~(shown < keep_below)
                 if not reached.any():  # within the radius of no cell centre: left alone
                     keys.discard(key)
                     continue

@@ -684,14 +684,14 @@ def _spy_on_the_mixture(monkeypatch):
 
 
 def _order_config(**options):
-    """Return a local session on the box whose steps' order the two tests below compare."""
+    """Return the config of a session on the box whose steps' order two tests compare."""
     return SessionConfig.of(backend='imgp', bounds=(-1.0, -1.0, 11.0, 9.0), resolution=0.4,
                             burn_in=1, min_samples=2, max_iterations=60, tile_size=8,
                             background_units=20, restart_radius=0.8, predict_tiles=1,
                             prediction='mixture', restart_cells=True, **options)
 
 
-def _holds_the_mixtures_prediction(session, snap, hits):
+def _holds_the_mixtures_prediction(session, snap, hits, *, occupied=True):
     """Assert that the map reads the mixture's prediction now at the cells of ``hits``."""
     r, c = snap.grid.world_to_index(hits)
     g = snap.grid
@@ -699,7 +699,7 @@ def _holds_the_mixtures_prediction(session, snap, hits):
                                g.origin_y + (r + 0.5) * g.resolution])
     prob, _ = session._local.model.predict(centres)
     np.testing.assert_allclose(snap.prob[r, c], prob, atol=1e-9)
-    assert snap.prob[r, c].mean() > 0.6
+    assert not occupied or snap.prob[r, c].mean() > 0.6
 
 
 def test_integrate_last_sweeps_before_the_batch_joins_and_predicts_after_it(monkeypatch):
@@ -786,6 +786,43 @@ def test_split_step_publishes_a_scan_before_the_sweep_and_sweeps_before_the_next
         finals[split] = snap
     assert finals[True].grid == finals[False].grid
     assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.02
+
+
+def test_keep_free_below_predicts_the_new_hits_at_once_and_ends_on_the_same_map():
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+
+    # Cells that only new free segments reach and that read free wait for their tile's
+    # turn; the cells of new hits are the mixture's prediction in the step that took them.
+    hits = hit_points(6)
+    scans = scans_in_a_box(6)
+    per_scan = np.cumsum([0] + [int(np.isfinite(r).sum()) for _, r in scans])
+    finals = {}
+    for keep in (0.0, 0.3):
+        session = MappingSession(_order_config(keep_free_below=keep),
+                                 rng=np.random.default_rng(3))
+        for k, (pose, ranges) in enumerate(scans):
+            session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=(k + 1) * SEC)
+            snap = session.step()
+            _holds_the_mixtures_prediction(session, snap, hits[per_scan[k]:per_scan[k + 1]])
+        for _ in range(400):
+            if session.idle:
+                break
+            snap = session.step()
+        assert snap.stats.converged
+        finals[keep] = snap
+        # an obstacle where the map read free: its hits' cells are predicted at once
+        pose, ranges = scans[5]
+        short = np.where(np.arange(ranges.shape[0]) % 4 == 0, 0.5 * ranges, ranges)
+        session.add_scan(pose, ANGLES, short, range_min=0.1, range_max=8.0, stamp_ns=7 * SEC)
+        new = np.isfinite(short) & (short < ranges)
+        angle = pose[2] + ANGLES[new]
+        obstacle = np.column_stack([pose[0] + short[new] * np.cos(angle),
+                                    pose[1] + short[new] * np.sin(angle)])
+        r, c = snap.grid.world_to_index(obstacle)
+        assert snap.prob[r, c].max() < keep or keep == 0.0  # it read free
+        _holds_the_mixtures_prediction(session, session.step(), obstacle, occupied=False)
+    assert np.mean(np.abs(finals[0.3].prob - finals[0.0].prob)) < 0.02
 
 
 def test_with_integrate_last_a_sweep_that_fails_loses_no_scan(monkeypatch):

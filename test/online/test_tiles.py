@@ -213,6 +213,29 @@ def test_a_restart_with_cells_keeps_the_map_and_asks_for_the_cells_the_data_reac
     assert t.cells((0, 0)) is None and t.due(limit=1) == [(0, 0)]
 
 
+def test_keep_below_leaves_the_cells_a_restart_reaches_that_the_map_shows_free():
+    t = tiles(burn_in=0, min_samples=1, window=1)
+    t.mark(np.array([[0.4, 0.4]]), 0.01, restart=True)
+    shown = np.full((8, 8), 0.7)
+    shown[:, :4] = 0.05  # the tile's left half reads free
+    for _ in range(2):
+        t.update((0, 0), shown, np.full((8, 8), 0.1))
+    assert t.settled
+    point = np.array([[0.4, 0.4]])  # the tile's centre: both halves within 0.25 m
+    t.mark(point, 0.25, restart=True, cells=0.25, keep_below=0.1)
+    near, _, _ = t.cells((0, 0))
+    reached = np.linalg.norm(t.centres((0, 0)) - point, axis=1) <= 0.25
+    assert np.array_equal(near, reached & (shown.ravel() >= 0.1))
+    assert near.any() and (reached & ~near).any()
+    # a tile whose reached cells all read free is not restarted by these points
+    t2 = tiles(burn_in=0, min_samples=1, window=1)
+    t2.mark(point, 0.01, restart=True)
+    for _ in range(2):
+        t2.update((0, 0), np.full((8, 8), 0.05), np.full((8, 8), 0.1))
+    assert t2.mark(point, 0.25, restart=True, cells=0.25, keep_below=0.1) == 0
+    assert t2.settled and t2.due() == []
+
+
 def test_a_tile_restarted_in_part_counts_as_its_share_of_the_limit():
     t = tiles(burn_in=0, min_samples=1, window=1)
     centre = 0.4  # tile (i, 0) holds x = 0.8 i + centre
