@@ -656,17 +656,17 @@ class MappingSession:
         if self.config.online.restart_cells:
             # The new segments sampled a cell apart: a cell within the radius of them is
             # within radius + half a cell of a sample.
-            near = radius + 0.5 * grid.resolution
+            within = radius + 0.5 * grid.resolution
             keep = self.config.online.keep_free_below
             if keep > 0.0:  # the hits' cells at once, the free segments' where not free
                 hit = np.all(done.fresh_start == done.fresh_end, axis=1)
-                tiles.mark(done.fresh_start[hit], radius, restart=True, cells=near)
+                tiles.mark(done.fresh_start[hit], radius, restart=True, cells=within)
                 free, _ = segment_points(done.fresh_start[~hit], done.fresh_end[~hit],
                                          grid.resolution)
-                tiles.mark(free, radius, restart=True, cells=near, keep_below=keep)
+                tiles.mark(free, radius, restart=True, cells=within, keep_below=keep)
             else:
                 fine, _ = segment_points(done.fresh_start, done.fresh_end, grid.resolution)
-                tiles.mark(fine, radius, restart=True, cells=near)
+                tiles.mark(fine, radius, restart=True, cells=within)
         else:
             tiles.mark(done.fresh, radius, restart=True)
         tiles.mark(done.region, local.reach, restart=False)
