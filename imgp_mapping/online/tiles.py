@@ -77,6 +77,11 @@ class _Tile:
     near: NDArray[np.bool_] | None = None  # stale and showing a map: the cells to predict
 
 
+def _shows_the_data(tile: _Tile) -> bool:
+    """Return True when ``tile`` shows a map made since new data last restarted it."""
+    return tile.prob is not None and not tile.stale
+
+
 class TiledMaps:
     """
     Per-tile medians of the sampled maps of an online session (see the module).
@@ -227,7 +232,7 @@ class TiledMaps:
         it predicts); the others wait for a later step.
 
         """
-        open_ = [(t.prob is not None and not t.stale, t.updated, k)
+        open_ = [(_shows_the_data(t), t.updated, k)
                  for k, t in self._tiles.items() if not t.settled]
         if 0 < limit < len(open_):
             open_.sort()
@@ -243,7 +248,7 @@ class TiledMaps:
         Those :meth:`due` always takes: restarted since their last map, or never predicted.
         """
         return sorted(k for k, t in self._tiles.items()
-                      if not t.settled and (t.prob is None or t.stale))
+                      if not t.settled and not _shows_the_data(t))
 
     def _share(self, key: Key) -> float:
         """Return the share of tile ``key``'s cells its next map predicts."""
