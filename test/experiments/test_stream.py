@@ -163,11 +163,14 @@ def test_on_the_wall_clock_a_scan_waits_for_the_step_under_way_and_its_lag_says_
     real = MappingSession.step
 
     def slow(self, **kwargs):
-        # the batch is taken at once: scans arriving now wait for the next. The sleep
-        # outweighs the step's own work, which a loaded machine stretches (at 0.3 s, a
-        # clean clone's run beside a map-log saw a 1.9 s lag against a 1.27 s step median)
+        # the batch is taken at once, then the step lasts a second more: scans arriving
+        # meanwhile wait for the next step. A sleep before the batch was taken let the
+        # scans of the sleep join this step: the longest lag, 2 w + 1 for a step's work
+        # w, was 1.5 steps (w + 1) only for w >= 1 s (a clean clone saw 2.69 s against a
+        # 2.31 s median)
+        out = real(self, **kwargs)
         time.sleep(1.0)
-        return real(self, **kwargs)
+        return out
 
     monkeypatch.setattr(MappingSession, 'step', slow)
     report = stream.stream(str(log), config, speed=20.0, heldout_seed=None, show=False)
