@@ -205,7 +205,12 @@ def test_nodes_end_cleanly_on_sigint_and_finish_their_bags(domain, tmp_path):
         types = {c.topic: c.msgtype for c in reader.connections}
     assert set(counts) == {'/robot1/scan', '/robot1/pose', '/robot2/scan', '/robot2/pose'}
     assert sum(counts[t] for t in counts if t.endswith('/scan')) >= published
-    assert counts['/robot1/scan'] == counts['/robot1/pose'], counts
+    # each message is recorded once it is sent, the pose before its scan: Ctrl-C may end the
+    # node between the two publishes of the last pair, whose scan is then never sent (a CI
+    # run recorded robot1's 2 poses and 1 scan)
+    for robot in ('/robot1', '/robot2'):
+        scans, poses = counts[f'{robot}/scan'], counts[f'{robot}/pose']
+        assert scans <= poses <= scans + 1, counts
     assert types['/robot1/pose'] == 'geometry_msgs/msg/PoseStamped'
     # the laser's own poses, one pose topic per scan topic: map-bag maps both robots
     assert map_bag([str(sim_bag), '--out', str(tmp_path / 'out'), '--method', 'ogm',
