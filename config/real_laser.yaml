@@ -72,6 +72,15 @@ mapper:
     # -> 2.39/1.96/1.85/2.52 s, prediction p50 halved (docs/results.md, "Restarting only the
     # cells new data reach")
     restart_cells: true
+    # a step that takes new scans only integrates them and predicts the cells they restarted
+    # (and publishes), the next one sweeps, trains and predicts the rest; of the cells only
+    # new free segments reach, those that read below 0.2 wait for their tile's turn. Side by
+    # side: three robots' lag p95 per quarter 4.68/4.87/4.97/4.42 s -> 2.98/3.76/2.43/3.19 s,
+    # Intel at 10x 1.02/1.06/1.38/1.23 s -> 0.66/0.98/1.07/0.78 s at held-out AUC 0.9743
+    # against 0.9717; replayed Intel ends on the same map with and without the kept cells
+    # (0.9744) (docs/results.md, "Split steps")
+    split_step: true
+    keep_free_below: 0.2
     # quadrature panels of 3 length-scales, not 2: a third fewer nodes on the free segments;
     # Intel offline 1.5x faster at held-out AUC 0.9592 against 0.9600
     quadrature_panel_length: 3.0
