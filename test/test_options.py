@@ -288,7 +288,7 @@ def test_the_mapper_parameters_are_the_session_groups_and_node_options():
     # poses from tf (+1); the sweeps owed to new units and to the units near them, and the
     # experts a step trains (+3); the squashing's moments a step recomputes and the radius
     # new data restart tiles within (+2)
-    assert len(names) == len(set(names)) == 95
+    assert len(names) == len(set(names)) == 96
     in_groups = {names.get(f.name, f.name) for _, g, names in groups(MapperConfig)
                  for f in fields(g)}
     own = {'backend'} | {f.name for f in fields(MapperConfig)} - {'session', 'pairing'}
@@ -378,7 +378,8 @@ def test_the_paper_profile_is_every_default():
                          'pose_wait', 'predict_tiles',
                          'publish_period', 'record_bag', 'refresh_tiles', 'restart_cells',
                          'restart_radius', 'resume', 'robots',
-                         'scan_topic', 'settle_units', 'split_step', 'state_file', 'step',
+                         'scan_topic', 'settle_units', 'split_step', 'split_sweep',
+                         'state_file', 'step',
                          'tile_size',
                          'time_jump', 'train_experts',
                          'unknown_variance', 'use_tf',

@@ -249,8 +249,8 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
             tic = time.perf_counter()
             out = session.step()
             toc = time.perf_counter()
-            if out is None:
-                steps.append((i, toc - tic, backlog, {}))
+            if out is None:  # no map; split_sweep's sweeping half says what it did
+                steps.append((i, toc - tic, backlog, dict(session.last_timings)))
                 continue
             steps.append((i, toc - tic, backlog, out.stats.timings))
             snap = out

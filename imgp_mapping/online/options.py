@@ -110,6 +110,11 @@ class OnlineOptions(OptionGroup):
                               'them and predicts the cells they restarted, and the next '
                               'step sweeps, trains and predicts the rest, so a map holds a '
                               'scan without waiting for a sweep (False: one step does all)')
+    split_sweep: bool = option(False, 'with split_step, the step after one that integrated '
+                               'only sweeps, and the next trains and predicts, unless new '
+                               'scans wait: then a step that integrates them comes between, '
+                               'so a scan waits for half the mixing work (False: one step '
+                               'sweeps, trains and predicts)')
     predict_tiles: int = option(0, "most tiles a 'local' step predicts: every tile new data "
                                 'restarted, then those waiting longest (0: every tile not '
                                 'settled)', low=0, high=10_000_000)

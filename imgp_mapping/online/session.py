@@ -312,6 +312,9 @@ class MappingSession:
         self._n_failed_scans = 0
         self._n_rebuilds = 0
         self._mixing_owed = False  # split_step: the last step only integrated
+        self._mixing_phase = ''  # split_sweep: the half of the mixing owed ('sweep', 'train')
+        #: the stages of the last step that returned no map (split_sweep's sweeping half)
+        self.last_timings: dict[str, float] = {}
 
     # -- buffering (any thread) -----------------------------------------------------------
 
@@ -474,6 +477,8 @@ class MappingSession:
         session = cls.__new__(cls)
         session.notes = {}  # a state saved before notes existed
         session._mixing_owed = False  # nor split_step
+        session._mixing_phase = ''  # nor split_sweep
+        session.last_timings = {}
         vars(session).update(state)
         session.config = config
         session._lock = threading.Lock()
@@ -507,6 +512,7 @@ class MappingSession:
         if self._broken and not self._reset_requested:
             # the last step failed part-way: build the mixture again before new data joins
             self._rebuild()
+        self.last_timings = {}
         # split_step: after a step that only integrated, this one sweeps whatever waits
         mixing_turn = self._mixing_owed and self._local is not None
         self._mixing_owed = False
@@ -524,7 +530,15 @@ class MappingSession:
         timings: dict[str, float] = {}
         split = (self.config.online.split_step and bool(batch) and self._local is not None
                  and not reset)
-        swept = None if split else self._sweep_first(batch, stop)
+        # split_sweep: the mixing turn sweeps, and trains and predicts a step later
+        half = ''
+        if (self.config.online.split_step and self.config.online.split_sweep and not split
+                and self._local is not None and not reset):
+            if mixing_turn and self._mixing_phase == 'sweep':
+                half = 'sweep'
+            elif self._mixing_phase == 'train':
+                half = 'train'
+        swept = None if split or half else self._sweep_first(batch, stop)
         tic = time.perf_counter()
         n_obs = self._n_obs
         if batch:
@@ -542,12 +556,19 @@ class MappingSession:
             return None
         if split:  # a step that only integrates is not an iteration of Alg. 1
             self._mixing_owed = True
+            if self.config.online.split_sweep and self._mixing_phase != 'train':
+                self._mixing_phase = 'sweep'
+        elif half == 'sweep':  # nor its sweep alone: the next step may integrate first
+            self._sweep_half(grid, timings)
+            return None
         else:
+            self._mixing_phase = ''
             self._iteration += 1
             self._since_data += 1
         try:
             if self._local is not None:
-                local = self._local_step(grid, stop, swept, fresh_only=split)
+                local = self._local_step(grid, stop, swept, fresh_only=split,
+                                         train_only=half == 'train')
                 if local is None:
                     return None
                 prob, var, change, step_timings, n_swept, n_predicted = local
@@ -625,30 +646,31 @@ class MappingSession:
             self._broken = True
             raise
 
-    def _local_step(self, grid: GridSpec, stop: Callable[[], bool],
-                    swept: tuple[LocalSteps, LocalStep] | None, *, fresh_only: bool = False
-                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
-                               dict[str, float], int, int] | None:
+    def _sweep_half(self, grid: GridSpec, timings: dict[str, float]) -> None:
         """
-        Run one local step (``step='local'``) and predict the tiles it made due.
+        Sweep, as the first half of a split mixing turn (``split_sweep``).
 
-        The units and experts near what changed (:mod:`imgp_mapping.models.imgp.local`), the
-        tiles near them (:mod:`imgp_mapping.online.tiles`). With ``integrate_last`` the
-        sweep ran before the batch joined (``swept``, by :meth:`_sweep_first`), and this
-        step only takes the units added; a mixture rebuilt since drops what it swept.
-        ``fresh_only`` (``split_step``): take the units added, sweep nothing, and predict
-        only the tiles they restarted (:meth:`TiledMaps.restarted`).
+        The tiles near the units that moved are reopened for the training half's prediction;
+        no map is made, so nothing is published, and the stages go to :attr:`last_timings`.
 
         """
         local, tiles = self._local, self._tiles
         assert local is not None and tiles is not None
-        if fresh_only:
-            done = local.take_fresh()
-        elif not self.config.online.integrate_last:
-            done = local.step()
-        else:
+        try:
             fresh = local.take_fresh()
-            done = fresh if swept is None or swept[0] is not local else swept[1].joined(fresh)
+            done = local.sweep('sweep').joined(fresh)
+            self._mark(done, local, tiles, grid)
+        except Exception:  # noqa: B902 -- rebuild the mixture at the next step
+            self._broken = True
+            raise
+        self._mixing_phase = 'train'
+        if done.stats is not None:
+            timings.update({k: float(v) for k, v in done.stats.timings.items()})
+        self.last_timings = timings
+
+    def _mark(self, done: LocalStep, local: LocalSteps, tiles: TiledMaps,
+              grid: GridSpec) -> None:
+        """Restart the tiles near ``done``'s new data, reopen those near its region."""
         # New data restart the tiles within restart_radius (an expert's prediction moves as
         # far as its length-scale reaches); the region, which holds the new data's points,
         # reopens the rest of the gate's reach, whose weights they moved by a little.
@@ -670,6 +692,37 @@ class MappingSession:
         else:
             tiles.mark(done.fresh, radius, restart=True)
         tiles.mark(done.region, local.reach, restart=False)
+
+    def _local_step(self, grid: GridSpec, stop: Callable[[], bool],
+                    swept: tuple[LocalSteps, LocalStep] | None, *, fresh_only: bool = False,
+                    train_only: bool = False
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
+                               dict[str, float], int, int] | None:
+        """
+        Run one local step (``step='local'``) and predict the tiles it made due.
+
+        The units and experts near what changed (:mod:`imgp_mapping.models.imgp.local`), the
+        tiles near them (:mod:`imgp_mapping.online.tiles`). With ``integrate_last`` the
+        sweep ran before the batch joined (``swept``, by :meth:`_sweep_first`), and this
+        step only takes the units added; a mixture rebuilt since drops what it swept.
+        ``fresh_only`` (``split_step``): take the units added, sweep nothing, and predict
+        only the tiles they restarted (:meth:`TiledMaps.restarted`). ``train_only``
+        (``split_sweep``): the second half of a mixing turn whose sweep ran a step before.
+
+        """
+        local, tiles = self._local, self._tiles
+        assert local is not None and tiles is not None
+        if fresh_only:
+            done = local.take_fresh()
+        elif train_only:
+            fresh = local.take_fresh()
+            done = local.sweep('train').joined(fresh)
+        elif not self.config.online.integrate_last:
+            done = local.step()
+        else:
+            fresh = local.take_fresh()
+            done = fresh if swept is None or swept[0] is not local else swept[1].joined(fresh)
+        self._mark(done, local, tiles, grid)
         if not fresh_only:
             tiles.refresh(self.config.online.refresh_tiles)
         timings = ({} if done.stats is None
@@ -870,6 +923,7 @@ class MappingSession:
                                  limit=online.settle_units, nearby=online.nearby_sweeps,
                                  train_limit=online.train_experts,
                                  plsc_limit=online.plsc_experts)
+        self._mixing_phase = ''
         self._tiles = TiledMaps(self.config.grid.resolution, online.tile_size,
                                 burn_in=rule.burn_in, tolerance=rule.tolerance,
                                 min_samples=rule.min_samples, window=online.median_window,

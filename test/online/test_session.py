@@ -676,7 +676,8 @@ def _spy_on_the_mixture(monkeypatch):
         real = getattr(IMGPMap, name)
 
         def spy(self, *args, _real=real, _name=name, **kwargs):
-            calls[-1].append(_name)
+            phase = kwargs.get('phase', 'both')  # a half of an iteration (split_sweep)
+            calls[-1].append(_name if phase == 'both' else f'{_name}:{phase}')
             return _real(self, *args, **kwargs)
 
         monkeypatch.setattr(IMGPMap, name, spy)
@@ -784,6 +785,78 @@ def test_split_step_publishes_a_scan_before_the_sweep_and_sweeps_before_the_next
             snap = session.step()
         assert snap.stats.converged and snap.stats.n_scans == 6
         finals[split] = snap
+    assert finals[True].grid == finals[False].grid
+    assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.02
+
+
+def test_split_sweep_lets_a_waiting_scan_in_between_the_sweep_and_the_training(monkeypatch):
+    pytest.importorskip('imgp_mapping.models.imgp.mixture')
+
+    # With split_sweep, the mixing turn after a scan joined only sweeps (no map, nothing
+    # published, its stages in last_timings); a scan that waits then joins before the
+    # training half, whose map holds both. With nothing waiting the training half follows
+    # the sweep at once, and with no half owed a step sweeps and trains as before. The maps
+    # end as split_step's alone does.
+    calls = _spy_on_the_mixture(monkeypatch)
+    hits = hit_points(6)
+    scans = scans_in_a_box(6)
+    per_scan = np.cumsum([0] + [int(np.isfinite(r).sum()) for _, r in scans])
+    finals = {}
+    for halves in (False, True):
+        session = MappingSession(_order_config(split_step=True, split_sweep=halves),
+                                 rng=np.random.default_rng(3))
+
+        def add(k, session=session):
+            pose, ranges = scans[k]
+            session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0,
+                             stamp_ns=(k + 1) * SEC)
+
+        def step(session=session):
+            calls.append([])
+            return session.step(), calls[-1]
+
+        def joins(k, session=session):
+            before = session.snapshot.stats.n_scans
+            snap, did = step()
+            assert did == ['add'] and snap.stats.n_scans == before + 1
+            _holds_the_mixtures_prediction(session, snap, hits[per_scan[k]:per_scan[k + 1]])
+            return snap
+
+        add(0)
+        assert step()[1] == ['add', 'iterate']  # the first scan makes the mixture
+        for k in (1, 4):
+            add(k)
+            joins(k)
+            add(k + 1)  # waits in the buffer
+            if not halves:
+                snap, did = step()
+                assert did == ['iterate'] and session.pending_beams > 0
+                joins(k + 1)
+                assert step()[1] == ['iterate']
+                continue
+            iteration = session.snapshot.stats.iteration
+            snap, did = step()
+            assert snap is None and did == ['iterate:sweep'] and session.pending_beams > 0
+            assert 'clustering' in session.last_timings
+            joined = joins(k + 1)  # the waiting scan comes before the training half
+            snap, did = step()
+            assert did == ['iterate:train'] and snap.stats.n_scans == joined.stats.n_scans
+            assert snap.stats.iteration == iteration + 1 and session.pending_beams == 0
+        if halves:  # nothing waits after the sweep: the training half is the next step
+            add(3)
+            joins(3)
+            assert step()[:1] == (None,) and calls[-1] == ['iterate:sweep']
+            assert step()[1] == ['iterate:train']
+            assert step()[1] == ['iterate']  # no half owed: a whole mixing step
+        else:
+            add(3)
+            joins(3)
+        calls.append([])
+        snap = session.snapshot
+        while not session.idle and len(calls) < 400:
+            snap = session.step() or snap
+        assert snap.stats.converged and snap.stats.n_scans == 6
+        finals[halves] = snap
     assert finals[True].grid == finals[False].grid
     assert np.mean(np.abs(finals[True].prob - finals[False].prob)) < 0.02
 

@@ -228,15 +228,28 @@ class LocalSteps:
         return LocalStep(stats=None, region=region, fresh=fresh_points,
                          fresh_start=segments[0], fresh_end=segments[1])
 
-    def sweep(self) -> LocalStep:
+    def sweep(self, phase: Literal['both', 'sweep', 'train'] = 'both') -> LocalStep:
         """
         Sweep the units owed sweeps (at most ``limit``) and a background share, then train.
 
         The second half of :meth:`step`: its ``region`` holds the points of the units near
-        new data that moved, and ``fresh`` nothing.
+        new data that moved, and ``fresh`` nothing. ``phase`` ``'sweep'`` or ``'train'``:
+        one of the two halves (:meth:`IMGPMap.iterate`), the sweep's first.
 
         """
         model, book = self.model, self.model.book
+        none = np.zeros((0, 2))
+        if phase == 'train':
+            stats = model.iterate(None, changed_only=True, train_limit=self.train_limit,
+                                  plsc_limit=self.plsc_limit, phase='train')
+            changed_obs = [np.zeros(0, dtype=np.intp)]
+            if self.changed_region == 'experts':
+                changed = (book.experts.keys() if model.config.hyper_sharing == 'pooled'
+                           else model.changed)
+                changed_obs.extend(book.members[k] for k in sorted(changed))
+            region, _ = self._points(np.unique(np.concatenate(changed_obs)))
+            return LocalStep(stats=stats, region=region, fresh=none, fresh_start=none,
+                             fresh_end=none)
         n = book.n_units
         chosen = self._owed()
         active = local = np.sort(self._active[chosen])
@@ -251,7 +264,7 @@ class LocalSteps:
         order = model.rng.permutation(local)
         before = self._experts_of(order)
         stats = model.iterate(order, changed_only=True, train_limit=self.train_limit,
-                              plsc_limit=self.plsc_limit)
+                              plsc_limit=self.plsc_limit, phase=phase)
         moved = order[self._experts_of(order) != before]
         changed_obs = [self._unit_obs(moved[np.isin(moved, active)])]
         if self.changed_region == 'experts':
@@ -259,6 +272,5 @@ class LocalSteps:
                        else model.changed)  # one pooled theta: every expert changed
             changed_obs.extend(book.members[k] for k in sorted(changed))
         region, _ = self._points(np.unique(np.concatenate(changed_obs)))
-        none = np.zeros((0, 2))
         return LocalStep(stats=stats, region=region, fresh=none, fresh_start=none,
                          fresh_end=none)

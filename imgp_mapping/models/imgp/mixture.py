@@ -66,6 +66,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import math
 import time
+from typing import Literal
 
 from imgp_mapping.geometry.grid import GridSpec
 from imgp_mapping.geometry.observations import Beams, Observations
@@ -267,7 +268,8 @@ class IMGPMap:
     @single_blas
     def iterate(self, order: NDArray[np.intp] | None = None, *,
                 changed_only: bool | None = None, train_limit: int = 0,
-                plsc_limit: int = 0) -> IterationStats:
+                plsc_limit: int = 0, phase: Literal['both', 'sweep', 'train'] = 'both'
+                ) -> IterationStats:
         """
         Run one sweep over the training indicators and train the experts (lines 6-7).
 
@@ -285,6 +287,10 @@ class IMGPMap:
         plsc_limit
             with ``changed_only``, recompute the pooled squashing's moments of at most this
             many experts, those out of date longest first (0: all that changed).
+        phase
+            ``'sweep'``: line 6 only (``order`` as above); ``'train'``: line 7 only, the
+            experts changed since the last training (the sweep's and any joins since), and
+            the iteration counts. ``'both'``: the two, as one iteration.
 
         Returns
         -------
@@ -297,20 +303,25 @@ class IMGPMap:
             msg = f'no observations to iterate over (n={self.n_observations!r})'
             raise IMGPError(msg)
         t0 = time.perf_counter()
-        if order is None:
-            order = self._sweep_order()
-        moves, created, removed = self.sampler.sweep(self, order)
-        splits = split_large(self.book)
+        moves = created = removed = splits = updated = 0
+        if phase != 'train':
+            if order is None:
+                order = self._sweep_order()
+            moves, created, removed = self.sampler.sweep(self, order)
+            splits = split_large(self.book)
+            updated = int(order.shape[0])
         self.changed = set(self.book.dirty) & self.book.experts.keys()
         t1 = time.perf_counter()
-        self.trainer.train(self.config.learn_iters, all_experts=self.iterations == 0,
-                           changed_only=changed_only, limit=train_limit,
-                           plsc_limit=plsc_limit)
-        t2 = time.perf_counter()
-        self.iterations += 1
-        return IterationStats(timings={'clustering': t1 - t0, 'learning': t2 - t1},
-                              n_experts=self.n_experts, moves=moves, created=created,
-                              removed=removed, splits=splits, updated=int(order.shape[0]))
+        timings = {} if phase == 'train' else {'clustering': t1 - t0}
+        if phase != 'sweep':
+            self.trainer.train(self.config.learn_iters, all_experts=self.iterations == 0,
+                               changed_only=changed_only, limit=train_limit,
+                               plsc_limit=plsc_limit)
+            timings['learning'] = time.perf_counter() - t1
+            self.iterations += 1
+        return IterationStats(timings=timings, n_experts=self.n_experts, moves=moves,
+                              created=created, removed=removed, splits=splits,
+                              updated=updated)
 
     def take_fresh_units(self) -> NDArray[np.intp]:
         """Return the units added since the last sweep (sorted) and forget them."""
