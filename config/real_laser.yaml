@@ -81,6 +81,13 @@ mapper:
     # (0.9744) (docs/results.md, "Split steps")
     split_step: true
     keep_free_below: 0.2
+    # the mixing turn in two halves, the sweep and then the training with the prediction, and
+    # a scan that waits joins between them. Side by side: three robots' lag p95 per quarter
+    # 3.08/2.75/2.44/2.11 s -> 2.28/2.19/1.70/1.66 s at held-out AUC 0.9690 against 0.9697
+    # (and lower in three quarters of a second pair); Freiburg at 1x 1.32/1.23/1.73/2.11 s ->
+    # 0.95/0.93/1.17/1.69 s at 0.9574 against 0.9587 (docs/results.md, "The mixing turn in
+    # two halves")
+    split_sweep: true
     # quadrature panels of 3 length-scales, not 2: a third fewer nodes on the free segments;
     # Intel offline 1.5x faster at held-out AUC 0.9592 against 0.9600
     quadrature_panel_length: 3.0

@@ -327,7 +327,7 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'cross_precision': 'float32', 'prediction': 'mixture',
                       'mixture_threshold': 0.4, 'plsc_free': 'points',
                       'end_piece_length': 0.5, 'join': 'gate', 'split_step': True,
-                      'keep_free_below': 0.2}
+                      'keep_free_below': 0.2, 'split_sweep': True}
     config = MapperConfig.from_values(values)
     assert config.session.grid.resolution == 0.1
     assert config.session.observations.beam_stride == 3
@@ -337,7 +337,8 @@ def test_the_real_laser_profile_holds_the_measured_settings():
     # the online session's (node, stream)
     assert node_only == ['background_units', 'join', 'keep_free_below', 'nearby_sweeps',
                          'new_sweeps', 'plsc_experts', 'predict_tiles', 'restart_cells',
-                         'restart_radius', 'settle_units', 'split_step', 'train_experts']
+                         'restart_radius', 'settle_units', 'split_step', 'split_sweep',
+                         'train_experts']
     assert {k: option_values(offline)[k] for k in values if k not in node_only} == {
         k: v for k, v in values.items() if k not in node_only}
 
