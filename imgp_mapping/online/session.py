@@ -558,14 +558,14 @@ class MappingSession:
             self._mixing_owed = True
             if self.config.online.split_sweep and self._mixing_phase != 'train':
                 self._mixing_phase = 'sweep'
-        elif half == 'sweep':  # nor its sweep alone: the next step may integrate first
-            self._sweep_half(grid, timings)
-            return None
-        else:
+        elif half != 'sweep':  # nor is the sweep alone: the next step may integrate first
             self._mixing_phase = ''
             self._iteration += 1
             self._since_data += 1
         try:
+            if half == 'sweep':
+                self._sweep_half(grid, timings)
+                return None
             if self._local is not None:
                 local = self._local_step(grid, stop, swept, fresh_only=split,
                                          train_only=half == 'train')
@@ -656,13 +656,9 @@ class MappingSession:
         """
         local, tiles = self._local, self._tiles
         assert local is not None and tiles is not None
-        try:
-            fresh = local.take_fresh()
-            done = local.sweep('sweep').joined(fresh)
-            self._mark(done, local, tiles, grid)
-        except Exception:  # noqa: B902 -- rebuild the mixture at the next step
-            self._broken = True
-            raise
+        fresh = local.take_fresh()
+        done = local.sweep('sweep').joined(fresh)
+        self._mark(done, local, tiles, grid)
         self._mixing_phase = 'train'
         if done.stats is not None:
             timings.update({k: float(v) for k, v in done.stats.timings.items()})

@@ -228,6 +228,15 @@ class LocalSteps:
         return LocalStep(stats=None, region=region, fresh=fresh_points,
                          fresh_start=segments[0], fresh_end=segments[1])
 
+    def _changed_experts_obs(self) -> list[NDArray[np.intp]]:
+        """Return the observations of the experts that changed (``changed_region='experts'``)."""
+        if self.changed_region != 'experts':
+            return []
+        model, book = self.model, self.model.book
+        changed = (book.experts.keys() if model.config.hyper_sharing == 'pooled'
+                   else model.changed)  # one pooled theta: every expert changed
+        return [book.members[k] for k in sorted(changed)]
+
     def sweep(self, phase: Literal['both', 'sweep', 'train'] = 'both') -> LocalStep:
         """
         Sweep the units owed sweeps (at most ``limit``) and a background share, then train.
@@ -242,12 +251,8 @@ class LocalSteps:
         if phase == 'train':
             stats = model.iterate(None, changed_only=True, train_limit=self.train_limit,
                                   plsc_limit=self.plsc_limit, phase='train')
-            changed_obs = [np.zeros(0, dtype=np.intp)]
-            if self.changed_region == 'experts':
-                changed = (book.experts.keys() if model.config.hyper_sharing == 'pooled'
-                           else model.changed)
-                changed_obs.extend(book.members[k] for k in sorted(changed))
-            region, _ = self._points(np.unique(np.concatenate(changed_obs)))
+            region, _ = self._points(np.unique(np.concatenate(
+                [np.zeros(0, dtype=np.intp), *self._changed_experts_obs()])))
             return LocalStep(stats=stats, region=region, fresh=none, fresh_start=none,
                              fresh_end=none)
         n = book.n_units
@@ -266,11 +271,8 @@ class LocalSteps:
         stats = model.iterate(order, changed_only=True, train_limit=self.train_limit,
                               plsc_limit=self.plsc_limit, phase=phase)
         moved = order[self._experts_of(order) != before]
-        changed_obs = [self._unit_obs(moved[np.isin(moved, active)])]
-        if self.changed_region == 'experts':
-            changed = (book.experts.keys() if model.config.hyper_sharing == 'pooled'
-                       else model.changed)  # one pooled theta: every expert changed
-            changed_obs.extend(book.members[k] for k in sorted(changed))
+        changed_obs = [self._unit_obs(moved[np.isin(moved, active)]),
+                       *self._changed_experts_obs()]
         region, _ = self._points(np.unique(np.concatenate(changed_obs)))
         return LocalStep(stats=stats, region=region, fresh=none, fresh_start=none,
                          fresh_end=none)
