@@ -21,6 +21,9 @@ the case needs (Ctrl-C, a shutdown, an error), on a domain reserved for the test
 
 from __future__ import annotations
 
+import os
+import signal
+import time
 from typing import Any, Callable, Iterator
 
 from imgp_mapping.ros.spin import spin_node
@@ -123,3 +126,40 @@ def test_a_node_without_close_is_destroyed_all_the_same() -> None:
     assert namespace == '/probe'
     with pytest.raises(InvalidHandle):
         node.get_name()  # destroyed
+
+
+class _Interrupted(Node):
+    """A node whose first timer tick sends itself ``count`` signals, then works ~0.3 s."""
+
+    def __init__(self, signum: int, count: int, finished: list[bool]) -> None:
+        super().__init__('signal_probe')
+        self.signum, self.count, self.finished = signum, count, finished
+        self.timer = self.create_timer(0.01, self.tick)
+
+    def tick(self) -> None:
+        self.timer.cancel()
+        for _ in range(self.count):
+            os.kill(os.getpid(), self.signum)
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            sum(range(1000))  # Python bytecode, where a KeyboardInterrupt would land
+        self.finished.append(rclpy.ok())  # the context works till the callback ends
+
+
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_the_first_ctrl_c_or_sigterm_lets_the_callback_in_progress_finish(signum) -> None:
+    handlers = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)]
+    finished: list[bool] = []
+    start = time.monotonic()
+    assert spin_node(lambda: _Interrupted(signum, 1, finished), name='probe', argv=[]) == 0
+    assert finished == [True]  # a KeyboardInterrupt would have stopped it half-way
+    assert time.monotonic() - start < 10  # the spin saw the request (no timer wakes it)
+    assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)] == handlers
+
+
+def test_a_second_ctrl_c_interrupts_a_callback_that_goes_on() -> None:
+    finished: list[bool] = []
+    assert spin_node(lambda: _Interrupted(signal.SIGINT, 2, finished), name='probe',
+                     argv=[]) == 0
+    assert finished == []
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
