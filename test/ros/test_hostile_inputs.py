@@ -31,6 +31,7 @@ from geometry_msgs.msg import PoseStamped
 from hypothesis import event, example, given, HealthCheck, settings, strategies as st
 from imgp_mapping.geometry.observations import ObservationError
 from imgp_mapping.online.session import MappingSession, SessionConfig, SessionError
+from imgp_mapping.options.generate import load_profile
 from imgp_mapping.ros import convert
 import numpy as np
 import pytest
@@ -201,14 +202,19 @@ def prob_at(snap, points):
     return out
 
 
+# 'profile' is OM_IMGP with the real_laser profile's online settings (the split steps and
+# halves, admission, bounded local steps), at the scenario's 0.25 m cells.
 @pytest.mark.parametrize('backend, bounds, examples', [
     ('ogm', None, 60), ('ogm', (-1.0, -1.0, 23.0, 19.0), 30),
-    ('imgp', (-1.0, -1.0, 23.0, 19.0), 12)])
+    ('imgp', (-1.0, -1.0, 23.0, 19.0), 12), ('profile', (-1.0, -1.0, 23.0, 19.0), 15)])
 def test_hostile_messages_never_break_the_session_and_valid_data_is_mapped_after(
         backend, bounds, examples):
     fixed = {} if bounds is None else {'bounds': bounds}
-    config = SessionConfig.of(backend=backend, resolution=0.25, burn_in=0, min_samples=1,
-                              max_iterations=2, **fixed)
+    if backend == 'profile':
+        fixed = {**load_profile('real_laser'), **fixed}
+        backend = 'imgp'
+    config = SessionConfig.of(**{**fixed, 'backend': backend, 'resolution': 0.25,
+                                 'burn_in': 0, 'min_samples': 1, 'max_iterations': 2})
 
     @settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck))
     @given(st.lists(st.tuples(scan_msgs(), pose_msgs()), min_size=1, max_size=6),

@@ -12,10 +12,15 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Three robots with 360-degree lasers in three rooms feed one OM_IMGP mapper (issue 14)."""
+"""
+Three robots with 360-degree lasers in three rooms feed one OM_IMGP mapper (issue 14).
+
+At sensor rate, then after a pause in one burst.
+"""
 
 import time
 
+from imgp_mapping.options.generate import load_profile
 from imgp_mapping.sim import world
 from nodes_common import Feeder, stamp_of, WAIT
 import numpy as np
@@ -24,16 +29,17 @@ ROOMS = (0.0, 10.0, 20.0)  # x of each room's left wall; the rooms are 6 m x 5 m
 ANGLES = np.linspace(-np.pi, np.pi, 90, endpoint=False)  # a 360-degree laser, 90 beams
 RATE = 5.0  # scans a second per robot
 SECONDS = 10.0
+PAUSE = 3.0  # s without scans before the burst
+BURST = 15  # scans each robot sends at once after the pause
 
-# OM_IMGP with the local step and the real_laser profile's bounds on a step's work
+# OM_IMGP with the real_laser profile (split steps and halves, admission, bounded local
+# steps), at 0.2 m cells and a 0.6 m length-scale for the simulated rooms, every beam kept
 IMGP_PARAMS = {
+    **load_profile('real_laser'),
     'backend': 'imgp', 'robots': ['robot1', 'robot2', 'robot3'], 'iteration_period': 0.0,
     'pose_wait': 600.0, 'max_beams': 1000, 'bounds': [-0.6, -0.6, 26.6, 5.6],
-    'resolution': 0.2, 'max_length_scale': 0.6, 'sampler': 'parallel', 'proposal': 'lattice',
-    'stop_short': 0.05, 'predict_margin': 1.0, 'admission': 'both', 'admission_cell': 0.2,
-    'admission_hits': 2, 'admission_fresh_cells': 3, 'join': 'gate', 'settle_units': 200,
-    'background_units': 100, 'new_sweeps': 5, 'nearby_sweeps': 2, 'train_experts': 4,
-    'predict_tiles': 24, 'publish_period': 0.5,
+    'resolution': 0.2, 'max_length_scale': 0.6, 'admission_cell': 0.2, 'beam_stride': 1,
+    'publish_period': 0.5,
 }
 
 
@@ -78,6 +84,33 @@ def test_three_robots_streaming_at_once_are_all_in_the_map_within_seconds(start_
     status = watcher.mapper_status
     # keeping up: not minutes of backlog (on a machine as slow as CI's, a few seconds)
     assert lag < 20.0, (lag, status)
+    assert_rooms_mapped(watcher)
+    dropped = {k: v for k, v in status.items() if k.startswith('dropped')}  # the probes'
+    # A pause (the mapper mixes on its own), then a burst: each robot sends the scans it
+    # queued, back across its room, all at once (a reconnecting link, a bag played fast)
+    time.sleep(PAUSE)
+    for i in range(BURST):
+        for k, (feeder, x0) in enumerate(zip(feeders, ROOMS)):
+            pose = (x0 + 5.0 - 4.0 * i / BURST, 3.6 - 0.8 * k, -0.3 * i)
+            scan = world.simulate_scan(w, pose, ANGLES, range_max=8.0)
+            last = feeder.send(pose, scan.angles, scan.ranges, range_max=8.0)
+    burst = time.monotonic()
+    assert watcher.wait_for(lambda: counts('scans_integrated') == 3 * (n + BURST)
+                            and stamp_of(watcher) >= last, WAIT), watcher.mapper_status
+    burst_lag = time.monotonic() - burst
+    # not one scan of the burst dropped
+    assert {k: v for k, v in watcher.mapper_status.items() if k.startswith('dropped')} \
+        == dropped
+    assert_rooms_mapped(watcher)  # what was mapped before the burst is still there
+    status = watcher.mapper_status
+    print(f'three robots: last scan in the map {lag:.2f} s after it was sent; after a '
+          f'{PAUSE:.0f} s pause and a burst of {3 * BURST} scans, {burst_lag:.2f} s; '
+          f"{status.get('beams_offered')} beams offered, {status.get('beams_admitted')} "
+          f"admitted, {status.get('experts')} experts")
+
+
+def assert_rooms_mapped(watcher) -> None:
+    """Check that each room's bottom wall reads occupied and its middle free in the map."""
     grid, values = watcher.map_arrays('map')
     xy = grid.cell_centers()
     occupied = values.ravel() >= 65
@@ -88,6 +121,3 @@ def test_three_robots_streaming_at_once_are_all_in_the_map_within_seconds(start_
         inside = ((xy[:, 1] > 1.0) & (xy[:, 1] < 2.5) & (xy[:, 0] > x0 + 1.0)
                   & (xy[:, 0] < x0 + 3.5))
         assert occupied[inside].mean() < 0.1, (x0, occupied[inside].mean())
-    print(f'three robots: last scan in the map {lag:.2f} s after it was sent; '
-          f"{status.get('beams_offered')} beams offered, {status.get('beams_admitted')} "
-          f"admitted, {status.get('experts')} experts")
