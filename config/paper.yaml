@@ -42,7 +42,8 @@ mapper:
     integration_delay: 0.0
     # most maps in the element-wise median, the latest (Alg. 1 line 10) [1, 1000]
     median_window: 30
-    # seconds between the starts of two iterations [0, 3600] (dynamic)
+    # seconds between the starts of two iterations; new scans do not wait for it (their step starts
+    # once they are due) [0, 3600] (dynamic)
     iteration_period: 0.2
     # least seconds between two publications of map and map_variance (0: after every step that
     # changed the map) [0, 3600] (dynamic)

@@ -58,8 +58,9 @@ class OnlineOptions(OptionGroup):
                                       high=3600.0)
     median_window: int = option(30, 'most maps in the element-wise median, the latest '
                                 '(Alg. 1 line 10)', low=1, high=1000)
-    iteration_period: float = option(0.2, 'seconds between the starts of two iterations',
-                                     low=0.0, high=3600.0, dynamic=True)
+    iteration_period: float = option(0.2, 'seconds between the starts of two iterations; new '
+                                     'scans do not wait for it (their step starts once they '
+                                     'are due)', low=0.0, high=3600.0, dynamic=True)
     publish_period: float = option(0.0, 'least seconds between two publications of map and '
                                    'map_variance (0: after every step that changed the map)',
                                    low=0.0, high=3600.0, dynamic=True)

@@ -415,6 +415,18 @@ class MappingSession:
             return sum(len(b) for b in self._pending)
 
     @property
+    def pending_due_at(self) -> float | None:
+        """
+        Return when [``time.monotonic()`` s] the buffered scans are due to join, or None.
+
+        None when nothing is buffered; with ``integration_delay`` 0, the time they came.
+        """
+        with self._lock:
+            if not self._pending:
+                return None
+            return self._pending_since + self.config.online.integration_delay
+
+    @property
     def admission_counts(self) -> tuple[int, int, int]:
         """Return the beams ``(offered, admitted, rejected)`` since the start or last reset."""
         with self._lock:

@@ -45,7 +45,8 @@ abandoning a step in progress.
 
 Callbacks only convert and buffer; a worker thread (not an executor callback) runs
 :meth:`imgp_mapping.online.session.MappingSession.step` every ``iteration_period`` seconds and
-publishes the result.
+publishes the result. New scans do not wait for the period: the step that takes them starts
+as soon as they are buffered, or as soon as the step in progress ends.
 
 """
 
@@ -129,6 +130,8 @@ class MapperNode(Node):
         self._frame_warned: set[str] = set()
         self._state_info: dict[str, Any] = {}  # the last state file written
         self._stop = threading.Event()
+        # set by new scans, a resume and the stop: the worker starts its next step at once
+        self._wake = threading.Event()
         self._paused = threading.Event()
         self._recorder: record.BagRecorder | None = None
         if self.config.record_bag:
@@ -353,6 +356,7 @@ class MapperNode(Node):
                 continue
             self._count('scans_buffered')
             self._count('beams_buffered', n)
+            self._wake.set()  # a scan does not wait for the iteration period
 
     # -- whole state (save, checkpoints, resume) ------------------------------------------
 
@@ -471,6 +475,7 @@ class MapperNode(Node):
             self._paused.set()
         else:
             self._paused.clear()
+            self._wake.set()
         response.success = True
         response.message = 'paused' if request.data else 'running'
         self._publish_status()
@@ -486,7 +491,7 @@ class MapperNode(Node):
         last_publication = -math.inf
         failures = self.session.failure_counts
         checkpoint_at, checkpointed = time.monotonic(), self.session.snapshot
-        while not self._stop.wait(max(0.0, next_start - time.monotonic())):
+        while not self._sleep_until(next_start):
             online = self.config.session.online
             next_start = time.monotonic() + online.iteration_period
             period = self.config.checkpoint_period
@@ -532,6 +537,15 @@ class MapperNode(Node):
                     f'dropped {now_failures[0] - failures[0]} scan(s) whose integration failed; '
                     'the rest of their batch is mapped')
             failures = now_failures
+            due = self.session.pending_due_at  # scans came during the step: take them
+            if due is not None:                 # as soon as they are due
+                next_start = min(next_start, due)
+
+    def _sleep_until(self, start: float) -> bool:
+        """Wait until ``start`` [monotonic s] or a wake-up; return whether to stop."""
+        self._wake.wait(max(0.0, start - time.monotonic()))
+        self._wake.clear()  # what woke it is read next (the session's pending beams)
+        return self._stop.is_set()
 
     def _publish(self, snap: Snapshot) -> None:
         config = self.config
@@ -629,6 +643,7 @@ class MapperNode(Node):
         abandoned (:func:`~imgp_mapping.ros.spin.spin_node` then ends the process at once).
         """
         self._stop.set()
+        self._wake.set()
         if self._worker.is_alive():
             self._worker.join(timeout)
         if self._recorder is not None:  # the bag is finished even after an abandoned step

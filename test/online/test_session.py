@@ -204,16 +204,19 @@ def test_integration_delay_batches_a_burst(ogm, monkeypatch):
                              rng=np.random.default_rng(0))
     scans = scans_in_a_box(3)
     pose, ranges = scans[0]
+    assert session.pending_due_at is None
     session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
-    assert not session.idle
+    assert not session.idle and session.pending_due_at == 100.3  # when the node steps next
     now[0] += 0.29  # the later scans of the burst come before the delay has passed
     assert session.step() is None and session.pending_beams == 17
     for pose, ranges in scans[1:]:
         session.add_scan(pose, ANGLES, ranges, range_min=0.1, range_max=8.0, stamp_ns=SEC)
     assert session.step() is None and session.pending_beams == 3 * 17
+    assert session.pending_due_at == 100.3  # the oldest scan's delay, not the newest's
     now[0] += 0.01  # 0.3 s after the first scan: the whole burst joins the map at once
     snap = session.step()
     assert snap.stats.n_scans == 3 and session.pending_beams == 0
+    assert session.pending_due_at is None
 
 
 def test_a_stopped_step_returns_no_map(ogm):

@@ -352,6 +352,19 @@ def test_fed_mapper_ends_cleanly(fed):
     assert_clean_exit(fed.mapper)
 
 
+def test_new_scans_do_not_wait_for_the_iteration_period(start_fed):
+    # An iteration period far longer than the test: the scans still go into the map as soon
+    # as they come, to an idle mapper and to one between two steps.
+    fed = start_fed(iteration_period=600.0)
+    watcher, feeder, counts = fed.watcher, fed.feeder, fed.counts
+    for k in (1, 2, 3):
+        feeder.good(1)
+        assert counts.reach(scans_integrated=k), watcher.mapper_status
+        assert watcher.wait_for(lambda: stamp_of(watcher) == watcher.mapper_status['stamp_ns'],
+                                WAIT), watcher.mapper_status
+    assert_clean_exit(fed.mapper)
+
+
 def test_publish_period_holds_maps_back_but_not_the_converged_one(start_fed):
     # With a period longer than the test, only the first map and the converged one go out.
     fed = start_fed(backend='imgp', publish_period=1000.0, burn_in=1, min_samples=2,
