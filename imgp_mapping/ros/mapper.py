@@ -103,6 +103,9 @@ SENSOR_QOS = QoSProfile(depth=50, history=HistoryPolicy.KEEP_LAST,
 WARN_PERIOD = 5.0  # [s] between repeated warnings of one kind
 STATUS_PERIOD = 0.5  # [s] between ~/status messages (also sent after every map)
 SHUTDOWN_WAIT = 1.0  # [s] a shutdown waits for the step in progress, then abandons it
+#: [s] how often an idle or paused worker looks again; a scan, a resume, a reset or a
+#: parameter change wakes it at once
+IDLE_POLL = 1.0
 SAVE_WAIT = 2.0  # [s] ~/save_state waits for the step in progress, then answers busy
 
 
@@ -195,6 +198,7 @@ class MapperNode(Node):
         pairing = config.pairing
         self._pairer.tolerance, self._pairer.wait = pairing.pose_tolerance, pairing.pose_wait
         self._pairer.time_jump = pairing.time_jump
+        self._wake.set()  # a new iteration_period applies from now, not after the old one
         return SetParametersResult(successful=True)
 
     # -- input callbacks (executor thread): convert and buffer ----------------------------
@@ -452,6 +456,7 @@ class MapperNode(Node):
         with self._publish_lock:
             old = self.session.snapshot
             self.session.reset()
+            self._wake.set()
             self._pairer.clear()
             with self._lock:
                 self._last_step = {}
@@ -509,6 +514,9 @@ class MapperNode(Node):
                 self._publish(held)
                 held, last_publication = None, time.monotonic()
             if self._paused.is_set() or self.session.idle:
+                # what ends it wakes the worker (a scan, a resume, a reset, a parameter): it
+                # only looks again now and then, and does not spin at iteration_period 0
+                next_start = time.monotonic() + max(online.iteration_period, IDLE_POLL)
                 if held is not None:  # wake when the held map is due
                     next_start = min(next_start, last_publication + online.publish_period)
                 if period > 0:
