@@ -16,27 +16,30 @@
 Stream a log into the online session on the wall clock and measure whether it keeps up.
 
 The scans of a log (every beam offered, the held-out blocks left out) reach a
-:class:`~imgp_mapping.online.session.MappingSession` when their time comes at ``--speed``
-times real time, from a thread of their own, as a robot's reach the mapper node's buffer
-from the subscription's callback while its worker steps; the session steps as fast as it
-can, as the node's worker does with ``iteration_period`` 0, and a step's map counts as
-published when ``--publish-period`` has passed since the last one (a converged map at once).
-Reported per quarter of the stream (by scan): the lag from a scan's arrival (its time in the
-log, at ``--speed``; the wait for the step under way counts) to the first published map that
-holds it (p50 / p95 / max), the step time (p50 / p95) and each of
-its stages' (``stage_s``: integrate, clustering, learning, prediction), the backlog (beams
-buffered, at most), the training set against the beams offered, and the peak memory;
-at the end the held-out AUC (``--heldout-seed``) of the last map and of the log-odds grid on
-the same scans. ``--robots N`` replays the log as N robots at once: its scans in N
-consecutive parts, each starting at time 0, interleaved (robots in different parts of the
-building, as several robots feed one mapper). ``--stand-still SECONDS`` replaces the log by
-its first scan as a laser standing still sends it (``--laser-hz``, range noise and pose
-jitter): whether the training set and the step time stay flat. ``--log-step SECONDS`` replays
-instead of streaming: each step is given exactly that much of the log (at ``--speed``), with
-no wall clock in between, so the batches, the map and its AUC depend on the settings and
-``--seed`` only, not on the machine (lags are then in the log's seconds: how many steps a scan
-waited). Single process, no ROS: what the node adds (DDS, messages) is ``demo --log``'s to
-measure; :func:`per_quarter` computes the per-quarter figures for both.
+:class:`~imgp_mapping.online.session.MappingSession` when their time comes at ``--speed`` times
+real time, from a thread of their own, as a robot's reach the mapper node's buffer from the
+subscription's callback while its worker steps; the session steps as fast as it can, as the
+node's worker does with ``iteration_period`` 0, and a step's map counts as published when
+``--publish-period`` has passed since the last one (a converged map at once). Reported per
+quarter of the stream (by scan): the lag from a scan's arrival (its time in the log, at
+``--speed``; the wait for the step under way counts) to the first published map that holds it
+(p50 / p95 / max), the step time (p50 / p95) and each of its stages' (``stage_s``: integrate,
+clustering, learning, prediction), the backlog (beams buffered, at most), the training set
+against the beams offered, and the peak memory. The steps that begin once a published map holds
+every scan (the mixing that goes on with no new data, until the map converges or
+``--max-seconds``) are reported apart (``after_stream``: their count, step and stage seconds),
+not in the last quarter, whose steps they would otherwise outnumber. At the end the held-out
+AUC (``--heldout-seed``) of the last map and of the log-odds grid on the same scans. ``--robots
+N`` replays the log as N robots at once: its scans in N consecutive parts, each starting at
+time 0, interleaved (robots in different parts of the building, as several robots feed one
+mapper). ``--stand-still SECONDS`` replaces the log by its first scan as a laser standing still
+sends it (``--laser-hz``, range noise and pose jitter): whether the training set and the step
+time stay flat. ``--log-step SECONDS`` replays instead of streaming: each step is given exactly
+that much of the log (at ``--speed``), with no wall clock in between, so the batches, the map
+and its AUC depend on the settings and ``--seed`` only, not on the machine (lags are then in
+the log's seconds: how many steps a scan waited). Single process, no ROS: what the node adds
+(DDS, messages) is ``demo --log``'s to measure; :func:`per_quarter` computes the per-quarter
+figures for both.
 
 """
 
@@ -63,7 +66,7 @@ from imgp_mapping.options import (declarations, load_profile, option_values, PRO
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ['main', 'per_quarter', 'stream']
+__all__ = ['main', 'per_quarter', 'steps_summary', 'stream']
 
 #: (scans arrived, step seconds, backlog beams, seconds per stage) of one step
 Step = tuple[int, float, int, dict[str, float]]
@@ -75,6 +78,13 @@ def _quantiles(values: Sequence[float]) -> dict[str, float | None]:
     a = np.asarray(values, dtype=float)
     return {'p50': float(np.median(a)), 'p95': float(np.percentile(a, 95)),
             'max': float(a.max())}
+
+
+def steps_summary(steps: Sequence[Step]) -> dict[str, Any]:
+    """Return the number of ``steps``, their seconds' and each stage's p50 / p95 / max."""
+    return {'step_s': _quantiles([st[1] for st in steps]), 'steps': len(steps),
+            'stage_s': {name: _quantiles([st[3].get(name, 0.0) for st in steps])
+                        for name in sorted({k for st in steps for k in st[3]})}}
 
 
 def per_quarter(lag: NDArray[np.float64], steps: Sequence[Step],
@@ -105,9 +115,7 @@ def per_quarter(lag: NDArray[np.float64], steps: Sequence[Step],
         quarters.append({
             'scans': [lo, hi], 'lag_s': _quantiles(lags),
             'scans_never_published': int(np.sum(~np.isfinite(lag[lo:hi]))),
-            'step_s': _quantiles([st[1] for st in in_q]), 'steps': len(in_q),
-            'stage_s': {name: _quantiles([st[3].get(name, 0.0) for st in in_q])
-                        for name in sorted({k for st in in_q for k in st[3]})},
+            **steps_summary(in_q),
             'backlog_beams_max': max((st[2] for st in in_q), default=0),
             'peak_rss_mb': memory_mb[q] if q < len(memory_mb) else None,
             'beams_offered': beams[q][0] if q < len(beams) else None,
@@ -190,6 +198,7 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
     arrival = np.full(len(scans), math.nan)
     held = np.full(len(scans), math.nan)  # wall time of the first published map holding it
     steps: list[Step] = []
+    after: list[Step] = []  # the steps that began once a published map held every scan
     quarter_mem: list[float] = []
     quarter_beams: list[tuple[int, int]] = []
     published_upto = 0
@@ -246,13 +255,14 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
                     time.sleep(min(0.05, max(0.001, times[i] / speed - elapsed())))
                 continue
             backlog = session.pending_beams
+            done = after if published_upto >= len(scans) else steps
             tic = time.perf_counter()
             out = session.step()
             toc = time.perf_counter()
             if out is None:  # no map; split_sweep's sweeping half says what it did
-                steps.append((i, toc - tic, backlog, dict(session.last_timings)))
+                done.append((i, toc - tic, backlog, dict(session.last_timings)))
                 continue
-            steps.append((i, toc - tic, backlog, out.stats.timings))
+            done.append((i, toc - tic, backlog, out.stats.timings))
             snap = out
             wall = elapsed()
             if out.stats.converged or wall - last_pub >= publish_period:
@@ -281,6 +291,7 @@ def stream(path: str, config: SessionConfig, *, speed: float, heldout_seed: int 
         'publish_period_s': publish_period, 'log_step_s': log_step or None,
         'scans': n, 'scans_arrived': i,
         'wall_s': time.monotonic() - t0, 'quarters': quarters,
+        'after_stream': steps_summary(after),
         'beams_offered': offered, 'beams_admitted': admitted, 'beams_rejected': rejected,
         'training_observations': None if snap is None else snap.stats.n_observations,
         'experts': None if snap is None else snap.stats.n_experts,

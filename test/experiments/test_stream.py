@@ -17,6 +17,7 @@
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 from imgp_mapping.experiments import stream
 from test_maplog import _simulated_log
@@ -125,13 +126,19 @@ def test_a_laser_standing_still_adds_next_to_nothing_after_its_first_scans(
     assert all(q['scans_never_published'] == 0 for q in quarters[:3])
 
 
+def _replay_log(tmp_path: Path, *, max_iterations: int) -> tuple[Path, Any]:
+    """Return a simulated log of 24 scans 1 s apart and a small session config for it."""
+    log = tmp_path / 'sim.log'
+    _simulated_log(log, n_scans=24, n_beams=12)
+    return log, stream.session_config('paper', {'resolution': 0.4, 'sampler': 'parallel',
+                                                'burn_in': 1, 'min_samples': 2,
+                                                'max_iterations': max_iterations,
+                                                'tile_size': 8})
+
+
 def test_a_replay_gives_each_step_the_same_log_and_so_the_same_map_twice(
         tmp_path: Path, capsys) -> None:
-    log = tmp_path / 'sim.log'
-    _simulated_log(log, n_scans=24, n_beams=12)  # 24 scans 1 s apart
-    config = stream.session_config('paper', {'resolution': 0.4, 'sampler': 'parallel',
-                                             'burn_in': 1, 'min_samples': 2,
-                                             'max_iterations': 4, 'tile_size': 8})
+    log, config = _replay_log(tmp_path, max_iterations=4)
     runs = [stream.stream(str(log), config, speed=1.0, heldout_seed=None, seed=3,
                           show=False, log_step=2.5) for _ in range(2)]
     for r in runs:
@@ -147,6 +154,32 @@ def test_a_replay_gives_each_step_the_same_log_and_so_the_same_map_twice(
         second['training_observations'], second['experts'])
     assert stream.main([str(log), '--log-step', '-1', '--quiet']) == 2
     assert 'log_step' in capsys.readouterr().err
+
+
+def test_the_mixing_after_the_stream_is_reported_apart_from_its_last_quarter(
+        tmp_path: Path, monkeypatch) -> None:
+    from imgp_mapping.online.session import MappingSession
+
+    log, config = _replay_log(tmp_path, max_iterations=12)
+    calls = []
+    real = MappingSession.step
+
+    def step(self: MappingSession, **kw):  # noqa: ANN202
+        calls.append(self.pending_beams)
+        return real(self, **kw)
+
+    monkeypatch.setattr(MappingSession, 'step', step)
+    report = stream.stream(str(log), config, speed=1.0, heldout_seed=None, seed=3,
+                           show=False, log_step=2.0)
+    after = report['after_stream']
+    in_quarters = sum(q['steps'] for q in report['quarters'])
+    # every step counted once: in the quarter of its newest scan, or after the stream
+    assert in_quarters + after['steps'] == len(calls)
+    assert after['steps'] >= 1 and report['converged']  # the map mixed on with no new data
+    assert 0.0 < after['step_s']['p50'] <= after['step_s']['max']
+    assert 'prediction' in after['stage_s']
+    # those steps began with nothing buffered: the stream's last scan was in a map by then
+    assert calls[-after['steps']:] == [0] * after['steps']
 
 
 def test_on_the_wall_clock_a_scan_waits_for_the_step_under_way_and_its_lag_says_so(
