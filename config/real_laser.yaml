@@ -110,6 +110,15 @@ mapper:
     # is read), not to the segments' means: expected calibration error 0.108 -> 0.086 on
     # Intel and 0.154 -> 0.072 on ACES at 4% of the beams (docs/results.md)
     plsc_free: 'points'
+    # the gate's length-scale 0.5 m, not the paper's 1 m: a beam is a unit and its gate location
+    # spans its free segment, so at 1 m a point near the robot on Freiburg mixed 6.8 experts at
+    # the start and 9.4 in the last quarter (tools/expert_census.py), each a solve; at 0.5 m
+    # 3.6 and 4.2. Side by side on Freiburg at 1x, lag p95 lower in every quarter of two pairs
+    # (4.30/1.78/1.96/2.15 s -> 2.88/1.37/1.45/1.66 s in the second), Intel at 10x lower in
+    # three of four; held-out AUC -0.0033 and -0.0015 on Freiburg, +0.0019 on Intel; ACES
+    # offline (seeds 0-2) AUC 0.9363 -> 0.9338, ECE 0.084 -> 0.063
+    # (docs/results.md, "Experts that overlap, and the gate's phi")
+    phi: 0.5
     # a later batch joins by the gate's draw, and the sweep that follows applies Eq. 17 once:
     # 5.1x less integration time at the same map (held-out AUC 0.9106 against 0.9117)
     join: 'gate'

@@ -327,7 +327,7 @@ def test_the_real_laser_profile_holds_the_measured_settings():
                       'cross_precision': 'float32', 'prediction': 'mixture',
                       'mixture_threshold': 0.4, 'plsc_free': 'points',
                       'end_piece_length': 0.5, 'join': 'gate', 'split_step': True,
-                      'keep_free_below': 0.2, 'split_sweep': True}
+                      'keep_free_below': 0.2, 'split_sweep': True, 'phi': 0.5}
     config = MapperConfig.from_values(values)
     assert config.session.grid.resolution == 0.1
     assert config.session.observations.beam_stride == 3
