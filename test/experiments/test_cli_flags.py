@@ -401,12 +401,13 @@ MAPLOG_RUNS: dict[str, list[str]] = {
     '--units': ['--units', 'observation'],
     '--burn-in': ['--iterations', '3', '--burn-in', '0'],
     # convergence on the paper's sampled maps, which keep moving at the default tolerance
+    # (with the paper's gate length-scale; at the profile's 0.5 m they settle at iteration 5)
     'converge': ['--iterations', '6', '--burn-in', '0', '--min-samples', '2',
-                 '--prediction', 'median'],
+                 '--prediction', 'median', '--phi', '1'],
     '--tolerance': ['--iterations', '6', '--burn-in', '0', '--min-samples', '2',
-                    '--prediction', 'median', '--tolerance', '1'],
+                    '--prediction', 'median', '--phi', '1', '--tolerance', '1'],
     '--min-samples': ['--iterations', '6', '--burn-in', '0', '--min-samples', '4',
-                      '--prediction', 'median', '--tolerance', '1'],
+                      '--prediction', 'median', '--phi', '1', '--tolerance', '1'],
     # the 400-scan log: the robot passes its walls again, so the profile's 'both' refuses some
     'grid400': ['--method', 'ogm', '{big}'],
     '--admission': ['--method', 'ogm', '--admission', 'none', '{big}'],
