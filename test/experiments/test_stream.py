@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from imgp_mapping.experiments import stream
+import numpy as np
 from test_maplog import _simulated_log
 
 
@@ -194,6 +195,7 @@ def test_on_the_wall_clock_a_scan_waits_for_the_step_under_way_and_its_lag_says_
                                              'burn_in': 1, 'min_samples': 2,
                                              'max_iterations': 4, 'tile_size': 8})
     real = MappingSession.step
+    took: list[float] = []
 
     def slow(self, **kwargs):
         # the batch is taken at once, then the step lasts a second more: scans arriving
@@ -201,15 +203,18 @@ def test_on_the_wall_clock_a_scan_waits_for_the_step_under_way_and_its_lag_says_
         # scans of the sleep join this step: the longest lag, 2 w + 1 for a step's work
         # w, was 1.5 steps (w + 1) only for w >= 1 s (a clean clone saw 2.69 s against a
         # 2.31 s median)
+        tic = time.perf_counter()
         out = real(self, **kwargs)
         time.sleep(1.0)
+        took.append(time.perf_counter() - tic)
         return out
 
     monkeypatch.setattr(MappingSession, 'step', slow)
     report = stream.stream(str(log), config, speed=20.0, heldout_seed=None, show=False)
     assert report['scans_arrived'] == 40
-    quarters = [q for q in report['quarters'] if q['steps']]
-    step = max(q['step_s']['p50'] for q in quarters)
+    # a step's median over every step, those after the stream too: the quarters hold only
+    # the few that integrated, the first and the largest batches (3 steps of 1.0-3.0 s)
+    step = float(np.median(took))
     lag = max(q['lag_s']['max'] for q in report['quarters'])
     # Scans keep arriving while a step runs (not only between steps): one that arrives
     # just after a step took the buffer waits for that step and the next.
