@@ -20,8 +20,9 @@ Runs ``stream`` with the arguments given after EVERY (for instance ``LOG --param
 one JSON line: the step, the training set's observations, units and experts, the experts'
 median size, and at the points of a 0.25 m lattice within 2 m of the last scan's pose the
 mean number of experts whose gate field reaches the point (``pt_any``: weight above 1e-3)
-and whose weight is at least ``mixture_threshold`` times the point's largest
-(``pt_mixed``: the experts the ``'mixture'`` prediction asks there), and the experts that
+and whose weight is above :func:`~imgp_mapping.models.imgp.prediction.mixture_floor`
+(``mixture_threshold`` times the point's largest; ``pt_mixed``: the experts the
+``'mixture'`` prediction asks there), and the experts that
 reach any of those points (``disk_experts``). A local step's prediction and sweep cost
 follow ``pt_mixed`` and ``disk_experts``. Usage, from the repository root:
 
@@ -33,6 +34,7 @@ import json
 import sys
 
 from imgp_mapping.experiments import stream as st
+from imgp_mapping.models.imgp.prediction import mixture_floor
 from imgp_mapping.online.session import MappingSession
 import numpy as np
 
@@ -49,14 +51,12 @@ def census(session: MappingSession, pose: np.ndarray, step: int) -> dict:
     pts = np.stack(np.meshgrid(g + pose[0], g + pose[1]), -1).reshape(-1, 2)
     pts = pts[np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1]) <= RADIUS]
     parts = list(model.gating.mixing_weights(pts, book))
-    top = np.zeros(len(pts))
+    floor = mixture_floor(model, parts, len(pts))
     reach = np.zeros(len(pts))
     mixed = np.zeros(len(pts))
     for _, rows, w in parts:
-        np.maximum.at(top, rows, w)
-    for _, rows, w in parts:
         reach[rows] += w > 1e-3
-        mixed[rows] += w >= model.config.mixture_threshold * top[rows]
+        mixed[rows] += w > floor[rows]  # as predict_mixed keeps them
     return {'step': step, 'observations': int(len(book.obs)), 'units': book.n_units,
             'experts': int(sizes.size), 'expert_size_p50': float(np.median(sizes)),
             'pt_any': round(float(reach.mean()), 2), 'pt_mixed': round(float(mixed.mean()), 2),

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from imgp_mapping.models.imgp.mixture import IMGPMap
 
-__all__ = ['predict_chosen', 'predict_mixed', 'predict_points']
+__all__ = ['mixture_floor', 'predict_chosen', 'predict_mixed', 'predict_points']
 
 Prediction = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
@@ -102,6 +102,24 @@ def _count_idle(experts: dict[int, Any], asked: set[int], keys: NDArray[np.int64
                 expert.idle_prediction()
 
 
+def mixture_floor(model: IMGPMap,
+                  parts: list[tuple[int, NDArray[np.intp], NDArray[np.float64]]],
+                  m: int) -> NDArray[np.float64]:
+    """
+    Return the floor of :func:`predict_mixed` at each of ``m`` points (experts above it stay).
+
+    ``mixture_threshold`` times the point's largest weight in ``parts``, and with
+    ``mixture_experts`` ``K`` at least the point's ``K+1``-th largest.
+    """
+    top = np.zeros(m)
+    for _, rows, g in parts:
+        np.maximum.at(top, rows, g)
+    floor = model.config.mixture_threshold * top
+    if model.config.mixture_experts > 0 and parts:
+        np.maximum(floor, _next_weight(parts, m, model.config.mixture_experts), out=floor)
+    return floor
+
+
 def predict_mixed(model: IMGPMap, points: NDArray[np.float64],
                   parts: Iterable[tuple[int, NDArray[np.intp], NDArray[np.float64]]],
                   keys: NDArray[np.int64] | None = None) -> Prediction:
@@ -120,12 +138,7 @@ def predict_mixed(model: IMGPMap, points: NDArray[np.float64],
     m = points.shape[0]
     mean, prob, second, total = np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m)
     parts = list(parts)
-    top = np.zeros(m)
-    for _, rows, g in parts:
-        np.maximum.at(top, rows, g)
-    floor = model.config.mixture_threshold * top
-    if model.config.mixture_experts > 0 and parts:
-        np.maximum(floor, _next_weight(parts, m, model.config.mixture_experts), out=floor)
+    floor = mixture_floor(model, parts, m)
     asked = set()
     for k, rows, g in parts:
         g = g - floor[rows]
